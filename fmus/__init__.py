@@ -1,0 +1,1 @@
+"""FMU sources: one ``mmfmu_<block>.py`` per exportable block (see mm_cosim.fmi.build)."""

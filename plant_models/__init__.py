@@ -1,0 +1,1 @@
+"""Plant model builders (Exudyn and simple reference plants) used by the plant FMUs."""

@@ -1,0 +1,1 @@
+"""Control laws as plain numpy classes (no FMI, no I/O)."""

@@ -1,0 +1,1 @@
+"""FMI side of blocks: the pythonfmu adapter and the FMU build/cache."""

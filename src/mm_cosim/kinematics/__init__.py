@@ -1,0 +1,1 @@
+"""Kinematics: mecanum allocation, body/inertial Jacobians, arm FK/IK."""
