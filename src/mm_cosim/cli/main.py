@@ -1,0 +1,63 @@
+"""``mm-cosim`` entry point: discovers ``cmd_*`` modules, maps errors to exit codes.
+
+Exit codes: 0 success, 2 bad input (:class:`ConfigError`), 1 run failure (any other
+:class:`MMCosimError` or unexpected error). Messages go to stderr without a traceback
+unless ``--debug`` is given.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+
+from .. import __version__
+from ..errors import ConfigError, MMCosimError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mm-cosim", description=(
+        "Co-simulation of mobile-manipulator controllers from FMUs wired by SSP files."))
+    parser.add_argument("--version", action="version", version=f"mm-cosim {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    from . import __path__ as cli_path
+
+    for mod in sorted(m.name for m in pkgutil.iter_modules(cli_path) if m.name.startswith("cmd_")):
+        importlib.import_module(f"{__package__}.{mod}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        rc = args.func(args)
+        return int(rc or 0)
+    except ConfigError as e:
+        if args.debug:
+            raise
+        print(f"mm-cosim: error: {e}", file=sys.stderr)
+        return 2
+    except MMCosimError as e:
+        if args.debug:
+            raise
+        print(f"mm-cosim: run failed: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("mm-cosim: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # unexpected: still no traceback by default
+        if args.debug:
+            raise
+        print(f"mm-cosim: internal error: {type(e).__name__}: {e} (use --debug for the traceback)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The co-simulation master: SSP loading, units (FMUs, HIL), algorithms, routing, results."""

@@ -1,0 +1,96 @@
+"""The one interface every unit of a co-simulation implements (FMU, HIL adapter, ...).
+
+The master cannot tell an FMU from a HIL adapter: both are :class:`Participant`.
+
+Call sequence (the master guarantees it; an implementation may assert it)::
+
+    p = SomeParticipant(...)            # cheap, no I/O
+    p.variables                         # port/parameter descriptions, by name
+    p.instantiate()                     # load/allocate; a HIL adapter opens the bus here
+    p.setup(t_start, t_stop)            # enter initialization mode
+    p.set_real(vrs, values)             # parameters and start inputs (any number of calls)
+    p.exit_initialization()             # a HIL adapter arms the drives here
+    p.get_real(vrs) -> np.ndarray       # outputs at t_start
+    loop n = 0, 1, ...:                 # t = t_start + n*h, integer step count
+        p.set_real(input_vrs, values)   # one vectorised call per type
+        p.do_step(t, h)                 # raises FMUCallError on error/fatal
+        p.get_real(output_vrs)          # one vectorised call per type
+    p.terminate()                       # idempotent; a HIL adapter disarms here
+    p.free()                            # idempotent, always safe (also after errors)
+
+Integer/boolean/string variables use ``set_integer/set_boolean/set_string`` and the
+matching getters; they are only set at initialization by the master.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class VariableInfo:
+    """One scalar variable of a unit, as the master sees it."""
+
+    name: str
+    value_reference: int
+    type: str  # "Real" | "Integer" | "Boolean" | "String"
+    causality: str  # "input" | "output" | "parameter" | "local" | "calculatedParameter" | "independent"
+    variability: str = "continuous"
+    unit: str | None = None
+    start: object = None
+    description: str = ""
+
+
+class Participant(ABC):
+    """A co-simulation unit. See the module docstring for the call sequence."""
+
+    name: str
+
+    @property
+    @abstractmethod
+    def variables(self) -> dict[str, VariableInfo]: ...
+
+    @abstractmethod
+    def instantiate(self) -> None: ...
+
+    @abstractmethod
+    def setup(self, start_time: float, stop_time: float | None) -> None: ...
+
+    @abstractmethod
+    def exit_initialization(self) -> None: ...
+
+    @abstractmethod
+    def set_real(self, vrs: Sequence[int], values: Sequence[float] | np.ndarray) -> None: ...
+
+    @abstractmethod
+    def get_real(self, vrs: Sequence[int]) -> np.ndarray: ...
+
+    def set_integer(self, vrs: Sequence[int], values: Sequence[int]) -> None:
+        raise NotImplementedError(f"{type(self).__name__} has no integer variables")
+
+    def set_boolean(self, vrs: Sequence[int], values: Sequence[bool]) -> None:
+        raise NotImplementedError(f"{type(self).__name__} has no boolean variables")
+
+    def set_string(self, vrs: Sequence[int], values: Sequence[str]) -> None:
+        raise NotImplementedError(f"{type(self).__name__} has no string variables")
+
+    @abstractmethod
+    def do_step(self, t: float, h: float) -> None: ...
+
+    @abstractmethod
+    def terminate(self) -> None: ...
+
+    @abstractmethod
+    def free(self) -> None: ...
+
+    # optional: step rejection support
+    can_get_set_state: bool = False
+
+    def get_state(self):  # pragma: no cover - optional
+        raise NotImplementedError
+
+    def set_state(self, state) -> None:  # pragma: no cover - optional
+        raise NotImplementedError
