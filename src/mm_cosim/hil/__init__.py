@@ -1,0 +1,1 @@
+"""Hardware-in-the-loop over CAN: drive protocols, pacing, safety, drive emulator."""

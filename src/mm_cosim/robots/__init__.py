@@ -1,0 +1,1 @@
+"""Robot descriptions as data (TOML/URDF files under robots/data) and their loader."""

@@ -1,0 +1,1 @@
+"""Desired trajectories: pose, velocity and acceleration with consistent derivatives."""
