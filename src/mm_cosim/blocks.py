@@ -88,6 +88,8 @@ class Block:
     OUTPUTS: ClassVar[tuple[Port, ...]] = ()
     PARAMETERS: ClassVar[tuple[Param, ...]] = ()
     DESCRIPTION: ClassVar[str] = ""
+    #: (start, stop, step) written as the FMU's DefaultExperiment
+    DEFAULT_EXPERIMENT: ClassVar[tuple[float, float, float]] = (0.0, 10.0, 1e-3)
 
     def __init__(self, **params: Any):
         self.p: dict[str, Any] = {}

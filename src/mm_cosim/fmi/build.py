@@ -141,15 +141,21 @@ def _check_params(e: BlockEntry, params: dict[str, Any]) -> dict[str, Any]:
 
 
 def build_fmu(name: str, out: str | os.PathLike | None = None, params: dict[str, Any] | None = None,
-              *, use_cache: bool = True) -> Path:
-    """Build block ``name`` to ``out`` (or the cache) and return the FMU path."""
+              *, use_cache: bool = True, portable: bool | None = None) -> Path:
+    """Build block ``name`` to ``out`` (or the cache) and return the FMU path.
+
+    ``portable``: patch the Linux binary so plain C hosts load it
+    (:mod:`mm_cosim.export.portable`). ``None`` (the on-demand cache builds) patches when
+    the tools are there and otherwise keeps the plain pythonfmu binary, which Python
+    hosts load anyway; ``True`` (``mm-cosim export``) makes a missing tool an error.
+    """
     e = entry(name)
     params = _check_params(e, params or {})
-    key = build_key(name, params)
+    key = build_key(name, {"params": params, "portable": portable is not False})
     cached = cache_dir() / f"{name}-{key}.fmu"
     with _lock:
         if not (use_cache and cached.is_file()):
-            _build_into(e, params, cached)
+            _build_into(e, params, cached, portable)
     if out is None:
         return cached
     out = Path(out)
@@ -158,7 +164,7 @@ def build_fmu(name: str, out: str | os.PathLike | None = None, params: dict[str,
     return out
 
 
-def _build_into(e: BlockEntry, params: dict[str, Any], dest: Path) -> None:
+def _build_into(e: BlockEntry, params: dict[str, Any], dest: Path, portable: bool | None) -> None:
     from pythonfmu.builder import FmuBuilder
 
     with tempfile.TemporaryDirectory(prefix="mm_build_") as td:
@@ -166,7 +172,9 @@ def _build_into(e: BlockEntry, params: dict[str, Any], dest: Path) -> None:
         stage = td / "stage"
         stage.mkdir()
         script = stage / e.source.name
-        shutil.copyfile(e.source, script)
+        from ..export.portable import SITE_PREAMBLE
+
+        script.write_text(SITE_PREAMBLE + e.source.read_text(encoding="utf-8"), encoding="utf-8")
         proj = td / "proj"
         proj.mkdir()
         ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.fmu")
@@ -186,6 +194,14 @@ def _build_into(e: BlockEntry, params: dict[str, Any], dest: Path) -> None:
             import sys
 
             sys.modules.pop(e.source.stem, None)
+        if portable is not False:
+            from ..export.portable import make_portable
+
+            try:
+                make_portable(tmp_out, cache_dir())
+            except BuildError:
+                if portable:
+                    raise
         tmp_dest = dest.with_suffix(f".tmp{os.getpid()}")
         shutil.copyfile(tmp_out, tmp_dest)
         os.replace(tmp_dest, dest)  # atomic: parallel builders never see half a file

@@ -26,6 +26,7 @@ from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
 from pythonfmu import Fmi2Slave
+from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
@@ -50,6 +51,8 @@ class BlockSlave(Fmi2Slave):
         self.modelName = type(self).__name__
         self.description = type(self).description or cls.DESCRIPTION or (cls.__doc__ or "").strip().split("\n")[0]
         self.version = __version__
+        t0, t1, h = getattr(cls, "DEFAULT_EXPERIMENT", (0.0, 10.0, 1e-3))
+        self.default_experiment = DefaultExperiment(start_time=t0, stop_time=t1, step_size=h)
         overrides: dict[str, Any] = {}
         res = kwargs.get("resources")
         if res and os.path.isfile(os.path.join(res, PARAMS_RESOURCE)):

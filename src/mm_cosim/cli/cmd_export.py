@@ -1,0 +1,58 @@
+"""``mm-cosim export``: list exportable blocks or build one block's FMU."""
+from __future__ import annotations
+
+import argparse
+
+from ..errors import ConfigError
+
+
+def parse_assignments(items: list[str] | None, what: str = "--param") -> dict[str, str]:
+    """``["a=1", "b.c=x"]`` -> ``{"a": "1", "b.c": "x"}``; malformed items are ConfigErrors."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"expected NAME=VALUE, got {item!r}", element=what)
+        k, v = item.split("=", 1)
+        if not k.strip():
+            raise ConfigError(f"empty name in {item!r}", element=what)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="build a block's FMI 2.0 co-simulation FMU",
+                       description="List exportable blocks (--list) or build BLOCK as an FMU.")
+    p.add_argument("block", nargs="?", help="block name (see --list)")
+    p.add_argument("--list", action="store_true", help="list exportable blocks")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="parameter start value baked into the FMU (repeatable)")
+    p.add_argument("-o", "--output", metavar="FILE.fmu", help="output file")
+    p.add_argument("--no-portable", action="store_true",
+                   help="skip the libpython patch of the Linux binary (Python hosts only)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..fmi.build import build_fmu, registry
+
+    if args.list:
+        from rich.console import Console
+        from rich.table import Table
+
+        t = Table(title="exportable blocks")
+        t.add_column("block")
+        t.add_column("description")
+        for name, e in sorted(registry().items()):
+            t.add_row(name, e.description)
+        Console().print(t)
+        return 0
+    if not args.block:
+        raise ConfigError("name a block to export, or use --list", element="BLOCK")
+    if not args.output:
+        raise ConfigError("missing -o FILE.fmu", element="-o")
+    if not args.output.endswith(".fmu"):
+        raise ConfigError(f"output must end in .fmu: {args.output}", element="-o")
+    params = parse_assignments(args.param)
+    path = build_fmu(args.block, out=args.output, params=params, portable=not args.no_portable)
+    print(f"wrote {path}")
+    return 0
