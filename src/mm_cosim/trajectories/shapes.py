@@ -1,0 +1,268 @@
+"""Spatial 6-D pose trajectories of scenario S3/S4 (thesis Fig. 4.7, 4.16): eight, infinity,
+circle, square with blended corners, and a cubic point-to-point profile.
+
+Every shape starts at the ``home`` pose, runs once and returns to ``home``:
+
+* pose ``[x, y, z, roll, pitch, yaw]`` (m, rad), world frame, ``R = Rz(yaw) Ry(pitch) Rx(roll)``;
+  the angles are continuous (never wrapped to ±π);
+* velocity ``[ẋ, ẏ, ż, ωx, ωy, ωz]`` (m/s, rad/s): linear velocity and the *angular velocity
+  in the world frame* (not Euler-angle rates, so no Euler singularity reaches a controller);
+* acceleration ``[ẍ, ÿ, z̈, ω̇x, ω̇y, ω̇z]`` (m/s², rad/s²).
+
+Construction: a path ``d(σ)`` (3-D offset from home, ``d(0) = d(1) = 0``) and an orientation
+offset ``o(σ)`` (added to home roll/pitch/yaw) are functions of a path parameter σ ∈ [0, 1]
+with analytic first and second derivatives. Time enters through ``σ = s(τ)``,
+``τ = (t - t_start)/duration`` clamped to [0, 1]; closed shapes use the quintic
+``s = 10τ³ - 15τ⁴ + 6τ⁵`` (zero velocity and acceleration at start and end), the cubic
+profile uses ``s = τ`` (the profile itself is the cubic). Chain rule:
+``ṗ = d' σ̇``, ``p̈ = d'' σ̇² + d' σ̈``.
+
+Shapes (φ = 2πσ; ``size = [a, b, c]`` m; ``rot_amp = [A_roll, A_pitch, A_yaw]`` rad):
+
+=========  ====================================================================
+circle     x = a sin φ, y = a (1 - cos φ), z = c sin φ  (tilted circle, starts along +x)
+eight      x = (a/2) sin 2φ, y = b sin φ, z = c sin φ  (Gerono lemniscate, lobes along y)
+infinity   x = a sin φ / (1 + cos²φ), y = b sin φ cos φ / (1 + cos²φ), z = c sin 2φ
+           (Bernoulli-type lemniscate, lobes along x)
+square     side a, corners blended by quarter circles of radius ``corner_radius``;
+           home at the middle of the first side (moving +x), z = c sin φ; arc-length
+           parametrised, so |ṗ| is the time scaling and the curvature is bounded (1/r)
+cubic      home -> home + [a, b, c] in the first half, back in the second half,
+           each half the cubic 3u² - 2u³ (zero velocity at the ends)
+=========  ====================================================================
+
+Orientation offset: ``o = rot_amp * sin φ`` (closed shapes), ``rot_amp * cubic(σ)`` (cubic).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..blocks import Block, Param, Port
+from ..errors import ConfigError
+
+SHAPES = ("eight", "infinity", "circle", "square", "cubic")
+TWO_PI = 2.0 * np.pi
+
+
+# -- time scaling ------------------------------------------------------------------------
+def _quintic(tau: float) -> tuple[float, float, float]:
+    """s, ds/dτ, d²s/dτ² of 10τ³ - 15τ⁴ + 6τ⁵."""
+    t2 = tau * tau
+    return (t2 * tau * (10 - 15 * tau + 6 * t2), 30 * t2 * (1 - tau) ** 2, 60 * tau * (1 - tau) * (1 - 2 * tau))
+
+
+def _cubic_half(sig: float) -> tuple[float, float, float]:
+    """Out-and-back cubic: c(σ), c'(σ), c''(σ) on [0, 1]."""
+    u, du = (2 * sig, 2.0) if sig <= 0.5 else (2 * (1 - sig), -2.0)
+    return 3 * u * u - 2 * u ** 3, (6 * u - 6 * u * u) * du, (6 - 12 * u) * du * du
+
+
+# -- paths d(σ) -------------------------------------------------------------------------
+def _trig_path(shape: str, sig: float, a: float, b: float, c: float):
+    """(d, d', d'') with respect to σ (each shape (3,)), φ = 2πσ."""
+    ph = TWO_PI * sig
+    s, co = np.sin(ph), np.cos(ph)
+    s2, c2 = np.sin(2 * ph), np.cos(2 * ph)
+    if shape == "circle":
+        d = np.array([a * s, a * (1 - co), c * s])
+        d1 = np.array([a * co, a * s, c * co])
+        d2 = np.array([-a * s, a * co, -c * s])
+    elif shape == "eight":
+        d = np.array([0.5 * a * s2, b * s, c * s])
+        d1 = np.array([a * c2, b * co, c * co])
+        d2 = np.array([-2 * a * s2, -b * s, -c * s])
+    elif shape == "infinity":
+        # f = sinφ/(1+cos²φ), g = sinφcosφ/(1+cos²φ): quotient rule written out once
+        q = 1 + co * co
+        dq, ddq = -2 * co * s, -2 * c2
+        f_n, f_n1, f_n2 = s, co, -s
+        g_n, g_n1, g_n2 = 0.5 * s2, c2, -2 * s2
+
+        def quot(n, n1, n2):
+            v = n / q
+            v1 = (n1 - v * dq) / q
+            v2 = (n2 - 2 * v1 * dq - v * ddq) / q
+            return v, v1, v2
+
+        f = quot(f_n, f_n1, f_n2)
+        g = quot(g_n, g_n1, g_n2)
+        d = np.array([a * f[0], b * g[0], c * s2])
+        d1 = np.array([a * f[1], b * g[1], 2 * c * c2])
+        d2 = np.array([a * f[2], b * g[2], -4 * c * s2])
+    else:  # pragma: no cover - guarded by the caller
+        raise ValueError(shape)
+    return d, d1 * TWO_PI, d2 * TWO_PI ** 2
+
+
+class _RoundedSquare:
+    """Arc-length parametrised square of side ``a`` with corner radius ``r`` (x-y plane).
+
+    Starts at the middle of the bottom side heading +x, runs counter-clockwise."""
+
+    def __init__(self, a: float, r: float):
+        if not 0 <= r <= a / 2:
+            raise ConfigError(f"corner_radius {r} must lie in [0, side/2 = {a / 2}]", element="corner_radius")
+        self.a, self.r = a, r
+        self.ls = a - 2 * r  # straight part of each side
+        self.la = 0.5 * np.pi * r  # quarter circle
+        # segments: half side, then (arc, side) x 3, arc, half side
+        segs = [("line", 0.5 * self.ls)]
+        for _ in range(3):
+            segs += [("arc", self.la), ("line", self.ls)]
+        segs += [("arc", self.la), ("line", 0.5 * self.ls)]
+        # start point, heading and arc-length offset of every segment
+        self.segs = []
+        p, heading, s0 = np.zeros(2), 0.0, 0.0
+        for kind, L in segs:
+            self.segs.append((kind, L, p.copy(), heading, s0))
+            tang = np.array([np.cos(heading), np.sin(heading)])
+            nrm = np.array([-np.sin(heading), np.cos(heading)])
+            if kind == "line":
+                p = p + L * tang
+            else:
+                p, heading = p + r * (tang + nrm), heading + 0.5 * np.pi
+            s0 += L
+        self.length = s0
+        if self.length <= 0:
+            raise ConfigError("square side must be > 0", element="size")
+
+    def eval(self, sig: float):
+        """(d, d', d'') with respect to σ (arc length = σ·L)."""
+        s = float(np.clip(sig, 0.0, 1.0)) * self.length
+        kind, L, p, heading, s0 = self.segs[-1]
+        for seg in self.segs:
+            if s <= seg[4] + seg[1]:
+                kind, L, p, heading, s0 = seg
+                break
+        s -= s0
+        tang = np.array([np.cos(heading), np.sin(heading)])
+        nrm = np.array([-np.sin(heading), np.cos(heading)])
+        if kind == "line":
+            pos, t1, k = p + s * tang, tang, 0.0
+        else:
+            ang = s / self.r
+            pos = p + self.r * (np.sin(ang) * tang + (1 - np.cos(ang)) * nrm)
+            t1, k = np.cos(ang) * tang + np.sin(ang) * nrm, 1.0 / self.r
+        n1 = np.array([-t1[1], t1[0]])
+        Ln = self.length
+        return (np.array([pos[0], pos[1], 0.0]), np.array([t1[0], t1[1], 0.0]) * Ln,
+                np.array([n1[0], n1[1], 0.0]) * k * Ln * Ln)
+
+
+# -- the evaluated trajectory -------------------------------------------------------------
+class ShapePath:
+    """Pure evaluation ``sample(t) -> (pose, vel, acc)``; see the module docstring."""
+
+    def __init__(self, shape: str, *, duration: float, t_start: float = 0.0, size=(1.0, 0.5, 0.1),
+                 rot_amp=(0.0, 0.0, 0.0), home=(0, 0, 0, 0, 0, 0), corner_radius: float = 0.2):
+        if shape not in SHAPES:
+            raise ConfigError(f"unknown shape '{shape}'; valid: {', '.join(SHAPES)}", element="shape")
+        if not duration > 0:
+            raise ConfigError(f"duration must be > 0, got {duration}", element="duration")
+        self.shape = shape
+        self.duration, self.t_start = float(duration), float(t_start)
+        self.size = np.asarray(size, dtype=float).reshape(3)
+        self.rot_amp = np.asarray(rot_amp, dtype=float).reshape(3)
+        self.home = np.asarray(home, dtype=float).reshape(6)
+        self._sq = _RoundedSquare(self.size[0], corner_radius) if shape == "square" else None
+
+    # σ(t) and its derivatives
+    def _sigma(self, t: float) -> tuple[float, float, float]:
+        tau = (t - self.t_start) / self.duration
+        if tau <= 0.0:
+            return 0.0, 0.0, 0.0
+        if tau >= 1.0:
+            return 1.0, 0.0, 0.0
+        if self.shape == "cubic":
+            return tau, 1.0 / self.duration, 0.0
+        s, ds, dds = _quintic(tau)
+        return s, ds / self.duration, dds / self.duration ** 2
+
+    def _path(self, sig: float):
+        a, b, c = self.size
+        if self.shape == "cubic":
+            g = _cubic_half(sig)
+            return (self.size * g[0], self.size * g[1], self.size * g[2]), g
+        ph = TWO_PI * sig
+        g = (np.sin(ph), TWO_PI * np.cos(ph), -TWO_PI ** 2 * np.sin(ph))
+        if self.shape == "square":
+            d, d1, d2 = self._sq.eval(sig)
+            d = d + np.array([0, 0, c * g[0]])
+            d1 = d1 + np.array([0, 0, c * g[1]])
+            d2 = d2 + np.array([0, 0, c * g[2]])
+            return (d, d1, d2), g
+        return _trig_path(self.shape, sig, a, b, c), g
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose (6,), velocity (6,) [v, ω world], acceleration (6,) at time ``t``."""
+        sig, sd, sdd = self._sigma(t)
+        (d, d1, d2), g = self._path(sig)
+        pos = self.home[:3] + d
+        vel = d1 * sd
+        acc = d2 * sd * sd + d1 * sdd
+        rpy = self.home[3:] + self.rot_amp * g[0]
+        rpy_d = self.rot_amp * g[1] * sd
+        rpy_dd = self.rot_amp * (g[2] * sd * sd + g[1] * sdd)
+        w, wd = euler_zyx_rates_to_omega(rpy, rpy_d, rpy_dd)
+        return np.concatenate([pos, rpy]), np.concatenate([vel, w]), np.concatenate([acc, wd])
+
+
+def euler_zyx_rates_to_omega(rpy, rpy_d, rpy_dd):
+    """World angular velocity and acceleration of ``R = Rz(ψ) Ry(θ) Rx(φ)`` from roll/pitch/yaw
+    rates: ``ω = ψ̇ ẑ + θ̇ a_y + φ̇ a_x`` with ``a_y = Rz ŷ``, ``a_x = Rz Ry x̂``; the axis
+    derivatives follow from ``ȧ = (angular velocity of the frame carrying a) × a``."""
+    ph, th, ps = rpy
+    phd, thd, psd = rpy_d
+    phdd, thdd, psdd = rpy_dd
+    z = np.array([0.0, 0.0, 1.0])
+    ay = np.array([-np.sin(ps), np.cos(ps), 0.0])
+    ax = np.array([np.cos(ps) * np.cos(th), np.sin(ps) * np.cos(th), -np.sin(th)])
+    w = psd * z + thd * ay + phd * ax
+    w_z = psd * z
+    w_zy = psd * z + thd * ay
+    ay_dot = np.cross(w_z, ay)
+    ax_dot = np.cross(w_zy, ax)
+    wd = psdd * z + thdd * ay + thd * ay_dot + phdd * ax + phd * ax_dot
+    return w, wd
+
+
+class ShapeTrajectory(Block):
+    """Desired end-effector pose trajectory (eight, infinity, circle, square, cubic).
+
+    Outputs: ``pose_d`` [x, y, z (m), roll, pitch, yaw (rad, continuous)], ``vel_d``
+    [linear (m/s), world angular velocity (rad/s)], ``acc_d`` (m/s², rad/s²), all at the
+    end of the step (``t + h``). No inputs. See :mod:`mm_cosim.trajectories.shapes`.
+    """
+
+    OUTPUTS = (Port("pose_d", 6, "1", "desired pose [x y z m, roll pitch yaw rad]"),
+               Port("vel_d", 6, "1", "desired twist [v m/s, omega rad/s] (world frame)"),
+               Port("acc_d", 6, "1", "desired twist rate [m/s2, rad/s2] (world frame)"))
+    PARAMETERS = (Param("shape", "eight", description="eight | infinity | circle | square | cubic"),
+                  Param("duration", 40.0, "s", "time of one lap (or out and back for cubic)"),
+                  Param("t_start", 0.0, "s", "hold at home until this time"),
+                  Param("size", (1.0, 0.5, 0.1), "m", "a, b, c of the shape (cubic: displacement)", size=3),
+                  Param("rot_amp", (0.05, 0.05, 0.1), "rad", "roll/pitch/yaw offset amplitude", size=3),
+                  Param("home", (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "1", "home pose [m, rad]", size=6),
+                  Param("corner_radius", 0.2, "m", "square: corner blend radius"))
+
+    def _make(self) -> ShapePath:
+        p = self.p
+        return ShapePath(p["shape"], duration=p["duration"], t_start=p["t_start"], size=p["size"],
+                         rot_amp=p["rot_amp"], home=p["home"], corner_radius=p["corner_radius"])
+
+    def initialize(self, t0: float) -> None:
+        self.path = self._make()
+        self._write(t0)
+
+    def _write(self, t: float) -> None:
+        pose, vel, acc = self.path.sample(t)
+        self.y["pose_d"][:] = pose
+        self.y["vel_d"][:] = vel
+        self.y["acc_d"][:] = acc
+
+    def do_step(self, t: float, h: float) -> None:
+        self._write(t + h)
+
+    def set_state(self, state) -> None:
+        super().set_state(state)
+        self.path = self._make()
