@@ -1,0 +1,202 @@
+"""Shared parts of the thesis' dynamic (torque-level) task-space controllers (S1, S2).
+
+Coordinates and conventions (all laws)
+--------------------------------------
+* ``q = eta = [x, y, psi, th_1..th_n]`` (m, m, rad, rad): base pose in the world frame
+  and arm joint angles; ``qd = xi = [u, v, r, th_1_dot..]``: base twist in the *body*
+  frame and joint rates (thesis eq. 3.1, ``eta_dot = J1(eta) xi``).
+* Nominal model (controller's belief, never the plant's truth), any object with
+  ``M(q)`` ((3+n)x(3+n)), ``n(q, qd)`` (Coriolis/centrifugal), ``g(q)`` (gravity),
+  ``J(q)`` (task Jacobian, ``mu_dot = J(q) qd``; its first three rows are the position
+  rows used here) and ``Jdot(q, qd)``. Dynamics: ``M qd_dot + n + g = sigma``, where
+  ``sigma = [F_u, F_v, M_r, tau_1..tau_n]`` is the generalized force (body-frame base
+  force/moment, joint torques). :func:`nominal_model` builds
+  ``mm_cosim.dynamics.NominalModel(robot, param_error)``.
+* Task: end-effector position ``mu = [x, y, z]`` (world frame, m); errors are
+  ``desired - actual`` (``mu_tilde = mu_d - mu``) everywhere.
+* Actuators (:class:`MecanumAllocation`): wheel torques ``tau_w`` (FL, FR, RL, RR, N m,
+  positive drives the robot forward) act on the base as ``sigma_v = B^T tau_w`` (power
+  balance with wheel speeds ``w = B xi_v``), so the minimum-norm wheel torques are
+  ``tau_w = (B^T)^+ sigma_v = (B^+)^T sigma_v``; joint torques pass through. Both are
+  saturated at the actuator limits.
+"""
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from ..blocks import Block, Param, Port
+from ..errors import ConfigError
+from ..kinematics.mecanum import allocation_matrix
+
+N_ARM = 3  # JR2-3R: the thesis' S1/S2 robot (3-dof base + first three AUBO joints)
+NQ = 3 + N_ARM
+
+
+class NominalModelLike(Protocol):
+    def M(self, q: np.ndarray) -> np.ndarray: ...
+    def n(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray: ...
+    def g(self, q: np.ndarray) -> np.ndarray: ...
+    def J(self, q: np.ndarray) -> np.ndarray: ...
+    def Jdot(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray: ...
+
+
+def nominal_model(robot: str, param_error: float) -> NominalModelLike:
+    """The controllers' nominal model: ``mm_cosim.dynamics.NominalModel`` with every
+    inertial parameter scaled by ``1 + param_error``."""
+    try:
+        from ..dynamics import NominalModel
+    except ImportError as e:  # pragma: no cover - depends on the robots part
+        raise ConfigError(f"nominal model not available ({e})", element="robot") from e
+    return NominalModel(robot, param_error=param_error)
+
+
+def sig_pow(x: np.ndarray, gamma: float) -> np.ndarray:
+    """``|x|^gamma * sign(x)`` element-wise (the thesis' ``sign(chi)^gamma``)."""
+    return np.abs(x) ** gamma * np.sign(x)
+
+
+def pinv_dot(J: np.ndarray, Jd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``J^+ = J^T (J J^T)^-1`` and its time derivative for a full-row-rank ``J``."""
+    A = J @ J.T
+    Ai = np.linalg.inv(A)
+    Jp = J.T @ Ai
+    Ad = Jd @ J.T + J @ Jd.T
+    Jpd = Jd.T @ Ai - J.T @ Ai @ Ad @ Ai
+    return Jp, Jpd
+
+
+class MecanumAllocation:
+    """Generalized force ``sigma`` -> actuator torques (see module docstring), saturated.
+
+    ``health`` (4,) weights the wheels (1 healthy, 0 failed): ``tau_w = (B^T H)^+ sigma_v``
+    is the minimum-norm allocation over the live wheels (the thesis' weighted A_w^+).
+    """
+
+    def __init__(self, R: float, lx: float, ly: float, tau_wheel_max: float,
+                 tau_joint_max: np.ndarray, health=(1.0, 1.0, 1.0, 1.0)):
+        self.B = allocation_matrix(R, lx, ly)
+        H = np.diag(np.asarray(health, dtype=float))
+        self.Bt_pinv = np.linalg.pinv(self.B.T @ H)
+        self.tau_wheel_max = float(tau_wheel_max)
+        self.tau_joint_max = np.asarray(tau_joint_max, dtype=float)
+
+    def wheel_joint(self, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tw = self.Bt_pinv @ sigma[:3]
+        tw = np.clip(tw, -self.tau_wheel_max, self.tau_wheel_max)
+        tj = np.clip(sigma[3:], -self.tau_joint_max, self.tau_joint_max)
+        return tw, tj
+
+    def applied(self, tw: np.ndarray, tj: np.ndarray) -> np.ndarray:
+        """The generalized force the saturated torques really produce."""
+        return np.concatenate([self.B.T @ tw, tj])
+
+
+class TaskSpaceLaw:
+    """Base of the S1/S2 laws: holds the nominal model and a null-space damping gain.
+
+    Subclasses implement ``reset()`` and ``sigma(x_d, v_d, a_d, q, qd, mu, h)``
+    (generalized force to apply over the next ``h`` seconds; internal integrators
+    advance by ``h``).
+    """
+
+    def __init__(self, model: NominalModelLike):
+        self.model = model
+
+    def reset(self) -> None:
+        pass
+
+    def task(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Position rows of J and J-dot."""
+        return self.model.J(q)[:3], self.model.Jdot(q, qd)[:3]
+
+
+class ComputedTorqueBase(TaskSpaceLaw):
+    """Inverse-dynamics mapping of a task acceleration ``a`` (m/s^2) to ``sigma``::
+
+        qd_dot* = J^+ (a - Jdot qd) - k_null (I - J^+ J) qd
+        sigma   = M_hat qd_dot* + n_hat + g_hat
+
+    The null-space term damps the 3 redundant (self-motion) velocities; the thesis'
+    ``A_w^+`` leaves them undamped, which lets the base drift on our plant.
+    """
+
+    def __init__(self, model: NominalModelLike, k_null: float = 5.0):
+        super().__init__(model)
+        self.k_null = float(k_null)
+
+    def torque_for(self, a: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                   J: np.ndarray, Jd: np.ndarray) -> np.ndarray:
+        Jp = np.linalg.pinv(J)
+        qdd = Jp @ (a - Jd @ qd) - self.k_null * (qd - Jp @ (J @ qd))
+        m = self.model
+        return m.M(q) @ qdd + m.n(q, qd) + m.g(q)
+
+
+# -- Block side ------------------------------------------------------------------------
+TRAJ_INPUTS = (
+    Port("pose_d", 6, "m", "desired end-effector pose [x, y, z, roll, pitch, yaw] (m, rad); position used"),
+    Port("vel_d", 6, "m/s", "desired end-effector velocity (linear, angular)"),
+    Port("acc_d", 6, "m/s2", "desired end-effector acceleration (linear, angular)"),
+)
+MEAS_INPUTS = (
+    Port("eta", NQ, "1", "measured configuration [x, y, psi, th1..th3] (m, m, rad, rad)"),
+    Port("xi", NQ, "1", "measured body twist and joint rates [u, v, r, th1_dot..] (m/s, rad/s)"),
+    Port("ee_pose", 6, "m", "measured end-effector pose [x, y, z, roll, pitch, yaw] (m, rad)"),
+)
+CMD_OUTPUTS = (
+    Port("wheel_cmd", 4, "N.m", "wheel torques FL, FR, RL, RR (positive drives forward), saturated"),
+    Port("joint_cmd", N_ARM, "N.m", "arm joint torques, saturated"),
+)
+COMMON_PARAMS = (
+    Param("robot", "jr2_3r", description="robot of the nominal model (mm_cosim.robots)"),
+    Param("param_error", 0.1, "1", "relative error of the nominal inertial parameters (0.1 = +10 %)"),
+    Param("tau_wheel_max", 60.0, "N.m", "wheel torque limit", tunable=True),
+    Param("tau_joint_max", 150.0, "N.m", "arm joint torque limit (all joints)", tunable=True),
+)
+
+
+class DynamicControllerBlock(Block):
+    """Block adapter shared by the S1/S2 controllers: reads the trajectory and the
+    measurements, asks the law for ``sigma``, allocates it to wheel and joint torques.
+
+    Sampled: the command computed from the inputs at ``t`` is held over ``[t, t+h)``.
+    """
+
+    INPUTS = TRAJ_INPUTS + MEAS_INPUTS
+    OUTPUTS = CMD_OUTPUTS
+
+    def make_law(self, model: NominalModelLike) -> TaskSpaceLaw:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def initialize(self, t0: float) -> None:
+        from ..robots import load_robot
+
+        model = nominal_model(self.p["robot"], self.p["param_error"])
+        desc = load_robot(self.p["robot"])
+        w = desc.wheels
+        self.alloc = MecanumAllocation(w.R, w.lx, w.ly, self.p["tau_wheel_max"],
+                                       np.full(N_ARM, self.p["tau_joint_max"]))
+        self.law = self.make_law(model)
+        self.law.reset()
+        self.y["wheel_cmd"][:] = 0.0
+        self.y["joint_cmd"][:] = 0.0
+
+    def set_param(self, name, value):
+        super().set_param(name, value)
+        if getattr(self, "alloc", None) is not None and name in ("tau_wheel_max", "tau_joint_max"):
+            self.alloc.tau_wheel_max = float(self.p["tau_wheel_max"])
+            self.alloc.tau_joint_max = np.full(N_ARM, float(self.p["tau_joint_max"]))
+
+    def do_step(self, t: float, h: float) -> None:
+        u = self.u
+        sigma = self.law.sigma(u["pose_d"][:3], u["vel_d"][:3], u["acc_d"][:3],
+                               u["eta"], u["xi"], u["ee_pose"][:3], h)
+        tw, tj = self.alloc.wheel_joint(sigma)
+        # laws with an observer need the force the saturated actuators really apply
+        note = getattr(self.law, "applied", None)
+        if note is not None:
+            note(self.alloc.applied(tw, tj))
+        self.y["wheel_cmd"][:] = tw
+        self.y["joint_cmd"][:] = tj

@@ -1,0 +1,262 @@
+"""Desired end-effector paths of scenarios S1 and S2, plus their conditions (payload,
+disturbance wrench), as one trajectory block.
+
+Paths (all start and end at ``home`` at rest; every junction has zero velocity and
+acceleration or a C² phase blend, so position, velocity and acceleration are continuous):
+
+``pickplace`` (S1 task A, thesis 4.2.1.2 / Fig. 4.1), offsets from home in m, durations
+in s times ``time_scale``: vertical descent ``[0, 0, -0.15]`` (2), pick (hold 1), downward
+spatial ramp to ``[0.15, 0.15, -0.25]`` (3), spatial circle of radius 0.1 about
+``+[0.1, 0, 0]`` with ``z`` swinging ±0.05 (7, one lap), upward spatial ramp to
+``[0.3, 0.35, 0]`` (3), drop (hold 1), longitudinal segment to ``[0, 0.35, 0]`` (3),
+lateral segment back home (3). Each straight segment uses the quintic
+``s = 10τ³ - 15τ⁴ + 6τ⁵``; the circle's phase too. The payload is held from the end of
+the descent to the end of the upward ramp (unless ``payload_t_on/off`` say otherwise).
+
+``circle`` (S1 task B, thesis eq. 5.1): ``mu = c + r [sin φ, -cos φ, sin φ]`` with
+``c = center`` (default ``[0.6, 0.3, 0.95]``, ``r = 0.3``: exactly eq. 5.1 with
+``φ = ω t``). A quintic approach from home to ``mu(0)`` (``approach_time``), then the
+phase ``φ`` with ``φ̇ = ω S(τ/ramp_time)`` ramping up and down smoothly
+(``S`` the quintic smoothstep), ``laps`` full laps, then the quintic return home.
+
+``eight`` (S2, thesis Fig. 4.4/4.5): the Gerono lemniscate of
+:mod:`mm_cosim.trajectories.shapes` (``x = (a/2) sin 2φ, y = b sin φ, z = c sin φ``),
+one lap of ``duration`` s with the quintic time scaling.
+
+Orientation: JR2-3R (3-dof base + 3 arm joints) is controlled in position only, so the
+desired orientation is the constant home orientation (``vel_d``/``acc_d`` angular parts
+0); orientation metrics are then reported for information.
+
+Conditions: ``payload`` output (kg; ``payload_mass`` between ``payload_t_on`` and
+``payload_t_off``), ``wrench`` output ``[A cos ωd t, A sin ωd t, A cos ωd t, 0, 0, 0]``
+(N, world frame; thesis eq. 5.2 with ``A = dist_amp``, ``ωd = dist_omega``), to be
+connected to the plant's ``payload_mass`` and ``wrench`` inputs.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..blocks import Block, Param, Port
+from ..errors import ConfigError
+from .shapes import ShapePath
+
+PATHS = ("pickplace", "circle", "eight")
+
+
+def quintic(tau: float) -> tuple[float, float, float]:
+    """s, ds/dτ, d²s/dτ² of the smoothstep 10τ³ - 15τ⁴ + 6τ⁵ (τ clamped to [0, 1])."""
+    if tau <= 0.0:
+        return 0.0, 0.0, 0.0
+    if tau >= 1.0:
+        return 1.0, 0.0, 0.0
+    t2 = tau * tau
+    return t2 * tau * (10 - 15 * tau + 6 * t2), 30 * t2 * (1 - tau) ** 2, 60 * tau * (1 - tau) * (1 - 2 * tau)
+
+
+def _quintic_int(u: float) -> float:
+    """∫_0^u smoothstep = 2.5u⁴ - 3u⁵ + u⁶ (= 0.5 at u = 1)."""
+    return u ** 4 * (2.5 - 3 * u + u * u)
+
+
+class Line:
+    """Quintic straight segment ``p0 -> p1`` in ``T`` seconds (rest to rest)."""
+
+    def __init__(self, p0, p1, T: float):
+        self.p0, self.d, self.T = np.asarray(p0, float), np.asarray(p1, float) - np.asarray(p0, float), float(T)
+
+    def end(self):
+        return self.p0 + self.d
+
+    def sample(self, t: float):
+        s, sd, sdd = quintic(t / self.T)
+        return self.p0 + self.d * s, self.d * sd / self.T, self.d * sdd / self.T ** 2
+
+
+class Hold(Line):
+    def __init__(self, p, T: float):
+        super().__init__(p, p, T)
+
+
+class PhaseCurve:
+    """``p = f(φ)`` with a phase that ramps ``φ̇`` 0 -> ω -> 0 (smoothstep, ``ramp`` s each)
+    and covers ``total`` rad. ``f(φ) -> (p, p', p'')`` with respect to φ."""
+
+    def __init__(self, f, omega: float, total: float, ramp: float):
+        if not omega > 0 or not ramp > 0:
+            raise ConfigError(f"phase curve needs omega > 0 and ramp > 0 (got {omega}, {ramp})",
+                              element="omega")
+        self.f, self.w, self.Tr = f, float(omega), float(ramp)
+        self.T = total / self.w + self.Tr  # the two ramps together lose ω·Tr of phase
+        self.total = float(total)
+
+    def end(self):
+        return self.f(self.total)[0]
+
+    def phase(self, t: float) -> tuple[float, float, float]:
+        w, Tr, T = self.w, self.Tr, self.T
+        t = min(max(t, 0.0), T)
+        if t < Tr:
+            s, sd, _ = quintic(t / Tr)
+            return w * Tr * _quintic_int(t / Tr), w * s, w * sd / Tr
+        if t > T - Tr:
+            u = (T - t) / Tr
+            s, sd, _ = quintic(u)
+            return self.total - w * Tr * _quintic_int(u), w * s, -w * sd / Tr
+        return w * (0.5 * Tr + (t - Tr)), w, 0.0
+
+    def sample(self, t: float):
+        ph, phd, phdd = self.phase(t)
+        p, p1, p2 = self.f(ph)
+        return p, p1 * phd, p2 * phd * phd + p1 * phdd
+
+
+class Piecewise:
+    """Segments in sequence from ``t_start``; holds the last point afterwards."""
+
+    def __init__(self, segments, t_start: float = 0.0):
+        self.segs = list(segments)
+        self.t0 = [t_start]
+        for s in self.segs:
+            self.t0.append(self.t0[-1] + s.T)
+
+    @property
+    def t_end(self) -> float:
+        return self.t0[-1]
+
+    def sample(self, t: float):
+        if t <= self.t0[0]:
+            return self.segs[0].sample(0.0)
+        for seg, ts, te in zip(self.segs, self.t0, self.t0[1:]):
+            if t < te:
+                return seg.sample(t - ts)
+        last = self.segs[-1]
+        return last.sample(last.T)
+
+
+def pickplace_path(home, time_scale: float = 1.0, t_start: float = 0.0):
+    """S1 task A (see module docstring). Returns ``(Piecewise, t_pick, t_drop)``."""
+    h = np.asarray(home, float)[:3]
+    k = float(time_scale)
+    if not k > 0:
+        raise ConfigError(f"time_scale must be > 0, got {k}", element="time_scale")
+    p1 = h + [0.0, 0.0, -0.15]
+    p2 = h + [0.15, 0.15, -0.25]
+    c = p2 + [0.1, 0.0, 0.0]
+    r, zc = 0.1, 0.05
+
+    def circ(ph):
+        # starts at p2 (φ = 0: c - [r, 0, 0]), counter-clockwise, z swings ±zc
+        s, co = np.sin(ph), np.cos(ph)
+        return (c + [-r * co, -r * s, zc * s], np.array([r * s, -r * co, zc * co]),
+                np.array([r * co, r * s, -zc * s]))
+
+    circle = PhaseCurve(circ, 2 * np.pi / (6.0 * k), 2 * np.pi, 1.0 * k)
+    p3 = h + [0.3, 0.35, 0.0]
+    p4 = h + [0.0, 0.35, 0.0]
+    segs = [Line(h, p1, 2 * k), Hold(p1, 1 * k), Line(p1, p2, 3 * k), circle,
+            Line(p2, p3, 3 * k), Hold(p3, 1 * k), Line(p3, p4, 3 * k), Line(p4, h, 3 * k)]
+    pw = Piecewise(segs, t_start)
+    return pw, pw.t0[1], pw.t0[5]
+
+
+def circle_path(home, center=(0.6, 0.3, 0.95), radius=0.3, omega=0.5, laps=1.0,
+                ramp_time=2.0, approach_time=3.0, t_start: float = 0.0):
+    """S1 task B, thesis eq. 5.1 (see module docstring)."""
+    c = np.asarray(center, float)
+    r = float(radius)
+
+    def f(ph):
+        s, co = np.sin(ph), np.cos(ph)
+        return c + r * np.array([s, -co, s]), r * np.array([co, s, co]), r * np.array([-s, co, -s])
+
+    h = np.asarray(home, float)[:3]
+    start = f(0.0)[0]
+    curve = PhaseCurve(f, omega, 2 * np.pi * laps, ramp_time)
+    end = curve.end()
+    return Piecewise([Line(h, start, approach_time), curve, Line(end, h, approach_time)], t_start)
+
+
+class S1S2Trajectory(Block):
+    """Desired EE path of S1/S2 with payload and disturbance-wrench schedules.
+
+    Outputs (valid at the end of the step): ``pose_d`` [x, y, z (m, world), roll, pitch,
+    yaw (rad) = home], ``vel_d`` [m/s, rad/s], ``acc_d`` [m/s², rad/s²], ``payload`` (kg),
+    ``wrench`` [F (N), M (N m)] world frame at the EE. No inputs. Paths and conventions:
+    :mod:`mm_cosim.trajectories.s1s2`.
+    """
+
+    OUTPUTS = (Port("pose_d", 6, "1", "desired pose [x y z m, roll pitch yaw rad]"),
+               Port("vel_d", 6, "1", "desired twist [m/s, rad/s] (world frame)"),
+               Port("acc_d", 6, "1", "desired twist rate [m/s2, rad/s2] (world frame)"),
+               Port("payload", 1, "kg", "payload mass carried at the flange"),
+               Port("wrench", 6, "1", "disturbance wrench at the EE [N, N.m] (world frame)"))
+    PARAMETERS = (
+        Param("path", "pickplace", description="pickplace | circle | eight"),
+        Param("home", (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "1", "home EE pose [m, rad] (= plant start)", size=6),
+        Param("t_start", 0.0, "s", "hold at home until this time"),
+        Param("time_scale", 1.0, "1", "pickplace: multiplies every segment duration"),
+        Param("center", (0.6, 0.3, 0.95), "m", "circle: centre (eq. 5.1)", size=3),
+        Param("radius", 0.3, "m", "circle: radius (eq. 5.1)"),
+        Param("omega", 0.5, "rad/s", "circle: trajectory frequency"),
+        Param("laps", 1.0, "1", "circle: number of laps"),
+        Param("ramp_time", 2.0, "s", "circle: phase-rate ramp time"),
+        Param("approach_time", 3.0, "s", "circle: home -> circle start (and back) time"),
+        Param("size", (0.5, 0.4, 0.1), "m", "eight: a, b, c", size=3),
+        Param("duration", 30.0, "s", "eight: time of the lap"),
+        Param("payload_mass", 0.0, "kg", "payload mass", tunable=True),
+        Param("payload_t_on", -1.0, "s", "payload picked at (pickplace default: end of the descent; <0 = path default/never)"),
+        Param("payload_t_off", -1.0, "s", "payload dropped at (pickplace default: end of the upward ramp; <0 = path default/never)"),
+        Param("dist_amp", 0.0, "N", "disturbance force amplitude A (eq. 5.2)", tunable=True),
+        Param("dist_omega", 0.0, "rad/s", "disturbance frequency wd (eq. 5.2)", tunable=True),
+    )
+
+    def _make(self) -> None:
+        p = self.p
+        home = np.asarray(p["home"], float)
+        self.t_on, self.t_off = float(p["payload_t_on"]), float(p["payload_t_off"])
+        if p["path"] == "pickplace":
+            self.path, t_pick, t_drop = pickplace_path(home, p["time_scale"], p["t_start"])
+            self.t_on = t_pick if self.t_on < 0 else self.t_on
+            self.t_off = t_drop if self.t_off < 0 else self.t_off
+        elif p["path"] == "circle":
+            self.path = circle_path(home, p["center"], p["radius"], p["omega"], p["laps"],
+                                    p["ramp_time"], p["approach_time"], p["t_start"])
+        elif p["path"] == "eight":
+            self.path = ShapePath("eight", duration=p["duration"], t_start=p["t_start"], size=p["size"],
+                                  rot_amp=(0.0, 0.0, 0.0), home=home)
+        else:
+            raise ConfigError(f"unknown path '{p['path']}'; valid: {', '.join(PATHS)}", element="path")
+        if self.t_off < 0:
+            self.t_off = np.inf
+        self.home = home
+
+    def sample(self, t: float):
+        """(pose (6,), vel (6,), acc (6,)) at ``t``."""
+        out = self.path.sample(t)
+        if len(out[0]) == 6:
+            return out
+        p, v, a = out
+        z = np.zeros(3)
+        return np.concatenate([p, self.home[3:]]), np.concatenate([v, z]), np.concatenate([a, z])
+
+    def initialize(self, t0: float) -> None:
+        self._make()
+        self._write(t0)
+
+    def _write(self, t: float) -> None:
+        pose, vel, acc = self.sample(t)
+        self.y["pose_d"][:] = pose
+        self.y["vel_d"][:] = vel
+        self.y["acc_d"][:] = acc
+        on = self.t_on >= 0 and self.t_on <= t < self.t_off
+        self.y["payload"][0] = self.p["payload_mass"] if on else 0.0
+        A, wd = self.p["dist_amp"], self.p["dist_omega"]
+        self.y["wrench"][:3] = A * np.array([np.cos(wd * t), np.sin(wd * t), np.cos(wd * t)])
+        self.y["wrench"][3:] = 0.0
+
+    def do_step(self, t: float, h: float) -> None:
+        self._write(t + h)
+
+    def set_state(self, state) -> None:
+        super().set_state(state)
+        self._make()
