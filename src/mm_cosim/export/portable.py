@@ -45,6 +45,10 @@ except ImportError:
     for _mm_p in _mm_paths:
         if _mm_p and _mm_os.path.isdir(_mm_p) and _mm_p not in _mm_sys.path:
             _mm_site.addsitedir(_mm_p)
+# pythonfmu 0.7's binary releases one reference to this module's __dict__ per
+# instantiation that it never took (see mm_cosim.fmi.slave.BlockSlave.__init__, which
+# gives one back per instance); these spares cover the moment in between.
+_mm_dict_guard = [globals(), globals()]
 # --- end mm_cosim preamble ---
 '''
 

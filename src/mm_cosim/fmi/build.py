@@ -165,15 +165,31 @@ def build_fmu(name: str, out: str | os.PathLike | None = None, params: dict[str,
 
 
 def _build_into(e: BlockEntry, params: dict[str, Any], dest: Path, portable: bool | None) -> None:
+    """Build in a fresh interpreter: pythonfmu's builder imports the slave module by name
+    and leaves its folder on sys.path, which collides with FMUs of the same kind already
+    loaded in this process (a stale module, and crashes once FMPy has unloaded their
+    binaries). A subprocess keeps the caller's process clean."""
+    import subprocess
+    import sys
+
+    job = json.dumps({"source": str(e.source), "class_name": e.class_name, "name": e.name,
+                      "params": params, "dest": str(dest), "portable": portable})
+    r = subprocess.run([sys.executable, "-m", "mm_cosim.fmi.build", job], capture_output=True, text=True)
+    if r.returncode:
+        tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-6:])
+        raise BuildError(f"building block '{e.name}' from {e.source} failed:\n{tail}")
+
+
+def _build_here(e: BlockEntry, params: dict[str, Any], dest: Path, portable: bool | None) -> None:
     from pythonfmu.builder import FmuBuilder
+
+    from ..export.portable import SITE_PREAMBLE
 
     with tempfile.TemporaryDirectory(prefix="mm_build_") as td:
         td = Path(td)
         stage = td / "stage"
         stage.mkdir()
         script = stage / e.source.name
-        from ..export.portable import SITE_PREAMBLE
-
         script.write_text(SITE_PREAMBLE + e.source.read_text(encoding="utf-8"), encoding="utf-8")
         proj = td / "proj"
         proj.mkdir()
@@ -185,15 +201,8 @@ def _build_into(e: BlockEntry, params: dict[str, Any], dest: Path, portable: boo
         (proj / "mm_params.json").write_text(json.dumps(params, indent=1))
         files = [proj / "mm_cosim", proj / "plant_models", proj / "fmus", proj / "mm_params.json"]
         tmp_out = td / f"{e.class_name}.fmu"
-        try:
-            FmuBuilder.build_FMU(script, dest=tmp_out, project_files=files,
-                                 canGetAndSetFMUstate=True, canSerializeFMUstate=True)
-        except Exception as ex:  # pythonfmu raises bare exceptions
-            raise BuildError(f"building block '{e.name}' from {e.source} failed: {ex}") from ex
-        finally:
-            import sys
-
-            sys.modules.pop(e.source.stem, None)
+        FmuBuilder.build_FMU(script, dest=tmp_out, project_files=files,
+                             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         if portable is not False:
             from ..export.portable import make_portable
 
@@ -205,3 +214,24 @@ def _build_into(e: BlockEntry, params: dict[str, Any], dest: Path, portable: boo
         tmp_dest = dest.with_suffix(f".tmp{os.getpid()}")
         shutil.copyfile(tmp_out, tmp_dest)
         os.replace(tmp_dest, dest)  # atomic: parallel builders never see half a file
+
+
+def _main(argv: list[str]) -> int:
+    import sys
+    import traceback
+
+    job = json.loads(argv[0])
+    e = BlockEntry(job["name"], Path(job["source"]), job["class_name"], "")
+    try:
+        _build_here(e, job["params"], Path(job["dest"]), job["portable"])
+    except Exception as ex:  # reported by the parent as BuildError
+        traceback.print_exc()
+        print(f"{type(ex).__name__}: {ex}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(_main(sys.argv[1:]))

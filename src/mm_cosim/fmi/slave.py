@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import traceback
 from typing import Any, ClassVar
 from xml.etree.ElementTree import Element, SubElement
@@ -33,6 +34,7 @@ from pythonfmu.variables import Boolean, Integer, Real, String
 from ..blocks import Block
 
 PARAMS_RESOURCE = "mm_params.json"
+_BORROWED_DICTS: list = []
 
 
 class BlockSlave(Fmi2Slave):
@@ -45,6 +47,15 @@ class BlockSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any):
         super().__init__(**kwargs)
+        # pythonfmu 0.7's binary looks the slave class up with PyModule_GetDict (a
+        # borrowed reference) and then releases that dict: every instantiation takes one
+        # reference from the slave module's __dict__ that it never owned. Once it reaches
+        # zero the dict is freed under the live module and the interpreter crashes later
+        # (in the garbage collector, or at the next instantiation of the same FMU kind).
+        # Holding one reference per instantiation keeps the count balanced.
+        mod = sys.modules.get(type(self).__module__)
+        if mod is not None and kwargs.get("instance_name") != "dummyInstance":
+            _BORROWED_DICTS.append(mod.__dict__)
         from .. import __version__
 
         cls = self.block_class

@@ -1,0 +1,183 @@
+"""Exported FMUs: standard-clean, equal to the block in-process, loadable in a C host."""
+from __future__ import annotations
+
+import importlib
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi2 import FMU2Slave
+
+from mm_cosim.blocks import run_block
+from mm_cosim.export.checks import check_fmu
+from mm_cosim.fmi.build import build_fmu, registry
+
+BLOCKS = sorted(registry())
+N_STEPS = 20
+
+
+def _block_class(name):
+    e = registry()[name]
+    return getattr(importlib.import_module(f"fmus.{e.source.stem}"), e.class_name).block_class
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    out = tmp_path_factory.mktemp("export")
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = build_fmu(name, out=out / f"{name}.fmu", portable=True)
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", BLOCKS)
+def test_block_exports_clean_and_matches_in_process(name, exported):
+    fmu = exported(name)
+    errors = [p for p in check_fmu(fmu) if p.severity == "error"]
+    assert not errors, "\n".join(map(str, errors))
+    md = read_model_description(str(fmu))
+    t0, _, h = _block_class(name).DEFAULT_EXPERIMENT
+    stop = t0 + N_STEPS * h
+    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    res = simulate_fmu(str(fmu), start_time=t0, stop_time=stop, step_size=h, output_interval=h,
+                       output=outputs)
+    ref = run_block(_block_class(name)(), t0, h, N_STEPS)
+    # same code and same start values on both sides: equal up to float round-off of
+    # the time grid (FMPy computes t = t0 + n*h as we do)
+    assert len(res) == N_STEPS + 1
+    for port in _block_class(name).OUTPUTS:
+        got = np.column_stack([res[n] for n in port.names()])
+        np.testing.assert_allclose(got, ref[port.name], rtol=1e-9, atol=1e-12, err_msg=f"{name}.{port.name}")
+
+
+def test_model_description_quality(exported):
+    md = read_model_description(str(exported("pid_controller")))
+    assert md.generationTool.startswith("PythonFMU") and md.defaultExperiment.stepSize
+    assert all(v.description for v in md.modelVariables)
+    assert {v.name: v.variability for v in md.modelVariables if v.causality == "parameter"} == {
+        "kp": "tunable", "ki": "tunable", "kd": "tunable", "u_max": "fixed"}
+    assert not check_fmu(exported("pid_controller"))
+
+
+def test_param_start_values_baked_in(tmp_path):
+    fmu = build_fmu("pid_controller", out=tmp_path / "pid.fmu", params={"kp": "12.5"})
+    md = read_model_description(str(fmu))
+    assert float(next(v for v in md.modelVariables if v.name == "kp").start) == 12.5
+    res = simulate_fmu(str(fmu), stop_time=0.01, step_size=0.01, start_values={"r": 1.0, "ki": 0.0})
+    assert res["u"][-1] == pytest.approx(12.5)
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory):
+    import fmpy
+
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc not installed")
+    exe = tmp_path_factory.mktemp("chost") / "c_host"
+    inc = Path(fmpy.__file__).parent / "c-code"
+    src = Path(__file__).parent / "data" / "c_host.c"
+    subprocess.run(["gcc", "-o", str(exe), str(src), f"-I{inc}", "-ldl"], check=True)
+    return exe
+
+
+def _run_c_host(exe, fmu, tmp, n=10, h=0.01):
+    md = read_model_description(str(fmu))
+    d = extract(str(fmu), unzipdir=str(tmp / "unz"))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    # a clean environment: no LD_PRELOAD, no PYTHONPATH, no PYTHONHOME, no venv
+    env = {"PATH": "/usr/bin:/bin", "HOME": os.environ.get("HOME", "/tmp")}
+    return subprocess.run([str(exe), d, md.coSimulation.modelIdentifier, md.guid, str(n), str(h),
+                           str(vr["r"]), "1.0", str(vr["u"])], capture_output=True, text=True,
+                          env=env, timeout=120)
+
+
+def test_c_host_loads_portable_fmu_without_preload(c_host, tmp_path):
+    fmu = build_fmu("pid_controller", out=tmp_path / "pid.fmu", portable=True)
+    r = _run_c_host(c_host, fmu, tmp_path)
+    assert r.returncode == 0, r.stderr
+    got = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
+    ref = simulate_fmu(str(fmu), stop_time=0.1, step_size=0.01, output_interval=0.01,
+                       start_values={"r": 1.0})
+    np.testing.assert_allclose(got[:, 1], ref["u"][1:], rtol=1e-12)
+
+
+def test_c_host_fails_on_plain_pythonfmu_binary(c_host, tmp_path):
+    """The problem the patch solves, kept visible: the unpatched binary does not load."""
+    fmu = build_fmu("pid_controller", out=tmp_path / "plain.fmu", portable=False)
+    r = _run_c_host(c_host, fmu, tmp_path)
+    assert r.returncode != 0 and "undefined symbol" in r.stderr
+
+
+def test_two_instances_and_second_load_in_one_process(exported, tmp_path):
+    fmu = exported("pid_controller")
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    dirs = [extract(str(fmu), unzipdir=str(tmp_path / f"u{i}")) for i in range(2)]
+    slaves = []
+    for i, d in enumerate([dirs[0], dirs[0], dirs[1]]):
+        s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=f"pid{i}")
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.setReal([vr["kp"]], [10.0 * (i + 1)])
+        s.setReal([vr["ki"]], [0.0])
+        s.exitInitializationMode()
+        slaves.append(s)
+    outs = []
+    for s in slaves:
+        s.setReal([vr["r"]], [1.0])
+        s.doStep(0.0, 0.01)
+        outs.append(s.getReal([vr["u"]])[0])
+    for s in slaves:
+        s.terminate()
+        s.freeInstance()
+    assert outs == pytest.approx([10.0, 20.0, 30.0])  # each instance keeps its own state
+
+
+def test_fmu_state_get_set_serialize(exported, tmp_path):
+    fmu = exported("msd_plant")
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    d = extract(str(fmu), unzipdir=str(tmp_path / "u"))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="msd")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    s.setReal([vr["F"]], [1.0])
+    s.doStep(0.0, 0.01)
+    state = s.getFMUstate()
+    blob = s.serializeFMUstate(state)
+    for n in range(1, 5):
+        s.doStep(n * 0.01, 0.01)
+    x_ref = s.getReal([vr["x"]])[0]
+    s.setFMUstate(state)
+    for n in range(1, 5):
+        s.doStep(n * 0.01, 0.01)
+    assert s.getReal([vr["x"]])[0] == x_ref
+    s.setFMUstate(s.deSerializeFMUstate(blob))
+    for n in range(1, 5):
+        s.doStep(n * 0.01, 0.01)
+    assert s.getReal([vr["x"]])[0] == x_ref
+    s.freeFMUstate(state)
+    s.terminate()
+    s.freeInstance()
+
+
+def test_fmu_is_self_contained(exported):
+    names = zipfile.ZipFile(exported("pid_controller")).namelist()
+    assert "resources/mm_cosim/control/pid.py" in names
+    assert "resources/mmfmu_pid_controller.py" in names
+    assert "binaries/linux64/libmm_pyshim.so" in names
