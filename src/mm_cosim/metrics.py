@@ -69,3 +69,85 @@ def tracking_metrics(t: np.ndarray, desired: np.ndarray, actual: np.ndarray,
         out["after_transient"] = {"t_from": float(t_from)}
         fill(t >= t_from, out["after_transient"])
     return out
+
+
+# -- scalar metrics declared in an SSD (``mm:Metric kind=...``) -----------------------------
+def signal_matrix(columns: dict, name: str) -> np.ndarray:
+    """(N, k) array of the columns of signal ``name``: ``name`` itself or ``name[1..k]``."""
+    if name in columns:
+        return np.asarray(columns[name], dtype=float)[:, None]
+    cols, i = [], 1
+    while f"{name}[{i}]" in columns:
+        cols.append(np.asarray(columns[f"{name}[{i}]"], dtype=float))
+        i += 1
+    if not cols:
+        raise KeyError(name)
+    return np.stack(cols, axis=1)
+
+
+def _window(columns: dict, attrs: dict, name: str) -> tuple[np.ndarray, np.ndarray]:
+    t = np.asarray(columns["time"], dtype=float)
+    x = signal_matrix(columns, name)
+    m = t >= float(attrs.get("t_from", t[0] if len(t) else 0.0))
+    return t[m], x[m]
+
+
+def _error(columns: dict, attrs: dict) -> tuple[np.ndarray, np.ndarray]:
+    t, d = _window(columns, attrs, attrs["desired"])
+    _, a = _window(columns, attrs, attrs["actual"])
+    return t, d - a
+
+
+def _peak_abs(columns, attrs):
+    _, x = _window(columns, attrs, attrs["signal"])
+    return float(np.max(np.abs(x))) if x.size else None
+
+
+def _rms(columns, attrs):
+    _, x = _window(columns, attrs, attrs["signal"])
+    return float(np.sqrt(np.mean(x ** 2))) if x.size else None
+
+
+def _final(columns, attrs):
+    _, x = _window(columns, attrs, attrs["signal"])
+    if len(x) == 0:
+        return None
+    v = x[-1]
+    return float(v[0]) if v.size == 1 else v.tolist()
+
+
+def _rms_error(columns, attrs):
+    _, e = _error(columns, attrs)
+    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1)))) if e.size else None
+
+
+def _itae(columns, attrs):
+    t, e = _error(columns, attrs)
+    return float(_trapz((t - t[0])[:, None] * np.abs(e), t).sum()) if len(t) else None
+
+
+def _overshoot(columns, attrs):
+    """Peak of (actual - final desired) beyond the final desired value, in % of the step."""
+    t, d = _window(columns, attrs, attrs["desired"])
+    _, a = _window(columns, attrs, attrs["actual"])
+    if len(t) == 0:
+        return None
+    step = d[-1, 0] - d[0, 0]
+    if step == 0:
+        return 0.0
+    over = (a[:, 0] - d[-1, 0]) / step
+    return float(max(0.0, over.max()) * 100.0)
+
+
+#: An empty window (``t_from`` after the end) gives None.
+#: ``kind -> fn(columns, attrs) -> value`` for ``mm:Metric`` elements; ``columns`` maps
+#: column names (incl. ``time``) to arrays, ``attrs`` is the element's attribute dict
+#: (``signal`` or ``desired``/``actual``, optional ``t_from``). Register new kinds here.
+METRIC_KINDS: dict = {
+    "peak_abs": _peak_abs,
+    "rms": _rms,
+    "final": _final,
+    "rms_error": _rms_error,
+    "itae": _itae,
+    "overshoot_percent": _overshoot,
+}
