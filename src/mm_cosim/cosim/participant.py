@@ -11,6 +11,7 @@ Call sequence (the master guarantees it; an implementation may assert it)::
     p.set_real(vrs, values)             # parameters and start inputs (any number of calls)
     p.exit_initialization()             # a HIL adapter arms the drives here
     p.get_real(vrs) -> np.ndarray       # outputs at t_start
+    p.real_reader(vrs), p.real_writer(vrs)  # prepared once; the loop calls what they return
     loop n = 0, 1, ...:                 # t = t_start + n*h, integer step count
         p.set_real(input_vrs, values)   # one vectorised call per type
         p.do_step(t, h)                 # raises FMUCallError on error/fatal
@@ -85,6 +86,19 @@ class Participant(ABC):
 
     @abstractmethod
     def free(self) -> None: ...
+
+    # -- prepared vectorised access (the master's hot path) --------------------------------
+    def real_reader(self, vrs: Sequence[int]):
+        """Return ``read() -> np.ndarray`` of the values of ``vrs``. The master calls this
+        once at load time and ``read()`` every step; an implementation may return a reused
+        buffer (the master copies it). Default: wraps :meth:`get_real`."""
+        vrs = list(vrs)
+        return lambda: np.asarray(self.get_real(vrs), dtype=float)
+
+    def real_writer(self, vrs: Sequence[int]):
+        """Return ``write(values)`` setting ``vrs`` (prepared once, like :meth:`real_reader`)."""
+        vrs = list(vrs)
+        return lambda values: self.set_real(vrs, values)
 
     # optional: step rejection support
     can_get_set_state: bool = False

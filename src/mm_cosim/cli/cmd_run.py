@@ -1,0 +1,125 @@
+"""``mm-cosim run SSP``: run a co-simulation, write a results folder, print metrics."""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError
+
+#: runs with more steps than this show a progress bar (when stderr is a terminal)
+PROGRESS_STEPS = 20000
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run a co-simulation from an SSP folder or file",
+                       description="Run SSP (a folder with SystemStructure.ssd, a .ssd or a .ssp) and "
+                                   "write timeseries.parquet, manifest.json and metrics.json to --out.")
+    p.add_argument("ssp", metavar="SSP")
+    p.add_argument("--stop-time", type=float, metavar="T", help="stop time (s); default: the SSD's")
+    p.add_argument("--start-time", type=float, metavar="T", help="start time (s); default: the SSD's or 0")
+    p.add_argument("--step", type=float, metavar="H", help="communication step (s); default: the SSD's")
+    p.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
+                   help="default: the SSD's experiment annotation, else jacobi")
+    p.add_argument("--ssv", metavar="NAME|FILE", help="parameter set: NAME.ssv in the SSP or a file")
+    p.add_argument("--param", action="append", default=[], metavar="COMP.VAR=VALUE",
+                   help="parameter value (repeatable; wins over --ssv)")
+    p.add_argument("--record", action="append", metavar="PATTERN",
+                   help="record only matching outputs (glob, repeatable); default all outputs")
+    p.add_argument("--out", metavar="DIR", help="results folder (default runs/<system>-<UTC time>)")
+    p.add_argument("--plot", action="store_true", help="save plot.png in the results folder")
+    p.add_argument("--csv", action="store_true", help="also write timeseries.csv")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help=f"progress bar (default: on for runs over {PROGRESS_STEPS} steps on a terminal)")
+    p.add_argument("--step-rejection", action="store_true",
+                   help="redo a step in substeps when a unit returns fmi2Discard (needs get/setFMUstate)")
+    p.add_argument("--hil", metavar="CONFIG.toml", help="replace a component by the HIL adapter")
+    p.add_argument("--real-time", nargs="?", const=1.0, type=float, metavar="FACTOR",
+                   help="pace the run to the wall clock (FACTOR > 1 faster); default with --hil")
+    p.add_argument("--no-real-time", action="store_true", help="with --hil: run as fast as possible")
+    p.add_argument("--replay-timing", metavar="LOG", help="replay a recorded timing log (manipulator)")
+    p.set_defaults(func=run)
+
+
+def _hil_replacement(config: str, pkg):
+    try:
+        from ..hil.session import make_replacement
+    except ImportError as e:
+        raise ConfigError("HIL support not available (mm_cosim.hil.session)", source=config,
+                          element="--hil") from e
+    name, participant = make_replacement(config, pkg.ssd)
+    return {name: participant}
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from ..cosim import parse_param_args, run_ssp
+    from ..cosim.ssp import load_ssp
+
+    pkg = load_ssp(args.ssp)
+    params = parse_param_args(args.param)
+    replace = _hil_replacement(args.hil, pkg) if args.hil else None
+    real_time = args.real_time
+    if args.hil and real_time is None and not args.no_real_time:
+        real_time = 1.0
+    if args.no_real_time:
+        real_time = None
+    manipulators = []
+    if args.replay_timing:
+        try:
+            from ..hil.replay import TimingReplay
+        except ImportError as e:
+            raise ConfigError("HIL support not available (mm_cosim.hil.replay)", source=args.replay_timing,
+                              element="--replay-timing") from e
+        manipulators.append(TimingReplay(args.replay_timing))
+    out = Path(args.out) if args.out else Path("runs") / (
+        f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+    progress = args.progress
+    if progress is None:
+        from ..cosim import load
+
+        progress = False
+        if sys.stderr.isatty():
+            try:
+                progress = load(pkg, step=args.step, stop_time=args.stop_time, start_time=args.start_time,
+                                replace=replace).n_steps > PROGRESS_STEPS
+            except ConfigError:
+                progress = False
+    res = run_ssp(pkg, stop_time=args.stop_time, start_time=args.start_time, step=args.step,
+                  algorithm=args.algorithm, ssv=args.ssv, params=params, out=out, replace=replace,
+                  manipulators=manipulators, real_time=real_time, progress=progress, record=args.record,
+                  step_rejection=args.step_rejection, csv=args.csv, raise_on_error=False)
+    con = Console(stderr=False)
+    m = res.manifest
+    con.print(f"[bold]{pkg.name}[/]: {res.status}, {m['steps_done']} steps of {m['step']} s "
+              f"({m['algorithm']}), loop {m['loop_time_s']:.3f} s")
+    if res.metrics:
+        from rich.table import Table
+
+        t = Table(title="metrics")
+        t.add_column("metric")
+        t.add_column("value", justify="right")
+        for k, v in _flatten(res.metrics):
+            t.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
+        con.print(t)
+    if args.plot and res.columns and len(res.columns["time"]) > 1:
+        from ..plotting import plot_runs
+
+        png = plot_runs([res], out / "plot.png", title=f"{pkg.name} ({res.status})", labels=[pkg.name])
+        con.print(f"plot: {png}")
+    con.print(f"results: {res.out_dir}")
+    if res.error is not None:
+        raise res.error
+    return 0
+
+
+def _flatten(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flatten(v, f"{prefix}{k}.")
+        elif isinstance(v, list) and len(v) > 3:
+            continue
+        elif isinstance(v, (int, float, str)) or isinstance(v, list):
+            yield f"{prefix}{k}", v

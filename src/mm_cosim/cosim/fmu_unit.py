@@ -1,0 +1,233 @@
+"""FMI 2.0 co-simulation FMUs as :class:`Participant` (through FMPy's ``FMU2Slave``).
+
+The hot path bypasses FMPy's per-call list conversions: :meth:`FMUParticipant.real_reader`
+and :meth:`real_writer` pre-build the ctypes value-reference and value arrays once, so a
+step costs one C call per direction and unit, with the status checked here (error and
+fatal raise :class:`FMUCallError`, discard raises it with ``recoverable=True``). Log
+messages of the FMU are kept (last 20) and appended to the error detail.
+"""
+from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+from collections import deque
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..errors import ConfigError, FMUCallError
+from .participant import Participant, VariableInfo
+
+_LABEL = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+
+def _label(st: int) -> str:
+    return _LABEL[st] if 0 <= st < len(_LABEL) else f"illegal status {st}"
+
+
+def read_description(path: str | Path):
+    """FMPy model description; a bad file becomes a ConfigError naming it."""
+    from fmpy import read_model_description
+
+    try:
+        return read_model_description(str(path), validate=False)
+    except FileNotFoundError as e:
+        raise ConfigError("FMU file not found", source=str(path)) from e
+    except Exception as e:
+        raise ConfigError(f"cannot read the FMU's modelDescription.xml: {e}", source=str(path)) from e
+
+
+def variables_of(md) -> dict[str, VariableInfo]:
+    out = {}
+    for v in md.modelVariables:
+        unit = v.unit if v.unit else (v.declaredType.unit if getattr(v, "declaredType", None) is not None
+                                      and getattr(v.declaredType, "unit", None) else None)
+        out[v.name] = VariableInfo(v.name, v.valueReference, v.type, v.causality,
+                                   v.variability or "continuous", unit, v.start, v.description or "")
+    return out
+
+
+class FMUParticipant(Participant):
+    """One FMU instance. ``unzip_dir`` may be shared by several instances of one FMU."""
+
+    def __init__(self, name: str, fmu_path: str | Path, *, model_description=None,
+                 unzip_dir: str | Path | None = None):
+        self.name = name
+        self.path = Path(fmu_path)
+        self.md = model_description or read_description(self.path)
+        if self.md.coSimulation is None:
+            raise ConfigError("FMU does not support co-simulation", source=str(self.path))
+        if self.md.fmiVersion != "2.0":
+            raise ConfigError(f"FMI {self.md.fmiVersion} is not supported (FMI 2.0 co-simulation only)",
+                              source=str(self.path))
+        self._vars = variables_of(self.md)
+        self._unzip = Path(unzip_dir) if unzip_dir else None
+        self._own_unzip = False
+        self.fmu = None
+        self.can_get_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
+        self._state = "created"
+        self.log: deque[str] = deque(maxlen=20)
+        self._t = None
+
+    @property
+    def variables(self) -> dict[str, VariableInfo]:
+        return self._vars
+
+    # -- life cycle -------------------------------------------------------------------
+    def instantiate(self) -> None:
+        from fmpy import extract
+        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.fmi1 import calloc, free
+
+        if self._unzip is None:
+            self._unzip = Path(extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="mm_fmu_")))
+            self._own_unzip = True
+        try:
+            self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self._unzip),
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=self.name)
+        except Exception as e:
+            raise FMUCallError(self.name, "load shared library", "error", detail=str(e)) from e
+
+        def logger(env, instance, status, category, message):
+            self.log.append(f"[{_label(status)}] {message.decode('utf-8', 'replace') if message else ''}")
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(cb))
+        except Exception:  # noqa: BLE001 - without the proxy messages are unformatted, still useful
+            pass
+        self._callbacks = cb  # keep alive: the FMU holds pointers into it
+        try:
+            self.fmu.instantiate(callbacks=cb, loggingOn=False)
+        except Exception as e:
+            raise FMUCallError(self.name, "fmi2Instantiate", "error", detail=self._detail(str(e))) from e
+        f = self.fmu._functions
+        self._c = self.fmu.component
+        self._get_real, self._set_real, self._do_step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
+        self._state = "instantiated"
+
+    def _detail(self, extra: str = "") -> str:
+        msgs = [m for m in self.log if m.strip()]
+        last = ""
+        if msgs:
+            # keep the message and the exception line of a traceback, not the whole stack
+            lines = [ln for ln in msgs[-1].splitlines() if ln.strip()]
+            last = lines[0] if len(lines) <= 2 else f"{lines[0]} ... {lines[-1]}"
+        return "; ".join(x for x in (extra, last) if x)
+
+    def _check(self, fn: str, st: int, t: float | None = None) -> None:
+        if st > 1:
+            raise FMUCallError(self.name, fn, _label(st), time=t, recoverable=(st == 2),
+                               detail=self._detail())
+
+    def _call(self, fn: str, *args, t=None):
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            return getattr(self.fmu, fn)(*args)
+        except FMICallException as e:
+            raise FMUCallError(self.name, e.function, _label(e.status), time=t, recoverable=(e.status == 2),
+                               detail=self._detail()) from e
+
+    def setup(self, start_time: float, stop_time: float | None) -> None:
+        self._call("setupExperiment", None, float(start_time), stop_time)
+        self._call("enterInitializationMode")
+        self._state = "initialization"
+
+    def exit_initialization(self) -> None:
+        self._call("exitInitializationMode")
+        self._state = "stepping"
+
+    # -- values -----------------------------------------------------------------------
+    def set_real(self, vrs: Sequence[int], values) -> None:
+        self._call("setReal", [int(v) for v in vrs], [float(x) for x in values])
+
+    def get_real(self, vrs: Sequence[int]) -> np.ndarray:
+        return np.array(self._call("getReal", [int(v) for v in vrs]), dtype=float)
+
+    def set_integer(self, vrs, values) -> None:
+        self._call("setInteger", [int(v) for v in vrs], [int(x) for x in values])
+
+    def set_boolean(self, vrs, values) -> None:
+        self._call("setBoolean", [int(v) for v in vrs], [bool(x) for x in values])
+
+    def set_string(self, vrs, values) -> None:
+        self._call("setString", [int(v) for v in vrs], [str(x) for x in values])
+
+    def get_integer(self, vrs) -> list[int]:
+        return self._call("getInteger", [int(v) for v in vrs])
+
+    def get_boolean(self, vrs) -> list[bool]:
+        return self._call("getBoolean", [int(v) for v in vrs])
+
+    def real_reader(self, vrs: Sequence[int]):
+        """A callable returning the values of ``vrs`` (a reused buffer: copy it)."""
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*[int(v) for v in vrs])
+        buf = (ctypes.c_double * n)()
+        view = np.ctypeslib.as_array(buf) if n else np.zeros(0)
+        get, c, check = self._get_real, self._c, self._check
+
+        def read() -> np.ndarray:
+            st = get(c, vr, n, buf)
+            if st > 1:
+                check("fmi2GetReal", st, self._t)
+            return view
+        return read
+
+    def real_writer(self, vrs: Sequence[int]):
+        """A callable setting ``vrs`` to an array of values (one C call)."""
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*[int(v) for v in vrs])
+        buf = (ctypes.c_double * n)()
+        view = np.ctypeslib.as_array(buf) if n else np.zeros(0)
+        set_, c, check = self._set_real, self._c, self._check
+
+        def write(values) -> None:
+            view[:] = values
+            st = set_(c, vr, n, buf)
+            if st > 1:
+                check("fmi2SetReal", st, self._t)
+        return write
+
+    def do_step(self, t: float, h: float) -> None:
+        self._t = t
+        st = self._do_step(self._c, t, h, 1)
+        if st > 1:
+            self._check("fmi2DoStep", st, t)
+
+    # -- state (step rejection) ---------------------------------------------------------
+    def get_state(self):
+        return self._call("getFMUstate")
+
+    def set_state(self, state) -> None:
+        self._call("setFMUstate", state)
+
+    def free_state(self, state) -> None:
+        self._call("freeFMUstate", state)
+
+    # -- shutdown -----------------------------------------------------------------------
+    def terminate(self) -> None:
+        if self._state in ("stepping", "initialization"):
+            self._state = "terminated"
+            self._call("terminate")
+
+    def free(self) -> None:
+        if self.fmu is not None and self._state != "freed":
+            self._state = "freed"
+            try:
+                self.fmu.freeInstance()
+            finally:
+                self.fmu = None
+        if self._own_unzip and self._unzip is not None:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            self._unzip = None

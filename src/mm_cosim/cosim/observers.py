@@ -1,0 +1,107 @@
+"""Observers (watch a run) and manipulators (change it), the master's side roles.
+
+Observer protocol (every method optional)::
+
+    on_start(execution)                 # after initialization, values at t0 available
+    on_step(n, t, execution)            # after step n: values valid at t = t0 + (n+1)*h
+    on_end(execution, status)           # status: complete | incomplete | failed
+
+A plain callable in ``observers`` is wrapped as :class:`LiveCallback` (called as
+``fn(t, values)`` with a dict of the recorded variables). ``execution.value(name)``
+reads any output by ``component.variable`` name.
+
+Manipulator protocol: ``before_step(n, t, overrides)`` is called before step n (time
+``t``); ``overrides.set("comp.var", value)`` forces an input (or tunable parameter) for
+that step only. Manipulators run in the order given.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from ..errors import ConfigError
+
+
+class LiveCallback:
+    """Call ``fn(t, {name: value})`` every ``every`` steps (names: ``variables`` or all)."""
+
+    def __init__(self, fn: Callable, every: int = 1, variables: list[str] | None = None):
+        if every < 1:
+            raise ConfigError(f"every={every} must be >= 1", element="LiveCallback")
+        self.fn, self.every, self.variables = fn, every, variables
+
+    def on_start(self, ex) -> None:
+        names = self.variables or ex.output_names
+        self._idx = [(n, ex.signal_index(n)) for n in names]
+        self.fn(ex.t0, {n: float(ex.signals[i]) for n, i in self._idx})
+
+    def on_step(self, n: int, t: float, ex) -> None:
+        if (n + 1) % self.every == 0:
+            s = ex.signals
+            self.fn(t, {nm: float(s[i]) for nm, i in self._idx})
+
+
+class ProgressBar:
+    """A rich progress bar on stderr, updated about 200 times per run."""
+
+    def __init__(self, description: str = "simulating"):
+        self.description = description
+
+    def on_start(self, ex) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._p = Progress(TextColumn("{task.description}"), BarColumn(),
+                           TextColumn("t={task.fields[t]:.3f} s"), TimeRemainingColumn(),
+                           console=Console(stderr=True), transient=True)
+        self._p.start()
+        self._task = self._p.add_task(self.description, total=ex.n_steps, t=ex.t0)
+        self._every = max(1, ex.n_steps // 200)
+
+    def on_step(self, n: int, t: float, ex) -> None:
+        if (n + 1) % self._every == 0:
+            self._p.update(self._task, completed=n + 1, t=t)
+
+    def on_end(self, ex, status) -> None:
+        self._p.stop()
+
+
+class Overrides:
+    """Per-step input overrides handed to manipulators (see module docstring)."""
+
+    def __init__(self, resolver: Callable[[str], object]):
+        self._resolve = resolver
+        self._cache: dict[str, object] = {}
+        self.pending: list[tuple[object, float]] = []
+
+    def set(self, name: str, value: float) -> None:
+        tgt = self._cache.get(name)
+        if tgt is None:
+            tgt = self._cache[name] = self._resolve(name)
+        self.pending.append((tgt, float(value)))
+
+    def clear(self) -> None:
+        self.pending.clear()
+
+
+class WallClock:
+    """Records the wall time of the stepping loop (the manifest's ``wall_time_s``)."""
+
+    def on_start(self, ex) -> None:
+        self.t_start = time.perf_counter()
+        self.elapsed = 0.0
+
+    def on_end(self, ex, status) -> None:
+        self.elapsed = time.perf_counter() - self.t_start
+
+
+def as_observer(o):
+    if callable(o) and not any(hasattr(o, m) for m in ("on_start", "on_step", "on_end")):
+        return LiveCallback(o)
+    return o
+
+
+def finite_or_raise(values: np.ndarray) -> bool:
+    return bool(np.isfinite(values).all())
