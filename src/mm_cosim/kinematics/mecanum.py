@@ -15,10 +15,15 @@ so ``w = B xi`` with ``B`` (4x3). The standard "X" arrangement has gamma = (-45�
 ``B = (1/R) [[1, -1, -(lx+ly)], [1, 1, lx+ly], [1, 1, -(lx+ly)], [1, -1, lx+ly]]``.
 
 Inverse: ``xi = B⁺ w`` (Moore–Penrose). With a diagonal health matrix ``H``
-(1 = healthy, 0 = failed wheel) the weighted inverse ``(H B)⁺`` allocates the twist to
-the live wheels only and gives a failed wheel a zero command (the thesis writes it
-(B·H)⁺ with its own index order; with ``B`` 4x3 the health weights act on the wheel
-rows, so we write ``H B``).
+(1 = healthy, 0 = failed wheel) there are three different maps, kept apart here:
+
+* :func:`weighted_inverse` ``(H B)⁺`` (3x4): the twist from the live wheels' speeds
+  (a failed wheel's reading is ignored).
+* :func:`wheel_speeds_for_twist` with ``health``: the thesis' weighted command
+  ``κ = (B_th H)⁺ ξ`` with its forward map ``B_th = B⁺`` (3x4): zero on failed wheels,
+  minimum norm, ``B⁺ κ = ξ`` (the thesis writes (B·H)⁺ with B its 3x4 forward matrix).
+* :func:`reduced_inverse`: the plain inverse of the reduced B (failed rows removed), the
+  baseline of the thesis' one-fault comparison.
 """
 from __future__ import annotations
 
@@ -81,3 +86,18 @@ def wheel_speeds_for_twist(B: np.ndarray, xi, health=None) -> np.ndarray:
     w = np.zeros(4)
     w[live] = np.linalg.lstsq(Bp, xi, rcond=None)[0]
     return w
+
+
+def reduced_inverse(B: np.ndarray, health) -> np.ndarray:
+    """Plain inverse of the reduced B (3x4): drop the failed wheels' rows and invert (or
+    pseudo-invert) what is left; failed wheels get a zero column. With exactly three live
+    wheels this is the square inverse the thesis compares against (S5, one fault)."""
+    h = np.asarray(health, dtype=float)
+    live = h > 0
+    Br = B[live]
+    if np.linalg.matrix_rank(Br, tol=1e-9) < 3:
+        raise np.linalg.LinAlgError(f"live wheels {np.nonzero(live)[0] + 1} cannot realise a "
+                                    "planar twist (rank < 3)")
+    out = np.zeros((3, B.shape[0]))
+    out[:, live] = np.linalg.inv(Br) if Br.shape[0] == 3 else np.linalg.pinv(Br)
+    return out
