@@ -1,0 +1,288 @@
+"""Operational-space velocity control with the whole-body Jacobian pseudo-inverse (thesis 4.39).
+
+Law::
+
+    ξ = J(η)⁺_λ (ρ̇_d + K ρ̃),    ρ̃ = [p_d - p ; log(R_d Rᵀ)]
+
+* ``ξ = [u, v, r, θ̇1..θ̇6]``: body twist of the vehicle (m/s, m/s, rad/s; x forward, y left)
+  and arm joint rates (rad/s). Wheel speeds follow from the mecanum allocation ``w = B ξ_b``.
+* ``J`` (6x9) maps ξ to the end-effector twist ``[v, ω]`` in the world frame (geometric
+  Jacobian, ``J = J2·J1`` of the thesis with J1 the body-to-world map of η̇ = J1 ξ).
+  The thesis writes ``ρ̇`` with Euler angles; we use the world angular velocity and the
+  SO(3) orientation error ``log(R_d Rᵀ)`` instead, so no Euler wrap-around or Euler
+  singularity enters the loop. With ``J J⁺ = I`` the closed loop is ``ρ̃̇ = -K ρ̃`` for
+  small orientation errors (Lyapunov ``V = ½ρ̃ᵀρ̃``, eq. 4.53-4.57).
+* Damped pseudo-inverse near singularities (Nakamura/Chiaverini): ``J⁺_λ = Jᵀ(JJᵀ + λ²I)⁻¹``
+  with ``λ² = λ_max² (1 - (σ_min/ε)²)`` when the smallest singular value ``σ_min < ε``,
+  else 0 (exact Moore-Penrose). Defaults ``ε = 0.04``, ``λ_max = 0.04``.
+
+Also here: :class:`WholeBodyKinematics`, the JR2 forward kinematics/Jacobian assembled
+from the arm's kinematics and the mount geometry, shared by the S3/S4 laws.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..blocks import Block, Param, Port
+from ..errors import ConfigError
+
+
+# -- small SO(3)/planar helpers -----------------------------------------------------------
+def rotz(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rpy_matrix(rpy) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    return Rotation.from_euler("ZYX", np.asarray(rpy, dtype=float)[::-1]).as_matrix()
+
+
+def matrix_rpy(R: np.ndarray) -> np.ndarray:
+    return Rotation.from_matrix(R).as_euler("ZYX")[::-1]
+
+
+def so3_error(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Rotation vector of ``R_d Rᵀ`` (world frame, rad): no Euler wrap-around."""
+    return Rotation.from_matrix(R_d @ R.T).as_rotvec()
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def damped_pinv(J: np.ndarray, eps: float, lam_max: float) -> tuple[np.ndarray, float]:
+    """``J⁺_λ`` and the λ used (see module docstring)."""
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    smin = S[-1]
+    lam2 = lam_max ** 2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
+    Sinv = S / (S ** 2 + lam2)
+    return (Vt.T * Sinv) @ U.T, float(np.sqrt(lam2))
+
+
+# -- whole-body kinematics ------------------------------------------------------------------
+class WholeBodyKinematics:
+    """End-effector pose and Jacobian of a planar base (x, y, ψ) carrying a serial arm.
+
+    ``arm`` provides ``fk(q) -> 4x4`` (flange in the arm base frame), ``jacobian(q) -> 6x6``
+    (geometric, arm base frame, rows [v; ω]) and ``ik(T, q_ref) -> q``. Arm base in the
+    vehicle frame: ``[L_v, 0, d_1]``, yawed by ``mount_yaw``; vehicle frame ``d_v`` above
+    ground. ``eta = [x, y, ψ, q1..qn]`` (world), ``xi = [u, v, r, q̇]`` (body).
+
+    EE twist: ``v = Rz(ψ)[u, v, 0] + r ẑ×(p - p_v) + R_ab J_v q̇``, ``ω = r ẑ + R_ab J_ω q̇``.
+    """
+
+    def __init__(self, arm, *, L_v: float, d_1: float, d_v: float, mount_yaw: float = 0.0):
+        self.arm = arm
+        self.L_v, self.d_1, self.d_v, self.mount_yaw = float(L_v), float(d_1), float(d_v), float(mount_yaw)
+        self.n = 3 + arm.n
+
+    def arm_base(self, eta) -> tuple[np.ndarray, np.ndarray]:
+        x, y, psi = eta[0], eta[1], eta[2]
+        Rv = rotz(psi)
+        p_ab = np.array([x, y, self.d_v]) + Rv @ np.array([self.L_v, 0.0, self.d_1])
+        return p_ab, rotz(psi + self.mount_yaw)
+
+    def fk(self, eta) -> tuple[np.ndarray, np.ndarray]:
+        """EE position (3,) and rotation (3x3) in the world frame."""
+        eta = np.asarray(eta, dtype=float)
+        p_ab, R_ab = self.arm_base(eta)
+        T = self.arm.fk(eta[3:])
+        return p_ab + R_ab @ T[:3, 3], R_ab @ T[:3, :3]
+
+    def pose(self, eta) -> np.ndarray:
+        p, R = self.fk(eta)
+        return np.concatenate([p, matrix_rpy(R)])
+
+    def jacobian(self, eta) -> np.ndarray:
+        """J (6 x 3+n): EE twist [v; ω] (world) = J ξ."""
+        eta = np.asarray(eta, dtype=float)
+        p_ab, R_ab = self.arm_base(eta)
+        q = eta[3:]
+        T = self.arm.fk(q)
+        p = p_ab + R_ab @ T[:3, 3]
+        Ja = self.arm.jacobian(q)
+        Rv = rotz(eta[2])
+        J = np.zeros((6, self.n))
+        J[:3, 0:2] = Rv[:, :2]
+        rel = p - np.array([eta[0], eta[1], self.d_v])
+        J[:3, 2] = np.cross([0.0, 0.0, 1.0], rel)
+        J[5, 2] = 1.0
+        J[:3, 3:] = R_ab @ Ja[:3]
+        J[3:, 3:] = R_ab @ Ja[3:]
+        return J
+
+    @staticmethod
+    def J1(eta) -> np.ndarray:
+        """η̇ = J1(η) ξ: body-to-world rotation of the base, identity for the joints."""
+        n = len(eta)
+        J1 = np.eye(n)
+        J1[:3, :3] = rotz(eta[2])
+        return J1
+
+    @staticmethod
+    def J1_inv(eta) -> np.ndarray:
+        n = len(eta)
+        Ji = np.eye(n)
+        Ji[:3, :3] = rotz(eta[2]).T
+        return Ji
+
+
+# -- the J+ law ---------------------------------------------------------------------------------
+class JPlusLaw:
+    """ξ = J⁺_λ(ρ̇_d + K ρ̃) (see module docstring). Plain numpy, no FMI."""
+
+    def __init__(self, kin: WholeBodyKinematics, k: float = 5.0, eps: float = 0.04, lam_max: float = 0.04):
+        if not k > 0:
+            raise ConfigError(f"gain k must be > 0, got {k}", element="k")
+        self.kin, self.k, self.eps, self.lam_max = kin, float(k), float(eps), float(lam_max)
+        self.last_lambda = 0.0
+
+    def error(self, pose_d, eta) -> np.ndarray:
+        p, R = self.kin.fk(eta)
+        return np.concatenate([np.asarray(pose_d[:3]) - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
+
+    def __call__(self, pose_d, vel_d, eta) -> np.ndarray:
+        e = self.error(pose_d, eta)
+        Jp, self.last_lambda = damped_pinv(self.kin.jacobian(eta), self.eps, self.lam_max)
+        return Jp @ (np.asarray(vel_d, dtype=float) + self.k * e)
+
+
+# -- robot binding --------------------------------------------------------------------------
+class DHArm:
+    """Arm FK/Jacobian/IK from the modified-DH joints of a robot description.
+
+    Stand-in until :mod:`mm_cosim.kinematics` provides the arm kinematics (a second copy of
+    the DH chain, noted in the S3/S4 report). ``fk(q)`` 4x4 flange (incl. tool) in the arm
+    base frame; ``jacobian(q)`` geometric 6xn in the arm base frame; ``ik(T, q_ref)``
+    damped Newton on the pose error seeded at ``q_ref`` (the thesis' "partial Jacobian
+    inverse" route): it stays on the branch of ``q_ref``, so it never jumps between IK
+    branches.
+    """
+
+    def __init__(self, arm_spec):
+        j = arm_spec.joints
+        self.alpha = np.array([x.alpha for x in j])
+        self.a = np.array([x.a for x in j])
+        self.d = np.array([x.d for x in j])
+        self.offset = np.array([x.offset for x in j])
+        self.tool = np.asarray(arm_spec.tool, dtype=float)
+        self.home = np.asarray(arm_spec.home, dtype=float)
+        self.lower, self.upper = arm_spec.lower, arm_spec.upper
+        self.n = len(j)
+
+    def frames(self, q):
+        T = np.eye(4)
+        out = []
+        for i in range(self.n):
+            ca, sa = np.cos(self.alpha[i]), np.sin(self.alpha[i])
+            th = q[i] + self.offset[i]
+            ct, st = np.cos(th), np.sin(th)
+            A = np.array([[ct, -st, 0.0, self.a[i]],
+                          [st * ca, ct * ca, -sa, -sa * self.d[i]],
+                          [st * sa, ct * sa, ca, ca * self.d[i]],
+                          [0.0, 0.0, 0.0, 1.0]])
+            T = T @ A
+            out.append(T)
+        return out
+
+    def fk(self, q) -> np.ndarray:
+        return self.frames(q)[-1] @ self.tool
+
+    def jacobian(self, q) -> np.ndarray:
+        fr = self.frames(q)
+        pe = (fr[-1] @ self.tool)[:3, 3]
+        J = np.zeros((6, self.n))
+        for i, T in enumerate(fr):
+            z, o = T[:3, 2], T[:3, 3]  # modified DH: joint i turns about z of frame i
+            J[:3, i] = np.cross(z, pe - o)
+            J[3:, i] = z
+        return J
+
+    def ik(self, T_target: np.ndarray, q_ref, iters: int = 30, tol: float = 1e-10):
+        q = np.array(q_ref, dtype=float)
+        for _ in range(iters):
+            T = self.fk(q)
+            e = np.concatenate([T_target[:3, 3] - T[:3, 3], so3_error(T_target[:3, :3], T[:3, :3])])
+            if e @ e < tol:
+                break
+            Jp, _ = damped_pinv(self.jacobian(q), 0.02, 0.02)
+            q = q + Jp @ e
+        return q
+
+
+def jr2_kinematics(robot: str = "jr2"):
+    """(WholeBodyKinematics, mecanum allocation B 4x3, RobotDescription) of a robot."""
+    from ..robots import load_robot
+
+    try:
+        rd = load_robot(robot)
+    except Exception as e:  # the loader's own error names the file
+        raise ConfigError(f"cannot load robot '{robot}': {e}", element="robot") from e
+    if rd.arm is None:
+        raise ConfigError(f"robot '{robot}' has no arm", element="robot")
+    w = rd.wheels
+    B = w.allocation_matrix()
+    kin = WholeBodyKinematics(DHArm(rd.arm), L_v=rd.arm.L_v, d_1=rd.arm.d_1, d_v=rd.d_v,
+                              mount_yaw=rd.arm.mount_yaw)
+    return kin, B, rd
+
+
+class KinematicControllerBase(Block):
+    """Common ports of the S3 kinematic controllers (velocity-mode plant).
+
+    Inputs: ``pose_d`` (m, rad), ``vel_d`` (m/s, rad/s world twist), ``eta`` = [x, y, ψ (m, rad),
+    θ1..θ6 (rad)] measured configuration. Outputs: ``wheel_cmd`` (rad/s, FL FR RL RR),
+    ``joint_cmd`` (rad/s), ``xi_cmd`` = [u, v, r, θ̇] (body frame), ``ee_vehicle_dist`` (m,
+    horizontal distance from the vehicle frame to the measured EE).
+    """
+
+    INPUTS = (Port("pose_d", 6, "1", "desired EE pose [m, rad]"),
+              Port("vel_d", 6, "1", "desired EE twist [m/s, rad/s] world"),
+              Port("eta", 9, "1", "configuration [x y m, psi rad, joints rad]"))
+    OUTPUTS = (Port("wheel_cmd", 4, "rad/s", "wheel speed commands FL FR RL RR"),
+               Port("joint_cmd", 6, "rad/s", "arm joint rate commands"),
+               Port("xi_cmd", 9, "1", "commanded body twist [u v m/s, r rad/s, joint rates rad/s]"),
+               Port("ee_vehicle_dist", 1, "m", "horizontal vehicle-frame to EE distance"))
+
+    def _setup_kin(self):
+        self.kin, self.B, self.robot = jr2_kinematics(self.p["robot"])
+
+    def _emit(self, xi: np.ndarray, eta: np.ndarray) -> None:
+        self.y["xi_cmd"][:] = xi
+        self.y["wheel_cmd"][:] = self.B @ xi[:3]
+        self.y["joint_cmd"][:] = xi[3:]
+        p, _ = self.kin.fk(eta)
+        self.y["ee_vehicle_dist"][0] = float(np.hypot(p[0] - eta[0], p[1] - eta[1]))
+
+
+class JPlusController(KinematicControllerBase):
+    """Operational-space J⁺ velocity control (thesis 4.39), velocity-mode plant.
+
+    Ports: see :class:`KinematicControllerBase`. Gain ``k`` (1/s) on the SO(3) pose error;
+    damping ``eps``/``lam_max`` of the pseudo-inverse (see :mod:`mm_cosim.control.jplus`).
+    """
+
+    PARAMETERS = (Param("k", 5.0, "1/s", "task-space gain K = k I"),
+                  Param("eps", 0.04, "1", "singular-value threshold of the damping"),
+                  Param("lam_max", 0.04, "1", "maximum damping factor"),
+                  Param("robot", "jr2", description="robot description name"))
+
+    def _build(self) -> None:
+        self._setup_kin()
+        self.law = JPlusLaw(self.kin, self.p["k"], self.p["eps"], self.p["lam_max"])
+
+    def initialize(self, t0: float) -> None:
+        self._build()
+        for k in ("wheel_cmd", "joint_cmd", "xi_cmd"):
+            self.y[k][:] = 0.0
+
+    def do_step(self, t: float, h: float) -> None:
+        eta = self.u["eta"].copy()
+        xi = self.law(self.u["pose_d"], self.u["vel_d"], eta)
+        self._emit(xi, eta)
+
+    def set_state(self, state) -> None:
+        super().set_state(state)
+        self._build()
