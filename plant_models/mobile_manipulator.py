@@ -1,0 +1,348 @@
+"""Reduced Exudyn plant of a mecanum mobile manipulator, as a Block (port scheme of
+docs/CONTRIBUTING.md; one subclass per robot).
+
+Ports (n arm joints; wheel order FL, FR, RL, RR)
+-------------------------------------------------
+inputs
+  ``wheel_cmd[4]``   wheel torque (N m, torque mode) or wheel speed (rad/s, velocity mode);
+                     positive drives the robot forward.
+  ``joint_cmd[n]``   joint torque (N m) or joint rate (rad/s), positive about the joint z axis.
+  ``payload_mass``   point mass (kg) at the end-effector point; may change at any step.
+  ``wrench[6]``      external force (N) and torque (N m) on the end-effector, world frame.
+outputs
+  ``eta[3+n]``       x_v, y_v (m), theta_v (rad, not wrapped), joint angles (rad).
+  ``xi[3+n]``        body twist u, v (m/s, vehicle x forward / y left), r (rad/s), joint rates.
+  ``wheel_angle[4]`` (rad) and ``wheel_speed[4]`` (rad/s) of the ideal rolling wheels, w = B xi_b.
+  ``ee_pose[6]``     end-effector x, y, z (m, world) and roll, pitch, yaw (rad, R = Rz Ry Rx).
+  ``eta_meas``, ``xi_meas``, ``ee_pose_meas``: the same plus seeded white Gaussian noise.
+
+Model
+-----
+The vehicle frame sits ``d_v`` above the ground; the base is planar (no suspension).
+Wheel torques ``tau_w`` act on the base through the allocation matrix: by virtual power
+``tau_w . w = tau_w . (B xi_b)``, the body force is ``F_b = B^T tau_w`` ([F_u, F_v, M_z]),
+and the generalized forces on (x_v, y_v, theta_v) are ``[R(theta) F_b[0:2], F_b[2]]``.
+Friction (viscous ``b w`` + Coulomb ``c``) acts on each wheel and joint. The Coulomb part
+is the force that would stop the coordinate within one internal step, limited to
+``c`` (a stick-slip model that stays stable at any step size; see ``_coulomb``).
+
+Velocity mode: every internal step, a drive PI loop ``tau = kp e + ki int(e)`` with
+``e = sat(cmd) - rate``, saturated at the torque limit, with conditional integration
+(anti-windup), as JR2's built-in drive PID or a CiA 402 drive in profile-velocity mode.
+The joint integrators start at the static holding torque at ``eta0`` (a drive that
+has been holding the arm), so a zero command keeps the robot at rest.
+
+Time: each communication step ``h`` is split into ``max(substeps, ceil(h /
+max_internal_step))`` equal internal steps; commands are held over the communication
+step, drive loops and friction are updated every internal step.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any, ClassVar
+
+import numpy as np
+
+from mm_cosim.blocks import Block, Param, Port
+from mm_cosim.errors import ConfigError
+
+from .tree import MobileManipulatorSpec, TreeModel, rpy_from_matrix
+
+MODES = ("torque", "velocity")
+
+
+def plant_ports(n: int) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
+    """The plant port scheme for ``n`` arm joints (inputs, outputs)."""
+    m = 3 + n
+    ins = (
+        Port("wheel_cmd", 4, "1", "wheel command FL, FR, RL, RR: N.m (torque mode) or rad/s (velocity mode)"),
+        Port("joint_cmd", n, "1", "joint command: N.m (torque mode) or rad/s (velocity mode)"),
+        Port("payload_mass", 1, "kg", "payload point mass at the end-effector"),
+        Port("wrench", 6, "1", "external force (N) and torque (N.m) on the end-effector, world frame"),
+    )
+    outs = (
+        Port("eta", m, "1", "x_v, y_v (m), theta_v (rad), joint angles (rad)"),
+        Port("xi", m, "1", "body twist u, v (m/s), r (rad/s), joint rates (rad/s)"),
+        Port("wheel_angle", 4, "rad", "wheel angles FL, FR, RL, RR"),
+        Port("wheel_speed", 4, "rad/s", "wheel speeds FL, FR, RL, RR"),
+        Port("ee_pose", 6, "1", "end-effector x, y, z (m) and roll, pitch, yaw (rad), world frame"),
+        Port("eta_meas", m, "1", "eta + sensor noise"),
+        Port("xi_meas", m, "1", "xi + sensor noise"),
+        Port("ee_pose_meas", 6, "1", "ee_pose + sensor noise"),
+    )
+    return ins, outs
+
+
+def plant_params(spec: MobileManipulatorSpec) -> tuple[Param, ...]:
+    """Parameters of a plant block; robot-dependent defaults come from ``spec``."""
+    n = spec.n
+    eta0 = np.concatenate([np.zeros(3), spec.home]).tolist()
+    # robot-scaled defaults (no drive data in the sources): wheel torque for 0.5 g of the
+    # whole robot, friction 2 % of the torque limits (Coulomb) and of limit/speed (viscous)
+    m_tot = spec.base.mass + sum(lk.inertial.mass for lk in spec.links)
+    tw = round(float(m_tot * 0.5 * 9.81 * spec.wheel_radius / 4.0), 3)
+    jc = np.round(0.02 * spec.joint_effort, 4).tolist()
+    jb = np.round(0.02 * spec.joint_effort / spec.joint_velocity, 4).tolist()
+    return (
+        Param("actuator_mode", "torque", description="torque | velocity (inner drive PI loop)"),
+        Param("wheel_kp", -1.0, "N.m.s/rad",
+              "wheel drive PI proportional gain; negative: drive_bandwidth * apparent wheel inertia"),
+        Param("wheel_ki", -1.0, "N.m/rad", "wheel drive PI integral gain; negative: kp * drive_bandwidth / 4"),
+        Param("joint_kp", [-1.0] * n, "N.m.s/rad",
+              "joint drive PI proportional gains; negative: drive_bandwidth * M_ii(eta0)", size=n),
+        Param("joint_ki", [-1.0] * n, "N.m/rad",
+              "joint drive PI integral gains; negative: kp * drive_bandwidth / 4", size=n),
+        Param("drive_bandwidth", 40.0, "rad/s", "velocity-loop bandwidth used for automatic joint gains"),
+        Param("wheel_torque_max", tw, "N.m", "wheel torque saturation (both modes)"),
+        Param("joint_torque_max", spec.joint_effort.tolist(), "N.m", "joint torque saturation", size=n),
+        Param("wheel_speed_max", float(spec.wheel_max_speed), "rad/s", "wheel speed command limit"),
+        Param("joint_speed_max", spec.joint_velocity.tolist(), "rad/s", "joint rate command limit", size=n),
+        Param("wheel_viscous", round(0.02 * tw / spec.wheel_max_speed, 5), "N.m.s/rad", "viscous friction per wheel"),
+        Param("wheel_coulomb", round(0.02 * tw, 4), "N.m", "Coulomb friction per wheel"),
+        Param("joint_viscous", jb, "N.m.s/rad", "viscous friction per joint", size=n),
+        Param("joint_coulomb", jc, "N.m", "Coulomb friction per joint", size=n),
+        Param("friction_factor", 1.0, "1", "scales all friction coefficients"),
+        Param("arm_mass_factor", 1.0, "1", "uncertainty factor on arm link masses and inertias"),
+        Param("base_mass_factor", 1.0, "1", "uncertainty factor on the base mass and inertia"),
+        Param("gravity", 9.81, "m/s2", "gravity acceleration (along -z)"),
+        Param("wheel_spin_inertia", True, description="include the wheels' spin inertia (I_w B^T B)"),
+        Param("noise_sigma", 0.0, "1", "std. dev. of the white noise on *_meas (SI units of each signal)"),
+        Param("noise_sigma_xi", -1.0, "1", "std. dev. for xi_meas; negative: noise_sigma"),
+        Param("noise_seed", 0, description="seed of the sensor-noise generator (recorded in the manifest)"),
+        Param("substeps", 1, description="minimum internal steps per communication step"),
+        Param("max_internal_step", 1e-3, "s", "maximum internal step"),
+        Param("eta0", eta0, "1", "initial x_v, y_v (m), theta_v (rad), joint angles (rad)", size=3 + n),
+    )
+
+
+def _coulomb(c: np.ndarray, rate: np.ndarray, inertia: np.ndarray, dt: float) -> np.ndarray:
+    """Coulomb torque opposing ``rate``: the torque that stops the coordinate within
+    ``dt`` (half of it, for margin), limited to ``c``. Equals ``-c sign(rate)`` while
+    sliding and does not chatter at rest, at any step size."""
+    return -np.clip(0.5 * inertia * rate / dt, -c, c)
+
+
+class MobileManipulatorPlant(Block):
+    """Reduced plant of a mecanum mobile manipulator (see module docstring).
+
+    Subclasses set ``ROBOT`` (a name for :func:`plant_models.spec.load_spec`) and the
+    port/parameter declarations via :func:`plant_ports`/:func:`plant_params`.
+    """
+
+    ROBOT: ClassVar[str] = ""
+
+    @classmethod
+    def spec(cls) -> MobileManipulatorSpec:
+        from .spec import load_spec
+
+        return load_spec(cls.ROBOT)
+
+    def set_param(self, name: str, value: Any) -> None:
+        super().set_param(name, value)
+        if name == "actuator_mode" and self.p[name] not in MODES:
+            raise ConfigError(f"actuator_mode must be one of {', '.join(MODES)}, got {self.p[name]!r}",
+                              element="actuator_mode")
+
+    # -- life cycle ----------------------------------------------------------------------
+    def initialize(self, t0: float) -> None:
+        p = self.p
+        s = self.spec()
+        self._s = s
+        n = s.n
+        self._n = n
+        for k in ("substeps",):
+            if p[k] < 1:
+                raise ConfigError(f"{k} must be >= 1, got {p[k]}", element=k)
+        if p["max_internal_step"] <= 0:
+            raise ConfigError(f"max_internal_step must be > 0, got {p['max_internal_step']}",
+                              element="max_internal_step")
+        self.model = TreeModel(s, gravity=p["gravity"], arm_mass_factor=p["arm_mass_factor"],
+                               base_mass_factor=p["base_mass_factor"],
+                               wheel_spin_inertia=bool(p["wheel_spin_inertia"]))
+        q0 = np.array(np.broadcast_to(np.asarray(p["eta0"], dtype=float), (3 + n,)))
+        self.model.build(q0, dt=min(1e-3, p["max_internal_step"]))
+        self.B = s.allocation()
+        self.velocity_mode = p["actuator_mode"] == "velocity"
+        M = self.model.mass_matrix()
+        self._Mj = np.diag(M)[3:].copy()  # joint inertias at eta0 (automatic drive gains)
+        bw = p["drive_bandwidth"]
+        vec = self._vec
+        kp = vec("joint_kp")
+        kp[kp < 0] = bw * self._Mj[kp < 0]
+        ki = vec("joint_ki")
+        ki[ki < 0] = kp[ki < 0] * bw / 4.0
+        self._jkp, self._jki = kp, ki
+        ff = p["friction_factor"]
+        # actuator vector a = [wheel speeds (4), joint rates (n)] = A(theta) qd, with
+        # A = blockdiag(B J1(theta)^T, I); generalized forces Q = A^T tau (virtual power)
+        self._A = np.zeros((4 + n, 3 + n))
+        self._A[4:, 3:] = np.eye(n)
+        self._Rt = np.eye(3)
+        cat = np.concatenate
+        self._A[:4, :3] = self.B @ np.array([[math.cos(q0[2]), math.sin(q0[2]), 0.0],
+                                             [-math.sin(q0[2]), math.cos(q0[2]), 0.0], [0.0, 0.0, 1.0]])
+        # apparent inertia of each actuator coordinate at eta0: 1 / diag(A M^-1 A^T)
+        G = self._A @ np.linalg.solve(M, self._A.T)
+        Mapp = 1.0 / np.diag(G)
+        wkp = p["wheel_kp"] if p["wheel_kp"] >= 0 else bw * float(Mapp[:4].mean())
+        wki = p["wheel_ki"] if p["wheel_ki"] >= 0 else wkp * bw / 4.0
+        self._kp = cat([np.full(4, wkp), kp])
+        self._ki = cat([np.full(4, wki), ki])
+        self._fb = cat([np.full(4, p["wheel_viscous"]), vec("joint_viscous")]) * ff
+        self._fc = cat([np.full(4, p["wheel_coulomb"]), vec("joint_coulomb")]) * ff
+        self._tmax = cat([np.full(4, p["wheel_torque_max"]), vec("joint_torque_max")])
+        self._vmax = cat([np.full(4, p["wheel_speed_max"]), vec("joint_speed_max")])
+        # stick-slip Coulomb model: half the apparent inertia (margin for the coupling)
+        self._Mhalf = 0.5 * Mapp
+        # drive integrators (N m): joints start at the holding torque at eta0
+        self.integ = np.zeros(4 + n)
+        if self.velocity_mode:
+            hold = -self.model.rhs()[3:]
+            self.integ[4:] = np.clip(hold, -self._tmax[4:], self._tmax[4:])
+        self.wheel_angle = np.zeros(4)
+        self.payload = 0.0
+        self._rng = np.random.default_rng(int(p["noise_seed"]))
+        self._update_outputs()
+        self.y["wheel_angle"][:] = self.wheel_angle
+        self._add_noise()
+
+    # -- helpers -----------------------------------------------------------------------------
+    def _vec(self, name: str) -> np.ndarray:
+        return np.array(np.broadcast_to(np.asarray(self.p[name], dtype=float), (self._n,)))
+
+    def _body_rates(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        c, s = math.cos(q[2]), math.sin(q[2])
+        return np.array([c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]])
+
+    def _substep(self, dt: float, cmd: np.ndarray) -> np.ndarray:
+        """One internal step with commands ``cmd`` (4 + n); returns the wheel speeds at
+        its start (for the wheel-angle integration). Plain ufuncs: this is the hot loop."""
+        m = self.model
+        q, qd = m.q(), m.qd()
+        c, s = math.cos(q[2]), math.sin(q[2])
+        Rt = self._Rt
+        Rt[0, 0] = c; Rt[0, 1] = s; Rt[1, 0] = -s; Rt[1, 1] = c  # noqa: E702 - J1^T
+        A = self._A
+        A[:4, :3] = self.B @ Rt
+        a = A @ qd
+        if self.velocity_mode:
+            e = cmd - a
+            tau = self._kp * e + self.integ
+            sat = np.minimum(np.maximum(tau, -self._tmax), self._tmax)
+            # conditional integration (anti-windup): not while pushing further into saturation
+            grow = (sat == tau) | (e * tau < 0.0)
+            self.integ += self._ki * dt * e * grow
+            tau = sat
+        else:
+            tau = cmd
+        lim = self._fc
+        tau = tau - self._fb * a - np.minimum(np.maximum(self._Mhalf * a / dt, -lim), lim)
+        m.set_forces(A.T @ tau)
+        m.step(dt)
+        return a[:4]
+
+    def do_step(self, t: float, h: float) -> None:
+        p = self.p
+        nsub = max(int(p["substeps"]), math.ceil(h / p["max_internal_step"] - 1e-9))
+        dt = h / nsub
+        pm = float(self.u["payload_mass"][0])
+        if pm != self.payload:
+            self.model.set_payload(pm)
+            self.payload = pm
+        wr = self.u["wrench"]
+        self.model.set_tip_wrench(wr[:3], wr[3:])
+        cmd = np.concatenate([self.u["wheel_cmd"], self.u["joint_cmd"]])
+        lim = self._vmax if self.velocity_mode else self._tmax
+        cmd = np.minimum(np.maximum(cmd, -lim), lim)
+        # wheel angles: trapezoid over the internal steps (wheel speed at each step start)
+        w_prev = None
+        acc = np.zeros(4)
+        for _ in range(nsub):
+            w = self._substep(dt, cmd)
+            if w_prev is not None:
+                acc += w_prev + w
+            w_prev = w
+        w_end = self._update_outputs()
+        acc += w_prev + w_end
+        self.wheel_angle += 0.5 * dt * acc
+        self.y["wheel_angle"][:] = self.wheel_angle
+        self._add_noise()
+
+    def _update_outputs(self) -> np.ndarray:
+        """True outputs from the model state; returns the wheel speeds."""
+        m = self.model
+        q, qd = m.q(), m.qd()
+        y = self.y
+        y["eta"][:] = q
+        xi = y["xi"]
+        c, s = math.cos(q[2]), math.sin(q[2])
+        xi[0] = c * qd[0] + s * qd[1]
+        xi[1] = -s * qd[0] + c * qd[1]
+        xi[2:] = qd[2:]
+        w = self.B @ xi[:3]
+        y["wheel_speed"][:] = w
+        pos, R = m.tip_pose()
+        ee = y["ee_pose"]
+        ee[:3] = pos
+        ee[3:] = rpy_from_matrix(R)
+        return w
+
+    def _add_noise(self) -> None:
+        y = self.y
+        sig = self.p["noise_sigma"]
+        sig_xi = self.p["noise_sigma_xi"]
+        if sig_xi < 0:
+            sig_xi = sig
+        nq = 3 + self._n
+        if sig > 0 or sig_xi > 0:
+            z = self._rng.standard_normal(2 * nq + 6)
+            y["eta_meas"][:] = y["eta"] + sig * z[:nq]
+            y["xi_meas"][:] = y["xi"] + sig_xi * z[nq:2 * nq]
+            y["ee_pose_meas"][:] = y["ee_pose"] + sig * z[2 * nq:]
+        else:
+            y["eta_meas"][:] = y["eta"]
+            y["xi_meas"][:] = y["xi"]
+            y["ee_pose_meas"][:] = y["ee_pose"]
+
+    # -- FMU state ----------------------------------------------------------------------------
+    def get_state(self) -> dict[str, Any]:
+        st = {"u": {k: v.tolist() for k, v in self.u.items()}, "y": {k: v.tolist() for k, v in self.y.items()},
+              "p": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.p.items()}}
+        if hasattr(self, "model"):
+            st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(), integ=self.integ.tolist(), wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
+                      rng=self._rng.bit_generator.state)
+        return st
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        for k in ("u", "y"):
+            for n, a in state.get(k, {}).items():
+                getattr(self, k)[n][:] = a
+        if "q" in state:
+            if not hasattr(self, "model"):
+                self.initialize(0.0)
+            self.model.set_payload(state["payload"])
+            self.payload = state["payload"]
+            self.model.set_state(state["q"], state["qd"])
+            self.integ = np.array(state["integ"])
+            self.wheel_angle = np.array(state["wheel_angle"])
+            self._rng.bit_generator.state = state["rng"]
+
+
+@lru_cache(maxsize=None)
+def _cached_spec(robot: str) -> MobileManipulatorSpec:
+    from .spec import load_spec
+
+    return load_spec(robot)
+
+
+def make_plant_class(name: str, robot: str, doc: str) -> type[MobileManipulatorPlant]:
+    """A plant Block class for ``robot`` (ports and defaults from its description)."""
+    spec = _cached_spec(robot)
+    ins, outs = plant_ports(spec.n)
+    cls = type(name, (MobileManipulatorPlant,), {
+        "ROBOT": robot, "INPUTS": ins, "OUTPUTS": outs, "PARAMETERS": plant_params(spec),
+        "DESCRIPTION": doc.strip().split("\n")[0], "__doc__": doc,
+        "spec": classmethod(lambda c: _cached_spec(c.ROBOT)),
+    })
+    return cls
