@@ -1,0 +1,57 @@
+"""``mm-cosim sweep SPEC.toml``: run a parameter sweep (see docs/sweeps.md)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sweep", help="run a parameter sweep from a TOML spec",
+                       description="Run every point of a sweep spec on a process pool or a Dask cluster; "
+                                   "writes OUT/sweep.parquet, OUT/sweep_manifest.json and one result "
+                                   "folder per run.")
+    p.add_argument("spec", help="sweep spec (TOML), e.g. ssp/sweeps/s2_robustness.toml")
+    p.add_argument("-o", "--out", help="sweep folder (default: the spec's sweep.out or runs/sweeps/NAME)")
+    p.add_argument("-j", "--workers", type=int, default=None,
+                   help="worker processes (default: number of CPUs); with --scheduler local, Dask workers")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler address (tcp://host:8786), or 'local' for a LocalCluster on 127.0.0.1")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep, keeping finished runs")
+    p.add_argument("--retry-failed", action="store_true", help="with --resume: run failed/crashed runs again")
+    p.add_argument("--overwrite", action="store_true", help="delete an existing sweep folder first")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="skip the spec's [[plots]]")
+    p.add_argument("--dry-run", action="store_true", help="validate the spec and list the runs, run nothing")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import os
+
+    from ..errors import ConfigError
+    from ..sweep import load_spec, run_sweep
+
+    spec = load_spec(args.spec)
+    if args.dry_run:
+        pts = spec.points()
+        print(f"{spec.name}: {len(pts)} runs of {spec.ssp} ({spec.sampling}, seed {spec.seed})")
+        for i, pt in enumerate(pts):
+            print(f"  run_{i:04d} " + " ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                                              for k, v in pt.items()))
+        return 0
+    if args.retry_failed and not args.resume:
+        raise ConfigError("--retry-failed needs --resume", element="--retry-failed")
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    res = run_sweep(spec, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume,
+                    overwrite=args.overwrite, retry_failed=args.retry_failed,
+                    progress=not args.no_progress and sys.stderr.isatty(), make_plots=not args.no_plots)
+    counts = ", ".join(f"{n} {s}" for s, n in sorted(res.counts.items()))
+    print(f"{res.out_dir}/sweep.parquet: {len(res.rows)} runs ({counts}); "
+          f"{res.manifest.get('reused_runs', 0)} reused, {res.manifest['wall_time_s']:.1f} s")
+    for p in res.manifest.get("plots", []):
+        print(f"  plot {res.out_dir / p}")
+    bad = [r for r in res.rows if r["status"] in ("error", "crashed", "failed")]
+    for r in bad[:5]:
+        print(f"  {r['run_id']} {r['status']}: {r['error']}", file=sys.stderr)
+    # failed runs are results (rows with their error), not a failure of the sweep
+    return 0

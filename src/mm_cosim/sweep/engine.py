@@ -1,0 +1,252 @@
+"""Run a sweep: tasks, executors, resume, crash recording, ``sweep.parquet`` and manifest.
+
+Folder layout (``OUT``)::
+
+    OUT/sweep_manifest.json   spec (text + digest), executor, seeds, counts, versions, times
+    OUT/sweep.parquet         one row per run (see mm_cosim.sweep.runner for the columns)
+    OUT/runs/run_0000/        the master's result folder of run 0 (+ row.json when done)
+    OUT/plots/                the spec's [[plots]] (PNG)
+
+A run is *done* when its folder holds ``row.json`` (written atomically at its end, by the
+worker, or by the parent for a crashed worker). ``resume=True`` keeps done runs and
+executes the rest; the spec digest must match the one in the manifest. Runs that end
+with status ``error`` or ``crashed`` are kept as done unless ``retry_failed``.
+"""
+from __future__ import annotations
+
+import json
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from ..errors import ConfigError
+from .runner import read_row, run_one, write_row
+from .spec import SweepSpec
+from .table import write_table
+
+MANIFEST = "sweep_manifest.json"
+TABLE = "sweep.parquet"
+FAILED = ("error", "crashed", "failed")
+
+
+@dataclass
+class SweepResult:
+    out_dir: Path
+    rows: list[dict]
+    manifest: dict
+
+    @property
+    def counts(self) -> dict[str, int]:
+        c: dict[str, int] = {}
+        for r in self.rows:
+            c[r["status"]] = c.get(r["status"], 0) + 1
+        return c
+
+
+def default_out(spec: SweepSpec) -> Path:
+    return Path(spec.out) if spec.out else Path("runs") / "sweeps" / spec.name
+
+
+def make_tasks(spec: SweepSpec, out_dir: Path, runner: str | None = None) -> list[dict]:
+    tasks = []
+    for i, pt in enumerate(spec.points()):
+        rid = f"run_{i:04d}"
+        rel = f"runs/{rid}"
+        tasks.append({"index": i, "run_id": rid, "point": pt, "params": spec.run_params(pt, i),
+                      "ssp": str(spec.ssp), "ssv": spec.ssv, "stop_time": spec.stop_time,
+                      "step": spec.step, "algorithm": spec.algorithm, "rel_dir": rel,
+                      "out_dir": str((out_dir / rel).resolve()), "runner": runner,
+                      "keep_timeseries": spec.keep_timeseries})
+    return tasks
+
+
+def _versions() -> dict:
+    import numpy
+
+    from .. import __version__
+
+    v = {"mm_cosim": __version__, "python": platform.python_version(), "numpy": numpy.__version__}
+    for mod in ("fmpy", "pythonfmu", "exudyn", "dask", "distributed", "scipy"):
+        m = sys.modules.get(mod)
+        if m is not None:
+            v[mod] = getattr(m, "__version__", "?")
+    return v
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=str), encoding="utf-8")
+    tmp.replace(path)
+
+
+def _crash_row(task: dict, exc: BaseException) -> dict:
+    row = {"run_id": task["run_id"], "index": task["index"], "out_dir": task["rel_dir"],
+           "status": "crashed", "error": f"worker process died: {type(exc).__name__}: {exc}",
+           "wall_time_s": float("nan")}
+    row.update({f"param:{k}": v for k, v in task["point"].items()})
+    out = Path(task["out_dir"])
+    out.mkdir(parents=True, exist_ok=True)
+    write_row(out, row)
+    return row
+
+
+def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 1,
+              scheduler: str | None = None, executor=None, resume: bool = False,
+              overwrite: bool = False, retry_failed: bool = False, progress: bool = False,
+              runner: str | None = None, make_plots: bool = True) -> SweepResult:
+    """Execute every run of ``spec`` (see the module docstring). ``executor`` (a
+    :mod:`mm_cosim.sweep.executors` object) is used as given and left open; otherwise
+    one is made from ``workers``/``scheduler`` and closed at the end. ``runner`` is an
+    importable ``"module:function"`` replacing :func:`mm_cosim.cosim.run_ssp`."""
+    out_dir = Path(out) if out is not None else default_out(spec)
+    man_path = out_dir / MANIFEST
+    digest = spec.digest()
+    old = None
+    if man_path.is_file():
+        try:
+            old = json.loads(man_path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            old = {}
+        if resume:
+            if old.get("spec_digest") != digest:
+                raise ConfigError(f"{out_dir} holds a sweep of a different spec (digest {old.get('spec_digest')} "
+                                  f"!= {digest}); use another --out or --overwrite", source=spec.source)
+        elif overwrite:
+            shutil.rmtree(out_dir)
+            old = None
+        else:
+            raise ConfigError(f"{out_dir} already holds a sweep; use --resume to continue it or --overwrite",
+                              source=spec.source)
+    elif out_dir.exists() and any(out_dir.iterdir()) and not resume:
+        raise ConfigError(f"{out_dir} exists and is not a sweep folder; choose another --out", source=spec.source)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    tasks = make_tasks(spec, out_dir, runner)
+    done: dict[int, dict] = {}
+    if resume:
+        for t in tasks:
+            row = read_row(Path(t["out_dir"]))
+            if row is not None and not (retry_failed and row.get("status") in FAILED):
+                done[t["index"]] = row
+    todo = [t for t in tasks if t["index"] not in done]
+    own = executor is None
+    if own:
+        from .executors import make_executor
+
+        executor = make_executor(workers, scheduler)
+    manifest = {
+        "kind": "mm_cosim.sweep", "name": spec.name, "spec_file": spec.source, "spec_digest": digest,
+        "spec_text": spec.text, "ssp": str(spec.ssp), "ssv": spec.ssv, "sampling": spec.sampling,
+        "seed": spec.seed, "run_seed": spec.run_seed, "n_runs": len(tasks),
+        "parameters": [p.key for p in spec.parameters], "executor": executor.describe(),
+        "started": (old or {}).get("started", _now()), "resumed": bool(resume and done),
+        "reused_runs": len(done), "status": "running", "versions": _versions(),
+    }
+    _write_json(man_path, manifest)
+    t_start = time.perf_counter()
+    status = "interrupted"
+    try:
+        _execute(executor, todo, done, progress, len(tasks))
+        status = "complete"
+    finally:
+        rows = [done[i] for i in sorted(done)]
+        if rows:
+            write_table(rows, out_dir / TABLE)
+        counts: dict[str, int] = {}
+        for r in rows:
+            counts[r["status"]] = counts.get(r["status"], 0) + 1
+        manifest.update(status=status, finished=_now(), counts=counts,
+                        wall_time_s=time.perf_counter() - t_start, table=TABLE)
+        _write_json(man_path, manifest)
+        if own:
+            executor.close()
+    if make_plots and spec.plots:
+        from .plots import spec_plots
+
+        manifest["plots"] = [str(p.relative_to(out_dir)) for p in spec_plots(spec, out_dir, rows)]
+        _write_json(man_path, manifest)
+    return SweepResult(out_dir, rows, manifest)
+
+
+def _execute(executor, todo: list[dict], done: dict[int, dict], progress: bool, total: int) -> None:
+    """Submit every task; record each row as it arrives. A process-pool crash fails every
+    in-flight future, so those runs become suspects and are re-run one at a time in a fresh
+    pool: the one that kills its worker alone is recorded as ``crashed``. (Dask names the
+    culprit itself with ``KilledWorker`` after its retries.)"""
+    bar = _Bar(progress, total, len(done), sum(r["status"] in FAILED for r in done.values()))
+    with bar:
+        queue, suspects = list(todo), []
+        while queue or suspects:
+            if suspects:
+                batch, isolated = [suspects.pop(0)], True
+            else:
+                batch, queue, isolated = queue, [], False
+            futs = {executor.submit(run_one, t): t for t in batch}
+            crashed = False
+            for fut in executor.as_completed(futs):
+                task = futs[fut]
+                try:
+                    row = executor.result(fut)
+                except Exception as exc:  # a worker death is data, not an error of the sweep
+                    crash = executor.is_crash(exc)
+                    crashed |= crash
+                    if crash and executor.kind == "pool" and not isolated:
+                        suspects.append(task)
+                        continue
+                    row = _crash_row(task, exc) if crash else _error_row(task, exc)
+                done[task["index"]] = row
+                bar.advance(row)
+            if crashed and executor.kind == "pool":
+                executor.restart()
+            suspects.sort(key=lambda t: t["index"])
+
+
+def _error_row(task: dict, exc: BaseException) -> dict:
+    row = {"run_id": task["run_id"], "index": task["index"], "out_dir": task["rel_dir"],
+           "status": "error", "error": f"{type(exc).__name__}: {exc}", "wall_time_s": float("nan")}
+    row.update({f"param:{k}": v for k, v in task["point"].items()})
+    out = Path(task["out_dir"])
+    out.mkdir(parents=True, exist_ok=True)
+    write_row(out, row)
+    return row
+
+
+class _Bar:
+    """rich progress bar (done / failed / ETA) on stderr; silent when disabled."""
+
+    def __init__(self, enabled: bool, total: int, done: int, failed: int):
+        self.enabled = enabled
+        self.failed = failed
+        if enabled:
+            from rich.console import Console
+            from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
+                                       TimeElapsedColumn, TimeRemainingColumn)
+
+            self._p = Progress(TextColumn("sweep"), BarColumn(), MofNCompleteColumn(),
+                               TextColumn("[red]{task.fields[failed]} failed"), TimeElapsedColumn(),
+                               TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True))
+            self._id = self._p.add_task("sweep", total=total, completed=done, failed=failed)
+
+    def __enter__(self):
+        if self.enabled:
+            self._p.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self._p.stop()
+
+    def advance(self, row: dict) -> None:
+        if row["status"] in FAILED:
+            self.failed += 1
+        if self.enabled:
+            self._p.update(self._id, advance=1, failed=self.failed)

@@ -1,0 +1,145 @@
+"""Executors for independent runs: a local process pool or a Dask distributed cluster.
+
+Both expose the same small interface (``submit(fn, arg) -> future``, ``as_completed``,
+``map(fn, items) -> list``, ``close()``) so the sweep and the tuner do not care where a
+run executes. Functions and arguments must be picklable (top-level functions).
+
+* :class:`PoolExecutor` — ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn``
+  start method: a worker never inherits FMU modules, threads or locks from the parent
+  (pythonfmu slave modules are imported by name, see NOTES.md). A worker that dies
+  (segfault, ``os._exit``) breaks the pool; :meth:`PoolExecutor.restart` makes a new one
+  and the sweep resubmits the runs that were in flight.
+* :class:`DaskExecutor` — ``distributed.Client(address)``; ``address="local"`` starts a
+  ``LocalCluster`` on 127.0.0.1 (one single-threaded worker process per run slot, no
+  dashboard) and closes it with the executor.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+from typing import Any, Callable, Iterable
+
+from ..errors import ConfigError
+
+
+class PoolExecutor:
+    kind = "pool"
+
+    def __init__(self, workers: int = 1):
+        if workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {workers}", element="--workers")
+        self.workers = workers
+        self._pool = self._new()
+
+    def _new(self) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+
+    def submit(self, fn: Callable, arg: Any):
+        return self._pool.submit(fn, arg)
+
+    @staticmethod
+    def as_completed(futures: Iterable):
+        return cf.as_completed(list(futures))
+
+    @staticmethod
+    def result(fut):
+        return fut.result()
+
+    @staticmethod
+    def is_crash(exc: BaseException) -> bool:
+        return isinstance(exc, cf.process.BrokenProcessPool)
+
+    def restart(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self._pool = self._new()
+
+    def map(self, fn: Callable, items: Iterable) -> list:
+        return list(self._pool.map(fn, list(items)))
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "workers": self.workers, "start_method": "spawn"}
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class DaskExecutor:
+    kind = "dask"
+
+    def __init__(self, address: str, workers: int = 1):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError as e:  # pragma: no cover - depends on the install
+            raise ConfigError("Dask is not installed: pip install 'mm-cosim[dask]'", element="--scheduler") from e
+        self.address = address
+        self._cluster = None
+        if address == "local":
+            if workers < 1:
+                raise ConfigError(f"--workers must be >= 1, got {workers}", element="--workers")
+            # one single-threaded process per slot: FMUs and Exudyn are not thread-safe
+            self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                         host="127.0.0.1", dashboard_address=None,
+                                         silence_logs=40)
+            self._client = Client(self._cluster)
+        else:
+            try:
+                self._client = Client(address, timeout=30)
+            except (OSError, TimeoutError) as e:
+                raise ConfigError(f"cannot reach the Dask scheduler at {address}: {e}",
+                                  element="--scheduler") from e
+        self.workers = len(self._client.scheduler_info().get("workers", {})) or workers
+
+    def submit(self, fn: Callable, arg: Any):
+        # pure=False: two runs with equal arguments (e.g. a retry) are both executed
+        return self._client.submit(fn, arg, pure=False)
+
+    @staticmethod
+    def as_completed(futures: Iterable):
+        from distributed import as_completed
+
+        return as_completed(list(futures))
+
+    @staticmethod
+    def result(fut):
+        return fut.result()
+
+    @staticmethod
+    def is_crash(exc: BaseException) -> bool:
+        from distributed import KilledWorker
+
+        return isinstance(exc, KilledWorker)
+
+    def restart(self) -> None:
+        """Nothing to do: the scheduler replaces dead workers itself."""
+
+    def map(self, fn: Callable, items: Iterable) -> list:
+        futs = self._client.map(fn, list(items), pure=False)
+        return self._client.gather(futs)
+
+    def describe(self) -> dict:
+        return {"kind": self.kind, "scheduler": self.address, "workers": self.workers}
+
+    def close(self) -> None:
+        self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def make_executor(workers: int = 1, scheduler: str | None = None):
+    """``scheduler`` None: process pool of ``workers``; "local": LocalCluster of ``workers``;
+    anything else: the address of a running Dask scheduler."""
+    if scheduler:
+        return DaskExecutor(scheduler, workers)
+    return PoolExecutor(workers)
