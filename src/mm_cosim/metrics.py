@@ -139,6 +139,21 @@ def _overshoot(columns, attrs):
     return float(max(0.0, over.max()) * 100.0)
 
 
+def _min_planar_distance(columns, attrs):
+    """min over time of the horizontal (x, y) distance between signals ``a`` and ``b``
+    (their first two elements), e.g. the EE and the vehicle frame (S3 ``min_ee_vehicle_distance``)."""
+    _, a = _window(columns, attrs, attrs["a"])
+    _, b = _window(columns, attrs, attrs["b"])
+    return float(np.min(np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1]))) if len(a) else None
+
+
+def _peak_abs_elements(columns, attrs):
+    """peak |x| over elements ``first``..``last`` (1-based, inclusive) of ``signal``."""
+    _, x = _window(columns, attrs, attrs["signal"])
+    x = x[:, int(attrs["first"]) - 1:int(attrs["last"])]
+    return float(np.max(np.abs(x))) if x.size else None
+
+
 #: An empty window (``t_from`` after the end) gives None.
 #: ``kind -> fn(columns, attrs) -> value`` for ``mm:Metric`` elements; ``columns`` maps
 #: column names (incl. ``time``) to arrays, ``attrs`` is the element's attribute dict
@@ -150,4 +165,6 @@ METRIC_KINDS: dict = {
     "rms_error": _rms_error,
     "itae": _itae,
     "overshoot_percent": _overshoot,
+    "min_planar_distance": _min_planar_distance,
+    "peak_abs_elements": _peak_abs_elements,
 }
