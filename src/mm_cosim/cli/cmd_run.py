@@ -39,6 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pace the run to the wall clock (FACTOR > 1 faster); default with --hil")
     p.add_argument("--no-real-time", action="store_true", help="with --hil: run as fast as possible")
     p.add_argument("--replay-timing", metavar="LOG", help="replay a recorded timing log (manipulator)")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     p.set_defaults(func=run)
 
 

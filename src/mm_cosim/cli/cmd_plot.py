@@ -1,0 +1,33 @@
+"""``mm-cosim plot RUN [RUN ...] -o FILE.png``: overlay results folders in one figure."""
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from ..plotting import FIGURE_KINDS
+
+    p = sub.add_parser("plot", help="plot one or more results folders (overlaid)",
+                       description="Overlay the time series of several runs (e.g. controllers compared).")
+    p.add_argument("runs", nargs="+", metavar="RUN", help="results folders")
+    p.add_argument("-o", "--output", default="plot.png", metavar="FILE.png")
+    p.add_argument("--kind", default="timeseries", choices=sorted(FIGURE_KINDS))
+    p.add_argument("--var", action="append", dest="variables", metavar="COMP.VAR",
+                   help="plot only these columns (repeatable)")
+    p.add_argument("--label", action="append", dest="labels", metavar="NAME",
+                   help="legend label per run (repeatable, in order)")
+    p.add_argument("--title")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..errors import ConfigError
+    from ..plotting import plot_runs
+
+    if args.labels and len(args.labels) != len(args.runs):
+        raise ConfigError(f"{len(args.labels)} labels for {len(args.runs)} runs", element="--label")
+    out = plot_runs(args.runs, args.output, kind=args.kind, variables=args.variables, labels=args.labels,
+                    title=args.title)
+    print(f"wrote {out}")
+    return 0

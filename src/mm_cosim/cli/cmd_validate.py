@@ -1,0 +1,95 @@
+"""``mm-cosim validate FMU|SSP``: FMPy's validation plus our own checks.
+
+SSP: the SSD against the SSP 1.0 schema (FMPy ships it), every connection resolvable and
+causality/type/unit compatible, every parameter binding naming a real variable, each
+FMU validated, unconnected inputs reported (allowed: they keep their start value).
+Exit 0 when there are no errors (warnings are printed), 2 otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ..errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("validate", help="check an FMU or SSP (schema, wiring, units, parameters)",
+                       description=__doc__.split("\n\n", 1)[1])
+    p.add_argument("path", metavar="FMU|SSP")
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    p.set_defaults(func=run)
+
+
+def check_fmu_file(path: Path) -> list[tuple[str, str]]:
+    """(severity, message) problems of one FMU: FMPy's validate_fmu plus export checks."""
+    from fmpy.validation import validate_fmu
+
+    probs = [("error", str(m)) for m in validate_fmu(str(path))]
+    try:
+        from ..export.checks import check_fmu
+    except ImportError:
+        check_fmu = None
+    if check_fmu is not None and not probs:
+        for p in check_fmu(path):
+            probs.append((p.severity, f"{p.element}: {p.message}"))
+    return probs
+
+
+def validate_ssp(path: str | Path) -> list[tuple[str, str]]:
+    """All problems found in an SSP, as (severity, message); structural errors stop early."""
+    from lxml import etree
+
+    from ..cosim import load
+    from ..cosim.ssp import load_ssp
+
+    pkg = load_ssp(path)
+    probs: list[tuple[str, str]] = []
+    try:
+        from fmpy.ssp.ssd import validate_tree
+
+        validate_tree(etree.parse(pkg.ssd.path).getroot(), "SystemStructureDescription.xsd")
+    except ImportError:
+        probs.append(("warning", "FMPy's SSP schema not available; schema not checked"))
+    except Exception as e:  # FMPy raises a bare Exception listing the schema errors
+        for line in str(e).splitlines()[1:] or [str(e)]:
+            probs.append(("error", f"{pkg.ssd.path}: schema: {line.strip()}"))
+    try:
+        ex = load(pkg)
+    except ConfigError as e:
+        if "no stop time" in str(e) or "no step size" in str(e):
+            probs.append(("warning", str(e)))
+            ex = load(pkg, stop_time=1.0, step=1.0)
+        else:
+            raise
+    ex.check_parameters(ex.collect_parameters())
+    for name in ex.unconnected_inputs():
+        probs.append(("warning", f"input {name} is not connected (uses its start value)"))
+    seen = set()
+    for u in ex.units:
+        if u.fmu_path is None or u.fmu_path in seen:
+            continue
+        seen.add(u.fmu_path)
+        for sev, msg in check_fmu_file(u.fmu_path):
+            probs.append((sev, f"{u.name} ({u.fmu_path.name}): {msg}"))
+    return probs
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    path = Path(args.path)
+    if not path.exists():
+        raise ConfigError("no such file or folder", source=str(path))
+    con = Console()
+    if path.suffix.lower() == ".fmu":
+        probs = check_fmu_file(path)
+    else:
+        probs = validate_ssp(path)
+    errors = [m for s, m in probs if s == "error"]
+    for s, m in probs:
+        con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {m}", highlight=False)
+    if errors:
+        raise ConfigError(f"{len(errors)} error(s) found", source=str(path))
+    con.print(f"{path}: valid ({len(probs)} warning(s))")
+    return 0
