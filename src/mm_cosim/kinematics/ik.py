@@ -1,0 +1,255 @@
+"""Closed-form inverse kinematics of the AUBO-i5 family (6R) and of the 3R position arms.
+
+Targets are given in the **arm base frame** (use :func:`arm_target` to convert a world
+target for a given vehicle pose). Angles ``t_i = q_i + offset_i`` are the DH angles.
+
+6R (AUBO-i5, UR-like: α0 = 0, a0 = 0, α1 = ±π/2, α2, α3 ∈ {0, π}, α4, α5 = ±π/2,
+a4 = a5 = 0; axes 2, 3, 4 parallel with direction ``n``)
+  1. wrist point ``p5 = p6 - d6 z6`` (``p6, z6`` of the flange, tool removed). Every offset
+     along ``n`` is constant, so ``n(t1)·p5 = c`` (c from the zero pose) → two ``t1``.
+  2. ``z4·z6 = cos α4 cos α5 - sin α4 sin α5 cos t5`` with ``z4 = ±n`` → two ``t5``.
+  3. ``t6`` from ``Rz(t6) (R06ᵀ z4) = (R45 Rx(α5))ᵀ ẑ`` (free at the wrist singularity
+     ``sin t5 = 0``: taken from ``q_near``).
+  4. ``Rz(t2 + c2 t3 + c2 c3 t4) = Rx(α1)ᵀ R14 Rx(α2+α3)ᵀ`` (c_i = cos α_i) gives the sum;
+     the origin of frame 4 gives a planar 2-link problem in ``t2, c2 t3`` → elbow up/down.
+  → up to 8 branches.
+
+3R (joint 1 vertical, joints 2, 3 parallel, eq. 3.4 and the prototype): ``n(t1)·p = c``
+→ two ``t1``; planar 2-link (links ``a2`` and the tool offset) → two elbows; 4 branches.
+
+:func:`solve` picks the branch nearest to the current joints (each joint moved by a multiple
+of 2π into its limits); unreachable targets raise :class:`UnreachableError`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import MMCosimError
+from ..robots.description import ArmSpec, RobotDescription
+from .frames import dh_modified, rotx, rotz, transform, transform_from_pose, wrap_angle
+
+_TOL = 1e-9
+
+
+class UnreachableError(MMCosimError, ValueError):
+    """The target pose/position cannot be reached (outside the workspace or the joint limits)."""
+
+
+def _solve_cos_sin(a: float, b: float, c: float, what: str) -> list[float]:
+    """All t with a cos t + b sin t = c."""
+    rho = math.hypot(a, b)
+    if rho < _TOL or abs(c) > rho * (1 + 1e-12):
+        raise UnreachableError(f"{what}: |c| = {abs(c):.6g} m exceeds {rho:.6g} m")
+    phi = math.atan2(b, a)
+    dlt = math.acos(max(-1.0, min(1.0, c / rho)))
+    return [phi + dlt, phi - dlt]
+
+
+def _planar_2link(x: float, y: float, l1: float, l2: float, what: str) -> list[tuple[float, float]]:
+    """(θa, θb) with l1 e(θa) + l2 e(θa + θb) = (x, y); both elbows."""
+    c = (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+    if abs(c) > 1 + 1e-12:
+        raise UnreachableError(f"{what}: distance {math.hypot(x, y):.6g} m outside the planar "
+                               f"reach [{abs(l1 - l2):.6g}, {l1 + l2:.6g}] m")
+    c = max(-1.0, min(1.0, c))
+    out = []
+    for tb in (math.acos(c), -math.acos(c)):
+        ta = math.atan2(y, x) - math.atan2(l2 * math.sin(tb), l1 + l2 * math.cos(tb))
+        out.append((ta, tb))
+    return out
+
+
+class ArmIK:
+    """Closed-form IK of one arm description (6R AUBO family or 3R position arm)."""
+
+    def __init__(self, arm: ArmSpec):
+        self.arm = arm
+        self.n = arm.n
+        J = arm.joints
+        self.al = np.array([j.alpha for j in J])
+        self.a = np.array([j.a for j in J])
+        self.d = np.array([j.d for j in J])
+        self.off = np.array([j.offset for j in J])
+        self.tool = arm.tool
+        self.tool_inv = np.linalg.inv(arm.tool)
+
+        def is_(x, *vals):
+            return any(abs(math.remainder(x - v, 2 * math.pi)) < 1e-9 for v in vals)
+        half = (math.pi / 2, -math.pi / 2)
+        ok = (self.n in (3, 6) and is_(self.al[0], 0.0) and abs(self.a[0]) < 1e-12
+              and is_(self.al[1], *half) and is_(self.al[2], 0.0, math.pi))
+        if self.n == 6:
+            ok = ok and is_(self.al[3], 0.0, math.pi) and is_(self.al[4], *half) \
+                and is_(self.al[5], *half) and abs(self.a[4]) < 1e-12 and abs(self.a[5]) < 1e-12
+        if not ok:
+            raise NotImplementedError(f"no closed-form IK for arm '{arm.name}': needs the AUBO/UR "
+                                      "6R or the 3R (yaw + two parallel pitch axes) structure")
+        self.c2 = round(math.cos(self.al[2]))
+        self.c3 = round(math.cos(self.al[3])) if self.n == 6 else 1
+        # lateral constant n·(p - p1) from the zero pose (it does not depend on the joints)
+        T = self._chain(np.zeros(self.n))
+        n0 = T[2][:3, 2]
+        if self.n == 6:
+            self.c_lat = float(n0 @ (T[5][:3, 3] - T[1][:3, 3]))
+        else:
+            self.c_lat = float(n0 @ ((T[3] @ self.tool)[:3, 3] - T[1][:3, 3]))
+        self.n1 = rotx(self.al[1])[:, 2]          # joint-2 axis in frame 1 (horizontal)
+
+    def _chain(self, t) -> list[np.ndarray]:
+        """Frames 0..n for DH angles t (offsets included)."""
+        T = [np.eye(4)]
+        for i in range(self.n):
+            T.append(T[-1] @ dh_modified(self.al[i], self.a[i], t[i], self.d[i]))
+        return T
+
+    def fk(self, q) -> np.ndarray:
+        return self._chain(np.asarray(q, float) + self.off)[-1] @ self.tool
+
+    def _t1_candidates(self, p) -> list[float]:
+        # n(t1) = Rz(t1) n1, n·p = c  →  (n1x px + n1y py) cos t1 + (n1x py - n1y px) sin t1 = c
+        n1x, n1y = self.n1[0], self.n1[1]
+        return _solve_cos_sin(n1x * p[0] + n1y * p[1], n1x * p[1] - n1y * p[0], self.c_lat,
+                              "target too close to the axis of joint 1")
+
+    # ------------------------------------------------------------------ 6R
+    def _solutions_6r(self, T06: np.ndarray, q_near) -> list[np.ndarray]:
+        al, a, d = self.al, self.a, self.d
+        R06, p6 = T06[:3, :3], T06[:3, 3]
+        z6 = R06[:, 2]
+        # frame-6 origin in frame 5 is d6 Rx(α5) ẑ = d6 z6 (a5 = 0)
+        p5 = p6 - d[5] * z6
+        s_n = self.c2 * self.c3                       # z4 = s_n n
+        sa4, sa5 = math.sin(al[4]), math.sin(al[5])
+        ca4, ca5 = math.cos(al[4]), math.cos(al[5])
+        out = []
+        for t1 in self._t1_candidates(p5):
+            T01 = dh_modified(al[0], a[0], t1, d[0])
+            n = T01[:3, :3] @ self.n1
+            c5 = (s_n * float(n @ z6) - ca4 * ca5) / (-sa4 * sa5)
+            if abs(c5) > 1 + 1e-9:
+                continue
+            c5 = max(-1.0, min(1.0, c5))
+            for t5 in (math.acos(c5), -math.acos(c5)):
+                v = s_n * (R06.T @ n)                  # z4 in frame-6 coordinates (up to Rz(t6))
+                w = (rotx(al[4]) @ rotz(t5) @ rotx(al[5])).T[:, 2]
+                if math.hypot(v[0], v[1]) < 1e-10:
+                    # wrist singularity: t6 is free, keep the current one
+                    t6 = (0.0 if q_near is None else float(q_near[5])) + self.off[5]
+                else:
+                    t6 = math.atan2(w[1], w[0]) - math.atan2(v[1], v[0])
+                T46 = dh_modified(al[4], a[4], t5, d[4]) @ dh_modified(al[5], a[5], t6, d[5])
+                T04 = T06 @ np.linalg.inv(T46)
+                R14 = T01[:3, :3].T @ T04[:3, :3]
+                Ms = rotx(al[1]).T @ R14 @ rotx(al[2] + al[3]).T
+                sigma = math.atan2(Ms[1, 0], Ms[0, 0])
+                q1p = np.linalg.inv(T01 @ transform(rotx(al[1]), rotx(al[1]) @ [a[1], 0, 0]))
+                qq = q1p[:3, :3] @ T04[:3, 3] + q1p[:3, 3]
+                try:
+                    elbows = _planar_2link(qq[0], qq[1], a[2], a[3], "wrist centre")
+                except UnreachableError:
+                    continue
+                for t2, phi in elbows:
+                    t3 = self.c2 * phi
+                    t4 = self.c2 * self.c3 * (sigma - t2 - self.c2 * t3)
+                    t = np.array([t1, t2, t3, t4, t5, t6])
+                    out.append(wrap_angle(t - self.off))
+        if not out:
+            raise UnreachableError("pose outside the workspace (no analytic branch)")
+        return out
+
+    # ------------------------------------------------------------------ 3R
+    def _solutions_3r(self, p) -> list[np.ndarray]:
+        al, a, d = self.al, self.a, self.d
+        tx, ty, _ = self.tool[:3, 3]
+        bx, by = tx, self.c2 * ty                 # tool offset seen in the plane of joints 2, 3
+        L, beta = math.hypot(bx, by), math.atan2(by, bx)
+        out = []
+        for t1 in self._t1_candidates(p):
+            T01 = dh_modified(al[0], a[0], t1, d[0])
+            q1p = np.linalg.inv(T01 @ transform(rotx(al[1]), rotx(al[1]) @ [a[1], 0, 0]))
+            qq = q1p[:3, :3] @ p + q1p[:3, 3]
+            for t2, psi in _planar_2link(qq[0], qq[1], a[2], L, "target"):
+                t3 = self.c2 * (psi - beta)
+                out.append(wrap_angle(np.array([t1, t2, t3]) - self.off))
+        return out
+
+    # ------------------------------------------------------------------ public
+    def solutions(self, target, q_near=None) -> list[np.ndarray]:
+        """Every analytic branch (joint angles wrapped to (-π, π]), limits not applied.
+        ``target``: 4x4 or pose [x, y, z, roll, pitch, yaw] (6R), position (3R), arm base frame."""
+        target = np.asarray(target, dtype=float)
+        if self.n == 6:
+            T = target if target.shape == (4, 4) else transform_from_pose(target)
+            sols = self._solutions_6r(T @ self.tool_inv, q_near)
+            ref = T
+        else:
+            p = target[:3, 3] if target.shape == (4, 4) else target[:3]
+            sols = self._solutions_3r(p)
+            ref = p
+        # keep only exact solutions (guards the wrist-singular and boundary cases)
+        good = []
+        for q in sols:
+            F = self.fk(q)
+            err = np.abs(F - ref).max() if self.n == 6 else np.abs(F[:3, 3] - ref).max()
+            if err < 1e-7:
+                good.append(q)
+        if not good:
+            raise UnreachableError("target outside the workspace")
+        return good
+
+    def _into_limits(self, q, q_near) -> np.ndarray | None:
+        lo, hi = self.arm.lower, self.arm.upper
+        ref = np.zeros(self.n) if q_near is None else np.asarray(q_near, float)
+        out = ref + wrap_angle(q - ref)
+        for i in range(self.n):
+            for k in (0.0, -2 * math.pi, 2 * math.pi):
+                if lo[i] - 1e-12 <= out[i] + k <= hi[i] + 1e-12:
+                    out[i] += k
+                    break
+            else:
+                return None
+        return out
+
+    def solve(self, target, q_near=None, respect_limits: bool = True) -> np.ndarray:
+        """The branch nearest to ``q_near`` (default: home), within the joint limits."""
+        if q_near is None:
+            q_near = self.arm.home
+        sols = self.solutions(target, q_near)
+        cands = []
+        for q in sols:
+            qq = self._into_limits(q, q_near) if respect_limits else \
+                np.asarray(q_near) + wrap_angle(q - q_near)
+            if qq is not None:
+                cands.append(qq)
+        if not cands:
+            raise UnreachableError(f"all {len(sols)} IK branches violate the joint limits")
+        return min(cands, key=lambda qq: float(np.sum((qq - q_near) ** 2)))
+
+
+def arm_target(desc: RobotDescription, eta_v, target_world) -> np.ndarray:
+    """A world target (4x4, pose or position) seen from the arm base for vehicle pose
+    ``eta_v = [x_v, y_v, θ_v]``; returns the same kind (4x4 for 4x4/pose, (3,) for a position)."""
+    x, y, th = (float(v) for v in np.asarray(eta_v, dtype=float)[:3])
+    Tb = transform(rotz(th), [x, y, desc.d_v]) @ desc.arm.mount()
+    Tinv = np.linalg.inv(Tb)
+    tw = np.asarray(target_world, dtype=float)
+    if tw.shape == (4, 4):
+        return Tinv @ tw
+    if tw.shape == (6,):
+        return Tinv @ transform_from_pose(tw)
+    return Tinv[:3, :3] @ tw[:3] + Tinv[:3, 3]
+
+
+_IK: dict[int, tuple[ArmSpec, ArmIK]] = {}
+
+
+def arm_ik(desc: RobotDescription) -> ArmIK:
+    """:class:`ArmIK` of a robot description (cached per description object)."""
+    if desc.arm is None:
+        raise ValueError(f"robot '{desc.name}' has no arm")
+    hit = _IK.get(id(desc.arm))
+    if hit is None or hit[0] is not desc.arm:
+        hit = _IK[id(desc.arm)] = (desc.arm, ArmIK(desc.arm))
+    return hit[1]
