@@ -192,19 +192,23 @@ def _execute(executor, todo: list[dict], done: dict[int, dict], progress: bool, 
                 batch, queue, isolated = queue, [], False
             futs = {executor.submit(run_one, t): t for t in batch}
             crashed = False
-            for fut in executor.as_completed(futs):
-                task = futs[fut]
-                try:
-                    row = executor.result(fut)
-                except Exception as exc:  # a worker death is data, not an error of the sweep
-                    crash = executor.is_crash(exc)
-                    crashed |= crash
-                    if crash and executor.kind == "pool" and not isolated:
-                        suspects.append(task)
-                        continue
-                    row = _crash_row(task, exc) if crash else _error_row(task, exc)
-                done[task["index"]] = row
-                bar.advance(row)
+            try:
+                for fut in executor.as_completed(futs):
+                    task = futs[fut]
+                    try:
+                        row = executor.result(fut)
+                    except Exception as exc:  # a worker death is data, not an error of the sweep
+                        crash = executor.is_crash(exc)
+                        crashed |= crash
+                        if crash and executor.kind == "pool" and not isolated:
+                            suspects.append(task)
+                            continue
+                        row = _crash_row(task, exc) if crash else _error_row(task, exc)
+                    done[task["index"]] = row
+                    bar.advance(row)
+            except KeyboardInterrupt:
+                executor.abort(futs)  # unfinished runs leave no row.json: --resume redoes them
+                raise
             if crashed and executor.kind == "pool":
                 executor.restart()
             suspects.sort(key=lambda t: t["index"])

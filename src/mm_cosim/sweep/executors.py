@@ -53,6 +53,18 @@ class PoolExecutor:
         self._pool.shutdown(wait=False, cancel_futures=True)
         self._pool = self._new()
 
+    def abort(self, futures: Iterable) -> None:
+        """Ctrl-C: drop queued runs and stop the running ones (their folders get no
+        row.json, so ``--resume`` redoes them). Leaves a fresh pool behind."""
+        procs = list((getattr(self._pool, "_processes", None) or {}).values())
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:  # the pool has no public way to stop a running call
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=10)
+        self._pool = self._new()
+
     def map(self, fn: Callable, items: Iterable) -> list:
         return list(self._pool.map(fn, list(items)))
 
@@ -117,6 +129,9 @@ class DaskExecutor:
 
     def restart(self) -> None:
         """Nothing to do: the scheduler replaces dead workers itself."""
+
+    def abort(self, futures: Iterable) -> None:
+        self._client.cancel(list(futures), force=True)
 
     def map(self, fn: Callable, items: Iterable) -> list:
         futs = self._client.map(fn, list(items), pure=False)
