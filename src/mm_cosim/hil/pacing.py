@@ -140,6 +140,15 @@ def _f(v) -> float:
     return float("nan") if v is None else float(v)
 
 
+_ACTIVE: "Pacer | None" = None
+
+
+def active_pacer() -> "Pacer | None":
+    """The most recently started Pacer of this process (the HIL adapter reads its
+    lateness and adds its bus round trip to the same step record)."""
+    return _ACTIVE
+
+
 class Pacer:
     """Pace step ``n`` to ``t_start + n * period_s / factor`` on ``time.perf_counter``.
 
@@ -167,7 +176,9 @@ class Pacer:
 
     def start(self, t_start: float | None = None) -> None:
         """Anchor step 0 at ``t_start`` (perf_counter seconds; default now)."""
+        global _ACTIVE
         self.t_start = time.perf_counter() if t_start is None else float(t_start)
+        _ACTIVE = self
 
     def due(self, n: int) -> float:
         if self.t_start is None:

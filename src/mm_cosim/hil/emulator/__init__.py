@@ -1,0 +1,244 @@
+"""Drive emulator: drive nodes on a CAN bus driving one plant Block in-process.
+
+:class:`DriveEmulator` hosts one emulated drive node per ``[[drives]]`` entry of a HIL
+config (the node class comes from the protocol registry, ``EMULATOR``) and one plant
+Block (``[emulator] plant``: a block name such as ``jr2_plant``, or ``module:Class``).
+The plant advances by one step each time the protocol's trigger completes (CiA 402:
+SYNC; ODrive: every axis asked for its encoder estimate), so runs are lock-step and
+deterministic; the step size comes from the master (CiA 402: object 0x1006) or from
+``[emulator] step_ms``.
+
+Transport: in-process on the ``virtual`` bus (pass ``bus=``, or ``[emulator]
+virtual_channel``), or for a separate process ``[emulator] serve = "127.0.0.1:PORT"``:
+a python-can-remote server on the loopback address backed by a virtual channel that the
+emulator itself joins (no multicast, never 0.0.0.0).
+
+Fault injection (tests, demos): :meth:`inject_emcy`, :meth:`inject_bus_error`,
+:meth:`go_silent`.
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import threading
+import time
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from ...errors import ConfigError
+from ..config import HILConfig
+from ..protocols import get_emulator
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PLANT = "mm_cosim.hil.devplant:KinematicPlant"
+
+
+def load_plant_class(spec: str, source: str | None = None):
+    """``"module:Class"`` or an FMU block name (``fmus/mmfmu_<name>.py``) -> Block class."""
+    try:
+        if ":" in spec:
+            mod, _, attr = spec.partition(":")
+            return getattr(importlib.import_module(mod), attr)
+        from ...fmi.build import entry
+
+        e = entry(spec)
+        mod = importlib.import_module(f"fmus.{e.source.stem}")
+        return getattr(mod, e.class_name).block_class
+    except ConfigError as e:
+        raise ConfigError(str(e), source=source, element="[emulator] plant") from e
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"cannot load plant {spec!r}: {e}", source=source,
+                          element="[emulator] plant") from e
+
+
+class DriveEmulator:
+    """Emulated drives + plant on one bus. ``start()``, ``stop()``; a context manager."""
+
+    def __init__(self, cfg: HILConfig, bus: can.BusABC | None = None, *,
+                 plant_params: dict[str, Any] | None = None, tick_s: float = 0.002):
+        self.cfg = cfg
+        self._own_bus = bus is None
+        self.bus = bus
+        self.tick_s = tick_s
+        emu = cfg.emulator
+        spec = str(emu.get("plant", DEFAULT_PLANT))
+        cls = load_plant_class(spec, cfg.source)
+        params = dict(emu.get("params", {}))
+        params.update(plant_params or {})
+        params.setdefault("actuator_mode", cfg.mode)
+        if params["actuator_mode"] != cfg.mode:
+            raise ConfigError(f"plant actuator_mode {params['actuator_mode']!r} differs from the "
+                              f"drive mode {cfg.mode!r}", source=cfg.source,
+                              element="[emulator.params] actuator_mode")
+        self.plant = cls(**params)
+        self.plant_spec = spec
+        self.step_s = float(emu["step_ms"]) / 1e3 if "step_ms" in emu else None
+        self.n_steps = 0
+        self.t0 = 0.0
+        self._initialized = False
+        node_cls = get_emulator(cfg.protocol_name, cfg.source)
+        self.node_cls = node_cls
+        self.nodes = [node_cls(self, d) for d in cfg.drives]
+        self._subs: dict[int, list[Callable]] = {}
+        self._notifier: can.Notifier | None = None
+        self._server = None
+        self._server_thread = None
+        self._stop = threading.Event()
+        self._tick_thread: threading.Thread | None = None
+        self.silent = False
+        self.lock = threading.RLock()
+        self.cycle_log: list[float] = []
+
+    # -- plumbing ------------------------------------------------------------
+    def subscribe(self, can_id: int, fn: Callable[[can.Message], None]) -> None:
+        self._subs.setdefault(can_id, []).append(fn)
+
+    def _dispatch(self, msg: can.Message) -> None:
+        if self.silent or msg.is_error_frame:
+            return
+        for fn in self._subs.get(msg.arbitration_id, ()):
+            try:
+                fn(msg)
+            except Exception:
+                log.exception("emulator handler for 0x%X failed", msg.arbitration_id)
+
+    def send(self, msg: can.Message) -> None:
+        if not self.silent:
+            self.bus.send(msg)
+
+    def start(self) -> "DriveEmulator":
+        emu = self.cfg.emulator
+        if self.bus is None:
+            channel = str(emu.get("virtual_channel", "mm_cosim_hil"))
+            serve = emu.get("serve")
+            if serve:
+                self._start_server(str(serve), channel)
+            self.bus = can.Bus(interface="virtual", channel=channel)
+        listeners = [self._dispatch] + self.node_cls.listeners(self)
+        self._notifier = can.Notifier(self.bus, listeners, timeout=0.1)
+        for n in self.nodes:
+            n.attach()
+        self._tick_thread = threading.Thread(target=self._ticker, daemon=True,
+                                             name="mm-cosim-emulator-supervision")
+        self._tick_thread.start()
+        return self
+
+    def _start_server(self, serve: str, channel: str) -> None:
+        from can_remote.server import RemoteServer
+
+        host, _, port = serve.rpartition(":")
+        if host not in ("127.0.0.1", "localhost", "::1"):
+            raise ConfigError(f"serve on loopback only, got {serve!r}", source=self.cfg.source,
+                              element="[emulator] serve")
+        logging.getLogger("can_remote").setLevel(logging.WARNING)
+        self._server = RemoteServer("127.0.0.1" if host == "localhost" else host, int(port),
+                                    interface="virtual", channel=channel)
+        self._server_thread = threading.Thread(target=self._server.serve_forever, daemon=True,
+                                               name="mm-cosim-can-remote")
+        self._server_thread.start()
+
+    def _ticker(self) -> None:
+        while not self._stop.wait(self.tick_s):
+            now = time.perf_counter()
+            for n in self.nodes:
+                try:
+                    n.tick(now)
+                except Exception:
+                    log.exception("emulated drive tick failed")
+
+    def stop(self) -> None:
+        self._stop.set()
+        for n in self.nodes:
+            try:
+                n.detach()
+            except Exception:
+                pass
+        if self._notifier is not None:
+            self._notifier.stop(0.5)
+            self._notifier = None
+        if self._tick_thread is not None:
+            self._tick_thread.join(1.0)
+        if self._server is not None:
+            self._server.shutdown()
+            self._server.server_close()
+            self._server = None
+        if self._own_bus and self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # -- plant ---------------------------------------------------------------
+    def _slot(self, d) -> tuple[str, str, str, int]:
+        if d.axis == "wheel":
+            return "wheel_cmd", "wheel_angle", "wheel_speed", d.index - 1
+        return "joint_cmd", "eta", "xi", 3 + d.index - 1
+
+    def axis_state(self, d) -> tuple[float, float]:
+        """(angle rad, speed rad/s) of drive ``d``'s axis, in the drive's frame (sign)."""
+        _, pk, vk, i = self._slot(d)
+        j = i if d.axis == "wheel" else i
+        return d.sign * float(self.plant.y[pk][j]), d.sign * float(self.plant.y[vk][j])
+
+    def cycle(self, h: float | None = None) -> None:
+        """Latch every node's command, advance the plant one step, publish feedback."""
+        with self.lock:
+            h = h or self.step_s
+            if not h:
+                log.warning("emulator: no step size (0x1006 / step_ms); cycle ignored")
+                return
+            t_wall = time.perf_counter()
+            if not self._initialized:
+                self.plant.initialize(self.t0)
+                self._initialized = True
+            for n in self.nodes:
+                d = n.drive
+                ck, _, _, i = self._slot(d)
+                idx = d.index - 1
+                pos, vel = self.axis_state(d)
+                self.plant.u[ck][idx] = d.sign * n.plant_command(pos, vel, h)
+            t = self.t0 + self.n_steps * h
+            self.plant.do_step(t, h)
+            self.n_steps += 1
+            for n in self.nodes:
+                pos, vel = self.axis_state(n.drive)
+                n.publish(pos, vel)
+            self.cycle_log.append(time.perf_counter() - t_wall)
+
+    def ensure_initialized(self) -> None:
+        with self.lock:
+            if not self._initialized:
+                self.plant.initialize(self.t0)
+                self._initialized = True
+
+    # -- fault injection -------------------------------------------------------
+    def node(self, node_id: int):
+        for n in self.nodes:
+            if n.drive.node_id == node_id:
+                return n
+        raise KeyError(node_id)
+
+    def inject_emcy(self, node_id: int, code: int = 0x2310) -> None:
+        """Drive ``node_id`` faults with EMCY ``code`` (default over-current)."""
+        self.node(node_id).fault(code)
+
+    def inject_bus_error(self, error_class: int = 0x40) -> None:
+        """Put an error frame (SocketCAN error class bits, default bus-off) on the bus."""
+        self.bus.send(can.Message(is_error_frame=True, arbitration_id=error_class, dlc=8,
+                                  data=bytes(8), is_extended_id=False))
+
+    def go_silent(self) -> None:
+        """The emulated side goes bus-off: no frame is received or sent any more."""
+        self.silent = True
+        for n in self.nodes:
+            n.detach()
+
+    def states(self) -> list:
+        return [n.state for n in self.nodes]

@@ -1,0 +1,321 @@
+"""Emulated CiA 402 drive node: ``canopen.LocalNode`` (object dictionary from the EDS,
+SDO server, NMT slave, heartbeat producer, EMCY producer) plus the parts canopen
+does not provide for a local node: RPDO/TPDO processing from the mapping the master
+wrote, the CiA 402 power state machine, the velocity/torque command path, and the
+consumer heartbeat (NOTES.md: ``LocalNode`` cannot consume heartbeats).
+
+Safety behaviour (what the HIL tests rely on):
+
+* consumer heartbeat (0x1016:1) supervised every tick (2 ms): a lost master heartbeat
+  in OPERATION ENABLED -> EMCY 0x8130 and QUICK STOP ACTIVE (0x6007 = 3, quick stop);
+* a drive refuses *enable operation* (stays SWITCHED ON, EMCY 0x8130) unless the
+  consumer heartbeat is configured and the master heartbeat was heard within that time
+  — so a master whose first heartbeat never arrives cannot enable it;
+* NMT stop / pre-operational while enabled -> quick stop (0x6007 = 3);
+* 0x607F max profile velocity, 0x6072 max torque and 0x6083 profile acceleration clamp
+  every command, whatever the master sends.
+
+Quick stop: velocity mode ramps the command to 0 at 0x6085; torque mode brakes with
+``-k v`` clamped to 0x6072. Disabled axes are held by a brake (velocity 0 / brake torque).
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import can
+import canopen
+import numpy as np
+from canopen.network import MessageListener
+from canopen.objectdictionary import ODVariable
+
+from ..protocols.cia402 import (DEFAULT_EDS, MODE_CYCLIC_SYNC_TORQUE, CiA402State,
+                                Controlword)
+
+log = logging.getLogger(__name__)
+
+S = CiA402State
+BRAKE_GAIN = 50.0  # N m s/rad: quick-stop / holding brake of a torque-mode axis
+
+
+class CiA402DriveNode:
+    """One emulated drive (see the module docstring)."""
+
+    @staticmethod
+    def listeners(host) -> list:
+        host.network = canopen.Network(host.bus)  # no connect(): the host owns the notifier
+        ml = MessageListener(host.network)
+
+        def gated(msg):  # a silent (bus-off) emulator hears nothing
+            if not host.silent:
+                ml.on_message_received(msg)
+        return [gated]
+
+    def __init__(self, host, drive):
+        self.host, self.drive = host, drive
+        eds = host.cfg.path("eds") if "eds" in host.cfg.protocol else DEFAULT_EDS
+        self.node = canopen.LocalNode(drive.node_id, str(eds))
+        self.od = self.node.object_dictionary
+        self.state = S.SWITCH_ON_DISABLED
+        self.cw = 0
+        self.target = 0.0          # latched target, SI (rad/s or N m)
+        self._pending: bytes | None = None
+        self.v_cmd = 0.0           # ramped velocity command
+        self.last_master_hb: float | None = None
+        self.trip_time: float | None = None
+        self.trip_reason: str | None = None
+        self.emcy_sent: list[int] = []
+        self._refused = False
+        self._rpdo_map = None
+        self._tpdo_maps = None
+        self._prev_nmt = "INITIALISING"
+        self.node.add_write_callback(self._on_write)
+        self.node.add_read_callback(self._on_read)
+
+    # -- wiring ----------------------------------------------------------------
+    def attach(self) -> None:
+        net = self.host.network
+        net.add_node(self.node)
+        self.node.nmt.state = "PRE-OPERATIONAL"  # boot-up message, heartbeat (0x1017) starts
+        net.subscribe(0x200 + self.drive.node_id, self._on_rpdo)
+        net.subscribe(0x080, self._on_sync_node)
+        self._sub_master_hb()
+
+    def detach(self) -> None:
+        """Stop producing (heartbeat); used on stop and when the emulator goes bus-off."""
+        self.node.nmt.stop_heartbeat()
+
+    def _sub_master_hb(self) -> None:
+        master, ms = self.consumer()
+        if master:
+            self.host.network.subscribe(0x700 + master, self._on_master_hb)
+
+    def consumer(self) -> tuple[int, int]:
+        """(master node id, consumer time ms) from 0x1016:1 (0, 0 if not configured)."""
+        v = self._u32(0x1016, 1)
+        return (v >> 16) & 0x7F, v & 0xFFFF
+
+    def _var(self, index: int, sub: int = 0):
+        obj = self.od[index]
+        return obj if isinstance(obj, ODVariable) else obj[sub]
+
+    def _u32(self, index: int, sub: int = 0) -> int:
+        try:
+            return int(self._var(index, sub).decode_raw(self.node.get_data(index, sub)))
+        except Exception:
+            return 0
+
+    def _param(self, index: int) -> float:
+        return float(self.od[index].decode_raw(self.node.get_data(index, 0)))
+
+    # -- SDO callbacks -----------------------------------------------------------
+    def _on_read(self, index, subindex, od):
+        if index == 0x6041:
+            return self.state.statusword
+        if index == 0x6061:
+            return self._mode()
+        if index in (0x6064, 0x606C, 0x6077):
+            self.host.ensure_initialized()
+            pos, vel = self.host.axis_state(self.drive)
+            return self._encode_feedback(pos, vel)[index]
+        return None
+
+    def _on_write(self, index, subindex, od, data):
+        if index == 0x6040:
+            self._controlword(int(od.decode_raw(data)))
+        elif index == 0x1016:
+            value = int(od.decode_raw(data))
+            master = (value >> 16) & 0x7F
+            if master:
+                self.host.network.subscribe(0x700 + master, self._on_master_hb)
+        elif 0x1400 <= index <= 0x1BFF:
+            self._rpdo_map = self._tpdo_maps = None  # remap on next use
+
+    # -- heartbeat ---------------------------------------------------------------
+    def _on_master_hb(self, can_id, data, timestamp) -> None:
+        master, _ = self.consumer()
+        if can_id == 0x700 + master:
+            self.last_master_hb = time.perf_counter()
+
+    def heartbeat_alive(self, now: float | None = None) -> bool:
+        master, ms = self.consumer()
+        if not master or not ms or self.last_master_hb is None:
+            return False
+        now = time.perf_counter() if now is None else now
+        return (now - self.last_master_hb) <= ms / 1e3
+
+    def tick(self, now: float) -> None:
+        """Supervision: consumer heartbeat and NMT state changes (every host tick)."""
+        nmt = self.node.nmt.state
+        if nmt != self._prev_nmt:
+            if self._prev_nmt == "OPERATIONAL" and self.state == S.OPERATION_ENABLED:
+                self._trip(f"NMT {nmt} while enabled", emcy=None)
+            self._prev_nmt = nmt
+        master, ms = self.consumer()
+        if self.state == S.OPERATION_ENABLED and ms and self.last_master_hb is not None:
+            if now - self.last_master_hb > ms / 1e3:
+                self._trip(f"master heartbeat lost ({(now - self.last_master_hb) * 1e3:.0f} ms "
+                           f"> {ms} ms)", emcy=0x8130)
+
+    def _trip(self, reason: str, emcy: int | None) -> None:
+        with self.host.lock:
+            if self.state != S.OPERATION_ENABLED:
+                return
+            self.state = S.QUICK_STOP_ACTIVE
+            self.trip_time = time.perf_counter()
+            self.trip_reason = reason
+            self.v_cmd = self.host.axis_state(self.drive)[1] if self.host._initialized else 0.0
+        log.warning("emulated %s: quick stop: %s", self.drive.name, reason)
+        if emcy is not None:
+            self._emcy(emcy)
+
+    def _emcy(self, code: int) -> None:
+        self.emcy_sent.append(code)
+        try:
+            self.node.emcy.send(code, register=0x11 if code == 0x8130 else 0x01)
+        except Exception:
+            log.exception("EMCY send failed")
+
+    def fault(self, code: int) -> None:
+        """Enter FAULT with EMCY ``code`` (fault injection)."""
+        with self.host.lock:
+            self.state = S.FAULT
+            self.trip_time = time.perf_counter()
+            self.trip_reason = f"fault 0x{code:04X}"
+            self.node.data_store.setdefault(0x603F, {})[0] = self.od[0x603F].encode_raw(code)
+        self._emcy(code)
+
+    # -- state machine -------------------------------------------------------------
+    def _controlword(self, cw: int) -> None:
+        prev, self.cw = self.cw, cw
+        st = self.state
+        if st == S.FAULT:
+            if cw & 0x80 and not prev & 0x80:
+                self.state = S.SWITCH_ON_DISABLED
+            return
+        if st in (S.FAULT_REACTION_ACTIVE, S.NOT_READY_TO_SWITCH_ON):
+            return
+        if not cw & 0x02:                                   # disable voltage
+            self.state = S.SWITCH_ON_DISABLED
+            return
+        if not cw & 0x04:                                   # quick stop (bit 2 low)
+            if st == S.OPERATION_ENABLED:
+                self._trip("quick stop command", emcy=None)
+            elif st != S.QUICK_STOP_ACTIVE:
+                self.state = S.SWITCH_ON_DISABLED
+            return
+        if st == S.QUICK_STOP_ACTIVE:                       # 0x605A = 6: stay until disabled
+            return
+        c = cw & 0x8F
+        if c == Controlword.SHUTDOWN:
+            if st in (S.SWITCH_ON_DISABLED, S.SWITCHED_ON, S.OPERATION_ENABLED):
+                self.state = S.READY_TO_SWITCH_ON
+        elif c == Controlword.SWITCH_ON:
+            if st in (S.READY_TO_SWITCH_ON, S.OPERATION_ENABLED):
+                self.state = S.SWITCHED_ON
+        elif c == Controlword.ENABLE_OPERATION:
+            if st in (S.READY_TO_SWITCH_ON, S.SWITCHED_ON):
+                self.state = S.SWITCHED_ON
+                if self.heartbeat_alive():
+                    self.state = S.OPERATION_ENABLED
+                    self._refused = False
+                    self.v_cmd = self.host.axis_state(self.drive)[1] if self.host._initialized else 0.0
+                elif not self._refused:
+                    self._refused = True  # one EMCY, not one per retry
+                    master, ms = self.consumer()
+                    why = ("consumer heartbeat not configured" if not ms
+                           else f"no heartbeat from master node {master} within {ms} ms")
+                    log.warning("emulated %s refuses enable: %s", self.drive.name, why)
+                    self._emcy(0x8130)
+
+    # -- PDOs --------------------------------------------------------------------------
+    def _mapping(self, map_index: int) -> list:
+        out = []
+        for sub in range(1, self._u32(map_index, 0) + 1):
+            e = self._u32(map_index, sub)
+            out.append(self._var(e >> 16, (e >> 8) & 0xFF))
+        return out
+
+    def _on_rpdo(self, can_id, data, timestamp) -> None:
+        if self.node.nmt.state != "OPERATIONAL":
+            return
+        cob = self._u32(0x1400, 1)
+        if cob & 0x80000000 or (cob & 0x7FF) != can_id:
+            return
+        self._pending = bytes(data)  # synchronous RPDO: applied at the next SYNC
+
+    def _apply_rpdo(self) -> None:
+        data, self._pending = self._pending, None
+        if data is None:
+            return
+        if self._rpdo_map is None:
+            self._rpdo_map = self._mapping(0x1600)
+        off = 0
+        for var in self._rpdo_map:
+            nb = len(var) // 8
+            val = var.decode_raw(data[off:off + nb])
+            off += nb
+            if var.index == 0x6040:
+                if val != self.cw:
+                    self._controlword(int(val))
+            elif var.index == 0x60FF:
+                self.target = val * 2 * np.pi / self.drive.counts_per_rev
+            elif var.index == 0x6071:
+                self.target = val / 1e3 * self._param(0x6076) / 1e3
+
+    def _on_sync_node(self, can_id, data, timestamp) -> None:
+        self._apply_rpdo()
+        # the last node's SYNC handler runs the plant step (one step per SYNC for all)
+        if self is self.host.nodes[-1] and self.host.network is not None:
+            period_us = self._u32(0x1006, 0)
+            self.host.cycle(period_us / 1e6 if period_us else None)
+
+    def _mode(self) -> int:
+        return int(self.od[0x6060].decode_raw(self.node.get_data(0x6060, 0)))
+
+    def plant_command(self, pos: float, vel: float, h: float) -> float:
+        """SI command for the plant this step (drive frame)."""
+        cpr = self.drive.counts_per_rev
+        torque_mode = self._mode() == MODE_CYCLIC_SYNC_TORQUE
+        vmax = self._param(0x607F) * 2 * np.pi / cpr
+        tmax = self._param(0x6072) / 1e3 * self._param(0x6076) / 1e3
+        st = self.state
+        if torque_mode:
+            if st == S.OPERATION_ENABLED:
+                return float(np.clip(self.target, -tmax, tmax))
+            return float(np.clip(-BRAKE_GAIN * vel, -tmax, tmax))
+        if st == S.OPERATION_ENABLED:
+            acc = self._param(0x6083) * 2 * np.pi / cpr
+            goal = float(np.clip(self.target, -vmax, vmax))
+        elif st == S.QUICK_STOP_ACTIVE:
+            acc = self._param(0x6085) * 2 * np.pi / cpr
+            goal = 0.0
+        else:
+            self.v_cmd = 0.0
+            return 0.0
+        self.v_cmd += float(np.clip(goal - self.v_cmd, -acc * h, acc * h))
+        return self.v_cmd
+
+    def _encode_feedback(self, pos: float, vel: float) -> dict[int, int]:
+        cpr = self.drive.counts_per_rev
+        p = int(np.rint(pos * cpr / (2 * np.pi)))
+        p = (p + 2 ** 31) % 2 ** 32 - 2 ** 31  # INTEGER32 wraps like a real encoder counter
+        v = int(np.clip(np.rint(vel * cpr / (2 * np.pi)), -(2 ** 31), 2 ** 31 - 1))
+        return {0x6064: p, 0x606C: v, 0x6077: 0}
+
+    def publish(self, pos: float, vel: float) -> None:
+        """Send TPDO1/TPDO2 per the mapping (after the plant step of this SYNC)."""
+        if self.node.nmt.state != "OPERATIONAL":
+            return
+        if self._tpdo_maps is None:
+            self._tpdo_maps = [(0x1800 + k, self._mapping(0x1A00 + k)) for k in range(2)]
+        fb = self._encode_feedback(pos, vel)
+        fb[0x6041] = self.state.statusword
+        fb[0x6061] = self._mode()
+        for com, mapping in self._tpdo_maps:
+            cob = self._u32(com, 1)
+            if cob & 0x80000000 or not mapping:
+                continue
+            payload = b"".join(var.encode_raw(fb.get(var.index, 0)) for var in mapping)
+            self.host.send(can.Message(arbitration_id=cob & 0x7FF, data=payload,
+                                       is_extended_id=False))

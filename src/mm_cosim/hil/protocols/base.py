@@ -1,0 +1,407 @@
+"""Master side of a drive protocol: the base class owns safety, protocols override hooks.
+
+Like python-can's ``BusABC`` (public methods in the base, a private hook per driver),
+:class:`DriveProtocol` implements the life cycle and every safety rule once:
+
+* ``open()``: attach a :class:`TappedBus` (logs every frame sent and received, counts
+  frames from node ids not in the config, turns error frames into a fault), then
+  ``_open()``.
+* ``arm()``: ``_configure()`` (e.g. SDO: mode, consumer heartbeat time, PDO mapping),
+  start the master heartbeat, ``_enable()``; then every drive must report
+  :attr:`DriveState.ENABLED` within ``arm_timeout_s`` or the arm fails (drives are
+  disabled again and the error names the drive and its state).
+* ``cycle(targets) -> Feedback``: one communication step. Checks the fault latch first,
+  writes the (already saturated) targets, triggers the drives (SYNC / RTR) and waits for
+  every drive's feedback (timeout = ``feedback_timeout_s``). Any fault -> ``safe_stop``
+  then :class:`HILError` naming the drive and the reason.
+* ``safe_stop(reason)``: quick stop to every drive, then disable. Never raises.
+* ``shutdown()``: idempotent; always leaves the drives disabled (if the bus still works),
+  stops the heartbeat and closes the log.
+
+Targets and feedback are SI at the drive's output shaft: rad, rad/s, N m; a drive's
+``sign`` in the config flips its direction.
+"""
+from __future__ import annotations
+
+import enum
+import logging
+import threading
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import can
+import numpy as np
+
+from ...errors import HILError, HILTimeoutError
+from ..config import HILConfig
+
+log = logging.getLogger(__name__)
+
+
+class DriveState(enum.IntEnum):
+    """Protocol-neutral drive state reported in the adapter's ``drive_state`` outputs."""
+
+    UNKNOWN = 0
+    DISABLED = 1
+    READY = 2
+    ENABLED = 3
+    QUICK_STOP = 4
+    FAULT = 5
+
+
+@dataclass
+class Feedback:
+    """Encoder feedback of every drive (config order): rad, rad/s, N m, DriveState."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    torque: np.ndarray
+    state: np.ndarray
+    bus_s: float = float("nan")
+
+
+class TappedBus(can.BusABC):
+    """A ``BusABC`` wrapping the caller's bus: logs sent and received frames, counts
+    frames whose id is not expected (``is_known(arbitration_id)`` false), reports error
+    frames through ``on_error(msg)``. The wrapped bus is not shut down here (the caller
+    owns it)."""
+
+    def __init__(self, inner: can.BusABC, *, writer=None, is_known=None, on_error=None):
+        self.inner = inner
+        self.writer = writer
+        self._wlock = threading.Lock()
+        self.is_known = is_known or (lambda _id: True)
+        self.on_error = on_error
+        self.unknown_frames = 0
+        self.unknown_ids: dict[int, int] = {}
+        self.channel_info = f"tap({getattr(inner, 'channel_info', '?')})"
+        super().__init__(channel=getattr(inner, "channel", None))
+
+    def _log(self, msg: can.Message) -> None:
+        if self.writer is not None:
+            with self._wlock:
+                try:
+                    self.writer.on_message_received(msg)
+                except Exception:  # a log failure must never stop the drives
+                    log.exception("CAN log write failed")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+        self._log(can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
+                              is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                              dlc=msg.dlc, data=msg.data, is_rx=False, channel=msg.channel))
+
+    def _recv_internal(self, timeout):
+        msg = self.inner.recv(timeout)
+        if msg is None:
+            return None, False
+        self._log(msg)
+        if msg.is_error_frame:
+            if self.on_error is not None:
+                self.on_error(msg)
+            return None, False
+        if not self.is_known(msg.arbitration_id):
+            self.unknown_frames += 1
+            self.unknown_ids[msg.arbitration_id] = self.unknown_ids.get(msg.arbitration_id, 0) + 1
+            return None, False  # ignored: never reaches the protocol
+        return msg, False
+
+    def close_log(self) -> None:
+        with self._wlock:
+            if self.writer is not None:
+                try:
+                    self.writer.stop()
+                finally:
+                    self.writer = None
+
+    def shutdown(self) -> None:  # the caller owns ``inner``
+        self.close_log()
+        super().shutdown()
+
+
+def describe_error_frame(msg: can.Message) -> str:
+    """Decode the SocketCAN error-class bits of an error frame (linux/can/error.h)."""
+    classes = {0x01: "TX timeout", 0x02: "lost arbitration", 0x04: "controller problem",
+               0x08: "protocol violation", 0x10: "transceiver status", 0x20: "no ACK",
+               0x40: "bus-off", 0x80: "bus error", 0x100: "controller restarted"}
+    bits = [name for b, name in classes.items() if msg.arbitration_id & b]
+    return ", ".join(bits) if bits else f"error frame id 0x{msg.arbitration_id:X}"
+
+
+class _Heartbeat(threading.Thread):
+    """Sends ``make()`` every ``period`` s while ``alive()``; a stalled control loop
+    stops the heartbeat so the drives' consumer timeout trips (liveness-gated)."""
+
+    def __init__(self, send, make, period: float, alive):
+        super().__init__(daemon=True, name="mm-cosim-hil-heartbeat")
+        self._send, self._make, self.period, self._alive = send, make, period, alive
+        self._stop_ev = threading.Event()
+        self.sent = 0
+
+    def run(self) -> None:
+        nxt = time.perf_counter()
+        while not self._stop_ev.is_set():
+            if self._alive():
+                try:
+                    self._send(self._make())
+                    self.sent += 1
+                except Exception:  # bus gone: drives will time out, which is the safe side
+                    pass
+            nxt += self.period
+            self._stop_ev.wait(max(0.0, nxt - time.perf_counter()))
+
+    def stop(self) -> None:
+        self._stop_ev.set()
+        if self.is_alive() and threading.current_thread() is not self:
+            self.join(1.0)
+
+
+class DriveProtocol(ABC):
+    """Base class of a drive protocol's master side. See the module docstring."""
+
+    name: ClassVar[str] = ""
+    #: extra config keys ``[protocol]`` understood by this protocol (for error messages)
+    KEYS: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, cfg: HILConfig, bus: can.BusABC, *, period_s: float,
+                 can_log: str | Path | None = None, master_heartbeat: bool = True,
+                 arm_timeout_s: float = 1.0):
+        self.cfg = cfg
+        self.user_bus = bus
+        self.period_s = float(period_s)
+        self.can_log_path = Path(can_log) if can_log else None
+        self.master_heartbeat = master_heartbeat
+        self.arm_timeout_s = arm_timeout_s
+        self.drives = list(cfg.drives)
+        self.node_ids = [d.node_id for d in self.drives]
+        self.sign = np.array([d.sign for d in self.drives], dtype=float)
+        self.n = len(self.drives)
+        self.bus: TappedBus | None = None
+        self.armed = False
+        self.fault: str | None = None
+        self._fault_lock = threading.Lock()
+        self._heartbeat: _Heartbeat | None = None
+        self._last_cycle = time.perf_counter()
+        self.stall_timeout_s = max(0.25, 10 * self.period_s)
+        self._closed = False
+        self._stopped = False
+        self.emcy_log: list[tuple[int, int, str]] = []  # (node_id, code, text)
+        for k in cfg.protocol:
+            if k not in ("name", "mode") + self.KEYS:
+                from ...errors import ConfigError
+
+                raise ConfigError(f"unknown key '{k}' for protocol {self.name}; valid: "
+                                  + ", ".join(("name", "mode") + self.KEYS),
+                                  source=cfg.source, element=f"[protocol] {k}")
+
+    # -- helpers for subclasses ------------------------------------------------
+    def drive_label(self, node_id: int) -> str:
+        for d in self.drives:
+            if d.node_id == node_id:
+                return f"node {node_id} ({d.name})"
+        return f"node {node_id}"
+
+    def latch_fault(self, reason: str) -> None:
+        """Record the first fault (called from bus threads); the next cycle safe-stops."""
+        with self._fault_lock:
+            if self.fault is None:
+                self.fault = reason
+                log.error("HIL fault: %s", reason)
+
+    def _on_error_frame(self, msg: can.Message) -> None:
+        self.latch_fault(f"CAN bus error on {self.cfg.bus.get('channel')}: {describe_error_frame(msg)}")
+
+    @property
+    def unknown_frames(self) -> int:
+        return self.bus.unknown_frames if self.bus is not None else 0
+
+    # -- life cycle --------------------------------------------------------------
+    def open(self) -> None:
+        writer = None
+        if self.can_log_path is not None:
+            self.can_log_path.parent.mkdir(parents=True, exist_ok=True)
+            writer = can.Logger(str(self.can_log_path))
+        self.bus = TappedBus(self.user_bus, writer=writer, is_known=self.is_known_id,
+                             on_error=self._on_error_frame)
+        self._open()
+
+    def arm(self) -> None:
+        """Configure, start the heartbeat, enable; raise HILError if a drive refuses."""
+        try:
+            self._configure()
+            if self.master_heartbeat and self.heartbeat_period_s() > 0:
+                msg = self._heartbeat_message()
+                if msg is not None:
+                    self._heartbeat = _Heartbeat(self.bus.send, lambda: msg,
+                                                 self.heartbeat_period_s(), self._loop_alive)
+                    self._heartbeat.start()
+            self._last_cycle = time.perf_counter()
+            self._enable()
+            deadline = time.perf_counter() + self.arm_timeout_s
+            while True:
+                states = self._poll_states()
+                if all(s == DriveState.ENABLED for s in states):
+                    break
+                if self.fault is not None or time.perf_counter() > deadline:
+                    bad = [f"{self.drive_label(nid)}: {DriveState(s).name}"
+                           for nid, s in zip(self.node_ids, states) if s != DriveState.ENABLED]
+                    why = f" ({self.fault})" if self.fault else ""
+                    raise HILTimeoutError(
+                        f"drives refused to enter operation within {self.arm_timeout_s:.2f} s"
+                        f"{why}: " + "; ".join(bad))
+                time.sleep(0.002)
+            self.armed = True
+        except Exception as e:
+            self.safe_stop(f"arm failed: {e}")
+            if isinstance(e, HILError):
+                raise
+            raise HILError(f"arming failed: {e}") from e
+
+    def _loop_alive(self) -> bool:
+        return (time.perf_counter() - self._last_cycle) < self.stall_timeout_s
+
+    def cycle(self, targets: np.ndarray) -> Feedback:
+        """One step: write targets (SI, config order), trigger, wait for feedback."""
+        if not self.armed:
+            raise HILError("drives are not armed")
+        self._last_cycle = time.perf_counter()
+        try:
+            if self.fault is not None:
+                raise HILError(self.fault)
+            t0 = time.perf_counter()
+            self._write(np.asarray(targets, dtype=float) * self.sign)
+            missing = self._trigger_and_wait(self.cfg.feedback_timeout_s)
+            bus_s = time.perf_counter() - t0
+            if self.fault is not None:
+                raise HILError(self.fault)
+            if missing:
+                raise HILTimeoutError(
+                    f"no feedback within {self.cfg.feedback_timeout_s * 1e3:.0f} ms from "
+                    + ", ".join(self.drive_label(n) for n in missing))
+            fb = self._feedback()
+            self._supervise(fb)
+            if self.fault is not None:
+                raise HILError(self.fault)
+            fb.position *= self.sign
+            fb.velocity *= self.sign
+            fb.torque *= self.sign
+            fb.bus_s = bus_s
+            return fb
+        except (can.CanError, OSError) as e:
+            self.latch_fault(f"CAN bus failure on {self.cfg.bus.get('channel')}: {e}")
+            self.safe_stop(self.fault)
+            raise HILError(self.fault) from e
+        except HILError as e:
+            self.safe_stop(str(e))
+            raise
+
+    def set_period(self, period_s: float) -> None:
+        """Tell the drives the cycle period (s) (before the first cycle, or if it changes)."""
+        self.period_s = float(period_s)
+        self.stall_timeout_s = max(0.25, 10 * self.period_s)
+        self._set_period(self.period_s)
+
+    def read_feedback(self) -> Feedback:
+        """Encoder values without a cycle (arm time: start pose, wheel offsets)."""
+        fb = self._read_feedback()
+        fb.position *= self.sign
+        fb.velocity *= self.sign
+        fb.torque *= self.sign
+        return fb
+
+    def _supervise(self, fb: Feedback) -> None:
+        bad = [f"{self.drive_label(nid)} in {DriveState(int(s)).name}"
+               for nid, s in zip(self.node_ids, fb.state) if int(s) != DriveState.ENABLED]
+        if bad:
+            self.latch_fault("drive left operation: " + "; ".join(bad))
+        self._check_heartbeats()
+
+    def safe_stop(self, reason: str | None = None) -> None:
+        """Quick stop to all drives, then disable. Idempotent; never raises."""
+        if self._stopped or self.bus is None:
+            return
+        self._stopped = True
+        self.armed = False
+        log.warning("HIL safe stop: %s", reason)
+        for step in (self._quick_stop, self._disable):
+            try:
+                step()
+            except Exception as e:  # the bus may be gone: keep going, drives time out
+                log.error("safe stop step %s failed: %s", step.__name__, e)
+
+    def shutdown(self) -> None:
+        """Idempotent: safe stop (if not done), stop heartbeat, close hooks and the log."""
+        if self._closed:
+            return
+        self._closed = True
+        self.safe_stop("shutdown")
+        if self._heartbeat is not None:
+            self._heartbeat.stop()
+        try:
+            self._close()
+        except Exception as e:
+            log.error("closing protocol failed: %s", e)
+        if self.bus is not None:
+            self.bus.close_log()
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.shutdown()
+
+    # -- hooks -----------------------------------------------------------------
+    def heartbeat_period_s(self) -> float:
+        return 0.0
+
+    def _heartbeat_message(self) -> can.Message | None:
+        return None
+
+    @abstractmethod
+    def is_known_id(self, arbitration_id: int) -> bool:
+        """True for frames this protocol expects from the configured nodes."""
+
+    @abstractmethod
+    def _open(self) -> None: ...
+
+    @abstractmethod
+    def _configure(self) -> None: ...
+
+    @abstractmethod
+    def _enable(self) -> None: ...
+
+    @abstractmethod
+    def _poll_states(self) -> list[DriveState]:
+        """Current state of every drive (may trigger a feedback exchange)."""
+
+    @abstractmethod
+    def _write(self, targets: np.ndarray) -> None: ...
+
+    @abstractmethod
+    def _trigger_and_wait(self, timeout: float) -> list[int]:
+        """Trigger the cycle, wait for feedback; return node ids that did not answer."""
+
+    @abstractmethod
+    def _feedback(self) -> Feedback: ...
+
+    def _check_heartbeats(self) -> None:
+        """Latch a fault for drives whose heartbeat is overdue (default: none)."""
+
+    @abstractmethod
+    def _set_period(self, period_s: float) -> None: ...
+
+    @abstractmethod
+    def _read_feedback(self) -> Feedback: ...
+
+    @abstractmethod
+    def _quick_stop(self) -> None: ...
+
+    @abstractmethod
+    def _disable(self) -> None: ...
+
+    @abstractmethod
+    def _close(self) -> None: ...

@@ -1,0 +1,434 @@
+"""CANopen CiA 402 drives (``canopen``): master side, state machine, EMCY decoding.
+
+Per drive (node id ``k``), configured by SDO at arm time from the EDS
+(``[protocol] eds``, default ``hil/cia402_drive.eds``):
+
+* 0x6060 modes of operation: 3 profile velocity (``mode = "velocity"``) or
+  10 cyclic synchronous torque (``mode = "torque"``)
+* 0x1006 communication cycle period = step size (µs); the emulator steps its plant by it
+* 0x1017 producer heartbeat (``drive_heartbeat_ms``), supervised by the master
+  (``drive_heartbeat_timeout_ms``); 0x1016:1 consumer heartbeat = master node id
+  (``master_node_id``) and ``consumer_timeout_ms``: a drive that stops hearing the
+  master quick-stops, and a drive that never heard it refuses to enable
+* 0x608F:1 encoder increments per output revolution (``counts_per_rev``),
+  0x6076 rated torque (mN m), 0x607F max profile velocity (inc/s) and 0x6072 max torque
+  (per mille) from the limits: the drive clamps as a second line of defence
+* RPDO1 (0x200+k, synchronous): controlword + target velocity (inc/s, INTEGER32) or
+  target torque (per mille of 0x6076, INTEGER16)
+* TPDO1 (0x180+k, every SYNC): statusword + position actual (inc);
+  TPDO2 (0x280+k, every SYNC): velocity actual (inc/s) + torque actual (per mille)
+
+A cycle is: RPDOs, SYNC (0x080), wait for both TPDOs of every drive. Arming uses SDO
+only (no SYNC) so that an emulated plant does not advance while the drives enable.
+"""
+from __future__ import annotations
+
+import enum
+import logging
+import threading
+import time
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+
+from ...errors import ConfigError, HILError
+from .base import DriveProtocol, DriveState, Feedback
+
+log = logging.getLogger(__name__)
+
+DEFAULT_EDS = Path(__file__).resolve().parents[4] / "hil" / "cia402_drive.eds"
+SYNC_ID = 0x080
+MODE_PROFILE_VELOCITY = 3
+MODE_CYCLIC_SYNC_TORQUE = 10
+
+
+class CiA402State(enum.Enum):
+    """CiA 402 power state machine states, decoded from the statusword."""
+
+    NOT_READY_TO_SWITCH_ON = "not ready to switch on"
+    SWITCH_ON_DISABLED = "switch on disabled"
+    READY_TO_SWITCH_ON = "ready to switch on"
+    SWITCHED_ON = "switched on"
+    OPERATION_ENABLED = "operation enabled"
+    QUICK_STOP_ACTIVE = "quick stop active"
+    FAULT_REACTION_ACTIVE = "fault reaction active"
+    FAULT = "fault"
+
+    @classmethod
+    def from_statusword(cls, sw: int) -> "CiA402State":
+        if sw & 0x4F == 0x00:
+            return cls.NOT_READY_TO_SWITCH_ON
+        if sw & 0x4F == 0x40:
+            return cls.SWITCH_ON_DISABLED
+        if sw & 0x6F == 0x21:
+            return cls.READY_TO_SWITCH_ON
+        if sw & 0x6F == 0x23:
+            return cls.SWITCHED_ON
+        if sw & 0x6F == 0x27:
+            return cls.OPERATION_ENABLED
+        if sw & 0x6F == 0x07:
+            return cls.QUICK_STOP_ACTIVE
+        if sw & 0x4F == 0x0F:
+            return cls.FAULT_REACTION_ACTIVE
+        if sw & 0x4F == 0x08:
+            return cls.FAULT
+        return cls.NOT_READY_TO_SWITCH_ON
+
+    @property
+    def statusword(self) -> int:
+        """The statusword bits 0-6 a drive reports in this state (bit 9 'remote' added)."""
+        return {CiA402State.NOT_READY_TO_SWITCH_ON: 0x00, CiA402State.SWITCH_ON_DISABLED: 0x40,
+                CiA402State.READY_TO_SWITCH_ON: 0x21, CiA402State.SWITCHED_ON: 0x23,
+                CiA402State.OPERATION_ENABLED: 0x27, CiA402State.QUICK_STOP_ACTIVE: 0x07,
+                CiA402State.FAULT_REACTION_ACTIVE: 0x0F, CiA402State.FAULT: 0x08}[self] | 0x0200
+
+    @property
+    def neutral(self) -> DriveState:
+        return {CiA402State.OPERATION_ENABLED: DriveState.ENABLED,
+                CiA402State.SWITCHED_ON: DriveState.READY,
+                CiA402State.READY_TO_SWITCH_ON: DriveState.READY,
+                CiA402State.SWITCH_ON_DISABLED: DriveState.DISABLED,
+                CiA402State.NOT_READY_TO_SWITCH_ON: DriveState.DISABLED,
+                CiA402State.QUICK_STOP_ACTIVE: DriveState.QUICK_STOP,
+                CiA402State.FAULT_REACTION_ACTIVE: DriveState.FAULT,
+                CiA402State.FAULT: DriveState.FAULT}[self]
+
+
+class Controlword(enum.IntEnum):
+    """CiA 402 controlword commands (bits 0-3, 7)."""
+
+    DISABLE_VOLTAGE = 0x0000
+    QUICK_STOP = 0x0002
+    SHUTDOWN = 0x0006
+    SWITCH_ON = 0x0007
+    ENABLE_OPERATION = 0x000F
+    FAULT_RESET = 0x0080
+
+
+#: EMCY error codes (CiA 301 / CiA 402) the emulator uses, with their meaning
+EMCY_CODES = {
+    0x0000: "error reset / no error",
+    0x1000: "generic error",
+    0x2310: "continuous over-current",
+    0x3210: "DC link over-voltage",
+    0x4310: "drive over-temperature",
+    0x5441: "drive enable input inactive",
+    0x7305: "incremental sensor 1 fault",
+    0x8130: "life guard / heartbeat error",
+    0x8140: "recovered from bus-off",
+    0x8611: "following error",
+    0xFF00: "manufacturer specific",
+}
+
+
+def describe_emcy(code: int) -> str:
+    if code in EMCY_CODES:
+        return EMCY_CODES[code]
+    return {0x1: "generic", 0x2: "current", 0x3: "voltage", 0x4: "temperature", 0x5: "hardware",
+            0x6: "software", 0x7: "additional modules", 0x8: "monitoring / communication",
+            0x9: "external", 0xF: "additional functions"}.get(code >> 12, "unknown") + " error"
+
+
+class CiA402Protocol(DriveProtocol):
+    """CiA 402 master over ``canopen`` (see the module docstring)."""
+
+    name = "cia402"
+    EMULATOR = "mm_cosim.hil.emulator.cia402:CiA402DriveNode"
+    KEYS = ("eds", "master_node_id", "heartbeat_period_ms", "consumer_timeout_ms",
+            "drive_heartbeat_ms", "drive_heartbeat_timeout_ms", "sdo_timeout_ms")
+
+    def __init__(self, cfg, bus, *, period_s, limits=None, **kw):
+        super().__init__(cfg, bus, period_s=period_s, **kw)
+        p = cfg.protocol
+        self.eds = cfg.path("eds") if "eds" in p else DEFAULT_EDS
+        self.master_id = int(p.get("master_node_id", 127))
+        if not 1 <= self.master_id <= 127 or self.master_id in self.node_ids:
+            raise ConfigError(f"master_node_id must be 1..127 and not a drive id, got {self.master_id}",
+                              source=cfg.source, element="[protocol] master_node_id")
+        self.hb_period = float(p.get("heartbeat_period_ms", 10)) / 1e3
+        self.consumer_ms = int(p.get("consumer_timeout_ms", 50))
+        self.drive_hb_ms = int(p.get("drive_heartbeat_ms", 10))
+        self.drive_hb_timeout = float(p.get("drive_heartbeat_timeout_ms", 5 * self.drive_hb_ms)) / 1e3
+        self.sdo_timeout = float(p.get("sdo_timeout_ms", 300)) / 1e3
+        if self.consumer_ms <= 0 or self.hb_period <= 0 or self.hb_period * 1e3 >= self.consumer_ms:
+            raise ConfigError("need 0 < heartbeat_period_ms < consumer_timeout_ms "
+                              f"(got {self.hb_period * 1e3:g}, {self.consumer_ms})",
+                              source=cfg.source, element="[protocol] consumer_timeout_ms")
+        self.limits = limits
+        self.velocity_mode = cfg.mode == "velocity"
+        self._cpr = np.array([d.counts_per_rev for d in self.drives], dtype=float)
+        self._rated = np.array([d.rated_torque for d in self.drives], dtype=float)
+        self._index = {nid: i for i, nid in enumerate(self.node_ids)}
+        self._known: set[int] = set()
+        for k in self.node_ids:
+            self._known |= {0x180 + k, 0x280 + k, 0x580 + k, 0x700 + k, 0x080 + k}
+        self._cw = int(Controlword.SHUTDOWN)
+        self._cond = threading.Condition()
+        self._rx = np.zeros((self.n, 2), dtype=bool)
+        self._sw = np.zeros(self.n, dtype=np.int64)
+        self._pos = np.zeros(self.n)
+        self._vel = np.zeros(self.n)
+        self._trq = np.zeros(self.n)
+        self._hb_seen = np.full(self.n, np.nan)  # perf_counter of the last drive heartbeat
+        self._hb_state = np.zeros(self.n, dtype=np.int64)
+        self.network: canopen.Network | None = None
+        self.nodes: list[canopen.RemoteNode] = []
+        self._nmt_started = False
+
+    # -- ids -----------------------------------------------------------------
+    def is_known_id(self, arbitration_id: int) -> bool:
+        return arbitration_id in self._known
+
+    def heartbeat_period_s(self) -> float:
+        return self.hb_period
+
+    def _heartbeat_message(self) -> can.Message:
+        return can.Message(arbitration_id=0x700 + self.master_id, data=[0x05], is_extended_id=False)
+
+    # -- hooks ---------------------------------------------------------------
+    def _open(self) -> None:
+        self.network = canopen.Network(self.bus)
+        self.network.NOTIFIER_CYCLE = 0.1
+        self.network.connect()
+        od_cache = None
+        for d in self.drives:
+            try:
+                node = canopen.RemoteNode(d.node_id, str(self.eds))
+            except Exception as e:
+                raise ConfigError(f"cannot read EDS: {e}", source=str(self.eds)) from e
+            node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
+            node.sdo.MAX_RETRIES = 0
+            self.network.add_node(node)
+            node.emcy.add_callback(self._make_emcy_cb(d.node_id))
+            self.network.subscribe(0x700 + d.node_id, self._on_heartbeat)
+            self.network.subscribe(0x180 + d.node_id, self._on_tpdo1)
+            self.network.subscribe(0x280 + d.node_id, self._on_tpdo2)
+            self.nodes.append(node)
+        del od_cache
+        od = self.nodes[0].object_dictionary
+        self._od_sw, self._od_pos = od[0x6041], od[0x6064]
+        self._od_vel, self._od_trq = od[0x606C], od[0x6077]
+        self._od_cw, self._od_tv, self._od_tt = od[0x6040], od[0x60FF], od[0x6071]
+
+    def _make_emcy_cb(self, node_id: int):
+        def cb(err):
+            if err.code == 0:
+                return
+            text = describe_emcy(err.code)
+            self.emcy_log.append((node_id, err.code, text))
+            self.latch_fault(f"EMCY from {self.drive_label(node_id)}: code 0x{err.code:04X} "
+                             f"({text}), error register 0x{err.register:02X}")
+        return cb
+
+    def _on_heartbeat(self, can_id, data, timestamp) -> None:
+        i = self._index.get(can_id - 0x700)
+        if i is not None and data:
+            self._hb_seen[i] = time.perf_counter()
+            self._hb_state[i] = data[0]
+
+    def _on_tpdo1(self, can_id, data, timestamp) -> None:
+        i = self._index[can_id - 0x180]
+        self._sw[i] = self._od_sw.decode_raw(bytes(data[0:2]))
+        self._pos[i] = self._od_pos.decode_raw(bytes(data[2:6]))
+        self._mark(i, 0)
+
+    def _on_tpdo2(self, can_id, data, timestamp) -> None:
+        i = self._index[can_id - 0x280]
+        self._vel[i] = self._od_vel.decode_raw(bytes(data[0:4]))
+        self._trq[i] = self._od_trq.decode_raw(bytes(data[4:6]))
+        self._mark(i, 1)
+
+    def _mark(self, i: int, k: int) -> None:
+        with self._cond:
+            self._rx[i, k] = True
+            if self._rx.all():
+                self._cond.notify_all()
+
+    def _sdo_write(self, node, index, sub, value) -> None:
+        try:
+            var = node.sdo[index] if sub is None else node.sdo[index][sub]
+            var.raw = value
+        except canopen.SdoCommunicationError as e:
+            raise HILError(f"{self.drive_label(node.id)} does not answer SDO "
+                           f"(write 0x{index:04X}): {e}") from e
+        except canopen.SdoAbortedError as e:
+            raise HILError(f"{self.drive_label(node.id)} rejected SDO write 0x{index:04X}"
+                           f"{'' if sub is None else f':{sub}'} = {value}: {e}") from e
+
+    def _configure(self) -> None:
+        lim = self.limits
+        for i, (d, node) in enumerate(zip(self.drives, self.nodes)):
+            self._sdo_write(node, 0x6040, None, int(Controlword.DISABLE_VOLTAGE))
+            self._sdo_write(node, 0x6060, None,
+                            MODE_PROFILE_VELOCITY if self.velocity_mode else MODE_CYCLIC_SYNC_TORQUE)
+            self._sdo_write(node, 0x1006, None, int(round(self.period_s * 1e6)))
+            self._sdo_write(node, 0x608F, 1, int(d.counts_per_rev))
+            self._sdo_write(node, 0x6076, None, int(round(d.rated_torque * 1e3)))
+            if lim is not None and np.isfinite(lim.speed[i]):
+                self._sdo_write(node, 0x607F, None, int(lim.speed[i] * d.counts_per_rev / (2 * np.pi)))
+            if lim is not None and np.isfinite(lim.torque[i]):
+                self._sdo_write(node, 0x6072, None,
+                                int(min(65535, round(lim.torque[i] / d.rated_torque * 1e3))))
+            # consumer heartbeat: master node id in bits 16-23, time (ms) in bits 0-15
+            self._sdo_write(node, 0x1016, 1, (self.master_id << 16) | self.consumer_ms)
+            self._sdo_write(node, 0x1017, None, self.drive_hb_ms)
+            rp = node.rpdo[1]
+            rp.clear()
+            rp.cob_id = rp.predefined_cob_id
+            rp.add_variable(0x6040)
+            rp.add_variable(0x60FF if self.velocity_mode else 0x6071)
+            rp.trans_type = 1
+            rp.enabled = True
+            tp1, tp2 = node.tpdo[1], node.tpdo[2]
+            for tp, objs in ((tp1, (0x6041, 0x6064)), (tp2, (0x606C, 0x6077))):
+                tp.clear()
+                tp.cob_id = tp.predefined_cob_id
+                for o in objs:
+                    tp.add_variable(o)
+                tp.trans_type = 1
+                tp.enabled = True
+            try:
+                rp.save()
+                tp1.save()
+                tp2.save()
+            except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
+                raise HILError(f"{self.drive_label(d.node_id)}: PDO mapping failed: {e}") from e
+        # the drives' own heartbeats must be seen before arming
+        t_end = time.perf_counter() + max(0.2, 5 * self.drive_hb_ms / 1e3)
+        while np.isnan(self._hb_seen).any() and time.perf_counter() < t_end:
+            time.sleep(0.002)
+        missing = [self.drive_label(n) for n, s in zip(self.node_ids, self._hb_seen) if np.isnan(s)]
+        if missing:
+            raise HILError("no heartbeat from " + ", ".join(missing))
+
+    def _enable(self) -> None:
+        self.network.nmt.state = "OPERATIONAL"  # broadcast NMT start
+        self._nmt_started = True
+        for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION):
+            for node in self.nodes:
+                self._sdo_write(node, 0x6040, None, int(cw))
+        self._cw = int(Controlword.ENABLE_OPERATION)
+
+    def _poll_states(self) -> list[DriveState]:
+        out = []
+        for node in self.nodes:
+            try:
+                sw = node.sdo[0x6041].raw
+                out.append(CiA402State.from_statusword(sw).neutral)
+            except (canopen.SdoCommunicationError, canopen.SdoAbortedError):
+                out.append(DriveState.UNKNOWN)
+        return out
+
+    def _set_period(self, period_s: float) -> None:
+        for node in self.nodes:
+            self._sdo_write(node, 0x1006, None, int(round(period_s * 1e6)))
+
+    def _read_feedback(self) -> Feedback:
+        sw, pos, vel = [], [], []
+        for node in self.nodes:
+            try:
+                sw.append(node.sdo[0x6041].raw)
+                pos.append(node.sdo[0x6064].raw)
+                vel.append(node.sdo[0x606C].raw)
+            except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
+                raise HILError(f"{self.drive_label(node.id)}: encoder read failed: {e}") from e
+        states = np.array([CiA402State.from_statusword(s).neutral for s in sw], dtype=float)
+        return Feedback(position=np.array(pos, float) * 2 * np.pi / self._cpr,
+                        velocity=np.array(vel, float) * 2 * np.pi / self._cpr,
+                        torque=np.zeros(self.n), state=states)
+
+    def _write(self, targets: np.ndarray) -> None:
+        cw = self._od_cw.encode_raw(self._cw)
+        if self.velocity_mode:
+            counts = np.rint(targets * self._cpr / (2 * np.pi))
+            enc = self._od_tv.encode_raw
+            lo, hi = -(2 ** 31), 2 ** 31 - 1
+        else:
+            counts = np.rint(targets / self._rated * 1e3)
+            enc = self._od_tt.encode_raw
+            lo, hi = -(2 ** 15), 2 ** 15 - 1
+        counts = np.clip(counts, lo, hi)
+        with self._cond:
+            self._rx[:] = False
+        send = self.bus.send
+        for k, c in zip(self.node_ids, counts):
+            send(can.Message(arbitration_id=0x200 + k, data=cw + enc(int(c)), is_extended_id=False))
+
+    def _trigger_and_wait(self, timeout: float) -> list[int]:
+        self.bus.send(can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._rx.all(), timeout):
+                return [k for k, r in zip(self.node_ids, self._rx.all(axis=1)) if not r]
+        return []
+
+    def _feedback(self) -> Feedback:
+        states = np.array([CiA402State.from_statusword(int(s)).neutral for s in self._sw], dtype=float)
+        return Feedback(position=self._pos * 2 * np.pi / self._cpr,
+                        velocity=self._vel * 2 * np.pi / self._cpr,
+                        torque=self._trq * self._rated / 1e3, state=states)
+
+    def statewords(self) -> list[CiA402State]:
+        return [CiA402State.from_statusword(int(s)) for s in self._sw]
+
+    def _check_heartbeats(self) -> None:
+        now = time.perf_counter()
+        age = now - self._hb_seen
+        for nid, a in zip(self.node_ids, age):
+            if not a <= self.drive_hb_timeout:
+                self.latch_fault(f"heartbeat of {self.drive_label(nid)} lost "
+                                 f"(last seen {a * 1e3:.0f} ms ago, timeout "
+                                 f"{self.drive_hb_timeout * 1e3:.0f} ms)")
+
+    def _exchange(self, cw: int) -> None:
+        self._cw = cw
+        self._write(np.zeros(self.n))
+        self._trigger_and_wait(min(0.05, self.cfg.feedback_timeout_s))
+
+    def _quick_stop(self) -> None:
+        if not self._nmt_started:
+            return
+        self._exchange(int(Controlword.QUICK_STOP))
+
+    def _disable(self) -> None:
+        if not self._nmt_started:
+            return
+        self._exchange(int(Controlword.DISABLE_VOLTAGE))
+        try:
+            self.network.nmt.state = "PRE-OPERATIONAL"
+        except Exception:
+            pass
+
+    def _close(self) -> None:
+        if self.network is not None:
+            if self.network.notifier is not None:
+                self.network.notifier.stop(0.5)
+            self.network.bus = None
+            self.network = None
+
+
+def estop(bus: can.BusABC, node_ids, eds: Path | str = DEFAULT_EDS, timeout_s: float = 0.1) -> dict[int, str]:
+    """Send quick stop (controlword 0x0002, SDO) to every node; return node -> outcome.
+
+    Used by ``mm-cosim hil --estop``: works from a second process while a session runs.
+    """
+    net = canopen.Network(bus)
+    net.NOTIFIER_CYCLE = 0.1
+    net.connect()
+    out: dict[int, str] = {}
+    try:
+        for k in node_ids:
+            node = canopen.RemoteNode(int(k), str(eds))
+            node.sdo.RESPONSE_TIMEOUT = timeout_s
+            node.sdo.MAX_RETRIES = 0
+            net.add_node(node)
+            try:
+                node.sdo[0x6040].raw = int(Controlword.QUICK_STOP)
+                out[k] = "quick stop"
+            except Exception as e:
+                out[k] = f"no answer ({e})"
+    finally:
+        net.notifier.stop(0.5)
+        net.bus = None
+    return out
