@@ -99,8 +99,10 @@ def test_resolved_desired_velocity_consistent_with_desired_configuration(resolve
     scale = np.abs(eta_d_dot).max(axis=0)
     # analytic η̇_d ≈ d/dt η_d to 2 % of each component's peak (the rest is O(h) of the step)
     assert np.all(np.abs(fd[5:] - mid[5:]).max(axis=0) < 0.02 * scale + 1e-4)
-    assert np.abs(np.diff(eta_d[1:], axis=0)).max() < 0.02  # no jump in η_d, no branch switch
-    assert law.branch_holds == 0
+    assert np.abs(np.diff(eta_d[1:], axis=0)).max() < 0.02  # no jump in η_d
+    # this large eight turns the vehicle so far that the wrist passes its ±175° limit, where
+    # the nearest closed-form branch wraps by 2π: those switches were refused, not followed
+    assert law.kin.arm.switch_refused > 0
 
 
 def test_resolved_vehicle_keeps_r_min_on_the_line_of_sight(resolved_eight):
@@ -141,9 +143,8 @@ def test_r_min_lies_in_the_dexterous_workspace(jr2):
         T = np.eye(4)
         T[:3, :3] = R_ab.T @ R
         T[:3, 3] = R_ab.T @ (target - p_ab)
-        best = min((kin.arm.ik(T, rd.arm.home + d) for d in (0, 0.5, -0.5)),
-                   key=lambda q: np.linalg.norm(kin.arm.fk(q)[:3, 3] - T[:3, 3]))
-        assert np.linalg.norm(kin.arm.fk(best)[:3, 3] - T[:3, 3]) < 1e-6
+        q = kin.arm.solver.solve(T, rd.arm.home)  # closed form, within the joint limits
+        assert np.abs(kin.arm.fk(q) - T).max() < 1e-7
 
 
 def test_bad_gains_are_config_errors(jr2):

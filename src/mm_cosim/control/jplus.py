@@ -150,57 +150,60 @@ class JPlusLaw:
 
 
 # -- robot binding --------------------------------------------------------------------------
-class DHArm:
-    """Arm FK/Jacobian/IK from the modified-DH joints of a robot description.
+class ArmKinematics:
+    """The arm seen from its base frame, on top of :mod:`mm_cosim.kinematics`.
 
-    Stand-in until :mod:`mm_cosim.kinematics` provides the arm kinematics (a second copy of
-    the DH chain, noted in the S3/S4 report). ``fk(q)`` 4x4 flange (incl. tool) in the arm
-    base frame; ``jacobian(q)`` geometric 6xn in the arm base frame; ``ik(T, q_ref)``
-    damped Newton on the pose error seeded at ``q_ref`` (the thesis' "partial Jacobian
-    inverse" route): it stays on the branch of ``q_ref``, so it never jumps between IK
-    branches.
+    ``fk(q)`` 4x4 tool frame and ``frames(q)`` DH frames 1..n (arm base frame) from
+    :class:`~mm_cosim.kinematics.RobotKinematics`; ``jacobian(q)`` geometric 6xn in the arm
+    base frame; ``ik(T, q_ref)`` the closed-form IK (:mod:`mm_cosim.kinematics.ik`), branch
+    nearest to ``q_ref`` within the joint limits. When that branch is far from ``q_ref``
+    (a branch switch, or a joint limit wrapping a joint by 2π) or the target is unreachable,
+    ``ik`` returns a damped-Newton refinement from ``q_ref`` instead (the thesis' "partial
+    Jacobian inverse" route), which is continuous by construction; ``switch_refused`` counts
+    those steps.
     """
 
-    def __init__(self, arm_spec):
-        j = arm_spec.joints
-        self.alpha = np.array([x.alpha for x in j])
-        self.a = np.array([x.a for x in j])
-        self.d = np.array([x.d for x in j])
-        self.offset = np.array([x.offset for x in j])
-        self.tool = np.asarray(arm_spec.tool, dtype=float)
-        self.home = np.asarray(arm_spec.home, dtype=float)
-        self.lower, self.upper = arm_spec.lower, arm_spec.upper
-        self.n = len(j)
+    def __init__(self, rk, max_branch_step: float = 0.2):
+        from ..kinematics.ik import arm_ik
+
+        self.rk = rk
+        self.solver = arm_ik(rk.desc)
+        self.n = rk.n
+        self.home = np.asarray(rk.desc.arm.home, dtype=float)
+        self.a = np.array([j.a for j in rk.desc.arm.joints])
+        self.max_branch_step = float(max_branch_step)
+        self.switch_refused = 0
 
     def frames(self, q):
-        T = np.eye(4)
-        out = []
-        for i in range(self.n):
-            ca, sa = np.cos(self.alpha[i]), np.sin(self.alpha[i])
-            th = q[i] + self.offset[i]
-            ct, st = np.cos(th), np.sin(th)
-            A = np.array([[ct, -st, 0.0, self.a[i]],
-                          [st * ca, ct * ca, -sa, -sa * self.d[i]],
-                          [st * sa, ct * sa, ca, ca * self.d[i]],
-                          [0.0, 0.0, 0.0, 1.0]])
-            T = T @ A
-            out.append(T)
-        return out
+        return self.rk.arm_frames(np.asarray(q, dtype=float))[1:-1]
 
     def fk(self, q) -> np.ndarray:
-        return self.frames(q)[-1] @ self.tool
+        return self.rk.arm_fk(q)
 
     def jacobian(self, q) -> np.ndarray:
-        fr = self.frames(q)
-        pe = (fr[-1] @ self.tool)[:3, 3]
+        F = self.rk.arm_frames(np.asarray(q, dtype=float))
+        pe = F[-1][:3, 3]
         J = np.zeros((6, self.n))
-        for i, T in enumerate(fr):
-            z, o = T[:3, 2], T[:3, 3]  # modified DH: joint i turns about z of frame i
+        for i in range(self.n):
+            z, o = F[1 + i][:3, 2], F[1 + i][:3, 3]  # modified DH: joint i turns about z_i
             J[:3, i] = np.cross(z, pe - o)
             J[3:, i] = z
         return J
 
-    def ik(self, T_target: np.ndarray, q_ref, iters: int = 30, tol: float = 1e-10):
+    def ik(self, T_target: np.ndarray, q_ref) -> np.ndarray:
+        from ..kinematics.ik import UnreachableError
+
+        q_ref = np.asarray(q_ref, dtype=float)
+        try:
+            q = self.solver.solve(T_target, q_ref)
+            if np.max(np.abs(q - q_ref)) <= self.max_branch_step:
+                return q
+        except UnreachableError:
+            pass
+        self.switch_refused += 1
+        return self.newton(T_target, q_ref)
+
+    def newton(self, T_target, q_ref, iters: int = 20, tol: float = 1e-12) -> np.ndarray:
         q = np.array(q_ref, dtype=float)
         for _ in range(iters):
             T = self.fk(q)
@@ -214,6 +217,7 @@ class DHArm:
 
 def jr2_kinematics(robot: str = "jr2"):
     """(WholeBodyKinematics, mecanum allocation B 4x3, RobotDescription) of a robot."""
+    from ..kinematics import kinematics
     from ..robots import load_robot
 
     try:
@@ -224,7 +228,7 @@ def jr2_kinematics(robot: str = "jr2"):
         raise ConfigError(f"robot '{robot}' has no arm", element="robot")
     w = rd.wheels
     B = w.allocation_matrix()
-    kin = WholeBodyKinematics(DHArm(rd.arm), L_v=rd.arm.L_v, d_1=rd.arm.d_1, d_v=rd.d_v,
+    kin = WholeBodyKinematics(ArmKinematics(kinematics(rd)), L_v=rd.arm.L_v, d_1=rd.arm.d_1, d_v=rd.d_v,
                               mount_yaw=rd.arm.mount_yaw)
     return kin, B, rd
 

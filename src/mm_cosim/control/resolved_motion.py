@@ -18,11 +18,14 @@ Two steps resolve the redundant 9-dof pose task (6 equations, 9 unknowns):
 2. **Arm joints from the remaining pose (4.43-4.44)**: in the arm base frame the EE target is
    ``μ = [R_min - L_v, 0, z_d - d_v - d_1]`` (the thesis writes ``z_d - d_v`` with its base
    height folded in) with orientation ``R_abᵀ R_d``; ``η_dm`` = the IK of ``μ`` seeded at the
-   previous ``η_dm`` (it stays on one branch). ``η̇_dm = J_arm(η_dm)⁺ [v_rel; ω_rel]`` with
+   previous ``η_dm``: the closed-form IK (:mod:`mm_cosim.kinematics.ik`), branch nearest to
+   the previous ``η_dm`` within the joint limits. ``η̇_dm = J_arm(η_dm)⁺ [v_rel; ω_rel]`` with
    the EE twist relative to the moving arm base, so ``η̇_d`` is consistent with ``η_d``
-   without finite differences of IK solutions. If the IK result ever jumps by more than
-   ``max_branch_step`` in one step (branch switch at a singularity), ``η_dm`` continues by
-   integrating ``η̇_dm`` instead, so a branch switch never becomes a command jump.
+   without finite differences of IK solutions. If the nearest branch is more than
+   ``max_branch_step`` away from the previous ``η_dm`` (a branch switch at a singularity or
+   a joint wrapped by 2π at its limit), ``η_dm`` continues from the previous value by a
+   damped-Newton correction instead (:class:`~mm_cosim.control.jplus.ArmKinematics`), so a
+   branch switch never becomes a command jump.
 
 Law (4.40; the thesis prints ``J1ᵀ`` for ``J1⁻¹``, equal because J1 is a rotation)::
 
@@ -73,9 +76,9 @@ class ResolvedMotionLaw:
         if not R_min > kin.L_v:
             raise ConfigError(f"R_min = {R_min} m must exceed L_v = {kin.L_v} m", element="R_min")
         self.kin, self.lam, self.R_min = kin, float(lam), float(R_min)
-        self.max_branch_step, self.eps, self.lam_max = float(max_branch_step), float(eps), float(lam_max)
+        kin.arm.max_branch_step = float(max_branch_step)
+        self.eps, self.lam_max = float(eps), float(lam_max)
         self.started = False
-        self.branch_holds = 0  # steps where the IK jumped and the differential solution was used
 
     def reset(self) -> None:
         self.started = False
@@ -104,11 +107,7 @@ class ResolvedMotionLaw:
         T_rel = np.eye(4)
         T_rel[:3, :3] = R_ab.T @ rpy_matrix(pose_d[3:6])
         T_rel[:3, 3] = R_ab.T @ (pd - p_ab)
-        q_ik = kin.arm.ik(T_rel, self.qd)
-        if self.started and np.max(np.abs(q_ik - self.qd)) > self.max_branch_step:
-            q_ik = self.qd + h * self.qd_dot
-            self.branch_holds += 1
-        self.qd = q_ik
+        self.qd = kin.arm.ik(T_rel, self.qd)
         w_v = np.array([0.0, 0.0, th_dot])
         pab_dot = np.array([pv_dot[0], pv_dot[1], 0.0]) + np.cross(w_v, p_ab - pv3)
         v_rel = R_ab.T @ (vd - pab_dot - np.cross(w_v, pd - p_ab))
