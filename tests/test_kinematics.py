@@ -42,10 +42,7 @@ def test_jacobians_against_finite_differences(name):
         J2 = k.J2(eta)
         assert J2.shape == (k.m, k.dof)
         # angles: differences wrapped, so a yaw crossing ±π does not spoil the quotient
-        def mu(e):
-            m = k.mu(e)
-            return m
-        J2n = _fd(mu, eta)
+        J2n = _fd(k.mu, eta)
         if k.task == "pose":
             J2n[3:] = _fd(lambda e: wrap_angle(k.mu(e)[3:] - k.mu(eta)[3:]), eta)
         assert np.abs(J2 - J2n).max() < 1e-7
