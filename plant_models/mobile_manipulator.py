@@ -93,7 +93,7 @@ def plant_params(spec: MobileManipulatorSpec) -> tuple[Param, ...]:
               "joint drive PI proportional gains; negative: drive_bandwidth * M_ii(eta0)", size=n),
         Param("joint_ki", [-1.0] * n, "N.m/rad",
               "joint drive PI integral gains; negative: kp * drive_bandwidth / 4", size=n),
-        Param("drive_bandwidth", 40.0, "rad/s", "velocity-loop bandwidth used for automatic joint gains"),
+        Param("drive_bandwidth", 150.0, "rad/s", "velocity-loop bandwidth used for automatic joint gains"),
         Param("wheel_torque_max", tw, "N.m", "wheel torque saturation (both modes)"),
         Param("joint_torque_max", spec.joint_effort.tolist(), "N.m", "joint torque saturation", size=n),
         Param("wheel_speed_max", float(spec.wheel_max_speed), "rad/s", "wheel speed command limit"),

@@ -228,18 +228,19 @@ class TreeModel:
         ss.timeIntegration.numberOfSteps = 1
         ss.timeIntegration.endTime = dt
         ss.timeIntegration.verboseMode = 0
-        ss.timeIntegration.explicitIntegration.dynamicSolverType = exu.DynamicSolverType.RK44
+        ss.timeIntegration.solverType = exu.DynamicSolverType.RK44
         # the end-of-step accelerations are not used by anyone: skip one tree evaluation
-        ss.timeIntegration.explicitIntegration.computeEndOfStepAccelerations = False
-        ss.solutionSettings.writeSolutionToFile = False
-        ss.solutionSettings.writeInitialValues = False
-        ss.solutionSettings.sensorsWritePeriod = 1e9
+        ss.timeIntegration.explicit.computeEndOfStepAccelerations = False
+        ss.solution.file.write = False
+        ss.solution.file.writeInitialValues = False
+        ss.solution.sensors.writePeriod = 1e9
         self.solver = exu.MainSolverExplicit()
         self.solver.InitializeSolver(mbs, ss)
         self._dt = dt
         self._sd = mbs.systemData
         self._built = True
         self._wrench_set = False
+        self._base_offset = np.array([0.0, 0.0, s.d_v])
         tr = s.tool_ht[:3, :3]
         self._tool_rot = None if np.allclose(tr, np.eye(3), atol=0, rtol=0) else tr.copy()
 
@@ -252,18 +253,20 @@ class TreeModel:
 
     def set_state(self, q, qd) -> None:
         """Overwrite the current coordinates and rates (FMU state restore, tests)."""
-        self._sd.SetODE2Coordinates(np.asarray(q, dtype=float).tolist())
-        self._sd.SetODE2Coordinates_t(np.asarray(qd, dtype=float).tolist())
-        # the explicit solver integrates from its own copy of the start-of-step state
-        self.solver.InitializeSolverInitialConditions(self.mbs, self.ss)
+        import exudyn as exu
+
+        # the explicit solver starts every step from the current configuration
+        for cfg in (exu.ConfigurationType.Current, exu.ConfigurationType.StartOfStep):
+            self._sd.SetODE2Coordinates(np.asarray(q, dtype=float).tolist(), configuration=cfg)
+            self._sd.SetODE2Coordinates_t(np.asarray(qd, dtype=float).tolist(), configuration=cfg)
 
     # -- inputs ---------------------------------------------------------------------------
     def set_forces(self, Q: np.ndarray) -> None:
         self.mbs.SetObjectParameter(self.kt, "jointForceVector", Q)
 
     def set_tip_wrench(self, force, torque) -> None:
-        """World-frame force (N) at the end-effector point and torque (N m). The tree takes
-        forces at the link origin, so the moment of the force about it is added."""
+        """World-frame force (N) at the end-effector point and torque (N m), held until the
+        next call (the point is taken at the time of the call)."""
         force = np.asarray(force, dtype=float)
         torque = np.asarray(torque, dtype=float)
         if not (force.any() or torque.any()):
@@ -273,10 +276,15 @@ class TreeModel:
                 self._push_wrench()
                 self._wrench_set = False
             return
-        R = np.asarray(self.mbs.GetSensorValues(self._s_rot)).reshape(3, 3)
-        r = R @ self.spec.tool_ht[:3, 3]
-        self._lf[-1] = force
-        self._lt[-1] = torque + np.cross(r, force)
+        p = np.asarray(self.mbs.GetSensorValues(self._s_tip))
+        # measured with exudyn 1.13.6 (tests/test_plants.py checks the result against J^T w):
+        # a linkForce acts as a force through the tree's base point (baseOffset, here
+        # [0, 0, d_v] in the world), not the link origin, and linkForces/linkTorques enter
+        # the equations of motion with the opposite sign to their documentation. So: the
+        # moment of the force about the base point, and minus signs.
+        p = p - self._base_offset
+        self._lf[-1] = -force
+        self._lt[-1] = -(torque + np.cross(p, force))
         self._push_wrench()
         self._wrench_set = True
 
