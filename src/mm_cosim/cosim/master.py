@@ -344,6 +344,11 @@ class Execution:
             u.in_factor = np.array([r.factor for r in rs])
             u.in_offset = np.array([r.offset for r in rs])
             u.identity = bool(np.all(u.in_factor == 1.0) and np.all(u.in_offset == 0.0))
+        self.select_record(record)
+
+    def select_record(self, record: Iterable[str] | None, also: Iterable[str] = ()) -> None:
+        """Record ``record`` (names or glob patterns; None: all outputs) plus the existing
+        outputs among ``also`` (base names expand to ``name[i]``), without duplicates."""
         if record is None:
             self.recorded = list(self.output_names)
         else:
@@ -355,6 +360,9 @@ class Execution:
                                       f"{', '.join(self.output_names[:30])}{' ...' if len(self.output_names) > 30 else ''}",
                                       element="record")
                 sel += [h for h in hits if h not in sel]
+            for base in also:
+                sel += [n for n in self.output_names
+                        if (n == base or (n.startswith(base + "[") and n.endswith("]"))) and n not in sel]
             self.recorded = sel
         self._rec_idx = np.array([self._sig_index[n] for n in self.recorded], dtype=np.intp)
 

@@ -30,6 +30,16 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def metric_signals(pkg: SspPackage) -> list[str]:
+    """Signal base names the root system's metrics annotation refers to."""
+    out = []
+    for a in pkg.ssd.system.annotations:
+        if a.type == "org.mm-cosim.metrics":
+            for el in a.element.iter():
+                out += [el.get(k) for k in ("signal", "desired", "actual") if el.get(k)]
+    return out
+
+
 def system_metrics(pkg: SspPackage, columns: dict[str, np.ndarray]) -> dict:
     """Metrics declared in the root system's ``org.mm-cosim.metrics`` annotation."""
     from .. import metrics as M
@@ -96,6 +106,8 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     ex = load(pkg, step=step, stop_time=stop_time, start_time=start_time, algorithm=algorithm,
               replace=replace, step_multiples=step_multiples, record=record)
     checked = ex.check_parameters(ex.collect_parameters(ssv, params))
+    if record is not None:  # metrics need their signals whatever the selection
+        ex.select_record(record, also=metric_signals(pkg))
     obs = list(observers)
     if progress:
         from .observers import ProgressBar

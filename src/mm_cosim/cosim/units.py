@@ -6,6 +6,8 @@ and optional parentheses, exponents written ``m2``, ``m^2`` or ``s-1``: ``N.s/m`
 is dimensionless. Each unit maps to SI exponents (kg, m, s, A, K, mol, cd, rad) with
 ``value_SI = factor * value + offset``; SSD ``ssc:Unit`` definitions take precedence.
 Radians are kept as a dimension of their own so that rad/s and 1/s are not confused.
+A side with no unit or ``"1"`` (the Block default, "not specified") connects to any unit
+unchanged; two specified units must be convertible.
 """
 from __future__ import annotations
 
@@ -129,6 +131,10 @@ def conversion(from_unit: str | None, to_unit: str | None, defs: dict | None = N
     """(factor, offset) with ``to_value = factor * from_value + offset``; raises
     :class:`UnitError` when the units are not convertible."""
     if (from_unit or "1") == (to_unit or "1"):
+        return 1.0, 0.0
+    # "1" or no unit on either side means "not specified" (the Block default), not a
+    # dimension to check: connecting it to anything passes values through unchanged
+    if (from_unit or "1") in ("1", "-") or (to_unit or "1") in ("1", "-"):
         return 1.0, 0.0
     e1, f1, o1 = parse_unit(from_unit, defs)
     e2, f2, o2 = parse_unit(to_unit, defs)

@@ -1,0 +1,153 @@
+"""A C FMU (not made by pythonfmu), compiled here with gcc against FMPy's FMI 2.0 headers,
+run in one master with pythonfmu FMUs: unit conversion (m -> mm), step rejection
+(the C FMU returns fmi2Discard for steps longer than its ``hmax``) and get/setFMUstate."""
+import math
+import shutil
+import subprocess
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mm_cosim.cosim import run_ssp
+from mm_cosim.cosim.writer import SsdWriter
+from mm_cosim.errors import FMUCallError
+
+C_SOURCE = r"""
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include "fmi2Functions.h"
+
+/* first-order lag y' = (u - y)/tau, exact ZOH step; u, y in mm. vr: 0 u, 1 y, 2 tau, 3 hmax */
+typedef struct { double v[4]; double t; int init; } Inst;
+
+FMI2_Export const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+FMI2_Export const char* fmi2GetVersion(void) { return fmi2Version; }
+FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean l, size_t n, const fmi2String cat[]) { return fmi2OK; }
+FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String res,
+        const fmi2CallbackFunctions* cb, fmi2Boolean visible, fmi2Boolean logging) {
+    if (strcmp(guid, "{c-lag-0001}") != 0) return NULL;
+    Inst* s = (Inst*)calloc(1, sizeof(Inst));
+    s->v[2] = 0.1; s->v[3] = 1.0;
+    return s;
+}
+FMI2_Export void fmi2FreeInstance(fmi2Component c) { free(c); }
+FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd, fmi2Real t1) {
+    ((Inst*)c)->t = t0; return fmi2OK; }
+FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return fmi2OK; }
+FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) { ((Inst*)c)->init = 1; return fmi2OK; }
+FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) { return fmi2OK; }
+FMI2_Export fmi2Status fmi2Reset(fmi2Component c) { return fmi2OK; }
+FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    Inst* s = (Inst*)c;
+    for (size_t i = 0; i < n; i++) { if (vr[i] > 3) return fmi2Error; v[i] = s->v[vr[i]]; }
+    return fmi2OK; }
+FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    Inst* s = (Inst*)c;
+    for (size_t i = 0; i < n; i++) { if (vr[i] > 3 || vr[i] == 1) return fmi2Error; s->v[vr[i]] = v[i]; }
+    return fmi2OK; }
+FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) {
+    Inst* copy = (Inst*)malloc(sizeof(Inst)); memcpy(copy, c, sizeof(Inst)); *st = copy; return fmi2OK; }
+FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) { memcpy(c, st, sizeof(Inst)); return fmi2OK; }
+FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate* st) { free(*st); *st = NULL; return fmi2OK; }
+FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t* n) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[], size_t n) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate* st) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
+        const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real d[]) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], const fmi2Real v[]) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet) {
+    Inst* s = (Inst*)c;
+    if (h > s->v[3] * (1.0 + 1e-12)) return fmi2Discard;   /* step too long: ask for a shorter one */
+    double e = exp(-h / s->v[2]);
+    s->v[1] = e * s->v[1] + (1.0 - e) * s->v[0];
+    s->t = t + h;
+    return fmi2OK; }
+FMI2_Export fmi2Status fmi2CancelStep(fmi2Component c) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status* v) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real* v) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer* v) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean* v) { return fmi2Error; }
+FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String* v) { return fmi2Error; }
+"""
+
+MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="CLag" guid="{c-lag-0001}" generationTool="gcc (test)"
+    variableNamingConvention="structured" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier="CLag" canHandleVariableCommunicationStepSize="true"
+      canGetAndSetFMUstate="true"/>
+  <UnitDefinitions><Unit name="mm"><BaseUnit m="1" factor="0.001"/></Unit><Unit name="s"><BaseUnit s="1"/></Unit></UnitDefinitions>
+  <ModelVariables>
+    <ScalarVariable name="u" valueReference="0" causality="input" variability="continuous" description="input">
+      <Real unit="mm" start="0"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="1" causality="output" variability="continuous" initial="exact" description="lagged input">
+      <Real unit="mm" start="0"/></ScalarVariable>
+    <ScalarVariable name="tau" valueReference="2" causality="parameter" variability="fixed" initial="exact" description="time constant">
+      <Real unit="s" start="0.1"/></ScalarVariable>
+    <ScalarVariable name="hmax" valueReference="3" causality="parameter" variability="tunable" initial="exact" description="longest accepted step">
+      <Real unit="s" start="1.0"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure><Outputs><Unknown index="2"/></Outputs><InitialUnknowns><Unknown index="2"/></InitialUnknowns></ModelStructure>
+</fmiModelDescription>
+"""
+
+
+@pytest.fixture(scope="module")
+def c_fmu(tmp_path_factory):
+    if shutil.which("gcc") is None:
+        pytest.fail("gcc is required for the C FMU test (install build-essential)")
+    import fmpy
+
+    inc = Path(fmpy.__file__).parent / "c-code"
+    d = tmp_path_factory.mktemp("cfmu")
+    (d / "lag.c").write_text(C_SOURCE)
+    so = d / "CLag.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-I", str(inc), "-o", str(so), str(d / "lag.c"), "-lm"],
+                   check=True, capture_output=True)
+    fmu = d / "CLag.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("modelDescription.xml", MODEL_DESCRIPTION)
+        zf.write(so, "binaries/linux64/CLag.so")
+    return fmu
+
+
+def _system(tmp_path, c_fmu, *, hmax=1.0, step=0.01, stop=0.5):
+    """step reference (m) -> C lag (mm) ; plant.x is not needed: ref -> lag is the unit path."""
+    res = tmp_path / "resources"
+    res.mkdir(exist_ok=True)
+    shutil.copy(c_fmu, res / "CLag.fmu")
+    w = SsdWriter("clag", stop_time=stop, step=step)
+    w.component("ref", "resources/step_reference.fmu", params={"final": 1.0, "t_step": 0.0})
+    w.component("lag", "resources/CLag.fmu", params={"tau": 0.1, "hmax": hmax})
+    w.component("lag2", "resources/first_order.fmu", params={"a": -10.0, "b": 10.0})
+    w.connect("ref.r", "lag.u")  # m -> mm: the master converts (factor 1000)
+    w.connect("ref.r", "lag2.u")
+    w.write(tmp_path)
+    return tmp_path
+
+
+def test_c_fmu_with_pythonfmu_and_unit_conversion(tmp_path, c_fmu):
+    r = run_ssp(_system(tmp_path, c_fmu))
+    t = r.columns["time"]
+    exact = 1.0 - np.exp(-t / 0.1)  # r = 1 m from t = 0, exact ZOH lag
+    np.testing.assert_allclose(r.columns["lag.y"], 1000.0 * exact, rtol=0, atol=1e-9)  # in mm
+    np.testing.assert_allclose(r.columns["lag2.y"], exact, rtol=0, atol=1e-12)
+
+
+def test_step_rejection_redoes_discarded_steps(tmp_path, c_fmu):
+    d = _system(tmp_path, c_fmu, hmax=0.004, step=0.01, stop=0.1)
+    with pytest.raises(FMUCallError, match=r"unit 'lag': fmi2DoStep returned discard at t=0"):
+        run_ssp(d)
+    r = run_ssp(d, step_rejection=True)
+    assert r.manifest["rejected_steps"] == 2 * 10  # each step: 1 -> 2 (discard) -> 4 substeps
+    t = r.columns["time"]
+    np.testing.assert_allclose(r.columns["lag.y"], 1000.0 * (1.0 - np.exp(-t / 0.1)), atol=1e-9)
