@@ -148,7 +148,9 @@ class SweepSpec:
             pts = []
             for p in ps:
                 for v in p.grid_values():
-                    pts.append({**nominal, p.key: v})
+                    pt = {**nominal, p.key: v}
+                    if pt not in pts:  # the all-nominal point once, not once per parameter
+                        pts.append(pt)
             return pts
         if self.sampling == "random":
             rng = np.random.default_rng(self.seed)
@@ -319,7 +321,8 @@ def parse_spec(data: dict, source: str, base_dir: Path, text: str = "") -> Sweep
         raise _err(src, sorted(unknown)[0], "unknown table; valid: sweep, parameters, fixed, plots")
     sw = data.get("sweep")
     if not isinstance(sw, dict):
-        raise _err(src, "sweep", "missing [sweep] table")
+        hint = " (this is a tune spec: use mm-cosim tune)" if "tune" in data else ""
+        raise _err(src, "sweep", "missing [sweep] table" + hint)
     unknown = set(sw) - _SWEEP_KEYS
     if unknown:
         raise _err(src, f"sweep.{sorted(unknown)[0]}", f"unknown key; valid: {', '.join(sorted(_SWEEP_KEYS))}")
