@@ -139,3 +139,14 @@ def test_param_error_and_payload():
     assert mp.M(eta)[0, 0] - m0.M(eta)[0, 0] == pytest.approx(2.0)
     mp.set_payload(0.0)
     assert np.allclose(mp.M(eta), m0.M(eta))
+
+
+@pytest.mark.parametrize("name", ["jr2", "jr2_3r", "prototype", "ftc_platform"])
+def test_pinocchio_task_jacobians_equal_our_kinematics(name):
+    """NominalModel.J/Jdot (Pinocchio geometric Jacobians) vs RobotKinematics (our own chain)."""
+    nm = NominalModel(name)
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        q, qd = rng.uniform(-1.4, 1.4, nm.dof), rng.uniform(-1, 1, nm.dof)
+        assert np.abs(nm.J(q) - nm.kin.J(q)).max() < 1e-12
+        assert np.abs(nm.Jdot(q, qd) - nm.kin.Jdot(q, qd)).max() < 1e-12

@@ -66,6 +66,7 @@ class NominalModel:
         if self.desc.arm is not None:
             fid = self.model.getFrameId("tool0")
             self._tool_in_last = self.model.frames[fid].placement.translation.copy()
+        self._ee_frame = self.model.getFrameId("tool0" if self.desc.arm is not None else "base_link")
         self.payload_mass = 0.0
         self.set_payload(payload_mass)
         self.data = self.model.createData()
@@ -123,11 +124,25 @@ class NominalModel:
         return self.kin.J1(q).T @ self.g_inertial(q)
 
     def J(self, q) -> np.ndarray:
-        """Task Jacobian μ̇ = J ξ (see :class:`~mm_cosim.kinematics.robot.RobotKinematics`)."""
-        return self.kin.J(q)
+        """Task Jacobian μ̇ = J ξ (as :class:`~mm_cosim.kinematics.robot.RobotKinematics`,
+        geometric part from Pinocchio: the same numbers, ~10x faster)."""
+        q = self._qv(q)
+        pin.computeJointJacobians(self.model, self.data, q)
+        Jg = pin.getFrameJacobian(self.model, self.data, self._ee_frame, pin.LOCAL_WORLD_ALIGNED)
+        R = pin.updateFramePlacement(self.model, self.data, self._ee_frame).rotation
+        return self.kin.task_jacobians(Jg, R)[0] @ self.kin.J1(q)
 
     def Jdot(self, q, qd) -> np.ndarray:
-        return self.kin.Jdot(q, qd)
+        """dJ/dt along ξ = qd: μ̈ = J ξ̇ + J̇ ξ."""
+        q = self._qv(q)
+        xi = np.asarray(qd, dtype=float)
+        ed = self.kin.J1(q) @ xi
+        pin.computeJointJacobiansTimeVariation(self.model, self.data, q, ed)
+        Jg = pin.getFrameJacobian(self.model, self.data, self._ee_frame, pin.LOCAL_WORLD_ALIGNED)
+        Jgd = pin.getFrameJacobianTimeVariation(self.model, self.data, self._ee_frame,
+                                                pin.LOCAL_WORLD_ALIGNED)
+        R = pin.updateFramePlacement(self.model, self.data, self._ee_frame).rotation
+        return self.kin.J_and_Jdot_from_geometric(q, xi, Jg, R, Jgd)[1]
 
     def inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
         """σ = M ξ̇ + n + g."""

@@ -31,6 +31,16 @@ from .frames import (dh_modified, matrix_to_rpy, rotz, rpy_rate_matrix, rpy_rate
 _Z = np.array([0.0, 0.0, 1.0])
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product (np.cross costs ~10x more for these small arrays)."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 class RobotKinematics:
     """Kinematics of one :class:`RobotDescription` (no FMI, no dynamics).
 
@@ -52,6 +62,7 @@ class RobotKinematics:
         self._dh = [] if arm is None else [(j.alpha, j.a, j.offset, j.d) for j in arm.joints]
         self._mount = np.eye(4) if arm is None else arm.mount()
         self._tool = np.eye(4) if arm is None else arm.tool
+        self._memo = None
 
     # ------------------------------------------------------------------ frames
     def _check(self, eta) -> np.ndarray:
@@ -91,7 +102,7 @@ class RobotKinematics:
 
     def fk(self, eta) -> np.ndarray:
         """End-effector pose [x, y, z, roll, pitch, yaw] (m, rad) for every robot."""
-        T = self.ee_transform(eta)
+        T = self._geom(self._check(eta))[2]
         return np.concatenate([T[:3, 3], matrix_to_rpy(T[:3, :3])])
 
     def mu(self, eta) -> np.ndarray:
@@ -116,89 +127,96 @@ class RobotKinematics:
         Jd[:2, :2] = r * np.array([[-s, -c], [c, -s]])
         return Jd
 
-    def _axes(self, eta):
-        """Per coordinate: (kind, axis, origin) in the world; kind 'P' or 'R'."""
-        F = self.frames(eta) if self.n else [self.vehicle_transform(eta)]
-        Tv = F[0]
-        ax = [("P", np.array([1.0, 0, 0]), Tv[:3, 3]), ("P", np.array([0, 1.0, 0]), Tv[:3, 3]),
-              ("R", _Z, Tv[:3, 3])]
-        # DH frame i (i = 1..n) is F[1 + i]; joint i rotates about its z axis
-        for i in range(1, self.n + 1):
-            Ti = F[1 + i]
-            ax.append(("R", Ti[:3, 2].copy(), Ti[:3, 3].copy()))
-        pe = (F[-1] if self.n else Tv)[:3, 3]
-        return ax, pe
+    def _geom(self, eta):
+        """(kinds, Z, O, T_ee): unit axis and a point on it per coordinate (world), the tool
+        frame. Cached for the last η, since J, J̇ and FK of one control step share it."""
+        key = eta.tobytes()
+        if self._memo is not None and self._memo[0] == key:
+            return self._memo[1]
+        if self.n:
+            F = self.frames(eta)
+            Tv, Te = F[0], F[-1]
+            Fj = F[2:2 + self.n]
+        else:
+            Tv = Te = self.vehicle_transform(eta)
+            Fj = []
+        Z = np.empty((self.dof, 3))
+        O = np.empty((self.dof, 3))
+        Z[0], Z[1], Z[2] = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), _Z
+        O[:3] = Tv[:3, 3]
+        for i, Ti in enumerate(Fj):           # joint i+1 rotates about z of DH frame i+1
+            Z[3 + i] = Ti[:3, 2]
+            O[3 + i] = Ti[:3, 3]
+        out = (Z, O, Te)
+        self._memo = (key, out)
+        return out
 
     def geometric_jacobian(self, eta) -> np.ndarray:
         """6 x dof: [v_ee; ω] (world) = Jg η̇, v_ee the velocity of the tool point."""
         eta = self._check(eta)
-        ax, pe = self._axes(eta)
+        Z, O, Te = self._geom(eta)
         Jg = np.zeros((6, self.dof))
-        for k, (kind, z, o) in enumerate(ax):
-            if kind == "P":
-                Jg[:3, k] = z
-            else:
-                Jg[:3, k] = np.cross(z, pe - o)
-                Jg[3:, k] = z
+        Jg[:3, :2] = Z[:2].T
+        Jg[:3, 2:] = _cross(Z[2:], Te[:3, 3] - O[2:]).T
+        Jg[3:, 2:] = Z[2:].T
         return Jg
 
     def geometric_jacobian_dot(self, eta, eta_dot) -> np.ndarray:
         """dJg/dt along η̇ (6 x dof)."""
         eta = self._check(eta)
         ed = np.asarray(eta_dot, dtype=float)
-        ax, pe = self._axes(eta)
-
-        def point_velocity(p, upto):
-            v = np.zeros(3)
-            for k in range(upto):
-                kind, z, o = ax[k]
-                v += z * ed[k] if kind == "P" else np.cross(z, p - o) * ed[k]
-            return v
-
-        def omega(upto):
-            w = np.zeros(3)
-            for k in range(upto):
-                if ax[k][0] == "R":
-                    w += ax[k][1] * ed[k]
-            return w
-
-        ve = point_velocity(pe, self.dof)
+        Z, O, Te = self._geom(eta)
+        pe = Te[:3, 3]
+        R = slice(2, self.dof)                       # revolute coordinates
+        wz = Z[R] * ed[R, None]                      # ω contributions
+        zxo = _cross(wz, O[R])
+        # exclusive prefix sums: what the bodies *before* joint k contribute
+        W = np.vstack([np.zeros(3), np.cumsum(wz, axis=0)[:-1]])      # ω of the body carrying axis k
+        S = np.vstack([np.zeros(3), np.cumsum(zxo, axis=0)[:-1]])
+        v_lin = np.array([ed[0], ed[1], 0.0])
+        v_o = v_lin + _cross(W, O[R]) - S           # velocity of the point O_k
+        w_all = wz.sum(axis=0)
+        v_e = v_lin + _cross(w_all, pe) - zxo.sum(axis=0)
+        zd = _cross(W, Z[R])
         Jd = np.zeros((6, self.dof))
-        for k, (kind, z, o) in enumerate(ax):
-            if kind == "P":
-                continue  # world-fixed axes
-            w = omega(k)        # angular velocity of the body carrying axis k
-            zd = np.cross(w, z)
-            vo = point_velocity(o, k)
-            Jd[:3, k] = np.cross(zd, pe - o) + np.cross(z, ve - vo)
-            Jd[3:, k] = zd
+        Jd[:3, R] = (_cross(zd, pe - O[R]) + _cross(Z[R], v_e - v_o)).T
+        Jd[3:, R] = zd.T
         return Jd
+
+    # analytic (task) Jacobians from geometric ones; shared with the Pinocchio fast path of
+    # mm_cosim.dynamics.NominalModel, which supplies Jg, J̇g itself
+    def task_jacobians(self, Jg: np.ndarray, R_ee: np.ndarray, Jgd: np.ndarray | None = None,
+                       eta_dot=None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(J2, J̇2) from the geometric Jacobian ``Jg`` (and ``J̇g`` along ``eta_dot``)."""
+        if self.task == "position":
+            return Jg[:3], None if Jgd is None else Jgd[:3]
+        rpy = matrix_to_rpy(R_ee)
+        if abs(math.cos(rpy[1])) < 1e-9:
+            raise ValueError("pitch = ±90°: rpy rates undefined (representation singularity)")
+        E = rpy_rate_matrix(rpy)
+        Jw = np.linalg.solve(E, Jg[3:])            # E⁻¹ Jω
+        J2 = np.vstack([Jg[:3], Jw])
+        if Jgd is None:
+            return J2, None
+        Ed = rpy_rate_matrix_dot(rpy, Jw @ np.asarray(eta_dot, dtype=float))
+        return J2, np.vstack([Jgd[:3], np.linalg.solve(E, Jgd[3:] - Ed @ Jw)])
+
+    def J_and_Jdot_from_geometric(self, eta, xi, Jg, R_ee, Jgd_of_J1xi):
+        """(J, J̇) in ξ coordinates from ``Jg`` and ``J̇g`` (the latter along η̇ = J1 ξ)."""
+        J1 = self.J1(eta)
+        J2, J2d = self.task_jacobians(Jg, R_ee, Jgd_of_J1xi, J1 @ np.asarray(xi, float))
+        return J2 @ J1, J2d @ J1 + J2 @ self.J1dot(eta, xi)
 
     def J2(self, eta) -> np.ndarray:
         """μ̇ = J2(η) η̇ (m x dof), analytic (rpy-rate) Jacobian for the pose task."""
-        Jg = self.geometric_jacobian(eta)
-        if self.task == "position":
-            return Jg[:3]
-        rpy = self.fk(eta)[3:]
-        E = rpy_rate_matrix(rpy)
-        if abs(math.cos(rpy[1])) < 1e-9:
-            raise ValueError("pitch = ±90°: rpy rates undefined (representation singularity)")
-        return np.vstack([Jg[:3], np.linalg.solve(E, Jg[3:])])
+        eta = self._check(eta)
+        return self.task_jacobians(self.geometric_jacobian(eta), self._geom(eta)[2][:3, :3])[0]
 
     def J2dot(self, eta, eta_dot) -> np.ndarray:
         """dJ2/dt along η̇."""
         eta = self._check(eta)
-        ed = np.asarray(eta_dot, dtype=float)
-        Jgd = self.geometric_jacobian_dot(eta, ed)
-        if self.task == "position":
-            return Jgd[:3]
-        Jg = self.geometric_jacobian(eta)
-        rpy = self.fk(eta)[3:]
-        E = rpy_rate_matrix(rpy)
-        Jw = np.linalg.solve(E, Jg[3:])            # E⁻¹ Jω
-        rpy_dot = Jw @ ed
-        Ed = rpy_rate_matrix_dot(rpy, rpy_dot)
-        return np.vstack([Jgd[:3], np.linalg.solve(E, Jgd[3:] - Ed @ Jw)])
+        return self.task_jacobians(self.geometric_jacobian(eta), self._geom(eta)[2][:3, :3],
+                                   self.geometric_jacobian_dot(eta, eta_dot), eta_dot)[1]
 
     def J(self, eta) -> np.ndarray:
         """μ̇ = J(η) ξ, J = J2 J1 (m x dof)."""
@@ -208,8 +226,10 @@ class RobotKinematics:
         """dJ/dt along ξ: μ̈ = J ξ̇ + J̇ ξ."""
         eta = self._check(eta)
         xi = np.asarray(xi, dtype=float)
-        J1 = self.J1(eta)
-        return self.J2dot(eta, J1 @ xi) @ J1 + self.J2(eta) @ self.J1dot(eta, xi)
+        ed = self.J1(eta) @ xi
+        return self.J_and_Jdot_from_geometric(eta, xi, self.geometric_jacobian(eta),
+                                              self._geom(eta)[2][:3, :3],
+                                              self.geometric_jacobian_dot(eta, ed))[1]
 
 
 _CACHE: dict[str, RobotKinematics] = {}
