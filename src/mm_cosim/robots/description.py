@@ -77,6 +77,7 @@ class WheelSpec:
     inertia_spin: float
     inertia_transverse: float
     max_speed: float
+    roller_diameter: float = 0.0   # m, informative (0 = not given)
 
     def allocation_matrix(self) -> np.ndarray:
         """B (4x3): wheel speeds = B @ [u, v, r] (see :mod:`mm_cosim.kinematics.mecanum`)."""
@@ -261,6 +262,13 @@ class _Reader:
     def key(self, k: str) -> str:
         return f"{self.prefix}.{k}" if self.prefix else k
 
+    def only(self, allowed: set[str]) -> None:
+        """Unknown keys are typos until proven otherwise: reject them, listing the valid ones."""
+        for k in self.t:
+            if k not in allowed:
+                raise ConfigError(f"unknown key; valid: {', '.join(sorted(allowed))}",
+                                  source=self.src, element=self.key(k))
+
     def sub(self, k: str, required: bool = True) -> "_Reader | None":
         v = self.t.get(k)
         if v is None:
@@ -305,10 +313,13 @@ class _Reader:
             raise ConfigError(f"expected a string, got {v!r}", source=self.src, element=self.key(k))
         return v
 
-    def inertial(self, name: str = "") -> Inertial:
+    def inertial(self, name: str = "", check_keys: bool = True) -> Inertial:
+        if check_keys:
+            self.only(_INERTIAL_KEYS)
         m = self.num("mass", positive=True)
         com = self.vec("com", 3)
         it = self.sub("inertia")
+        it.only({"ixx", "iyy", "izz", "ixy", "ixz", "iyz"})
         I = np.array([[it.num("ixx", nonneg=True), it.num("ixy", 0.0), it.num("ixz", 0.0)],
                       [0.0, it.num("iyy", nonneg=True), it.num("iyz", 0.0)],
                       [0.0, 0.0, it.num("izz", nonneg=True)]])
@@ -319,7 +330,18 @@ class _Reader:
         if ev.min() < -tol or ev.max() > ev.sum() - ev.max() + 1e-9:
             raise ConfigError(f"not a physical inertia tensor (principal moments {ev})",
                               source=self.src, element=it.prefix)
-        return Inertial(m, com, I, self.t.get("name", name) if isinstance(self.t.get("name", name), str) else name)
+        return Inertial(m, com, I, self.str("name", name))
+
+
+_INERTIAL_KEYS = {"name", "mass", "com", "inertia"}
+_TOP_KEYS = {"name", "description", "base", "wheels", "arm", "thesis"}
+_BASE_KEYS = {"length", "width", "height", "d_v", "max_speed"} | _INERTIAL_KEYS - {"name"}
+_WHEEL_KEYS = {"radius", "diameter", "lx", "ly", "roller_angles_deg", "mass", "width", "max_speed",
+               "inertia_spin", "inertia_transverse", "roller_diameter"}
+_ARM_KEYS = {"name", "L_v", "d_1", "mount_yaw_deg", "payload_max", "home_deg", "tool_xyz",
+             "tool_rpy_deg", "base_link", "joints"}
+_JOINT_KEYS = {"name", "alpha_deg", "a", "d", "offset_deg", "lower_deg", "upper_deg", "velocity",
+               "effort", "link"}
 
 
 def _rpy_matrix(rpy) -> np.ndarray:
@@ -330,12 +352,15 @@ def _rpy_matrix(rpy) -> np.ndarray:
 def parse_robot(data: Mapping, source: str = "<dict>") -> RobotDescription:
     """Build a :class:`RobotDescription` from an already-read (merged) TOML dict."""
     r = _Reader(data, source, "")
+    r.only(_TOP_KEYS)
     name = r.str("name")
     b = r.sub("base")
+    b.only(_BASE_KEYS)
     base = BaseSpec(b.num("length", positive=True), b.num("width", positive=True),
                     b.num("height", positive=True), b.num("d_v", nonneg=True),
-                    b.num("max_speed", positive=True), b.inertial("chassis"))
+                    b.num("max_speed", positive=True), b.inertial("chassis", check_keys=False))
     w = r.sub("wheels")
+    w.only(_WHEEL_KEYS)
     has_r, has_d = "radius" in w.t, "diameter" in w.t
     if has_r == has_d:
         raise ConfigError("give exactly one of 'radius' or 'diameter'", source=source,
@@ -350,7 +375,8 @@ def parse_robot(data: Mapping, source: str = "<dict>") -> RobotDescription:
         inertia_spin=w.num("inertia_spin", 0.5 * wm * R * R, positive=True),
         inertia_transverse=w.num("inertia_transverse", wm * (3 * R * R + width * width) / 12,
                                  positive=True),
-        max_speed=w.num("max_speed", positive=True))
+        max_speed=w.num("max_speed", positive=True),
+        roller_diameter=w.num("roller_diameter", 0.0, nonneg=True))
     for i, g in enumerate(wheels.roller_angles):
         if abs(math.cos(g)) < 1e-6:
             raise ConfigError(f"roller angle {math.degrees(g)} deg gives no drive", source=source,
@@ -358,6 +384,7 @@ def parse_robot(data: Mapping, source: str = "<dict>") -> RobotDescription:
     arm = None
     a = r.sub("arm", required=False)
     if a is not None:
+        a.only(_ARM_KEYS)
         jt = a.t.get("joints")
         if not isinstance(jt, list) or not jt:
             raise ConfigError("expected a non-empty array of tables [[arm.joints]]", source=source,
@@ -367,6 +394,7 @@ def parse_robot(data: Mapping, source: str = "<dict>") -> RobotDescription:
             if not isinstance(j, Mapping):
                 raise ConfigError("expected a table", source=source, element=f"arm.joints[{i + 1}]")
             jr = _Reader(j, source, f"arm.joints[{i + 1}]")
+            jr.only(_JOINT_KEYS)
             lo, hi = math.radians(jr.num("lower_deg")), math.radians(jr.num("upper_deg"))
             if not lo < hi:
                 raise ConfigError(f"lower_deg must be < upper_deg, got {jr.t['lower_deg']} >= "
