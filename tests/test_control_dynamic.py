@@ -16,6 +16,7 @@ from mm_cosim.control.disturbance_observer import NonlinearDisturbanceObserver
 from mm_cosim.control.dynctrl import MecanumAllocation, pinv_dot, sig_pow
 from mm_cosim.control.lpid import LPIDLaw
 from mm_cosim.control.npid import NPIDLaw
+from mm_cosim.kinematics.mecanum import allocation_matrix
 
 
 def _toy(scale=1.0, payload=0.0):
@@ -188,7 +189,7 @@ def test_pinv_dot_matches_finite_differences():
 
 
 def test_allocation_reproduces_force_and_saturates():
-    al = MecanumAllocation(0.127, 0.2225, 0.2045, tau_wheel_max=10.0, tau_joint_max=np.full(3, 50.0))
+    al = MecanumAllocation(allocation_matrix(0.127, 0.2225, 0.2045), tau_wheel_max=10.0, tau_joint_max=np.full(3, 50.0))
     sigma = np.array([20.0, -8.0, 3.0, 10.0, -60.0, 5.0])
     tw, tj = al.wheel_joint(sigma)
     np.testing.assert_allclose(al.applied(tw, tj)[:3], sigma[:3], atol=1e-12)

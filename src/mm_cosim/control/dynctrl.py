@@ -28,7 +28,6 @@ import numpy as np
 
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError
-from ..kinematics.mecanum import allocation_matrix
 
 N_ARM = 3  # JR2-3R: the thesis' S1/S2 robot (3-dof base + first three AUBO joints)
 NQ = 3 + N_ARM
@@ -74,9 +73,9 @@ class MecanumAllocation:
     is the minimum-norm allocation over the live wheels (the thesis' weighted A_w^+).
     """
 
-    def __init__(self, R: float, lx: float, ly: float, tau_wheel_max: float,
-                 tau_joint_max: np.ndarray, health=(1.0, 1.0, 1.0, 1.0)):
-        self.B = allocation_matrix(R, lx, ly)
+    def __init__(self, B: np.ndarray, tau_wheel_max: float, tau_joint_max: np.ndarray,
+                 health=(1.0, 1.0, 1.0, 1.0)):
+        self.B = np.asarray(B, dtype=float)
         H = np.diag(np.asarray(health, dtype=float))
         self.Bt_pinv = np.linalg.pinv(self.B.T @ H)
         self.tau_wheel_max = float(tau_wheel_max)
@@ -136,24 +135,26 @@ class ComputedTorqueBase(TaskSpaceLaw):
 
 # -- Block side ------------------------------------------------------------------------
 TRAJ_INPUTS = (
-    Port("pose_d", 6, "m", "desired end-effector pose [x, y, z, roll, pitch, yaw] (m, rad); position used"),
-    Port("vel_d", 6, "m/s", "desired end-effector velocity (linear, angular)"),
-    Port("acc_d", 6, "m/s2", "desired end-effector acceleration (linear, angular)"),
+    Port("pose_d", 6, "1", "desired end-effector pose [x, y, z, roll, pitch, yaw] (m, rad); position used"),
+    Port("vel_d", 6, "1", "desired end-effector velocity (linear, angular)"),
+    Port("acc_d", 6, "1", "desired end-effector acceleration (linear, angular)"),
 )
 MEAS_INPUTS = (
     Port("eta", NQ, "1", "measured configuration [x, y, psi, th1..th3] (m, m, rad, rad)"),
     Port("xi", NQ, "1", "measured body twist and joint rates [u, v, r, th1_dot..] (m/s, rad/s)"),
-    Port("ee_pose", 6, "m", "measured end-effector pose [x, y, z, roll, pitch, yaw] (m, rad)"),
+    Port("ee_pose", 6, "1", "measured end-effector pose [x, y, z, roll, pitch, yaw] (m, rad)"),
 )
+# mixed-unit vectors carry unit "1" (as the plant's ports), the units are in the descriptions
 CMD_OUTPUTS = (
-    Port("wheel_cmd", 4, "N.m", "wheel torques FL, FR, RL, RR (positive drives forward), saturated"),
-    Port("joint_cmd", N_ARM, "N.m", "arm joint torques, saturated"),
+    Port("wheel_cmd", 4, "1", "wheel torques (N.m) FL, FR, RL, RR (positive drives forward), saturated"),
+    Port("joint_cmd", N_ARM, "1", "arm joint torques (N.m), saturated"),
 )
 COMMON_PARAMS = (
     Param("robot", "jr2_3r", description="robot of the nominal model (mm_cosim.robots)"),
     Param("param_error", 0.1, "1", "relative error of the nominal inertial parameters (0.1 = +10 %)"),
     Param("tau_wheel_max", 60.0, "N.m", "wheel torque limit", tunable=True),
-    Param("tau_joint_max", 150.0, "N.m", "arm joint torque limit (all joints)", tunable=True),
+    Param("tau_joint_max", 0.0, "N.m", "arm joint torque limit, all joints (0: the robot's joint efforts)",
+          tunable=True),
 )
 
 
@@ -175,9 +176,9 @@ class DynamicControllerBlock(Block):
 
         model = nominal_model(self.p["robot"], self.p["param_error"])
         desc = load_robot(self.p["robot"])
-        w = desc.wheels
-        self.alloc = MecanumAllocation(w.R, w.lx, w.ly, self.p["tau_wheel_max"],
-                                       np.full(N_ARM, self.p["tau_joint_max"]))
+        self._efforts = np.array([j.effort for j in desc.arm.joints], dtype=float)
+        self.alloc = MecanumAllocation(desc.wheels.allocation_matrix(), self.p["tau_wheel_max"],
+                                       self._joint_limits())
         self.law = self.make_law(model)
         self.law.reset()
         self.y["wheel_cmd"][:] = 0.0
@@ -187,7 +188,11 @@ class DynamicControllerBlock(Block):
         super().set_param(name, value)
         if getattr(self, "alloc", None) is not None and name in ("tau_wheel_max", "tau_joint_max"):
             self.alloc.tau_wheel_max = float(self.p["tau_wheel_max"])
-            self.alloc.tau_joint_max = np.full(N_ARM, float(self.p["tau_joint_max"]))
+            self.alloc.tau_joint_max = self._joint_limits()
+
+    def _joint_limits(self) -> np.ndarray:
+        lim = float(self.p["tau_joint_max"])
+        return self._efforts.copy() if lim <= 0 else np.full(N_ARM, lim)
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u

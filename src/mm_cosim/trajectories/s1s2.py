@@ -260,3 +260,11 @@ class S1S2Trajectory(Block):
     def set_state(self, state) -> None:
         super().set_state(state)
         self._make()
+
+
+class S2Trajectory(S1S2Trajectory):
+    """S2 eight-shaped EE path with payload and disturbance schedules (same ports as
+    :class:`S1S2Trajectory`, ``path`` defaults to ``eight``)."""
+
+    PARAMETERS = tuple(Param("path", "eight", description=p.description) if p.name == "path" else p
+                       for p in S1S2Trajectory.PARAMETERS)
