@@ -13,7 +13,7 @@ outputs  ``eta[3+n]``, ``xi[3+n]``, ``wheel_angle[4]``, ``wheel_speed[4]``, ``ee
          and the ``*_meas`` copies (the encoders are the measurement), plus
          ``drive_state[N]`` (:class:`DriveState` codes, config order), ``hil_bus_s`` (bus
          round trip of the step, s), ``hil_lateness_s`` (start lateness from the master's
-         pacer, NaN unpaced), ``hil_saturated`` (drives clamped this step).
+         pacer, 0 unpaced), ``hil_saturated`` (drives clamped this step).
 
 Each step: saturate the commands (speed, torque, acceleration limits from the robot
 description, overridable in ``[limits]``), write them to the drives, trigger, read
@@ -370,7 +370,7 @@ class HILParticipant(Participant):
         t_end = time.perf_counter()
         self._values[self._out["hil_saturated"]] = float(clamped.sum())
         self._update_outputs(fb, h)
-        self._values[self._out["hil_lateness_s"]] = late
+        self._values[self._out["hil_lateness_s"]] = 0.0 if math.isnan(late) else late
         tl = self.timing
         tl.n.append(n)
         tl.lateness.append(late)
@@ -398,7 +398,7 @@ class HILParticipant(Participant):
         self._theta_prev = theta
         eta = np.concatenate([self._pose, q])
         xi = np.concatenate([self.Bp @ w, dq])
-        self._values[self._out["hil_bus_s"]] = fb.bus_s
+        self._values[self._out["hil_bus_s"]] = 0.0 if math.isnan(fb.bus_s) else fb.bus_s
         self._write_outputs(eta, xi, theta, w, fb.state)
 
     def _write_outputs(self, eta, xi, theta, w, state) -> None:

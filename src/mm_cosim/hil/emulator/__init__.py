@@ -142,7 +142,7 @@ class DriveEmulator:
 
     def _ticker(self) -> None:
         while not self._stop.wait(self.tick_s):
-            now = time.perf_counter()
+            now = time.time()  # wall clock, like the frames' time stamps
             for n in self.nodes:
                 try:
                     n.tick(now)
@@ -211,6 +211,13 @@ class DriveEmulator:
                 pos, vel = self.axis_state(n.drive)
                 n.publish(pos, vel)
             self.cycle_log.append(time.perf_counter() - t_wall)
+
+    def request_reset(self) -> None:
+        """NMT reset node: the emulated plant restarts from its initial state (emulator
+        convenience for repeated sessions; a real robot stays where it is)."""
+        with self.lock:
+            self._initialized = False
+            self.n_steps = 0
 
     def ensure_initialized(self) -> None:
         with self.lock:

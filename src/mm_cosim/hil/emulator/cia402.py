@@ -79,7 +79,27 @@ class CiA402DriveNode:
         self.node.nmt.state = "PRE-OPERATIONAL"  # boot-up message, heartbeat (0x1017) starts
         net.subscribe(0x200 + self.drive.node_id, self._on_rpdo)
         net.subscribe(0x080, self._on_sync_node)
+        net.subscribe(0x000, self._on_nmt)
         self._sub_master_hb()
+
+    def _on_nmt(self, can_id, data, timestamp) -> None:
+        """NMT reset node (0x81) / reset communication (0x82) for this node or all."""
+        if len(data) < 2 or data[0] not in (0x81, 0x82) or data[1] not in (0, self.drive.node_id):
+            return
+        with self.host.lock:
+            if data[0] == 0x81:
+                self.node.data_store.clear()  # application parameters back to the EDS defaults
+                self.state = S.SWITCH_ON_DISABLED
+                self.host.request_reset()
+            else:
+                for k in [k for k in self.node.data_store if 0x1000 <= k < 0x2000]:
+                    del self.node.data_store[k]
+            self.cw, self.target, self.v_cmd, self._pending = 0, 0.0, 0.0, None
+            self.last_master_hb = None
+            self._refused = False
+            self._rpdo_map = self._tpdo_maps = None
+        self.node.nmt.stop_heartbeat()
+        self.node.nmt.state = "PRE-OPERATIONAL"  # boot-up message, as after a power cycle
 
     def detach(self) -> None:
         """Stop producing (heartbeat); used on stop and when the emulator goes bus-off."""
@@ -135,13 +155,15 @@ class CiA402DriveNode:
     def _on_master_hb(self, can_id, data, timestamp) -> None:
         master, _ = self.consumer()
         if can_id == 0x700 + master:
-            self.last_master_hb = time.perf_counter()
+            # the frame's own time stamp (wall clock): a busy emulator that handles the
+            # frame late must not see a heartbeat gap that was not on the bus
+            self.last_master_hb = timestamp if timestamp else time.time()
 
     def heartbeat_alive(self, now: float | None = None) -> bool:
         master, ms = self.consumer()
         if not master or not ms or self.last_master_hb is None:
             return False
-        now = time.perf_counter() if now is None else now
+        now = time.time() if now is None else now
         return (now - self.last_master_hb) <= ms / 1e3
 
     def tick(self, now: float) -> None:
@@ -162,7 +184,7 @@ class CiA402DriveNode:
             if self.state != S.OPERATION_ENABLED:
                 return
             self.state = S.QUICK_STOP_ACTIVE
-            self.trip_time = time.perf_counter()
+            self.trip_time = time.time()
             self.trip_reason = reason
             self.v_cmd = self.host.axis_state(self.drive)[1] if self.host._initialized else 0.0
         log.warning("emulated %s: quick stop: %s", self.drive.name, reason)
@@ -180,7 +202,7 @@ class CiA402DriveNode:
         """Enter FAULT with EMCY ``code`` (fault injection)."""
         with self.host.lock:
             self.state = S.FAULT
-            self.trip_time = time.perf_counter()
+            self.trip_time = time.time()
             self.trip_reason = f"fault 0x{code:04X}"
             self.node.data_store.setdefault(0x603F, {})[0] = self.od[0x603F].encode_raw(code)
         self._emcy(code)

@@ -73,6 +73,7 @@ class TappedBus(can.BusABC):
         self.inner = inner
         self.writer = writer
         self._wlock = threading.Lock()
+        self._slock = threading.Lock()
         self.is_known = is_known or (lambda _id: True)
         self.on_error = on_error
         self.unknown_frames = 0
@@ -89,7 +90,10 @@ class TappedBus(can.BusABC):
                     log.exception("CAN log write failed")
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.inner.send(msg, timeout)
+        # one sender at a time: the heartbeat thread and the control loop share the bus,
+        # and some interfaces (python-can-remote's websocket) are not thread-safe
+        with self._slock:
+            self.inner.send(msg, timeout)
         self._log(can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
                               is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
                               dlc=msg.dlc, data=msg.data, is_rx=False, channel=msg.channel))
@@ -188,6 +192,7 @@ class DriveProtocol(ABC):
         self.stall_timeout_s = max(0.25, 10 * self.period_s)
         self._closed = False
         self._stopped = False
+        self._arming = False
         self.emcy_log: list[tuple[int, int, str]] = []  # (node_id, code, text)
         for k in cfg.protocol:
             if k not in ("name", "mode") + self.KEYS:
@@ -230,6 +235,7 @@ class DriveProtocol(ABC):
 
     def arm(self) -> None:
         """Configure, start the heartbeat, enable; raise HILError if a drive refuses."""
+        self._arming = True
         try:
             self._configure()
             if self.master_heartbeat and self.heartbeat_period_s() > 0:
@@ -254,13 +260,18 @@ class DriveProtocol(ABC):
                         f"{why}: " + "; ".join(bad))
                 time.sleep(0.002)
             self.armed = True
+            self._last_cycle = time.perf_counter()
+            self._arming = False
         except Exception as e:
+            self._arming = False
             self.safe_stop(f"arm failed: {e}")
             if isinstance(e, HILError):
                 raise
             raise HILError(f"arming failed: {e}") from e
 
     def _loop_alive(self) -> bool:
+        if self._arming:  # SDO configuration may take longer than the stall timeout
+            return True
         return (time.perf_counter() - self._last_cycle) < self.stall_timeout_s
 
     def cycle(self, targets: np.ndarray) -> Feedback:
@@ -345,7 +356,7 @@ class DriveProtocol(ABC):
         except Exception as e:
             log.error("closing protocol failed: %s", e)
         if self.bus is not None:
-            self.bus.close_log()
+            self.bus.shutdown()  # closes the log; the caller's bus stays open
 
     def __enter__(self):
         self.open()

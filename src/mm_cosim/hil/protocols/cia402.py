@@ -259,6 +259,9 @@ class CiA402Protocol(DriveProtocol):
 
     def _configure(self) -> None:
         lim = self.limits
+        # reset node: drives restart from their EDS defaults (and boot up pre-operational)
+        self.network.nmt.send_command(0x81)
+        time.sleep(0.05)
         for i, (d, node) in enumerate(zip(self.drives, self.nodes)):
             self._sdo_write(node, 0x6040, None, int(Controlword.DISABLE_VOLTAGE))
             self._sdo_write(node, 0x6060, None,

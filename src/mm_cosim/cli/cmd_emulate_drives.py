@@ -1,0 +1,74 @@
+"""``mm-cosim emulate-drives CONFIG.toml``: run the drive emulator of a HIL config.
+
+Serves the config's drives (CiA 402 or ODrive nodes driving the ``[emulator] plant``) on
+a python-can-remote bus on 127.0.0.1 (``[emulator] serve``) until SIGINT/SIGTERM or
+``--duration``. A master in another process connects with ``[bus] interface = "remote"``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+
+from ..errors import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emulate-drives", help="emulate the drives of a HIL config (loopback bus)",
+                       description="Emulated CiA 402 / ODrive drives driving a plant model, served on "
+                                   "127.0.0.1 for a HIL master in another process.")
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="plant parameter (repeatable; wins over [emulator.params])")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--serve", metavar="127.0.0.1:PORT", help="override [emulator] serve")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..hil.config import load_config
+    from .cmd_export import parse_assignments
+    from ..hil.emulator import DriveEmulator
+
+    cfg = load_config(args.config)
+    if args.serve:
+        cfg.emulator["serve"] = args.serve
+    serve = cfg.emulator.get("serve")
+    if not serve:
+        raise ConfigError("no [emulator] serve address: a separate emulator process needs an "
+                          "inter-process bus (e.g. serve = \"127.0.0.1:54701\")", source=cfg.source,
+                          element="[emulator] serve")
+    if str(serve).rpartition(":")[0] not in ("127.0.0.1", "localhost", "::1"):
+        raise ConfigError(f"serve on the loopback address only, got {serve!r}", source=cfg.source,
+                          element="--serve")
+    params = {}
+    for k, v in parse_assignments(args.param).items():
+        try:
+            params[k] = json.loads(v)  # numbers and [lists]
+        except ValueError:
+            params[k] = v
+
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    # a short GIL switch interval keeps the bus threads responsive next to the plant step
+    sys.setswitchinterval(0.0005)
+    emu = DriveEmulator(cfg, plant_params=params)
+    try:
+        emu.start()
+        print(f"emulating {len(emu.nodes)} {cfg.protocol_name} drives ({cfg.mode} mode), plant "
+              f"{emu.plant_spec}, on ws://{serve}/ (virtual channel "
+              f"{cfg.emulator.get('virtual_channel', 'mm_cosim_hil')})", flush=True)
+        stop.wait(args.duration)
+    finally:
+        emu.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    summary = ", ".join(f"{n.drive.name}: {getattr(n.state, 'name', n.state)}" for n in emu.nodes)
+    print(f"stopped after {emu.n_steps} plant steps; {summary}", file=sys.stderr)
+    return 0
