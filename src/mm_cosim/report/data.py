@@ -2,7 +2,7 @@
 
 A run folder holds ``manifest.json``, ``metrics.json`` and ``timeseries.parquet``
 (``time`` + ``component.variable`` columns). The tracking pair (desired vs actual pose)
-is taken from, in order: the manifest's ``tracking`` entry, the SSD's
+is taken from, in order: the manifest's or metrics' ``tracking`` entry, the SSD's
 ``org.mm-cosim.metrics`` annotation (``mm:Tracking desired=... actual=...``) of the SSP
 named in the manifest, or columns named ``*.pose_d[i]`` / ``*.ee_pose[i]``.
 """
@@ -27,7 +27,7 @@ class RunData:
     desired: str | None = None  # component.port base name
     actual: str | None = None
     label: str = ""
-    events: list[dict] = field(default_factory=list)
+    events: list = field(default_factory=list)  # {"t", "label"} dicts or (t, target, kind, phase)
 
     @property
     def time(self) -> np.ndarray:
@@ -123,14 +123,18 @@ def load_run(path: str | Path, label: str | None = None) -> RunData:
     manifest = _read_json(p / "manifest.json")
     metrics = _read_json(p / "metrics.json")
     columns = read_timeseries(ts) if ts.is_file() else {}
-    tr = manifest.get("tracking") if isinstance(manifest.get("tracking"), dict) else None
-    pair = ((tr.get("desired"), tr.get("actual")) if tr and tr.get("desired") else None) \
-        or tracking_from_ssd(manifest.get("ssp")) or _guess_tracking(columns)
+    pair = None
+    for tr in (manifest.get("tracking"), metrics.get("tracking")):
+        if isinstance(tr, dict) and isinstance(tr.get("desired"), str) and isinstance(tr.get("actual"), str):
+            pair = (tr["desired"], tr["actual"])
+            break
+    pair = pair or tracking_from_ssd(manifest.get("ssp")) or _guess_tracking(columns)
     events = manifest.get("events") or manifest.get("faults") or []
     if not isinstance(events, list):
         events = []
+    events = [e for e in events if isinstance(e, dict) or (isinstance(e, (list, tuple)) and len(e) >= 2)]
     return RunData(p, manifest, metrics, columns, *(pair or (None, None)),
-                   label=label or p.name, events=[e for e in events if isinstance(e, dict)])
+                   label=label or p.name, events=events)
 
 
 def is_sweep(path: str | Path) -> bool:

@@ -35,7 +35,8 @@ MAX_POINTS = 1500
 _ACT = re.compile(r"(^|_)cmd($|_)|^(tau|torque|force|F|u)$")
 # bulky manifest entries left out of the summary table (they stay in manifest.json)
 _MANIFEST_SKIP = ("versions.", "parameters_applied.", "units.", "connections", "order", "ssp_sha256")
-_FAULT = re.compile(r"fault|health|failed", re.I)
+# signals whose steps are labelled events: fault-injector labels/health, payload changes
+_FAULT = re.compile(r"fault|health|failed|^label_|^payload(_mass)?$", re.I)
 
 
 def plotly_js() -> str:
@@ -130,9 +131,13 @@ def _time_shapes(runs: list[RunData]) -> tuple[list[dict], list[dict]]:
 def fault_events(run: RunData) -> list[tuple[float, str]]:
     ev = []
     for e in run.events:
-        t = e.get("t", e.get("time"))
+        if isinstance(e, dict):
+            t = e.get("t", e.get("time"))
+            label = str(e.get("label") or e.get("name") or e.get("kind") or "fault")
+        else:  # (t, target, kind, "start"|"end") of the fault manipulator
+            t, label = e[0], " ".join(str(x) for x in e[1:])
         if isinstance(t, (int, float)):
-            ev.append((float(t), str(e.get("label") or e.get("name") or e.get("kind") or "fault")))
+            ev.append((float(t), label))
     t = run.time
     for name, col in run.columns.items():
         if name == "time" or not _FAULT.search(name.split(".", 1)[-1]) or len(col) < 2:
@@ -222,7 +227,7 @@ def add_runs(rep: Report, runs: list[RunData]) -> None:
         rep.sections.append("<h2>Actuator commands</h2>" + "".join(parts))
     ev = [(r.label, t, lab) for r in runs for t, lab in fault_events(r)]
     if ev:
-        rep.sections.append("<h2>Fault labels</h2>" + _table(["run", "t (s)", "event"], ev, "faults"))
+        rep.sections.append("<h2>Events and fault labels</h2>" + _table(["run", "t (s)", "event"], ev, "faults"))
 
 
 def _sweep_metrics(rows: list[dict], spec_text: str) -> list[str]:
