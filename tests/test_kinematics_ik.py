@@ -89,3 +89,19 @@ def test_world_target_through_vehicle_pose():
     eta3 = np.array([1.0, 2.0, -2.0, 0.3, -0.4, 1.2])
     q3 = arm_ik(r3).solve(arm_target(r3, eta3[:3], k3.mu(eta3)), eta3[3:])
     assert np.abs(q3 - eta3[3:]).max() < 1e-9
+
+
+def test_aubo_ik_near_singularities():
+    """Elbow straight (q3 ≈ 0) and wrist singular (q5 ≈ 0), alone and together: a solution is
+    always found and reproduces the pose (the joints themselves are ill-conditioned there)."""
+    arm = load_robot("jr2").arm
+    ik = ArmIK(arm)
+    rng = np.random.default_rng(12)
+    for i in range(120):
+        q = rng.uniform(arm.lower, arm.upper)
+        if i % 3 != 1:
+            q[2] = rng.choice([0.0, 1e-12, 1e-9, -1e-6])
+        if i % 3 != 0:
+            q[4] = rng.choice([0.0, 1e-12, 1e-9, -1e-6])
+        T = ik.fk(q)
+        assert np.abs(ik.fk(ik.solve(T, q)) - T).max() < 1e-7

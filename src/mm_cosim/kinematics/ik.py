@@ -50,12 +50,18 @@ def _solve_cos_sin(a: float, b: float, c: float, what: str) -> list[float]:
 def _planar_2link(x: float, y: float, l1: float, l2: float, what: str) -> list[tuple[float, float]]:
     """(θa, θb) with l1 e(θa) + l2 e(θa + θb) = (x, y); both elbows."""
     c = (x * x + y * y - l1 * l1 - l2 * l2) / (2 * l1 * l2)
-    if abs(c) > 1 + 1e-12:
+    # a hair beyond ±1 is rounding at the reach boundary (elbow straight); the caller's FK
+    # check of the final joints guards exactness
+    if abs(c) > 1 + 1e-6:
         raise UnreachableError(f"{what}: distance {math.hypot(x, y):.6g} m outside the planar "
                                f"reach [{abs(l1 - l2):.6g}, {l1 + l2:.6g}] m")
     c = max(-1.0, min(1.0, c))
+    # sin θb from the factored 1 - c² (accurate near the straight elbow, where acos is not)
+    r = math.hypot(x, y)
+    sp, sm = l1 + l2, abs(l1 - l2)
+    sb = math.sqrt(max(0.0, (sp - r) * (sp + r) * (r - sm) * (r + sm))) / (2 * l1 * l2)
     out = []
-    for tb in (math.acos(c), -math.acos(c)):
+    for tb in (math.atan2(sb, c), -math.atan2(sb, c)):
         ta = math.atan2(y, x) - math.atan2(l2 * math.sin(tb), l1 + l2 * math.cos(tb))
         out.append((ta, tb))
     return out
@@ -127,14 +133,14 @@ class ArmIK:
         for t1 in self._t1_candidates(p5):
             T01 = dh_modified(al[0], a[0], t1, d[0])
             n = T01[:3, :3] @ self.n1
+            v = s_n * (R06.T @ n)                      # z4 in frame-6 coordinates
             c5 = (s_n * float(n @ z6) - ca4 * ca5) / (-sa4 * sa5)
-            if abs(c5) > 1 + 1e-9:
-                continue
-            c5 = max(-1.0, min(1.0, c5))
-            for t5 in (math.acos(c5), -math.acos(c5)):
-                v = s_n * (R06.T @ n)                  # z4 in frame-6 coordinates (up to Rz(t6))
+            # |sin t5| = |z4 x z6| = |v_xy| (α4, α5 = ±π/2): atan2 keeps t5 accurate near 0 and π,
+            # where acos(c5) loses half the digits
+            s5 = math.hypot(v[0], v[1])
+            for t5 in (math.atan2(s5, c5), -math.atan2(s5, c5)):
                 w = (rotx(al[4]) @ rotz(t5) @ rotx(al[5])).T[:, 2]
-                if math.hypot(v[0], v[1]) < 1e-10:
+                if s5 < 1e-9:
                     # wrist singularity: t6 is free, keep the current one
                     t6 = (0.0 if q_near is None else float(q_near[5])) + self.off[5]
                 else:
