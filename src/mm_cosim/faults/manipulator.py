@@ -7,8 +7,11 @@ step's start time ``t`` (the forced input holds over ``[t, t+h)``), so a fault w
 ``start = 20`` acts from t = 20 s, exactly as with the injector block.
 
 The master calls ``before_step(n, t, overrides)``; ``overrides.set(name, value)`` forces an
-input for that step. Faults that modify the clean value (all but ``dead``) read it with
-``overrides.get(name)`` (the value the connections would set).
+input for that step. Faults that modify the clean value (all but ``dead``) need the value
+the connections would set: ``overrides.get(name)`` when the master offers it, else it is
+computed from the master's resolved connections (``factor * source + offset`` of the route
+ending at that input, read with ``execution.value``). Condition signals are outputs
+(``execution.value``) or connected inputs.
 """
 from __future__ import annotations
 
@@ -55,8 +58,28 @@ class FaultManipulator:
     def manifest(self) -> dict[str, Any]:
         return {"fault_scenario": self.scenario.to_dict(), "fault_seed": self.seed}
 
-    def before_step(self, n: int, t: float, overrides) -> None:
+    @staticmethod
+    def _reader(overrides):
         getter = getattr(overrides, "get", None)
+        if getter is not None:
+            return getter
+        ex = getattr(getattr(overrides, "_resolve", None), "__self__", None)
+        if ex is None or not hasattr(ex, "routes") or not hasattr(ex, "value"):
+            return None
+        routes = {f"{r.dst_unit}.{r.dst_var}": r for r in ex.routes}
+
+        def get(name: str) -> float:
+            r = routes.get(name)
+            if r is not None:
+                return r.factor * ex.value(f"{r.src_unit}.{r.src_var}") + r.offset
+            return ex.value(name)  # an output (conditions)
+
+        return get
+
+    def before_step(self, n: int, t: float, overrides) -> None:
+        if not hasattr(self, "_get") or self._ov is not overrides:
+            self._ov, self._get = overrides, self._reader(overrides)
+        getter = self._get
         used = {f.port: set() for f in self.scenario.faults}
         for f in self.scenario.faults:
             used[f.port].add(f.channel)

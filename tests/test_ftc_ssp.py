@@ -1,0 +1,64 @@
+"""ssp/s5_ftc through the real master (pythonfmu FMUs via FMPy), and master-side faults."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mm_cosim.faults import FaultManipulator
+from mm_cosim.faults.study import case_names, run_case, ssd_text, ssv_text
+
+SSP = Path(__file__).resolve().parents[1] / "ssp" / "s5_ftc"
+
+
+def _eta(res):
+    return np.column_stack([res.columns[f"plant.eta[{i}]"] for i in (1, 2, 3)])
+
+
+def test_committed_ssp_files_are_the_generated_ones():
+    assert (SSP / "SystemStructure.ssd").read_text() == ssd_text("kinematic")
+    assert (SSP / "dynamic" / "SystemStructure.ssd").read_text() == ssd_text("dynamic")
+    for n in case_names():
+        assert (SSP / f"{n}.ssv").read_text() == ssv_text(n), n
+
+
+def test_master_run_equals_the_in_process_study(build):
+    from mm_cosim.cosim import run_ssp
+
+    for b in ("ftc_trajectory", "ftc_controller", "fault_injector", "ftc_platform_kinematic"):
+        build(b)
+    res = run_ssp(SSP, ssv="onefault_wpi_a1", stop_time=21.0, record=["plant.eta*", "inj.label_wheel_cmd*"])
+    ref = run_case("onefault_wpi_a1", stop_time=21.0)
+    assert res.status == "complete"
+    np.testing.assert_allclose(_eta(res), ref["plant.eta"], rtol=0, atol=1e-12)
+    lab = res.columns["inj.label_wheel_cmd[1]"]
+    t = res.columns["time"]
+    assert np.all(lab[t < 19.995] == 0) and np.all(lab[t > 20.005] == 1)
+
+
+def test_manipulator_applies_the_same_faults_master_side(build):
+    """The injector's scenario and the same scenario as input overrides give identical runs
+    (dead needs no value; bias reads the connected value through the master's routes)."""
+    from mm_cosim.cosim import run_ssp
+
+    inj = ('[{"kind": "bias", "target": "wheel_cmd[2]", "value": 0.3, "start": 1.0, "end": 2.0},'
+           ' {"kind": "dead", "target": "wheel_cmd[1]", "start": 2.5}]')
+    common = {"ctrl.health_source": "detector", "ctrl.allocation": "wpi"}
+    a = run_ssp(SSP, ssv="nofault", stop_time=4.0, params={**common, "inj.scenario": inj},
+                record=["plant.eta*", "ctrl.mode"])
+    man = FaultManipulator([{"kind": "bias", "target": "plant.wheel_cmd[2]", "value": 0.3, "start": 1.0, "end": 2.0},
+                            {"kind": "dead", "target": "plant.wheel_cmd[1]", "start": 2.5}])
+    b = run_ssp(SSP, ssv="nofault", stop_time=4.0, params=common, manipulators=[man],
+                record=["plant.eta*", "ctrl.mode"])
+    np.testing.assert_array_equal(_eta(a), _eta(b))
+    assert a.columns["ctrl.mode"][-1] == 1  # the detector saw the dead wheel
+    assert [e[1:] for e in man.events] == [("plant.wheel_cmd[2]", "bias", "start"),
+                                           ("plant.wheel_cmd[2]", "bias", "end"),
+                                           ("plant.wheel_cmd[1]", "dead", "start")]
+    assert man.manifest()["fault_seed"] == 0
+
+
+def test_manipulator_needs_component_targets():
+    from mm_cosim.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="component.variable"):
+        FaultManipulator([{"kind": "dead", "target": "wheel_cmd[1]", "start": 0}])
