@@ -7,7 +7,8 @@ target for a given vehicle pose). Angles ``t_i = q_i + offset_i`` are the DH ang
 a4 = a5 = 0; axes 2, 3, 4 parallel with direction ``n``)
   1. wrist point ``p5 = p6 - d6 z6`` (``p6, z6`` of the flange, tool removed). Every offset
      along ``n`` is constant, so ``n(t1)·p5 = c`` (c from the zero pose) → two ``t1``.
-  2. ``z4·z6 = cos α4 cos α5 - sin α4 sin α5 cos t5`` with ``z4 = ±n`` → two ``t5``.
+  2. ``z4·z6 = cos α4 cos α5 - sin α4 sin α5 cos t5`` with ``z4 = ±n``, and
+     ``|sin t5| = |z4 × z6|`` → two ``t5`` by atan2 (accurate near the wrist singularity).
   3. ``t6`` from ``Rz(t6) (R06ᵀ z4) = (R45 Rx(α5))ᵀ ẑ`` (free at the wrist singularity
      ``sin t5 = 0``: taken from ``q_near``).
   4. ``Rz(t2 + c2 t3 + c2 c3 t4) = Rx(α1)ᵀ R14 Rx(α2+α3)ᵀ`` (c_i = cos α_i) gives the sum;
