@@ -181,3 +181,28 @@ def test_fmu_is_self_contained(exported):
     assert "resources/mm_cosim/control/pid.py" in names
     assert "resources/mmfmu_pid_controller.py" in names
     assert "binaries/linux64/libmm_pyshim.so" in names
+
+
+def test_validate_names_the_offending_variable(exported, tmp_path, capsys):
+    """A tampered modelDescription (output dropped from InitialUnknowns, unit removed)."""
+    from mm_cosim.cli.main import main
+
+    src = exported("pid_controller")
+    bad = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                start = text.index("<InitialUnknowns>")
+                end = text.index("</InitialUnknowns>") + len("</InitialUnknowns>")
+                text = text[:start] + text[end:]
+                text = text.replace('<Real unit="N"/>', "<Real/>", 1)
+                data = text.encode()
+            zout.writestr(item, data)
+    probs = check_fmu(bad)
+    assert any(p.element == "u" and "InitialUnknowns" in p.message for p in probs)
+    assert any(p.element == "u" and "without unit" in p.message for p in probs)
+    rc = main(["validate", str(bad)])
+    out = capsys.readouterr()
+    assert rc != 0 and "u" in out.out + out.err

@@ -33,9 +33,11 @@ def check_fmu(path: str | Path) -> list[Problem]:
     probs: list[Problem] = []
     for msg in validate_fmu(str(path)):
         probs.append(Problem("error", "modelDescription", str(msg)))
-    if probs:
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as e:  # unreadable XML: FMPy's messages say why
+        probs.append(Problem("error", "modelDescription", f"cannot be read: {e}"))
         return probs
-    md = read_model_description(str(path), validate=False)
     if md.coSimulation is None:
         probs.append(Problem("error", "CoSimulation", "not a co-simulation FMU"))
     if not md.generationTool:
