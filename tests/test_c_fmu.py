@@ -20,8 +20,8 @@ C_SOURCE = r"""
 #include <string.h>
 #include "fmi2Functions.h"
 
-/* first-order lag y' = (u - y)/tau, exact ZOH step; u, y in mm. vr: 0 u, 1 y, 2 tau, 3 hmax */
-typedef struct { double v[4]; double t; int init; } Inst;
+/* first-order lag y' = (u - y)/tau, exact ZOH step; u, y in mm. vr: 0 u, 1 y, 2 tau, 3 hmax, 4 fail_at */
+typedef struct { double v[5]; double t; int init; int mode; } Inst;  /* mode: Integer input vr 0 */
 
 FMI2_Export const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 FMI2_Export const char* fmi2GetVersion(void) { return fmi2Version; }
@@ -30,7 +30,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2St
         const fmi2CallbackFunctions* cb, fmi2Boolean visible, fmi2Boolean logging) {
     if (strcmp(guid, "{c-lag-0001}") != 0) return NULL;
     Inst* s = (Inst*)calloc(1, sizeof(Inst));
-    s->v[2] = 0.1; s->v[3] = 1.0;
+    s->v[2] = 0.1; s->v[3] = 1.0; s->v[4] = -1.0;
     return s;
 }
 FMI2_Export void fmi2FreeInstance(fmi2Component c) { free(c); }
@@ -42,16 +42,20 @@ FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) { return fmi2OK; }
 FMI2_Export fmi2Status fmi2Reset(fmi2Component c) { return fmi2OK; }
 FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     Inst* s = (Inst*)c;
-    for (size_t i = 0; i < n; i++) { if (vr[i] > 3) return fmi2Error; v[i] = s->v[vr[i]]; }
+    for (size_t i = 0; i < n; i++) { if (vr[i] > 4) return fmi2Error; v[i] = s->v[vr[i]]; }
     return fmi2OK; }
 FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     Inst* s = (Inst*)c;
-    for (size_t i = 0; i < n; i++) { if (vr[i] > 3 || vr[i] == 1) return fmi2Error; s->v[vr[i]] = v[i]; }
+    for (size_t i = 0; i < n; i++) { if (vr[i] > 4 || vr[i] == 1) return fmi2Error; s->v[vr[i]] = v[i]; }
     return fmi2OK; }
-FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
+    for (size_t i = 0; i < n; i++) { if (vr[i] != 0) return fmi2Error; v[i] = ((Inst*)c)->mode; }
+    return fmi2OK; }
 FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
-FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) { return n ? fmi2Error : fmi2OK; }
+FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
+    for (size_t i = 0; i < n; i++) { if (vr[i] != 0) return fmi2Error; ((Inst*)c)->mode = v[i]; }
+    return fmi2OK; }
 FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
 FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
 FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) {
@@ -68,6 +72,7 @@ FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2V
 FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet) {
     Inst* s = (Inst*)c;
     if (h > s->v[3] * (1.0 + 1e-12)) return fmi2Discard;   /* step too long: ask for a shorter one */
+    if (s->v[4] >= 0 && t >= s->v[4] - 1e-12) return fmi2Error;  /* injected failure */
     double e = exp(-h / s->v[2]);
     s->v[1] = e * s->v[1] + (1.0 - e) * s->v[0];
     s->t = t + h;
@@ -95,6 +100,10 @@ MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
       <Real unit="s" start="0.1"/></ScalarVariable>
     <ScalarVariable name="hmax" valueReference="3" causality="parameter" variability="tunable" initial="exact" description="longest accepted step">
       <Real unit="s" start="1.0"/></ScalarVariable>
+    <ScalarVariable name="fail_at" valueReference="4" causality="parameter" variability="fixed" initial="exact" description="doStep returns fmi2Error from this time (negative: never)">
+      <Real unit="s" start="-1.0"/></ScalarVariable>
+    <ScalarVariable name="mode" valueReference="0" causality="input" variability="discrete" description="unused mode">
+      <Integer start="0"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure><Outputs><Unknown index="2"/></Outputs><InitialUnknowns><Unknown index="2"/></InitialUnknowns></ModelStructure>
 </fmiModelDescription>
@@ -151,3 +160,32 @@ def test_step_rejection_redoes_discarded_steps(tmp_path, c_fmu):
     assert r.manifest["rejected_steps"] == 2 * 10  # each step: 1 -> 2 (discard) -> 4 substeps
     t = r.columns["time"]
     np.testing.assert_allclose(r.columns["lag.y"], 1000.0 * (1.0 - np.exp(-t / 0.1)), atol=1e-9)
+
+
+def test_type_mismatch_is_config_error(tmp_path, c_fmu):
+    from mm_cosim.errors import ConfigError
+
+    d = _system(tmp_path, c_fmu)
+    ssd = d / "SystemStructure.ssd"
+    ssd.write_text(ssd.read_text().replace('endElement="lag2" endConnector="u"', 'endElement="lag" endConnector="mode"'))
+    with pytest.raises(ConfigError, match=r"type mismatch ref.r is Real, lag.mode is Integer") as e:
+        run_ssp(d)
+    assert str(ssd) in str(e.value)
+    # Integer parameters/inputs are set through the typed call
+    (tmp_path / "ok").mkdir()
+    r = run_ssp(_system(tmp_path / "ok", c_fmu), params={"lag.mode": 3}, stop_time=0.02)
+    assert r.manifest["parameters_applied"]["lag.mode"]["value"] == 3
+
+
+def test_do_step_error_stops_the_run_with_results(tmp_path, c_fmu):
+    from mm_cosim.results import read_results
+
+    d = _system(tmp_path / "s", c_fmu) if (tmp_path / "s").mkdir() is None else None
+    with pytest.raises(FMUCallError, match=r"unit 'lag': fmi2DoStep returned error at t=0.2 s") as e:
+        run_ssp(d, params={"lag.fail_at": 0.2}, out=tmp_path / "out")
+    assert not e.value.recoverable
+    back = read_results(tmp_path / "out")
+    assert back.status == "incomplete" and back.manifest["steps_done"] == 20
+    assert back.manifest["error"] == {"type": "FMUCallError", "unit": "lag", "time": 0.2,
+                                      "function": "fmi2DoStep",
+                                      "message": "unit 'lag': fmi2DoStep returned error at t=0.2 s"}

@@ -49,6 +49,31 @@ def variables_of(md) -> dict[str, VariableInfo]:
     return out
 
 
+_LOGS: dict[int, deque] = {}
+_LOGGER = None
+_next_env = [1]
+
+
+def _dispatch_logger():
+    global _LOGGER
+    if _LOGGER is None:
+        from fmpy.fmi2 import fmi2CallbackLoggerTYPE
+
+        def logger(env, instance, status, category, message):
+            log = _LOGS.get(env or 0)
+            if log is not None:
+                log.append(f"[{_label(status)}] {message.decode('utf-8', 'replace') if message else ''}")
+        _LOGGER = fmi2CallbackLoggerTYPE(logger)
+    return _LOGGER
+
+
+def _register_log(log: deque) -> int:
+    i = _next_env[0]
+    _next_env[0] += 1
+    _LOGS[i] = log
+    return i
+
+
 class FMUParticipant(Participant):
     """One FMU instance. ``unzip_dir`` may be shared by several instances of one FMU."""
 
@@ -92,13 +117,14 @@ class FMUParticipant(Participant):
         except Exception as e:
             raise FMUCallError(self.name, "load shared library", "error", detail=str(e)) from e
 
-        def logger(env, instance, status, category, message):
-            self.log.append(f"[{_label(status)}] {message.decode('utf-8', 'replace') if message else ''}")
-
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.logger = _dispatch_logger()
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        # FMPy's varargs-formatting proxy keeps one Python logger for the whole process,
+        # so messages are routed back to their instance through componentEnvironment
+        self._env_id = _register_log(self.log)
+        cb.componentEnvironment = ctypes.c_void_p(self._env_id)
         try:
             from fmpy.logging import addLoggerProxy
 
@@ -107,9 +133,13 @@ class FMUParticipant(Participant):
             pass
         self._callbacks = cb  # keep alive: the FMU holds pointers into it
         try:
-            self.fmu.instantiate(callbacks=cb, loggingOn=False)
+            self.fmu.instantiate(callbacks=cb, loggingOn=True)
         except Exception as e:
             raise FMUCallError(self.name, "fmi2Instantiate", "error", detail=self._detail(str(e))) from e
+        try:  # pythonfmu forwards log messages only for enabled categories
+            self.fmu.setDebugLogging(True, [])
+        except Exception:  # noqa: BLE001 - logging is a nicety; an FMU may refuse it
+            pass
         f = self.fmu._functions
         self._c = self.fmu.component
         self._get_real, self._set_real, self._do_step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
@@ -228,6 +258,7 @@ class FMUParticipant(Participant):
                 self.fmu.freeInstance()
             finally:
                 self.fmu = None
+        _LOGS.pop(getattr(self, "_env_id", -1), None)
         if self._own_unzip and self._unzip is not None:
             shutil.rmtree(self._unzip, ignore_errors=True)
             self._unzip = None

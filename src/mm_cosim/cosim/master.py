@@ -152,6 +152,7 @@ class Execution:
             raise ConfigError(f"replace names unknown component(s) {sorted(unknown)}; valid: "
                               f"{', '.join(u.name for u in self.units)}", source=src, element="replace")
         self.by_name = {u.name: u for u in self.units}
+        self._check_declared()
         self.routes = self._resolve_connections(ssd.system, "")
         self._layout(record)
         self.order = self._gs_order()
@@ -200,6 +201,29 @@ class Execution:
                           source=src, element=path)
 
     # -- connections -------------------------------------------------------------------------
+    def _check_declared(self) -> None:
+        """Connectors declared in the SSD must exist in the unit with the same kind and type."""
+        src = self.pkg.ssd.path
+        for u in self.units:
+            if u.component is None:
+                continue
+            vs = self._unit_vars(u)
+            for c in u.component.connectors:
+                v = vs.get(c.name)
+                if v is None:
+                    valid = [n for n, x in vs.items() if x.causality in ("input", "output", "parameter")]
+                    raise ConfigError(f"component '{u.name}' declares connector '{c.name}' (line {c.line}) "
+                                      f"that its FMU does not have; valid: {', '.join(valid) or '(none)'}",
+                                      source=src, element=f"{u.name}.{c.name}")
+                if c.kind in ("input", "output", "parameter") and v.causality != c.kind:
+                    raise ConfigError(f"connector '{u.name}.{c.name}' (line {c.line}) is declared {c.kind} "
+                                      f"but the FMU variable is {v.causality}", source=src,
+                                      element=f"{u.name}.{c.name}")
+                if c.type != v.type:
+                    raise ConfigError(f"type mismatch: connector '{u.name}.{c.name}' (line {c.line}) is "
+                                      f"declared {c.type} but the FMU variable is {v.type}", source=src,
+                                      element=f"{u.name}.{c.name}")
+
     def _unit_vars(self, unit: Unit) -> dict[str, VariableInfo]:
         return unit.participant.variables
 
