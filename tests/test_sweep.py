@@ -35,6 +35,15 @@ values = [20.0, 80.0]
 [parameters."plant.m"]
 range = [0.5, 2.0]
 num = 2
+
+[[plots]]
+kind = "heatmap"
+x = "pid.kp"
+y = "plant.m"
+metric = "itae"
+
+[[plots]]
+kind = "sensitivity"
 """
 
 
@@ -190,6 +199,37 @@ def test_pool_sweep_writes_table_manifest_and_run_folders(pool_sweep):
     # the run's manifest records the swept values (the master applied them)
     m3 = json.loads((res.out_dir / tab["out_dir"][3] / "manifest.json").read_text())
     assert m3["parameters"]["pid.kp"] == 80.0 and float(m3["parameters"]["plant.m"]) == 2.0
+
+
+def test_sweep_plots_show_the_table(pool_sweep):
+    from mm_cosim.sweep.plots import heatmap_grid, sensitivity_runs
+
+    spec, res = pool_sweep
+    assert res.manifest["plots"] == ["plots/01_heatmap_itae.png", "plots/02_sensitivity_position.png"]
+    for p in res.manifest["plots"]:
+        assert (res.out_dir / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    xs, ys, z = heatmap_grid(res.rows, "pid.kp", "plant.m", "itae")
+    tab = read_table(res.out_dir)
+    assert xs == [20.0, 80.0] and ys == [0.5, 2.0]
+    assert z.T.ravel().tolist() == tab["metric:itae"]  # grid order: kp outer, m inner
+    # sensitivity panel of kp: the runs at the most common (here: first) mass
+    assert [r["run_id"] for r in sensitivity_runs(res.rows, "pid.kp", spec)] == ["run_0000", "run_0002"]
+
+
+def test_shipped_specs_validate():
+    specs = sorted((ROOT / "ssp" / "sweeps").glob("*.toml"))
+    sweeps = [p for p in specs if "[sweep]" in p.read_text()]
+    for p in sweeps:
+        assert load_spec(p).points()
+    s2 = load_spec(ROOT / "ssp" / "sweeps" / "s2_robustness.toml")
+    assert s2.ssv == "uncertain" and s2.ssp.name == "s2_adaptive_backstepping" and len(s2.points()) == 16
+    assert {p.key for p in s2.parameters} == {"traj.payload_mass", "uncertainty"}
+    assert s2.run_params({"traj.payload_mass": 3.0, "uncertainty": -20.0}, 0) == {
+        "traj.payload_mass": 3.0, "ctrl.param_error": pytest.approx(-0.2)}
+    from mm_cosim.sweep.tune import load_tune_spec
+
+    for p in set(specs) - set(sweeps):
+        assert load_tune_spec(p).gains
 
 
 def test_dask_local_cluster_gives_the_same_table(pool_sweep, tmp_path):

@@ -137,8 +137,9 @@ def robustness_heatmap(rows: list[dict], x: str, y: str, metric: str, out: Path,
 
 
 def sensitivity_runs(rows: list[dict], param: str, spec=None) -> list[dict]:
-    """Rows in which only ``param`` differs from nominal (spec ``nominal`` or the most
-    common value of each other parameter), sorted by its value."""
+    """Rows in which only ``param`` differs from nominal (spec ``nominal``, else the most
+    common value of each other parameter, the first one in run order on ties), sorted by
+    the value of ``param``."""
     keys = [k[len("param:"):] for k in rows[0] if k.startswith("param:")] if rows else []
     nominal = {}
     for k in keys:
@@ -147,7 +148,7 @@ def sensitivity_runs(rows: list[dict], param: str, spec=None) -> list[dict]:
             nominal[k] = p.nominal
         else:
             vals = [r[f"param:{k}"] for r in rows]
-            nominal[k] = max(set(vals), key=vals.count)
+            nominal[k] = max(dict.fromkeys(vals), key=vals.count)  # ties: the first in run order
     sel = [r for r in rows if all(r[f"param:{k}"] == nominal[k] for k in keys if k != param)]
     uniq = {}
     for r in sel:
