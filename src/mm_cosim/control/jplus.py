@@ -21,8 +21,12 @@ from the arm's kinematics and the mount geometry, shared by the S3/S4 laws.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from ..kinematics.frames import matrix_to_rpy, rpy_to_matrix
 
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError
@@ -30,22 +34,35 @@ from ..errors import ConfigError
 
 # -- small SO(3)/planar helpers -----------------------------------------------------------
 def rotz(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
+    c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def rpy_matrix(rpy) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    return Rotation.from_euler("ZYX", np.asarray(rpy, dtype=float)[::-1]).as_matrix()
+    return rpy_to_matrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))
 
 
 def matrix_rpy(R: np.ndarray) -> np.ndarray:
-    return Rotation.from_matrix(R).as_euler("ZYX")[::-1]
+    return matrix_to_rpy(R)
+
+
+def cross(a, b) -> np.ndarray:
+    """3-vector cross product (np.cross costs ~10x more for single vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def so3_error(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Rotation vector of ``R_d Rᵀ`` (world frame, rad): no Euler wrap-around."""
-    return Rotation.from_matrix(R_d @ R.T).as_rotvec()
+    E = R_d @ R.T
+    c = 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)
+    v = 0.5 * np.array([E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]])
+    if c > 1.0 - 1e-8:  # θ < 1.4e-4 rad: log ≈ v (1 + θ²/6)
+        return v * (1.0 + (1.0 - c) / 3.0)
+    if c > -0.99:
+        th = math.acos(max(-1.0, min(1.0, c)))
+        return v * (th / math.sin(th))
+    return Rotation.from_matrix(E).as_rotvec()  # near π: the skew part vanishes
 
 
 def wrap(a):
@@ -107,7 +124,7 @@ class WholeBodyKinematics:
         J = np.zeros((6, self.n))
         J[:3, 0:2] = Rv[:, :2]
         rel = p - np.array([eta[0], eta[1], self.d_v])
-        J[:3, 2] = np.cross([0.0, 0.0, 1.0], rel)
+        J[:3, 2] = cross([0.0, 0.0, 1.0], rel)
         J[5, 2] = 1.0
         J[:3, 3:] = R_ab @ Ja[:3]
         J[3:, 3:] = R_ab @ Ja[3:]
@@ -186,7 +203,7 @@ class ArmKinematics:
         J = np.zeros((6, self.n))
         for i in range(self.n):
             z, o = F[1 + i][:3, 2], F[1 + i][:3, 3]  # modified DH: joint i turns about z_i
-            J[:3, i] = np.cross(z, pe - o)
+            J[:3, i] = cross(z, pe - o)
             J[3:, i] = z
         return J
 

@@ -46,7 +46,8 @@ import numpy as np
 
 from ..blocks import Param, Port
 from ..errors import ConfigError
-from .jplus import KinematicControllerBase, WholeBodyKinematics, damped_pinv, jr2_kinematics, rotz, rpy_matrix, wrap
+from .jplus import (KinematicControllerBase, WholeBodyKinematics, cross, damped_pinv, jr2_kinematics, rotz,
+                    rpy_matrix, wrap)
 
 
 def dexterous_r_min(robot, kin: WholeBodyKinematics) -> float:
@@ -109,8 +110,8 @@ class ResolvedMotionLaw:
         T_rel[:3, 3] = R_ab.T @ (pd - p_ab)
         self.qd = kin.arm.ik(T_rel, self.qd)
         w_v = np.array([0.0, 0.0, th_dot])
-        pab_dot = np.array([pv_dot[0], pv_dot[1], 0.0]) + np.cross(w_v, p_ab - pv3)
-        v_rel = R_ab.T @ (vd - pab_dot - np.cross(w_v, pd - p_ab))
+        pab_dot = np.array([pv_dot[0], pv_dot[1], 0.0]) + cross(w_v, p_ab - pv3)
+        v_rel = R_ab.T @ (vd - pab_dot - cross(w_v, pd - p_ab))
         w_rel = R_ab.T @ (wd - w_v)
         Jp, _ = damped_pinv(kin.arm.jacobian(self.qd), self.eps, self.lam_max)
         self.qd_dot = Jp @ np.concatenate([v_rel, w_rel])
