@@ -145,3 +145,16 @@ def test_wheel_spin_lumping_is_IsBtB():
         # the wheel's own axle inertia is a rigid part of the (non-spinning) wheel body and
         # only enters roll/pitch, which the planar base cannot do
         assert np.abs(dM - expect).max() < 1e-9
+
+
+def test_command_line_show_and_urdf(tmp_path, capsys):
+    from mm_cosim.robots.__main__ import main
+    out = tmp_path / "jr2.urdf"
+    assert main(["urdf", "jr2", "-o", str(out)]) == 0
+    assert pin.buildModelFromXML(out.read_text()).nq == 9
+    bad = tmp_path / "bad.toml"
+    bad.write_text('extends = "jr2"\n[wheels]\nlx = -1\n')
+    assert main(["show", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "wheels.lx" in err and "Traceback" not in err
+    assert main(["show", "jr2"]) == 0 and "AUBO-i5, 6 joints" in capsys.readouterr().out
