@@ -82,6 +82,7 @@ def test_user_robot_by_path_and_extends(tmp_path):
     ('name = "x"\n[base]\nlength = 1.0\n', "base.width", "missing"),
     ('extends = "no_such_robot"\n', "no_such_robot", "unknown robot"),
     ('name = "x" [oops', None, "not valid TOML"),
+    ('extends = "bad.toml"\n', "extends", "circular"),
     ('extends = "jr2"\n[wheels]\nraduis = 0.1\n', "wheels.raduis", "unknown key; valid: diameter"),
     ('extends = "jr2"\n[arm.base_link.inertia]\nizx = 0.0\n', "arm.base_link.inertia.izx", "unknown key"),
 ])

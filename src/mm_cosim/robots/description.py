@@ -85,7 +85,8 @@ class WheelSpec:
         return allocation_matrix(self.radius, self.lx, self.ly, self.roller_angles)
 
     def positions(self) -> np.ndarray:
-        """(4, 3) wheel centres in the vehicle frame (z = radius - d_v is added by the caller)."""
+        """(4, 2) wheel contact points (x, y) in the vehicle frame, order FL, FR, RL, RR
+        (the wheel centres are at z = radius - d_v)."""
         from ..kinematics.mecanum import wheel_positions
         return wheel_positions(self.lx, self.ly)
 
