@@ -158,7 +158,11 @@ class SweepSpec:
         else:  # lhs
             from scipy.stats import qmc
 
-            u = qmc.LatinHypercube(d=len(ps), rng=self.seed).random(self.samples)
+            try:
+                lhs = qmc.LatinHypercube(d=len(ps), rng=self.seed)
+            except TypeError:  # scipy < 1.15 names it seed
+                lhs = qmc.LatinHypercube(d=len(ps), seed=self.seed)
+            u = lhs.random(self.samples)
         return [{p.key: p.from_unit(float(u[i, j])) for j, p in enumerate(ps)}
                 for i in range(self.samples)]
 

@@ -227,10 +227,13 @@ def run_tune(spec: TuneSpec, out: str | Path | None = None, *, workers: int = 1,
                 print(f"tune: generation {len(history)}/{spec.maxiter}: {spec.metric} = {history[-1]['best_metric']:.6g}",
                       flush=True)
 
-        res = differential_evolution(obj, bounds, strategy=spec.strategy, maxiter=spec.maxiter,
-                                     popsize=spec.popsize, tol=spec.tol, rng=spec.seed, x0=x0,
-                                     polish=False, updating="deferred", workers=executor.map,
-                                     callback=callback, init="latinhypercube")
+        kw = dict(strategy=spec.strategy, maxiter=spec.maxiter, popsize=spec.popsize, tol=spec.tol, x0=x0,
+                  polish=False, updating="deferred", workers=executor.map, callback=callback,
+                  init="latinhypercube")
+        try:
+            res = differential_evolution(obj, bounds, rng=spec.seed, **kw)
+        except TypeError:  # scipy < 1.15 names it seed
+            res = differential_evolution(obj, bounds, seed=spec.seed, **kw)
     finally:
         if own:
             executor.close()
