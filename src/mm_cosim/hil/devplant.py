@@ -40,7 +40,8 @@ class KinematicPlant(Block):
                   Param("inertia", 0.5, "kg.m2", "axis inertia (torque mode)"),
                   Param("friction", 0.1, "N.m.s/rad", "viscous friction (torque mode)"),
                   Param("robot", "jr2", "1", "robot description for geometry and FK"),
-                  Param("q0", 0.0, "rad", "initial joint angles", size=N_JOINTS))
+                  Param("q0", float("nan"), "rad", "initial joint angles; NaN: the robot's home",
+                        size=N_JOINTS))
 
     def initialize(self, t0: float) -> None:
         from ..kinematics.mecanum import pinv
@@ -51,7 +52,8 @@ class KinematicPlant(Block):
         self._kin = kinematics(desc)
         self._Bp = pinv(desc.wheels.allocation_matrix())
         self.q = np.zeros(4 + N_JOINTS)      # wheel angles, joint angles
-        self.q[4:] = self.p["q0"]
+        q0 = np.asarray(self.p["q0"], dtype=float)
+        self.q[4:] = np.where(np.isnan(q0), np.asarray(desc.arm.home, dtype=float), q0)
         self.w = np.zeros(4 + N_JOINTS)      # wheel speeds, joint rates
         self.pose = np.zeros(3)
         self._out()

@@ -68,13 +68,14 @@ def make_replacement(config_path, system_description=None, *, bus=None, out_dir=
                      ) -> tuple[str, HILParticipant]:
     """``(component_name, participant)`` for the master's ``replace=``.
 
+    ``config_path``: a HIL config file (or an already loaded :class:`HILConfig`).
     ``system_description``: the parsed SSD (or its ``System``) used to check that every
     connector of the replaced component exists on the adapter and to pick up the
     plant's parameters; ``bus``: a caller-owned ``can.BusABC`` (library use);
     ``out_dir``: where the CAN and timing logs go (default: ``--out`` of the command
     line, else ``hil-logs/...``).
     """
-    cfg = load_config(config_path)
+    cfg = config_path if isinstance(config_path, HILConfig) else load_config(config_path)
     system = getattr(system_description, "system", system_description)
     comp = None
     if system is not None:

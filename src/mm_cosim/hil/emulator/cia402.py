@@ -38,12 +38,27 @@ S = CiA402State
 BRAKE_GAIN = 50.0  # N m s/rad: quick-stop / holding brake of a torque-mode axis
 
 
+class _GatedBus:
+    """What canopen's Network sends through: nothing leaves a silent (bus-off) emulator."""
+
+    def __init__(self, host):
+        self.host = host
+
+    def send(self, msg, timeout=None):
+        if not self.host.silent:
+            self.host.bus.send(msg, timeout)
+
+    def send_periodic(self, *a, **kw):
+        return self.host.bus.send_periodic(*a, **kw)
+
+
 class CiA402DriveNode:
     """One emulated drive (see the module docstring)."""
 
     @staticmethod
     def listeners(host) -> list:
         host.network = canopen.Network(host.bus)  # no connect(): the host owns the notifier
+        host.network.bus = _GatedBus(host)
         ml = MessageListener(host.network)
 
         def gated(msg):  # a silent (bus-off) emulator hears nothing

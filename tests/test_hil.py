@@ -1,0 +1,353 @@
+"""HIL over CAN against the drive emulator (issue 7 tests 1-7, e-stop, shutdown).
+
+Real parts only: python-can ``virtual`` bus (in-process) or python-can-remote on
+127.0.0.1 (separate master process), canopen CiA 402 nodes from ``hil/cia402_drive.eds``,
+the real master (``run_ssp``) and, for test (1), the Exudyn ``jr2_plant``. Tests (2)-(7)
+drive the small kinematic plant (``mm_cosim.hil.devplant``) to keep the suite fast.
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from mm_cosim.errors import ConfigError, HILError, HILTimeoutError
+from mm_cosim.hil.adapter import HILParticipant
+from mm_cosim.hil.config import load_config
+from mm_cosim.hil.emulator import DriveEmulator
+from mm_cosim.hil.protocols.base import DriveState
+from mm_cosim.hil.protocols.cia402 import CiA402State
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = ROOT / "hil" / "jr2_cia402_emulated.toml"
+DEVPLANT = "mm_cosim.hil.devplant:KinematicPlant"
+_chan = itertools.count()
+
+
+def _config(tmp_path, **protocol):
+    """The shipped config with the dev plant and optional [protocol] overrides."""
+    cfg = load_config(CFG)
+    cfg.emulator["plant"] = DEVPLANT
+    cfg.emulator["params"] = {"actuator_mode": "velocity"}
+    cfg.emulator.pop("serve", None)
+    cfg.protocol.update(protocol)
+    return cfg
+
+
+class Session:
+    """Emulator + adapter on one in-process virtual channel (h = 10 ms)."""
+
+    def __init__(self, cfg, tmp_path, *, master_heartbeat=True, arm=True):
+        ch = f"hil_test_{os.getpid()}_{next(_chan)}"
+        self.ebus = can.Bus(interface="virtual", channel=ch)
+        self.mbus = can.Bus(interface="virtual", channel=ch)
+        self.xbus = can.Bus(interface="virtual", channel=ch)  # a third party on the bus
+        self.emu = DriveEmulator(cfg, self.ebus).start()
+        self.p = HILParticipant(cfg, bus=self.mbus, log_dir=tmp_path / "logs", period_s=0.01,
+                                master_heartbeat=master_heartbeat, signals=False)
+        self.p.instantiate()
+        self.p.setup(0.0, None)
+        v = self.p.variables
+        self.vr_w = [v[f"wheel_cmd[{i}]"].value_reference for i in range(1, 5)]
+        self.vr_j = [v[f"joint_cmd[{i}]"].value_reference for i in range(1, 7)]
+        self.vr_ws = [v[f"wheel_speed[{i}]"].value_reference for i in range(1, 5)]
+        self.vr_eta = [v[f"eta[{i}]"].value_reference for i in range(1, 10)]
+        self.n = 0
+        if arm:
+            self.p.exit_initialization()
+
+    def step(self, wheels=(0, 0, 0, 0), joints=(0,) * 6):
+        self.p.set_real(self.vr_w, wheels)
+        self.p.set_real(self.vr_j, joints)
+        self.p.do_step(self.n * 0.01, 0.01)
+        self.n += 1
+
+    def close(self):
+        self.p.free()
+        self.p.free()  # idempotent
+        self.emu.stop()
+        for b in (self.ebus, self.mbus, self.xbus):
+            b.shutdown()
+
+
+@pytest.fixture
+def session(tmp_path):
+    made = []
+
+    def make(**kw):
+        proto = kw.pop("protocol", {})
+        s = Session(_config(tmp_path, **proto), tmp_path, **kw)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
+        # shutdown always leaves every drive disabled or in fault; a drive cut off from the
+        # bus (silent) has quick-stopped itself on the lost heartbeat
+        ok = {CiA402State.SWITCH_ON_DISABLED, CiA402State.FAULT}
+        if s.emu.silent:
+            ok.add(CiA402State.QUICK_STOP_ACTIVE)
+        assert all(st in ok for st in s.emu.states()), s.emu.states()
+
+
+# -- (1) S3 resolved motion through the emulator vs pure co-simulation -------------------
+S3_STOP = 4.0  # s; the tracking metric starts at t_from = 3 s
+#: documented tolerance (docs/hil.md), from encoder quantisation (2^16 / 2^19 counts per
+#: rev) and odometry from quantised wheel angles; measured 0.007 mm and 0.023 mrad. The
+#: comparison lifts the shipped config's acceleration limits (the pure co-simulation has
+#: none; with them the start transient is clamped: 2.5 mm / 8.5 mrad at 4 s, docs/hil.md).
+TOL_POS_M = 1e-4
+TOL_ROT_RAD = 1e-4
+
+
+@pytest.fixture(scope="module")
+def s3_runs(tmp_path_factory):
+    from mm_cosim.cosim import run_ssp
+    from mm_cosim.cosim.ssp import load_ssp
+    from mm_cosim.hil.session import make_replacement
+
+    ssp = ROOT / "ssp" / "s3_resolved"
+    if not (ssp / "SystemStructure.ssd").exists():
+        pytest.skip("ssp/s3_resolved not present")
+    out = tmp_path_factory.mktemp("s3")
+    pure = run_ssp(ssp, ssv="eight", stop_time=S3_STOP)
+    pkg = load_ssp(ssp)
+    cfg = load_config(CFG)
+    for k in ("wheel_accel", "joint_accel"):
+        cfg.limits_raw.pop(k, None)
+    ch = f"hil_s3_{os.getpid()}"
+    ebus, mbus = (can.Bus(interface="virtual", channel=ch) for _ in range(2))
+    emu = DriveEmulator(cfg, ebus).start()
+    try:
+        name, part = make_replacement(cfg, pkg.ssd, bus=mbus, out_dir=out / "hil", signals=False)
+        hil = run_ssp(pkg, ssv="eight", stop_time=S3_STOP, replace={name: part}, real_time=None)
+    finally:
+        emu.stop()
+        ebus.shutdown()
+        mbus.shutdown()
+    return pure, hil, out / "hil", emu
+
+
+def test_1_s3_through_emulator_matches_pure_cosim(s3_runs):
+    pure, hil, logs, emu = s3_runs
+    assert pure.status == hil.status == "complete"
+    # one plant step per SYNC: the run's steps, then the quick-stop and disable exchanges
+    assert emu.plant_spec == "jr2_plant" and emu.n_steps == int(S3_STOP / 0.01) + 2
+    P = np.column_stack([pure.columns[f"plant.ee_pose[{i}]"] for i in range(1, 7)])
+    H = np.column_stack([hil.columns[f"plant.ee_pose[{i}]"] for i in range(1, 7)])
+    dpos = np.linalg.norm(P[:, :3] - H[:, :3], axis=1).max()
+    drot = np.abs(np.angle(np.exp(1j * (P[:, 3:] - H[:, 3:])))).max()  # rpy wraps at ±π
+    assert dpos < TOL_POS_M, f"ee position differs by {dpos * 1e3:.2f} mm"
+    assert drot < TOL_ROT_RAD, f"ee orientation differs by {drot * 1e3:.2f} mrad"
+    # the robot really moved (the comparison is not between two resting robots)
+    assert np.ptp(P[:, 0]) > 0.05
+    # all drives ended disabled, feedback came every step
+    assert set(np.unique(hil.columns["plant.drive_state[1]"][1:])) == {float(DriveState.ENABLED)}
+
+
+def test_1b_logs_next_to_results(s3_runs):
+    pure, hil, logs, emu = s3_runs
+    frames = list(can.ASCReader(str(logs / "can_traffic.asc")))
+    steps = int(S3_STOP / 0.01)
+    syncs = [m for m in frames if m.arbitration_id == 0x080 and not m.is_rx]
+    tpdos = [m for m in frames if 0x181 <= m.arbitration_id <= 0x2FF and m.is_rx]
+    assert len(syncs) >= steps and len(tpdos) >= 2 * 10 * steps
+    from mm_cosim.hil.pacing import TimingLog
+
+    tl = TimingLog.load(logs / "hil_timing.jsonl")
+    assert tl.n == list(range(steps)) and np.all(np.asarray(tl.bus) > 0)
+    info = json.loads((logs / "hil_session.json").read_text())
+    assert info["steps"] == steps and info["fault"] is None
+
+
+# -- (2) SIGKILL of the master process -> quick stop within the heartbeat timeout ----------
+MASTER = textwrap.dedent("""
+    import sys, time, can
+    from mm_cosim.hil.config import load_config
+    from mm_cosim.hil.adapter import HILParticipant
+    cfg = load_config(sys.argv[1], bus_override={"interface": "remote", "channel": sys.argv[2]})
+    cfg.protocol["consumer_timeout_ms"] = 50
+    p = HILParticipant(cfg, period_s=0.01, signals=False)
+    p.instantiate(); p.setup(0.0, None); p.exit_initialization()
+    print("ARMED", flush=True)
+    n = 0
+    while True:
+        p.do_step(n * 0.01, 0.01); n += 1
+        time.sleep(0.005)
+""")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# the killed client's socket makes python-can-remote's server thread raise BrokenPipe
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_2_sigkill_master_quick_stops_drives_within_heartbeat_timeout(tmp_path):
+    cfg = _config(tmp_path)
+    port = _free_port()
+    cfg.emulator.update(serve=f"127.0.0.1:{port}", virtual_channel=f"hil_kill_{os.getpid()}")
+    emu = DriveEmulator(cfg).start()
+    script = tmp_path / "master.py"
+    script.write_text(MASTER)
+    proc = subprocess.Popen([sys.executable, str(script), str(CFG), f"127.0.0.1:{port}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == "ARMED", proc.stderr.read()
+        t_end = time.time() + 10
+        while emu.n_steps < 20 and time.time() < t_end:
+            time.sleep(0.01)
+        assert all(s == CiA402State.OPERATION_ENABLED for s in emu.states())
+        t_kill = time.time()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(5)
+        while time.time() < t_kill + 2 and not all(
+                s == CiA402State.QUICK_STOP_ACTIVE for s in emu.states()):
+            time.sleep(0.002)
+        assert all(s == CiA402State.QUICK_STOP_ACTIVE for s in emu.states()), emu.states()
+        react = max(n.trip_time for n in emu.nodes) - t_kill
+        assert all("heartbeat" in n.trip_reason for n in emu.nodes)
+        assert all(0x8130 in n.emcy_sent for n in emu.nodes)
+        assert react <= 0.100, f"quick stop {react * 1e3:.0f} ms after SIGKILL (limit 100 ms)"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        emu.stop()
+
+
+# -- (3) no first heartbeat -> drives refuse to enter operation --------------------------
+def test_3_no_first_heartbeat_drives_refuse_operation(session):
+    s = session(master_heartbeat=False, arm=False)
+    with pytest.raises(HILTimeoutError, match="refused to enter operation") as ei:
+        s.p.exit_initialization()
+    assert "0x8130" in str(ei.value)
+    assert all(0x8130 in n.emcy_sent for n in s.emu.nodes)
+    assert not any(st == CiA402State.OPERATION_ENABLED for st in s.emu.states())
+    with pytest.raises(HILError, match="before arming"):
+        s.p.do_step(0.0, 0.01)
+
+
+# -- (4) spoofed frames on unknown ids are ignored and counted -----------------------------
+def test_4_spoofed_frames_ignored_and_counted(session):
+    s = session()
+    for _ in range(3):
+        s.step(wheels=(2, 2, 2, 2))
+    spoof = [can.Message(arbitration_id=0x080 + 42, data=bytes([0x10, 0x23, 1, 0, 0, 0, 0, 0]),
+                         is_extended_id=False),                       # EMCY of node 42
+             can.Message(arbitration_id=0x180 + 99, data=bytes(6), is_extended_id=False),  # TPDO
+             can.Message(arbitration_id=0x700 + 50, data=[0x7F], is_extended_id=False),    # heartbeat
+             can.Message(arbitration_id=0x7E5, data=bytes(8), is_extended_id=False)]       # LSS
+    for m in spoof:
+        s.xbus.send(m)
+    for _ in range(5):
+        s.step(wheels=(2, 2, 2, 2))
+    assert s.p.proto.unknown_frames == len(spoof)
+    assert set(s.p.proto.bus.unknown_ids) == {m.arbitration_id for m in spoof}
+    assert s.p.proto.fault is None and not s.p.proto.emcy_log
+    assert all(st == CiA402State.OPERATION_ENABLED for st in s.emu.states())
+
+
+# -- (5) saturation clamps an out-of-range command -------------------------------------------
+def test_5_saturation_clamps_out_of_range_command(session):
+    s = session()
+    vmax = float(s.p.limits.speed[0])  # wheel speed limit from the robot description
+    assert vmax == pytest.approx(27.27)
+    for _ in range(60):
+        s.step(wheels=(1000.0, -1000.0, 1000.0, -1000.0), joints=(50.0, 0, 0, 0, 0, 0))
+    ws = s.p.get_real(s.vr_ws)
+    assert np.all(np.abs(ws) <= vmax * (1 + 1e-3)) and np.all(np.abs(ws) > 0.9 * vmax)
+    assert s.p.saturation_counts[:4].min() == 60  # every step clamped
+    jmax = float(s.p.limits.speed[4])
+    dq = s.emu.plant.y["xi"][3]
+    assert abs(dq) <= jmax * (1 + 1e-3) and abs(dq) > 0.9 * jmax
+    # second line of defence: the drive's own 0x607F clamps a command that bypasses the adapter
+    s.p.proto.cycle(np.full(10, 1000.0))
+    assert abs(s.emu.nodes[0].v_cmd) <= vmax * (1 + 1e-3)
+
+
+# -- (6) drive fault (EMCY) -> master safe-stops and reports the drive and code ------------
+def test_6_emcy_fault_safe_stops_and_reports_drive_and_code(session, tmp_path):
+    s = session()
+    for _ in range(5):
+        s.step(wheels=(3, 3, 3, 3), joints=(0.2,) * 6)
+    s.emu.inject_emcy(12, 0x2310)
+    time.sleep(0.02)
+    with pytest.raises(HILError, match=r"node 12 \(upper_arm\).*0x2310.*over-current"):
+        s.step()
+    states = s.emu.states()
+    assert states[5] == CiA402State.FAULT
+    assert all(st == CiA402State.SWITCH_ON_DISABLED for i, st in enumerate(states) if i != 5)
+    s.p.terminate()
+    info = json.loads((tmp_path / "logs" / "hil_session.json").read_text())
+    assert info["emcy"][0] == {"node_id": 12, "code": "0x2310", "text": "continuous over-current"}
+
+
+# -- (7) bus error on the emulated side -> safe stop with a clear message ---------------------
+def test_7_bus_error_frame_safe_stops(session):
+    s = session()
+    for _ in range(3):
+        s.step(wheels=(1, 1, 1, 1))
+    s.emu.inject_bus_error(0x40)  # SocketCAN error class: bus-off
+    time.sleep(0.02)
+    with pytest.raises(HILError, match="CAN bus error.*bus-off"):
+        s.step()
+    assert all(st == CiA402State.SWITCH_ON_DISABLED for st in s.emu.states())
+
+
+def test_7b_drives_go_silent_safe_stop_names_them(session):
+    s = session()
+    s.step()
+    s.emu.go_silent()
+    with pytest.raises(HILTimeoutError, match=r"no feedback within .* node 1 \(wheel_fl\)"):
+        s.step()
+
+
+# -- e-stop and config errors --------------------------------------------------------------------
+def test_estop_command_and_signal_path(session):
+    from mm_cosim.hil.session import estop
+
+    s = session()
+    s.step(wheels=(2, 2, 2, 2))
+    res = estop(CFG, bus=s.xbus)  # what `mm-cosim hil CONFIG --estop` does, from a third party
+    assert set(res.values()) == {"quick stop"}
+    assert all(st == CiA402State.QUICK_STOP_ACTIVE for st in s.emu.states())
+    with pytest.raises(HILError, match="drive left operation.*QUICK_STOP"):
+        s.step()
+    # the SIGINT/SIGTERM handler's action
+    s2 = session()
+    s2.step()
+    s2.p.emergency_stop("e-stop (SIGTERM)")
+    assert all(st == CiA402State.SWITCH_ON_DISABLED for st in s2.emu.states())
+
+
+def test_config_errors_name_file_and_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(CFG.read_text().replace('mode = "velocity"', 'mode = "position"', 1))
+    with pytest.raises(ConfigError, match=r"bad.toml: \[protocol\] mode: unknown mode 'position'"):
+        load_config(bad)
+    bad.write_text(CFG.read_text().replace("node_id = 12", "node_id = 11"))
+    with pytest.raises(ConfigError, match=r"duplicate node_id 11"):
+        load_config(bad)
+    bad.write_text(CFG.read_text().replace('serve = "127.0.0.1:54701"', 'serve = "0.0.0.0:54701"'))
+    with pytest.raises(ConfigError, match=r"\[emulator\] serve: .*loopback"):
+        load_config(bad)
+    bad.write_text(CFG.read_text().replace('name = "cia402"', 'name = "profibus"'))
+    from mm_cosim.hil.protocols import get_protocol
+
+    with pytest.raises(ConfigError, match="unknown drive protocol 'profibus'; valid: cia402, odrive"):
+        get_protocol(load_config(bad).protocol_name, str(bad))
