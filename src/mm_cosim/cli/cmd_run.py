@@ -122,5 +122,7 @@ def _flatten(d: dict, prefix: str = ""):
             yield from _flatten(v, f"{prefix}{k}.")
         elif isinstance(v, list) and len(v) > 3:
             continue
+        elif v is None:
+            yield f"{prefix}{k}", "- (empty window)"
         elif isinstance(v, (int, float, str)) or isinstance(v, list):
             yield f"{prefix}{k}", v
