@@ -5,6 +5,7 @@
 * :mod:`.mecanum` — allocation B for any roller arrangement, B⁺, weighted/reduced inverses.
 * :mod:`.ik` — closed-form IK of the AUBO-i5 family (8 branches) and of the 3R arms.
 """
+from .ik import ArmIK, UnreachableError, arm_ik, arm_target
 from .robot import RobotKinematics, kinematics
 
-__all__ = ["RobotKinematics", "kinematics"]
+__all__ = ["ArmIK", "RobotKinematics", "UnreachableError", "arm_ik", "arm_target", "kinematics"]
