@@ -42,7 +42,8 @@ class TimingReplay:
         self.component, self.inputs, self.wrap = component, inputs, wrap
         self._targets = None
         self._hist: deque | None = None
-        self.applied: list[float] = []
+        self.applied: list[float] = []      # delay applied per step (s)
+        self.values: list[np.ndarray] = []  # overridden input values per step
 
     def delay_at(self, n: int) -> float:
         if n < self.delay.size:
@@ -92,5 +93,6 @@ class TimingReplay:
 
         u = f * past(k + 1) + (1.0 - f) * past(k)
         self.applied.append(d * self.h)
+        self.values.append(u)
         for (name, _, _, _), v in zip(self._targets, u):
             overrides.set(name, float(v))
