@@ -4,6 +4,7 @@
   coupled instances have an analytic solution (``expm``) to test the algorithms against.
 * :class:`RingBlock`: 12 inputs, 12 outputs ``x' = (u - x)/tau`` per element (the
   benchmark ring of bench/bench_master.py).
+* :class:`WideBlock`: 100 inputs, 100 outputs (connection scaling of the benchmark).
 * :class:`Faulty`: ``y = amp*sin(2*pi*f*t)``; its ``do_step`` raises from ``fail_at`` and
   its output becomes NaN from ``nan_at`` (s; negative: never) to test error reporting.
 """
@@ -73,3 +74,17 @@ class Faulty(Block):
         nan = 0 <= self.p["nan_at"] <= t1 + 1e-12
         self.y["y"][0] = math.nan if nan else self.p["amp"] * math.sin(2 * math.pi * self.p["f"] * t1)
         self.y["y_u"][0] = self.u["u"][0]
+
+
+class WideBlock(Block):
+    """100 inputs, 100 outputs ``y = gain*u + bias`` (connection-scaling benchmark)."""
+
+    INPUTS = (Port("u", size=100, description="inputs"),)
+    OUTPUTS = (Port("y", size=100, description="gain*u + bias"),)
+    PARAMETERS = (Param("gain", 0.5, "1", "gain"), Param("bias", 0.1, "1", "offset"))
+
+    def initialize(self, t0: float) -> None:
+        self.y["y"][:] = self.p["bias"]
+
+    def do_step(self, t: float, h: float) -> None:
+        self.y["y"][:] = self.p["gain"] * self.u["u"] + self.p["bias"]

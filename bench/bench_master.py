@@ -1,0 +1,212 @@
+"""Benchmark of the co-simulation master (prints ratios measured in this one run).
+
+1. Ring of 4 pythonfmu FMUs (12 inputs, 12 outputs each, 48 connections), h = 1 ms, 2 s,
+   on one SSP file: our master vs FMPy's ``simulate_ssp`` vs OSP libcosim (libcosimpy).
+2. The FMI boundary: the same blocks stepped in-process (no FMI), same routing.
+3. Scaling: master cost per step against units (2..32, ring) and connections (10 wide
+   blocks, 100..1000 connections); load time of a 1000-connection SSP.
+
+    python bench/bench_master.py [--quick] [--skip-fmpy] [--skip-libcosim]
+
+Wall-clock numbers depend on the machine and its load; compare the ratios.
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mm_cosim.cli.cmd_pack import pack
+from mm_cosim.cosim import load, run_ssp
+from mm_cosim.cosim.writer import SsdWriter
+
+H = 1e-3
+
+
+def ring_ssp(folder: Path, n_units: int, stop: float) -> Path:
+    w = SsdWriter(f"ring{n_units}", stop_time=stop, step=H)
+    for i in range(n_units):
+        w.component(f"r{i}", "resources/ring_block.fmu",
+                    inputs={f"u[{k}]": None for k in range(1, 13)},
+                    outputs={f"y[{k}]": None for k in range(1, 13)})
+    for i in range(n_units):
+        for k in range(1, 13):
+            w.connect(f"r{i}.y[{k}]", f"r{(i + 1) % n_units}.u[{k}]")
+    w.write(folder)
+    return folder
+
+
+def wide_ssp(folder: Path, n_conn_per_unit: int, n_units: int = 10, stop: float = 0.2) -> Path:
+    w = SsdWriter(f"wide{n_conn_per_unit}", stop_time=stop, step=H)
+    for i in range(n_units):
+        w.component(f"w{i}", "resources/wide_block.fmu")
+    for i in range(n_units):
+        for k in range(1, n_conn_per_unit + 1):
+            w.connect(f"w{i}.y[{k}]", f"w{(i + 1) % n_units}.u[{k}]")
+    w.write(folder)
+    return folder
+
+
+def timed(fn, repeat: int = 1):
+    best = float("inf")
+    out = None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def ours(ssp, repeat):
+    """Wall time of the stepping loop (the manifest's loop_time_s) and of the whole call."""
+    loops, walls = [], []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        r = run_ssp(ssp)
+        walls.append(time.perf_counter() - t)
+        loops.append(r.manifest["loop_time_s"])
+    return min(loops), min(walls), r
+
+
+def in_process(n_units: int, n_steps: int) -> float:
+    """The same ring blocks stepped without FMI, routed with the same numpy gather."""
+    from mm_cosim.cosim.testblocks import RingBlock
+
+    blocks = [RingBlock() for _ in range(n_units)]
+    for b in blocks:
+        b.initialize(0.0)
+    sig = np.zeros(12 * n_units)
+    src = [np.arange(12 * ((i - 1) % n_units), 12 * ((i - 1) % n_units) + 12) for i in range(n_units)]
+    t0 = time.perf_counter()
+    for n in range(n_steps):
+        t = n * H
+        for i, b in enumerate(blocks):
+            b.u["u"][:] = sig[src[i]]
+        for b in blocks:
+            b.do_step(t, H)
+        for i, b in enumerate(blocks):
+            sig[12 * i:12 * i + 12] = b.y["y"]
+    return time.perf_counter() - t0
+
+
+def fmpy_ssp(ssp_file: Path, stop: float) -> float:
+    from fmpy.ssp.simulation import simulate_ssp
+
+    t = time.perf_counter()
+    simulate_ssp(str(ssp_file), stop_time=stop, step_size=H)
+    return time.perf_counter() - t
+
+
+def libcosim(ssp_dir: Path, stop: float) -> float:
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+
+    log_output_level(CosimLogLevel.ERROR)  # its debug log would be timed too
+    ex = CosimExecution.from_ssp_file(str(ssp_dir), step_size=int(round(H * 1e9)))  # integer ns
+    t = time.perf_counter()
+    ok = ex.simulate_until(int(round(stop * 1e9)))
+    dt = time.perf_counter() - t
+    if not ok:
+        raise RuntimeError("libcosim simulate_until failed")
+    return dt
+
+
+def fit_linear(x, y) -> tuple[float, float, float]:
+    """slope, intercept, R^2 of a least-squares line."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    a, b = np.polyfit(x, y, 1)
+    res = y - (a * x + b)
+    r2 = 1 - (res ** 2).sum() / ((y - y.mean()) ** 2).sum()
+    return a, b, r2
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="0.5 s instead of 2 s, fewer sizes")
+    ap.add_argument("--skip-fmpy", action="store_true")
+    ap.add_argument("--skip-libcosim", action="store_true")
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args(argv)
+    stop = 0.5 if a.quick else 2.0
+    n_steps = int(round(stop / H))
+    tmp = Path(tempfile.mkdtemp(prefix="mm_bench_"))
+    try:
+        print(f"# master benchmark, h = {H * 1e3:g} ms, {stop:g} s ({n_steps} steps), python {sys.version.split()[0]}")
+        # -- 1. the ring, three masters on one SSP -------------------------------------------
+        ring = ring_ssp(tmp / "ring4", 4, stop)
+        ssp_file = pack(ring, tmp / "ring4.ssp")
+        packed = tmp / "ring4_packed"
+        import zipfile
+
+        with zipfile.ZipFile(ssp_file) as zf:
+            zf.extractall(packed)
+        run_ssp(ring)  # warm the build cache
+        loop, wall, res = ours(packed, a.repeat)
+        us = lambda s: s / n_steps * 1e6  # noqa: E731
+        print(f"\n## ring of 4 FMUs x 12 in/12 out (48 connections)")
+        print(f"mm_cosim      loop {us(loop):8.1f} us/step   (whole call incl. load/init {wall:.3f} s)")
+        t_inproc = min(in_process(4, n_steps) for _ in range(a.repeat))
+        print(f"in-process    loop {us(t_inproc):8.1f} us/step   (same blocks, no FMI)")
+        rows = [("in-process (no FMI)", t_inproc)]
+        if not a.skip_fmpy:
+            try:
+                t_fmpy = fmpy_ssp(ssp_file, stop)
+                print(f"FMPy          call {us(t_fmpy):8.1f} us/step   (simulate_ssp, incl. load)")
+                rows.append(("FMPy simulate_ssp", t_fmpy))
+            except Exception as e:  # noqa: BLE001 - report and continue
+                print(f"FMPy simulate_ssp failed: {type(e).__name__}: {e}")
+        if not a.skip_libcosim:
+            try:
+                t_lc = min(libcosim(packed, stop) for _ in range(a.repeat))
+                print(f"libcosim      loop {us(t_lc):8.1f} us/step   (simulate_until)")
+                rows.append(("libcosim", t_lc))
+            except Exception as e:  # noqa: BLE001
+                print(f"libcosim failed: {type(e).__name__}: {e}")
+        print("\nratios (ours / other; < 1 means we are faster):")
+        for name, t in rows:
+            print(f"  mm_cosim / {name:22s} = {loop / t:6.3f}")
+        fmi_cost = (loop - t_inproc) / n_steps / 4 * 1e6
+        print(f"FMI boundary: {fmi_cost:.1f} us per unit and step (ours minus in-process)")
+
+        # -- 2. scaling with units --------------------------------------------------------------
+        print("\n## scaling: units (ring, 12 connections per unit)")
+        sizes = [2, 4, 8, 16] if a.quick else [2, 4, 8, 16, 32]
+        per = []
+        for n in sizes:
+            d = ring_ssp(tmp / f"ring{n}", n, 0.2)
+            steps = 200
+            lp, _, _ = ours(d, 2)
+            per.append(lp / steps * 1e6)
+            print(f"  {n:3d} units {12 * n:4d} connections: {per[-1]:8.1f} us/step  {per[-1] / n:6.1f} us/unit/step")
+        s, b, r2 = fit_linear(sizes, per)
+        print(f"  linear fit: {s:.1f} us per unit + {b:.1f} us, R^2 = {r2:.4f}")
+
+        # -- 3. scaling with connections ----------------------------------------------------------
+        print("\n## scaling: connections (10 wide units, 1 FMU call per unit and direction)")
+        conns, per_c = [], []
+        for k in ([10, 50, 100] if a.quick else [10, 25, 50, 75, 100]):
+            d = wide_ssp(tmp / f"wide{k}", k)
+            lp, _, _ = ours(d, 2)
+            conns.append(10 * k)
+            per_c.append(lp / 200 * 1e6)
+            print(f"  {10 * k:5d} connections: {per_c[-1]:8.1f} us/step")
+        s, b, r2 = fit_linear(conns, per_c)
+        print(f"  linear fit: {s * 1000:.1f} us per 1000 connections + {b:.1f} us, R^2 = {r2:.4f}")
+
+        # -- 4. load time of a 1000-connection SSP ---------------------------------------------
+        d = wide_ssp(tmp / "wide100", 100)
+        t_load, ex = timed(lambda: load(d), repeat=3)
+        print(f"\n## load + check of a {len(ex.routes)}-connection SSP: {t_load * 1e3:.1f} ms "
+              f"(parse, resolve, unit checks, routing tables; FMUs cached)")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
