@@ -43,13 +43,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _hil_replacement(config: str, pkg):
+def _hil_replacement(config: str, pkg, out: Path):
     try:
         from ..hil.session import make_replacement
     except ImportError as e:
         raise ConfigError("HIL support not available (mm_cosim.hil.session)", source=config,
                           element="--hil") from e
-    name, participant = make_replacement(config, pkg.ssd)
+    # the CAN and timing logs go next to the results
+    name, participant = make_replacement(config, pkg.ssd, out_dir=out)
     return {name: participant}
 
 
@@ -61,7 +62,6 @@ def run(args: argparse.Namespace) -> int:
 
     pkg = load_ssp(args.ssp)
     params = parse_param_args(args.param)
-    replace = _hil_replacement(args.hil, pkg) if args.hil else None
     real_time = args.real_time
     if args.hil and real_time is None and not args.no_real_time:
         real_time = 1.0
@@ -77,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         manipulators.append(TimingReplay(args.replay_timing))
     out = Path(args.out) if args.out else Path("runs") / (
         f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+    replace = _hil_replacement(args.hil, pkg, out) if args.hil else None
     progress = args.progress
     if progress is None:
         from ..cosim import load
