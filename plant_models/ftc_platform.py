@@ -6,8 +6,9 @@ Both follow the plant port scheme of docs/CONTRIBUTING.md with no arm (n = 0): i
 and the noisy ``*_meas`` copies (``noise_sigma``, seeded by ``noise_seed``).
 
 Wheel/roller layout: roller configuration ``config`` 1..4 (:data:`mm_cosim.control.ftc.CONFIGS`,
-docs/ftc.md), wheel radius ``wheel_radius`` (the thesis' 253 mm "diameter of wheel" is ambiguous
-for a 335 x 310 mm platform: it is a parameter), half wheelbase ``lx``, half track ``ly``.
+docs/ftc.md), wheel radius ``wheel_radius``, half wheelbase ``lx``, half track ``ly``; defaults from
+``load_robot("ftc_platform")`` (the thesis' 253 mm "diameter of wheel" cannot fit a 335 x 310 mm
+platform; the robot file takes 100 mm and keeps 253 mm as a documented alternative).
 
 Kinematic plant: the drives track their command exactly (``wheel_speed = wheel_cmd``, limited to
 ``w_limit``) and the body moves with ``xi = B⁺ w``: the four rolling constraints shared in the
@@ -30,7 +31,10 @@ from __future__ import annotations
 import numpy as np
 
 from mm_cosim.blocks import Block, Param, Port
+from mm_cosim.control.ftc import ROBOT
 from mm_cosim.errors import ConfigError
+
+_W = ROBOT.wheels
 
 _PORTS_IN = (Port("wheel_cmd", 4, "rad/s", "wheel command FL FR RL RR (rad/s; N.m in torque mode)"),
              Port("payload_mass", 1, "kg", "payload mass on the platform"),
@@ -44,12 +48,12 @@ _PORTS_OUT = (Port("eta", 3, "1", "pose [x m, y m, psi rad]"),
               Port("xi_meas", 3, "1", "measured body twist (noisy)"),
               Port("ee_pose_meas", 6, "1", "measured platform frame (noisy)"))
 _COMMON = (Param("config", 1, "1", "roller configuration 1..4 (docs/ftc.md)"),
-           Param("wheel_radius", 0.1265, "m", "wheel radius"),
-           Param("lx", 0.1675, "m", "half wheelbase"),
-           Param("ly", 0.155, "m", "half track"),
+           Param("wheel_radius", _W.radius, "m", "wheel radius"),
+           Param("lx", _W.lx, "m", "half wheelbase"),
+           Param("ly", _W.ly, "m", "half track"),
            Param("x0", 0.0, "m", "initial x"), Param("y0", 0.0, "m", "initial y"),
            Param("psi0", 0.0, "rad", "initial yaw"),
-           Param("w_limit", 60.0, "rad/s", "wheel speed limit"),
+           Param("w_limit", _W.max_speed, "rad/s", "wheel speed limit"),
            Param("actuator_mode", "velocity", "1", "velocity | torque"),
            Param("noise_sigma", 0.0, "1", "std of the measurement noise (SI units of each signal)"),
            Param("noise_seed", 0, "1", "seed of the measurement noise"),
@@ -135,15 +139,18 @@ class FTCPlatformDynamic(_PlatformBase):
 
     MODES = ("velocity", "torque")
     PARAMETERS = _COMMON[:-1] + (
-        Param("substeps", 8, "1", "RK4 steps per communication step"),
-        Param("mass", 15.0, "kg", "platform mass without payload"),
-        Param("inertia", 0.26, "kg.m2", "platform yaw inertia"),
-        Param("wheel_inertia", 0.01, "kg.m2", "wheel spin inertia"),
-        Param("contact_damping", 10.0, "N.m.s/rad", "roller contact slip coefficient c_t"),
+        Param("substeps", 10, "1", "RK4 steps per communication step"),
+        Param("mass", ROBOT.base.inertial.mass + 4 * _W.mass, "kg", "platform mass (chassis + wheels) without payload"),
+        Param("inertia", float(ROBOT.base.inertial.inertia[2, 2]) + 4 * _W.mass * (_W.lx ** 2 + _W.ly ** 2),
+              "kg.m2", "platform yaw inertia about the centre"),
+        Param("wheel_inertia", _W.inertia_spin, "kg.m2", "wheel spin inertia"),
+        # contact and drive gains sized so that the stiffest mode, (c_t + Kp_drive)/J_w, is
+        # 800 1/s: RK4 with 1 ms substeps is then well inside its stability limit
+        Param("contact_damping", 0.2, "N.m.s/rad", "roller contact slip coefficient c_t"),
         Param("friction", 0.5, "N.s/m", "viscous body friction (N.m.s/rad for yaw)"),
-        Param("Kp_drive", 2.0, "N.m.s/rad", "drive velocity-loop P gain"),
-        Param("Ki_drive", 20.0, "N.m/rad", "drive velocity-loop I gain"),
-        Param("tau_max", 40.0, "N.m", "drive torque limit"),
+        Param("Kp_drive", 0.2, "N.m.s/rad", "drive velocity-loop P gain"),
+        Param("Ki_drive", 2.0, "N.m/rad", "drive velocity-loop I gain"),
+        Param("tau_max", 5.0, "N.m", "drive torque limit"),
         Param("mass_factor", 1.0, "1", "plant mass/inertia factor (uncertainty)"))
 
     def initialize(self, t0: float) -> None:

@@ -11,7 +11,7 @@ from mm_cosim.control.ftc import (CONFIGS, PAIRS, FTCController, allocate_pi, al
 from mm_cosim.errors import ConfigError
 from mm_cosim.faults.study import case_names, run_case
 
-R, LX, LY = 0.1265, 0.1675, 0.155  # thesis Table 4.4 (wheel diameter 253 mm taken as given)
+from mm_cosim.control.ftc import R0 as R, LX0 as LX, LY0 as LY  # noqa: E402  robots/data/ftc_platform.toml
 
 
 def _rms(m):
@@ -88,12 +88,12 @@ def test_table_5_5_wpi_small_and_smaller_than_reduced_inverse(one_fault, act):
 
 
 def test_wpi_moves_the_load_without_a_jump(one_fault):
-    """Bounded live-wheel rate at the fault: <= 20 rad/s² (2.5 m/s² at the rim) and a tenth of
+    """Bounded live-wheel rate at the fault: rim acceleration <= 2.5 m/s² and at most a tenth of
     what the same allocation does with an unfiltered health switch (tau_h = 0)."""
     switched = run_case("onefault_wpi_a1", stop_time=22.0, **{"ctrl.tau_h": 0.0})["metrics"]
     for act in range(1, 5):
         m = one_fault[f"onefault_wpi_a{act}"]
-        assert m["peak_rate_at_fault"] <= 20.0
+        assert m["peak_rate_at_fault"] * R <= 2.5
         assert m["peak_rate_at_fault"] <= 0.1 * switched["peak_rate_at_fault"], (m, switched)
 
 
@@ -141,10 +141,11 @@ def test_two_faults_circle_a_few_cm_in_most_decimetres_in_a_few(two_fault):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "measured: configuration 3, diagonal failure (FL+RR and FR+RL), circle: radius drift over the "
-    "second half 0.000 m for ly/lx = 0.8 and 0.000 m for 1.2 (RMS 0.004 m both) on the kinematic plant, "
-    "+0.002 m for both on the Exudyn plant: with an exact differential-drive reduction the aspect ratio "
-    "only changes the wheel speeds (peak 2.96 rad/s at 0.8 and 1.2, 2.1 at 0.95); no spiral in or out"))
+    "measured: configuration 3, diagonal failure FL+RR, circle, h = 0.02 s: radius drift over the second "
+    "half -0.0000 m for ly/lx = 0.8 and -0.0000 m for 1.2 (RMS 0.0026/0.0031 m both) on the kinematic plant; "
+    "Exudyn plant -0.0009 m for both (RMS 0.012/0.015 m), and +0.217 m at 0.95 (RMS 0.36 m, yaw authority "
+    "nearly lost): the effect is symmetric in ly/lx - 1, the exact differential-drive reduction does not "
+    "spiral in below 1 and out above 1"))
 def test_fig_5_19_aspect_ratio_spirals_in_below_one_out_above():
     drift = {}
     for ar in (0.8, 1.2):

@@ -28,8 +28,9 @@ Allocation ``xi_c -> w`` (``allocation`` parameter), with ``h`` the wheel health
   (the "axle"); its point ``Q`` nearest the body origin moves like a unicycle with heading
   ``psi + angle(d)``. LOS: the point is steered towards the lead point of
   ``v_des = p_d_dot + Kp (p_target - Q)`` (heading gain ``K_psi``, driving backwards when the
-  lead point is behind), ``p_target = p_d - e d_w`` so that the body origin (``Q + e d``) goes to
-  ``p_d`` (the heading loop fades out when ``|v_des| < los_v_min``, so the platform does not
+  lead point is behind), ``p_target = p_d - e d_w`` on a moving path so that the body origin
+  (``Q + e d``) follows ``p_d``, ``p_target = p_d`` at a fixed goal (blended by ``|p_d_dot| / los_v_min``;
+  the origin then stops within ``|e|`` of the goal) (the heading loop fades out when ``|v_des| < los_v_min``, so the platform does not
   spin on the spot at a fixed goal); then ``w_live = C⁺ xi`` with ``C = B_th[:, live]`` (3x2, thesis 5.5/5.6).
 
 Wheel commands are scaled uniformly (twist direction kept) to ``|w| <= w_max`` when ``w_max > 0``.
@@ -47,6 +48,12 @@ import numpy as np
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError
 from ..kinematics.mecanum import allocation_matrix
+from ..robots import load_robot
+
+#: geometry defaults of every S5 block: ``load_robot("ftc_platform")`` (Table 4.4; its wheel
+#: diameter is a documented parameter, the claims scale with it only through wheel speeds)
+ROBOT = load_robot("ftc_platform")
+R0, LX0, LY0 = ROBOT.wheels.radius, ROBOT.wheels.lx, ROBOT.wheels.ly
 
 #: roller arrangements (FL, FR, RL, RR roller angle, deg); names and sketches in docs/ftc.md
 CONFIGS: dict[int, tuple[float, float, float, float]] = {
@@ -151,12 +158,13 @@ class FTCController(Block):
                   Param("allocation", "wpi", "1", "one-fault allocation: wpi | pi | nominal"),
                   Param("health_source", "input", "1", "input | detector | none"),
                   Param("config", 1, "1", "roller configuration 1..4 (docs/ftc.md)"),
-                  Param("wheel_radius", 0.1265, "m", "wheel radius (thesis Table 4.4: diameter 253 mm)"),
-                  Param("lx", 0.1675, "m", "half wheelbase"),
-                  Param("ly", 0.155, "m", "half track"),
+                  Param("wheel_radius", R0, "m", "wheel radius (robots/data/ftc_platform.toml)"),
+                  Param("lx", LX0, "m", "half wheelbase"),
+                  Param("ly", LY0, "m", "half track"),
                   Param("los_v_min", 0.1, "m/s", "LOS: heading loop faded out below this lead speed"),
                   Param("tau_h", 0.3, "s", "health low-pass time constant of the WPI (0: none)"),
-                  Param("w_max", 20.0, "rad/s", "wheel speed limit, uniform scaling (0: none)"),
+                  Param("w_max", ROBOT.base.max_speed / R0, "rad/s",
+                        "wheel speed limit, uniform scaling (0: none); default: base max_speed / R"),
                   Param("det_threshold", 0.5, "rad/s", "detector residual threshold"),
                   Param("det_time", 0.1, "s", "detector persistence time"),
                   Param("det_lag_steps", 3, "1", "command-to-measurement latency in steps"))
@@ -243,7 +251,10 @@ class FTCController(Block):
         R2 = rot(psi)[:2, :2]
         d_w = R2 @ dd["d"]
         q_w = np.asarray(eta[:2]) + R2 @ dd["Q"]
-        target = np.asarray(eta_d[:2]) - dd["e"] * d_w
+        # shift the target by the axle offset only while the path moves: at a fixed goal the
+        # shifted target turns with the heading and the platform would circle the goal
+        lead = min(1.0, float(np.hypot(*eta_d_dot[:2])) / self.p["los_v_min"])
+        target = np.asarray(eta_d[:2]) - lead * dd["e"] * d_w
         v_des = np.asarray(eta_d_dot[:2]) + self.p["Kp"] * (target - q_w)
         speed = float(np.hypot(*v_des))
         if speed < 1e-9:

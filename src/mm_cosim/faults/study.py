@@ -31,7 +31,7 @@ ONE_FAULT_CONFIG = 3  # thesis: "actuator-1 fails after 20 seconds for the wheel
 FAULT_TIME = 20.0
 CIRCLE = {"kind": "circle", "radius": 1.0, "period": 40.0}
 SETPOINT = {"kind": "setpoint", "x_goal": 10.0, "y_goal": 10.0}
-STOP = {"circle": 40.0, "setpoint": 30.0}
+STOP = {"circle": 40.0, "setpoint": 50.0}
 PAIRS = ((1, 2), (3, 4), (1, 3), (2, 4), (1, 4), (2, 3))
 
 
@@ -313,7 +313,7 @@ def ssv_text(name: str) -> str:
                 f"{'reduced-B inverse' if c.allocation == 'pi' else 'weighted pseudo-inverse'} allocation")
     elif what is None:
         what = (f"{c.task}, configuration {c.config}, actuators {c.failed[0]} and {c.failed[1]} dead from t = 0, "
-                "LOS on the differential-drive reduction" + (" (run with --stop-time 30)" if c.task == "setpoint" else ""))
+                "LOS on the differential-drive reduction" + (f" (run with --stop-time {STOP['setpoint']:g})" if c.task == "setpoint" else ""))
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', f"<!-- S5 case {name}: {what}. -->",
              f'<ssv:ParameterSet version="1.0" name="{name}"',
              '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">', '  <ssv:Parameters>']
