@@ -101,3 +101,18 @@ def test_validate_reports_schema_and_wiring_errors(tmp_path, capsys):
     assert main(["validate", str(d)]) == 2
     err = capsys.readouterr().err
     assert "connector 'v' has invalid kind 'sideways'" in err
+
+
+def test_validate_reports_schema_order(tmp_path, capsys):
+    d = tmp_path / "order"
+    shutil.copytree(DEMO, d)
+    ssd = d / "SystemStructure.ssd"
+    text = ssd.read_text()
+    block = text[text.index("    <ssd:ParameterBindings>"):text.index("    <ssd:Elements>")]
+    text = text.replace(block, "").replace("    </ssd:Connections>\n", "    </ssd:Connections>\n" + block)
+    ssd.write_text(text)
+    assert main(["run", str(d), "--stop-time", "0.01", "--out", str(tmp_path / "r")]) == 0  # lenient
+    capsys.readouterr()
+    assert main(["validate", str(d)]) == 2
+    out = capsys.readouterr()
+    assert "schema: ERROR (line" in out.out and "Element 'ssd:ParameterBindings': This element is not expected" in out.out

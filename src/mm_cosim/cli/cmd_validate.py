@@ -52,8 +52,18 @@ def validate_ssp(path: str | Path) -> list[tuple[str, str]]:
     except ImportError:
         probs.append(("warning", "FMPy's SSP schema not available; schema not checked"))
     except Exception as e:  # FMPy raises a bare Exception listing the schema errors
-        for line in str(e).splitlines()[1:] or [str(e)]:
-            probs.append(("error", f"{pkg.ssd.path}: schema: {line.strip()}"))
+        import re
+
+        text = " ".join(str(e).split())
+        text = re.sub(r"\{http://ssp-standard.org/SSP1/SystemStructure(\w+)\}",
+                      lambda m: {"Description": "ssd:", "Common": "ssc:", "ParameterValues": "ssv:",
+                                 "ParameterMapping": "ssm:"}.get(m.group(1), ""), text)
+        text = text.replace("Failed to validate SystemStructure.ssd: ", "")
+        hint = (" (SSP 1.0 order inside a system: Connectors, ParameterBindings, Elements, "
+                "Connections, ..., Annotations)") if "not expected" in text else ""
+        for part in re.split(r"(?=ERROR \(line)", text):
+            if part.strip():
+                probs.append(("error", f"{pkg.ssd.path}: schema: {part.strip()}{hint}"))
     try:
         ex = load(pkg)
     except ConfigError as e:
