@@ -351,3 +351,48 @@ def test_config_errors_name_file_and_key(tmp_path):
 
     with pytest.raises(ConfigError, match="unknown drive protocol 'profibus'; valid: cia402, odrive"):
         get_protocol(load_config(bad).protocol_name, str(bad))
+
+
+# -- deadline policy (deterministic: deadline_s < 0 makes every step a miss) -----------------
+# stops_at: steps completed before the policy stops the run (degrade: after max_misses
+# consecutive misses, i.e. on the 4th)
+@pytest.mark.parametrize("policy,max_misses,stops_at", [("warn", 50, None), ("degrade", 3, 3),
+                                                        ("stop", 50, 0)])
+def test_deadline_policy(session, policy, max_misses, stops_at):
+    from mm_cosim.hil.pacing import DeadlineMiss, DeadlinePolicy, Pacer
+
+    s = session()
+    s.p.policy = DeadlinePolicy(policy)
+    s.p.cfg.max_misses = max_misses
+    pacer = Pacer(0.01, factor=100.0, deadline_s=-1.0)
+    pacer.start()
+    done = 0
+    with (pytest.raises(DeadlineMiss, match=f"policy {policy}") if stops_at is not None
+          else _nullcontext()):
+        for n in range(8):
+            pacer.wait(n)
+            s.step(wheels=(1, 1, 1, 1))
+            done += 1
+    assert done == (8 if stops_at is None else stops_at)
+    assert s.p.misses == (8 if stops_at is None else stops_at + 1)
+    # the adapter added its bus round trip to the pacer's record of the same step
+    assert np.isfinite(pacer.log.bus[0]) == (stops_at != 0)
+    if stops_at is not None:
+        assert all(st == CiA402State.SWITCH_ON_DISABLED for st in s.emu.states())
+
+
+def _nullcontext():
+    import contextlib
+
+    return contextlib.nullcontext()
+
+
+def test_cpu_pinning_errors_name_the_cpu():
+    from mm_cosim.hil.pacing import pin_cpu
+
+    if not hasattr(os, "sched_setaffinity"):
+        pytest.skip("no CPU affinity on this platform")
+    with pytest.raises(ConfigError, match="cannot pin to CPUs \\[4096\\]"):
+        pin_cpu([4096])
+    before = sorted(os.sched_getaffinity(0))
+    assert pin_cpu(before) == before

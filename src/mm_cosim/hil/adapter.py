@@ -329,8 +329,9 @@ class HILParticipant(Participant):
         pacer = active_pacer()
         late = float("nan")
         missed = False
+        # the master's pacer waited for this very step just before calling us
         if pacer is not None and pacer.log.n and pacer.log.n[-1] == n and \
-                t_call - pacer.due(n) < 10 * pacer.scaled_period:
+                t_call - pacer.last_wake < max(0.5, 10 * h):
             late = pacer.log.lateness[-1]
             missed = pacer.log.miss[-1]
             self.timing.factor = pacer.factor

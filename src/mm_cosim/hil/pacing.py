@@ -173,6 +173,8 @@ class Pacer:
         self.t_start: float | None = None
         self.misses = 0
         self._last_n: int | None = None
+        self.last_wake = float('-inf')  # perf_counter at the end of the last wait
+        self._t_wake = self.last_wake
 
     def start(self, t_start: float | None = None) -> None:
         """Anchor step 0 at ``t_start`` (perf_counter seconds; default now)."""
@@ -207,7 +209,7 @@ class Pacer:
             self.log.bus.append(float("nan"))
             self.log.miss.append(miss)
         self._last_n = n
-        self._t_wake = now
+        self._t_wake = self.last_wake = now
         return late
 
     @property
