@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         probs = validate_ssp(path)
     errors = [m for s, m in probs if s == "error"]
     for s, m in probs:
-        con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {m}", highlight=False)
+        con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {m}", highlight=False, soft_wrap=True)
     if errors:
         raise ConfigError(f"{len(errors)} error(s) found", source=str(path))
     con.print(f"{path}: valid ({len(probs)} warning(s))")
