@@ -159,3 +159,25 @@ def test_injector_fmu_matches_block(build):
     np.testing.assert_array_equal(res["wheel_cmd[1]"][1:], ref["wheel_cmd"][1:, 0])
     assert res["wheel_cmd[1]"][4] == 2.0 and res["wheel_cmd[1]"][5] == 0.0
     assert res["label_wheel_cmd[1]"][5] == 1 and res["health[1]"][5] == 0.0 and res["seed_used"][0] == 5
+
+
+def test_cli_faults_check_summary_and_errors(tmp_path, capsys):
+    from mm_cosim.cli.main import main
+
+    good = tmp_path / "ok.yaml"
+    good.write_text("seed: 2\nfault:\n  - {kind: loss, target: 'wheel_cmd[3]', k: 0.5, start: 1.0, end: 2.0}\n")
+    assert main(["faults", "check", str(good)]) == 0
+    out = capsys.readouterr().out
+    assert "loss" in out and "wheel_cmd[3]" in out and "k=0.5" in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[fault]]\nkind = "dead"\ntarget = "wheel_cmd[1]"\nstart = -1\n')
+    assert main(["faults", "check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml: fault[1].start: 'start' must be >= 0" in err and "Traceback" not in err
+    assert main(["faults", "summary", "--cases", "no_such_case*"]) == 2
+    js = tmp_path / "rows.json"
+    assert main(["faults", "summary", "--cases", "onefault_*_a2", "--json", str(js), "--step", "0.02"]) == 0
+    out = capsys.readouterr().out
+    assert "onefault_pi_a2" in out and "onefault_wpi_a2" in out and "0.111" in out  # thesis value beside ours
+    rows = {r["case"]: r for r in json.loads(js.read_text())}
+    assert rows["onefault_wpi_a2"]["rms_x"] < rows["onefault_pi_a2"]["rms_x"]
