@@ -48,7 +48,8 @@ def main() -> int:
     cases = [("pool, 1 worker", dict(workers=1)), ("pool, 2 workers", dict(workers=2)),
              ("dask LocalCluster, 2 workers", dict(workers=2, scheduler="local"))]
     times, tables = {}, {}
-    print(f"S2 sweep: {len(pts)} runs x {args.stop_time:g} s (h = 1 ms), {os.cpu_count()} CPUs", flush=True)
+    print(f"S2 sweep: {len(pts)} runs x {args.stop_time:g} s (h = 1 ms), {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio)", flush=True)
     for i, (name, kw) in enumerate(cases):
         t0 = time.perf_counter()
         res = run_sweep(spec, out / f"case{i}", **kw)
@@ -62,7 +63,7 @@ def main() -> int:
     t1, t2, td = times["pool, 1 worker"], times["pool, 2 workers"], times["dask LocalCluster, 2 workers"]
     print(f"speed-up 2 workers vs 1:        {t1 / t2:.2f}x  (target >= 1.8x)")
     print(f"Dask LocalCluster / pool (2 w): {td / t2:.3f}   (target within 10 %: 0.90..1.10)")
-    print(f"tables identical across executors: {same}")
+    print(f"tables identical across executors: {same}; load average now {os.getloadavg()[0]:.1f}")
     return 0 if same else 1
 
 

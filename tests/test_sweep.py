@@ -235,8 +235,22 @@ def test_shipped_specs_validate():
 def test_dask_local_cluster_gives_the_same_table(pool_sweep, tmp_path):
     spec, res = pool_sweep
     dres = run_sweep(spec, tmp_path / "dask", workers=2, scheduler="local")
-    assert dres.manifest["executor"]["kind"] == "dask"
+    assert dres.manifest["executor"] == {"kind": "dask", "scheduler": "local", "workers": 2}
     assert _comparable(read_table(dres.out_dir)) == _comparable(read_table(res.out_dir))
+
+
+def test_dask_scheduler_address_from_the_cli(pool_sweep, tmp_path):
+    from distributed import LocalCluster
+
+    spec, res = pool_sweep
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0") as cluster:
+        addr = cluster.scheduler_address
+        assert main(["sweep", spec.source, "-o", str(tmp_path / "addr"), "--scheduler", addr, "--no-progress",
+                     "--no-plots"]) == 0
+    man = json.loads((tmp_path / "addr" / "sweep_manifest.json").read_text())
+    assert man["executor"] == {"kind": "dask", "scheduler": addr, "workers": 1}
+    assert _comparable(read_table(tmp_path / "addr")) == _comparable(read_table(res.out_dir))
 
 
 class InterruptingPool(PoolExecutor):

@@ -270,9 +270,17 @@ def add_sweep(rep: Report, path: Path) -> None:
                 for j in range(i + 1, len(numeric)):
                     x, y = numeric[i], numeric[j]
                     xs, ys, z = heatmap_grid(rows, x, y, m)
-                    data = [{"type": "heatmap", "x": xs, "y": ys, "z": [_arr(zr) for zr in z],
-                             "colorscale": "Viridis", "colorbar": {"title": {"text": m}},
-                             "hovertemplate": f"{x}=%{{x}}<br>{y}=%{{y}}<br>{m}=%{{z}}<extra></extra>"}]
+                    if len(xs) * len(ys) <= 2 * len(rows):  # a grid: one cell per value pair
+                        data = [{"type": "heatmap", "x": xs, "y": ys, "z": [_arr(zr) for zr in z],
+                                 "colorscale": "Viridis", "colorbar": {"title": {"text": m}},
+                                 "hovertemplate": f"{x}=%{{x}}<br>{y}=%{{y}}<br>{m}=%{{z}}<extra></extra>"}]
+                    else:  # scattered samples (random / LHS): coloured markers
+                        vals = [row_metric(r, m) for r in rows]
+                        data = [{"type": "scatter", "mode": "markers", "name": m,
+                                 "x": [r[f"param:{x}"] for r in rows], "y": [r[f"param:{y}"] for r in rows],
+                                 "marker": {"color": _arr(vals), "colorscale": "Viridis", "size": 10,
+                                            "showscale": True, "colorbar": {"title": {"text": m}}},
+                                 "text": [r["run_id"] for r in rows]}]
                     parts.append(rep.fig(data, {"title": f"{man.get('name', '')}: {m}", "xaxis": {"title": x},
                                                 "yaxis": {"title": y}}))
         elif numeric:

@@ -94,14 +94,16 @@ class DaskExecutor:
         if address == "local":
             if workers < 1:
                 raise ConfigError(f"--workers must be >= 1, got {workers}", element="--workers")
-            # one single-threaded process per slot: FMUs and Exudyn are not thread-safe
+            # one single-threaded process per slot: FMUs and Exudyn are not thread-safe.
+            # Everything listens on 127.0.0.1; the scheduler's HTTP server on a free port
+            # (None would still try 8787 and warn when another cluster holds it).
             self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                         host="127.0.0.1", dashboard_address=None,
+                                         host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                          silence_logs=40)
             self._client = Client(self._cluster)
         else:
             try:
-                self._client = Client(address, timeout=30)
+                self._client = Client(address, timeout=10)
             except (OSError, TimeoutError) as e:
                 raise ConfigError(f"cannot reach the Dask scheduler at {address}: {e}",
                                   element="--scheduler") from e
