@@ -396,3 +396,14 @@ def test_cpu_pinning_errors_name_the_cpu():
         pin_cpu([4096])
     before = sorted(os.sched_getaffinity(0))
     assert pin_cpu(before) == before
+
+
+@pytest.mark.parametrize("name", ["jr2_cia402_emulated.toml", "jr2_odrive_emulated.toml",
+                                  "bench_socketcan_cia402.toml", "bench_pcan_odrive.toml"])
+def test_shipped_configs_load(name):
+    from mm_cosim.hil.protocols import get_protocol
+
+    cfg = load_config(ROOT / "hil" / name)
+    assert cfg.n_wheels == 4 and cfg.n_joints == 6
+    assert get_protocol(cfg.protocol_name).name == cfg.protocol_name
+    assert cfg.bus["interface"] != "udp_multicast"
