@@ -130,7 +130,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="0.5 s instead of 2 s, fewer sizes")
     ap.add_argument("--skip-fmpy", action="store_true")
     ap.add_argument("--skip-libcosim", action="store_true")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     a = ap.parse_args(argv)
     stop = 0.5 if a.quick else 2.0
     n_steps = int(round(stop / H))
@@ -146,27 +146,35 @@ def main(argv=None) -> int:
         with zipfile.ZipFile(ssp_file) as zf:
             zf.extractall(packed)
         run_ssp(ring)  # warm the build cache
-        loop, wall, res = ours(packed, a.repeat)
         us = lambda s: s / n_steps * 1e6  # noqa: E731
-        print(f"\n## ring of 4 FMUs x 12 in/12 out (48 connections)")
-        print(f"mm_cosim      loop {us(loop):8.1f} us/step   (whole call incl. load/init {wall:.3f} s)")
-        t_inproc = min(in_process(4, n_steps) for _ in range(a.repeat))
-        print(f"in-process    loop {us(t_inproc):8.1f} us/step   (same blocks, no FMI)")
-        rows = [("in-process (no FMI)", t_inproc)]
+        # interleave the contenders (A B C A B C ...) so that load from other processes
+        # hits all of them alike; report the best and the median of each
+        times: dict[str, list[float]] = {"mm_cosim": [], "in-process (no FMI)": [], "libcosim": []}
+        wall = 0.0
+        for _ in range(a.repeat):
+            loop, wall, res = ours(packed, 1)
+            times["mm_cosim"].append(loop)
+            times["in-process (no FMI)"].append(in_process(4, n_steps))
+            if not a.skip_libcosim:
+                try:
+                    times["libcosim"].append(libcosim(packed, stop))
+                except Exception as e:  # noqa: BLE001 - report and continue
+                    print(f"libcosim failed: {type(e).__name__}: {e}")
+                    a.skip_libcosim = True
+        if not times["libcosim"]:
+            del times["libcosim"]
         if not a.skip_fmpy:
             try:
-                t_fmpy = fmpy_ssp(ssp_file, stop)
-                print(f"FMPy          call {us(t_fmpy):8.1f} us/step   (simulate_ssp, incl. load)")
-                rows.append(("FMPy simulate_ssp", t_fmpy))
-            except Exception as e:  # noqa: BLE001 - report and continue
-                print(f"FMPy simulate_ssp failed: {type(e).__name__}: {e}")
-        if not a.skip_libcosim:
-            try:
-                t_lc = min(libcosim(packed, stop) for _ in range(a.repeat))
-                print(f"libcosim      loop {us(t_lc):8.1f} us/step   (simulate_until)")
-                rows.append(("libcosim", t_lc))
+                times["FMPy simulate_ssp (incl. load)"] = [fmpy_ssp(ssp_file, stop)]
             except Exception as e:  # noqa: BLE001
-                print(f"libcosim failed: {type(e).__name__}: {e}")
+                print(f"FMPy simulate_ssp failed: {type(e).__name__}: {e}")
+        print(f"\n## ring of 4 FMUs x 12 in/12 out (48 connections), {a.repeat} interleaved rounds")
+        for name, ts in times.items():
+            print(f"{name:32s} best {us(min(ts)):8.1f} us/step  median {us(float(np.median(ts))):8.1f} us/step")
+        print(f"(mm_cosim whole call incl. load and initialization: {wall:.3f} s)")
+        loop = min(times["mm_cosim"])
+        t_inproc = min(times["in-process (no FMI)"])
+        rows = [(k, min(v)) for k, v in times.items() if k != "mm_cosim"]
         print("\nratios (ours / other; < 1 means we are faster):")
         for name, t in rows:
             print(f"  mm_cosim / {name:22s} = {loop / t:6.3f}")
