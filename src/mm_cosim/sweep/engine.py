@@ -65,6 +65,36 @@ def make_tasks(spec: SweepSpec, out_dir: Path, runner: str | None = None) -> lis
     return tasks
 
 
+def prebuild(ssp: Path) -> list[str]:
+    """Build (or find cached) the FMUs the master would build on demand for ``ssp``, once in
+    the parent, so that N workers do not all build the same FMU at their first run. Only
+    ``resources/<block>.fmu`` sources of known blocks that are absent from the SSP; anything
+    else is left to the master, which reports it per run."""
+    from lxml import etree
+
+    from ..fmi.build import build_fmu, registry
+
+    ssd = ssp / "SystemStructure.ssd" if ssp.is_dir() else ssp
+    if ssd.suffix != ".ssd":
+        return []
+    try:
+        comps = etree.parse(str(ssd)).getroot().iter("{*}Component")
+        reg = registry()
+    except Exception:  # noqa: BLE001 - the master reports a broken SSP with its location
+        return []
+    built = []
+    for c in comps:
+        src = Path(c.get("source") or "")
+        if src.parent.name == "resources" and src.suffix == ".fmu" and not (ssd.parent / src).is_file() \
+                and src.stem in reg and src.stem not in built:
+            try:
+                build_fmu(src.stem)
+                built.append(src.stem)
+            except Exception:  # noqa: BLE001 - the runs will fail with the build error
+                pass
+    return built
+
+
 def _versions() -> dict:
     import numpy
 
@@ -155,6 +185,8 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 
     t_start = time.perf_counter()
     status = "interrupted"
     try:
+        if todo:
+            prebuild(spec.ssp)
         _execute(executor, todo, done, progress, len(tasks))
         status = "complete"
     finally:
