@@ -1,0 +1,169 @@
+"""Robust double-loop control of the JR2 (thesis 4.2.4, eq. 4.60-4.63), torque-mode plant.
+
+Coordinates as :mod:`mm_cosim.dynamics`: ``η`` (9), ``ξ = [u, v, r, θ̇]`` (9), dynamics
+``M(η) ξ̇ + n(η, ξ) + g(η) = σ + d`` with ``σ = [Bᵀ τ_w; τ_j]`` the generalized force of the
+wheel and joint torques and ``d`` everything the nominal model misses (parameter error,
+payload, friction, process noise).
+
+Outer loop (task-space kinematics, virtual velocity)::
+
+    e1 = [p_d - p; log(R_d Rᵀ)],   ξ_vc = J⁺ (ρ̇_d + K1 e1)
+
+with the geometric Jacobian ``J`` (6x9, EE twist = J ξ, world frame), so the 3 redundant
+velocities of ``ξ_vc`` are zero (minimum norm) and the inner loop damps them.
+
+Inner loop (configuration-space dynamics, 4.60)::
+
+    e2   = ξ_vc - ξ
+    ξ̇_vc = J⁺ (ρ̈_d + K1 ė1) + (d/dt J⁺)(ρ̇_d + K1 e1),   ė1 ≈ ρ̇_d - J ξ
+    σ    = M̂ (ξ̇_vc + K2 e2 + Jᵀ e1) + n̂ + ĝ - d̂
+
+The thesis prints the second line with ``J⁺`` where the product rule gives ``d/dt J⁺``
+(computed from ``J̇`` by :func:`~mm_cosim.control.dynctrl.pinv_dot`); ``J̇`` is the exact
+directional derivative of ``J`` along ``η̇ = J1 ξ`` (central difference in η of the smooth map
+``J(η)``, not a difference of signals over time). With ``d̂ = d``:
+``ė1 = -K1 e1 + J e2``, ``ė2 = -K2 e2 - Jᵀ e1``, so ``V = ½(e1ᵀe1 + e2ᵀe2)`` has
+``V̇ = -e1ᵀK1e1 - e2ᵀK2e2`` (the ``Jᵀe1`` term cancels the cross term; 4.66-4.72).
+
+Disturbance observer (4.61, sign-consistent form)::
+
+    d̂ = z + K3 M̂ ξ,   ż = K3 (n̂ + ĝ - σ - d̂) - K3 (dM̂/dt) ξ   ⇒   d̂̇ = K3 (d - d̂)
+
+The thesis adds ``e2`` inside ``ẋ3``; we leave it out, so the estimation error decays on
+its own (``ė3 = -K3 e3`` for slowly varying ``d``, eq. 4.63) and the loop is a cascade.
+Friction-dominated wrists: the AUBO wrist links have ~1e-4 kg m² about their axes (the plant
+has no rotor inertia), so ``M̂ K2 e2`` stays below their Coulomb friction and they stick;
+``inertia_floor`` raises the diagonal joint inertias of ``M̂`` to at least that value (the
+reflected drive inertia a real joint has), which keeps the inner-loop gain useful.
+
+Discrete time: ``z`` is integrated with the applied (saturated) σ, and ``∫(dM̂/dt) ξ dt`` as
+``(M̂_{k+1} - M̂_k) ξ_k``. Torques: ``τ_w = (Bᵀ)⁺ σ_b``, ``τ_j = σ_j``, saturated.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..blocks import Block, Param, Port
+from ..errors import ConfigError
+from .dynctrl import MecanumAllocation, nominal_model, pinv_dot
+from .jplus import jr2_kinematics, rpy_matrix, so3_error
+
+
+class DoubleLoopLaw:
+    """σ (9) from the desired EE motion and the measured (η, ξ); see the module docstring."""
+
+    def __init__(self, kin, model, K1: float = 3.0, K2: float = 10.0, K3: float = 10.0,
+                 inertia_floor: float = 0.0):
+        for n, v in (("K1", K1), ("K2", K2), ("K3", K3)):
+            if not v > 0:
+                raise ConfigError(f"gain {n} must be > 0, got {v}", element=n)
+        self.kin, self.model = kin, model
+        self.K1, self.K2, self.K3 = float(K1), float(K2), float(K3)
+        self.inertia_floor = float(inertia_floor)
+        self.reset()
+
+    def reset(self) -> None:
+        self.z = None
+        self.M_prev = None
+        self.xi_prev = None
+        self.d_hat = np.zeros(self.kin.n)
+
+    def jacobian_dot(self, eta, xi, eps: float = 1e-6) -> np.ndarray:
+        ed = self.kin.J1(eta) @ xi
+        return (self.kin.jacobian(eta + eps * ed) - self.kin.jacobian(eta - eps * ed)) / (2 * eps)
+
+    def sigma(self, pose_d, vel_d, acc_d, eta, xi) -> np.ndarray:
+        kin, m = self.kin, self.model
+        eta, xi = np.asarray(eta, dtype=float), np.asarray(xi, dtype=float)
+        p, R = kin.fk(eta)
+        e1 = np.concatenate([pose_d[:3] - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
+        J = kin.jacobian(eta)
+        Jp, Jpd = pinv_dot(J, self.jacobian_dot(eta, xi))
+        r1 = vel_d + self.K1 * e1
+        xi_vc = Jp @ r1
+        e1_dot = vel_d - J @ xi
+        xi_vc_dot = Jp @ (acc_d + self.K1 * e1_dot) + Jpd @ r1
+        e2 = xi_vc - xi
+        M = m.M(eta)
+        M[3:, 3:] += np.diag(np.maximum(self.inertia_floor - np.diag(M)[3:], 0.0))
+        ng = m.n(eta, xi) + m.g(eta)
+        # observer state: d̂ = z + K3 M̂ ξ (z starts so that d̂(0) = 0)
+        if self.z is None:
+            self.z = -self.K3 * M @ xi
+        else:
+            self.z -= self.K3 * (M - self.M_prev) @ self.xi_prev
+        self.d_hat = self.z + self.K3 * M @ xi
+        self.M_prev, self.xi_prev, self._ng = M, xi.copy(), ng
+        self.e1, self.e2 = e1, e2
+        return M @ (xi_vc_dot + self.K2 * e2 + J.T @ e1) + ng - self.d_hat
+
+    def observe(self, sigma_applied: np.ndarray, h: float) -> None:
+        """Advance the observer over the step with the σ really applied."""
+        self.z += h * self.K3 * (self._ng - sigma_applied - self.d_hat)
+
+
+class DoubleLoopController(Block):
+    """Robust double-loop controller (thesis 4.60-4.63), torque-mode JR2 plant.
+
+    Inputs: ``pose_d`` (m, rad), ``vel_d`` (m/s, rad/s world twist), ``acc_d`` (m/s², rad/s²),
+    ``eta`` (measured configuration), ``xi`` (measured body twist). Outputs: ``wheel_cmd``
+    (N m, FL FR RL RR), ``joint_cmd`` (N m), ``dist_est`` (N, N m: d̂ in σ coordinates),
+    ``e1_norm`` (task error norm, mixed m/rad). Nominal model: ``NominalModel(robot,
+    param_error)`` (the controller's belief, never the plant).
+    """
+
+    INPUTS = (Port("pose_d", 6, "1", "desired EE pose [m, rad]"),
+              Port("vel_d", 6, "1", "desired EE twist [m/s, rad/s] world"),
+              Port("acc_d", 6, "1", "desired EE twist rate [m/s2, rad/s2] world"),
+              Port("eta", 9, "1", "measured configuration [x y m, psi rad, joints rad]"),
+              Port("xi", 9, "1", "measured body twist [u v m/s, r rad/s, joint rates rad/s]"))
+    OUTPUTS = (Port("wheel_cmd", 4, "N.m", "wheel torques FL FR RL RR"),
+               Port("joint_cmd", 6, "N.m", "joint torques"),
+               Port("dist_est", 9, "1", "estimated disturbance [N N N.m, N.m x6]"),
+               Port("e1_norm", 1, "1", "task error norm (m and rad mixed)"))
+    PARAMETERS = (Param("K1", 3.0, "1/s", "outer (task) gain"),
+                  Param("K2", 10.0, "1/s", "inner (velocity) gain"),
+                  Param("K3", 10.0, "1/s", "disturbance observer gain"),
+                  Param("param_error", 0.0, "1", "nominal model inertial error (1 + e scaling)"),
+                  Param("inertia_floor", 2e-3, "kg.m2", "least joint inertia the inner loop assumes"),
+                  Param("wheel_torque_max", 30.0, "N.m", "wheel torque saturation"),
+                  Param("joint_torque_max", (133.0, 133.0, 133.0, 13.5, 13.5, 13.5), "N.m",
+                        "joint torque saturation", size=6),
+                  Param("robot", "jr2", description="robot description name"))
+
+    def _build(self) -> None:
+        kin, B, _ = jr2_kinematics(self.p["robot"])
+        model = nominal_model(self.p["robot"], self.p["param_error"])
+        self.law = DoubleLoopLaw(kin, model, self.p["K1"], self.p["K2"], self.p["K3"], self.p["inertia_floor"])
+        self.alloc = MecanumAllocation(B, self.p["wheel_torque_max"], self.p["joint_torque_max"])
+
+    def initialize(self, t0: float) -> None:
+        self._build()
+        for k in self.y:
+            self.y[k][:] = 0.0
+
+    def do_step(self, t: float, h: float) -> None:
+        u = self.u
+        s = self.law.sigma(u["pose_d"], u["vel_d"], u["acc_d"], u["eta"], u["xi"])
+        tw, tj = self.alloc.wheel_joint(s)
+        self.law.observe(self.alloc.applied(tw, tj), h)
+        self.y["wheel_cmd"][:] = tw
+        self.y["joint_cmd"][:] = tj
+        self.y["dist_est"][:] = self.law.d_hat
+        self.y["e1_norm"][0] = float(np.linalg.norm(self.law.e1))
+
+    def get_state(self):
+        st = super().get_state()
+        L = self.law
+        st["_law"] = None if L.z is None else {"z": L.z.tolist(), "M_prev": L.M_prev.tolist(),
+                                               "xi_prev": L.xi_prev.tolist()}
+        return st
+
+    def set_state(self, state) -> None:
+        state = dict(state)
+        law = state.pop("_law", None)
+        super().set_state(state)
+        self._build()
+        if law:
+            self.law.z, self.law.M_prev = np.array(law["z"]), np.array(law["M_prev"])
+            self.law.xi_prev = np.array(law["xi_prev"])
