@@ -179,14 +179,39 @@ MASTER = textwrap.dedent("""
     from mm_cosim.hil.adapter import HILParticipant
     cfg = load_config(sys.argv[1], bus_override={"interface": "remote", "channel": sys.argv[2]})
     cfg.protocol["consumer_timeout_ms"] = 50
-    p = HILParticipant(cfg, period_s=0.01, signals=False)
+    p = HILParticipant(cfg, period_s=0.01, signals=sys.argv[3] == "signals")
     p.instantiate(); p.setup(0.0, None); p.exit_initialization()
     print("ARMED", flush=True)
     n = 0
-    while True:
-        p.do_step(n * 0.01, 0.01); n += 1
-        time.sleep(0.005)
+    try:
+        while True:
+            p.do_step(n * 0.01, 0.01); n += 1
+            time.sleep(0.005)
+    finally:
+        p.free()
 """)
+
+
+def _remote_session(tmp_path, signals: bool):
+    """Emulator served on 127.0.0.1 + a master process stepping until told otherwise."""
+    cfg = _config(tmp_path)
+    port = _free_port()
+    cfg.emulator.update(serve=f"127.0.0.1:{port}", virtual_channel=f"hil_proc_{os.getpid()}_{port}")
+    emu = DriveEmulator(cfg).start()
+    script = tmp_path / "master.py"
+    script.write_text(MASTER)
+    proc = subprocess.Popen([sys.executable, str(script), str(CFG), f"127.0.0.1:{port}",
+                             "signals" if signals else "none"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if line.strip() != "ARMED":
+        proc.kill()
+        emu.stop()
+        pytest.fail(proc.stderr.read())
+    t_end = time.time() + 10
+    while emu.n_steps < 20 and time.time() < t_end:
+        time.sleep(0.01)
+    return emu, proc
 
 
 def _free_port() -> int:
@@ -198,20 +223,8 @@ def _free_port() -> int:
 # the killed client's socket makes python-can-remote's server thread raise BrokenPipe
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_2_sigkill_master_quick_stops_drives_within_heartbeat_timeout(tmp_path):
-    cfg = _config(tmp_path)
-    port = _free_port()
-    cfg.emulator.update(serve=f"127.0.0.1:{port}", virtual_channel=f"hil_kill_{os.getpid()}")
-    emu = DriveEmulator(cfg).start()
-    script = tmp_path / "master.py"
-    script.write_text(MASTER)
-    proc = subprocess.Popen([sys.executable, str(script), str(CFG), f"127.0.0.1:{port}"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    emu, proc = _remote_session(tmp_path, signals=False)
     try:
-        line = proc.stdout.readline()
-        assert line.strip() == "ARMED", proc.stderr.read()
-        t_end = time.time() + 10
-        while emu.n_steps < 20 and time.time() < t_end:
-            time.sleep(0.01)
         assert all(s == CiA402State.OPERATION_ENABLED for s in emu.states())
         t_kill = time.time()
         proc.send_signal(signal.SIGKILL)
@@ -224,6 +237,22 @@ def test_2_sigkill_master_quick_stops_drives_within_heartbeat_timeout(tmp_path):
         assert all("heartbeat" in n.trip_reason for n in emu.nodes)
         assert all(0x8130 in n.emcy_sent for n in emu.nodes)
         assert react <= 0.100, f"quick stop {react * 1e3:.0f} ms after SIGKILL (limit 100 ms)"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        emu.stop()
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_sigterm_master_quick_stops_then_disables(tmp_path):
+    emu, proc = _remote_session(tmp_path, signals=True)
+    try:
+        assert all(s == CiA402State.OPERATION_ENABLED for s in emu.states())
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=10)[1]
+        assert proc.returncode != 0 and "e-stop (SIGTERM)" in err
+        assert all(n.trip_reason == "quick stop command" for n in emu.nodes)  # quick stop first
+        assert all(s == CiA402State.SWITCH_ON_DISABLED for s in emu.states())  # then disabled
     finally:
         if proc.poll() is None:
             proc.kill()
