@@ -150,9 +150,10 @@ def main(argv=None) -> int:
         # interleave the contenders (A B C A B C ...) so that load from other processes
         # hits all of them alike; report the best and the median of each
         times: dict[str, list[float]] = {"mm_cosim": [], "in-process (no FMI)": [], "libcosim": []}
-        wall = 0.0
+        wall = float("inf")
         for _ in range(a.repeat):
-            loop, wall, res = ours(packed, 1)
+            loop, w1, res = ours(packed, 1)
+            wall = min(wall, w1)
             times["mm_cosim"].append(loop)
             times["in-process (no FMI)"].append(in_process(4, n_steps))
             if not a.skip_libcosim:
@@ -178,6 +179,9 @@ def main(argv=None) -> int:
         print("\nratios (ours / other; < 1 means we are faster):")
         for name, t in rows:
             print(f"  mm_cosim / {name:22s} = {loop / t:6.3f}")
+        if "FMPy simulate_ssp (incl. load)" in times:
+            print(f"  whole call, both incl. load:  mm_cosim / FMPy simulate_ssp = "
+                  f"{wall / times['FMPy simulate_ssp (incl. load)'][0]:6.3f}")
         fmi_cost = (loop - t_inproc) / n_steps / 4 * 1e6
         print(f"FMI boundary: {fmi_cost:.1f} us per unit and step (ours minus in-process)")
 
