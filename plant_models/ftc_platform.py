@@ -11,7 +11,7 @@ docs/ftc.md), wheel radius ``wheel_radius``, half wheelbase ``lx``, half track `
 platform; the robot file takes 100 mm and keeps 253 mm as a documented alternative).
 
 Kinematic plant: the drives track their command exactly (``wheel_speed = wheel_cmd``, limited to
-``w_limit``) and the body moves with ``xi = B⁺ w``: the four rolling constraints shared in the
+``w_limit``; ``payload_mass`` and ``wrench`` have no effect) and the body moves with ``xi = B⁺ w``: the four rolling constraints shared in the
 least-squares sense, so a wheel held at 0 (a dead actuator in velocity mode) drags. The pose is
 integrated exactly over a step for the held twist (SE(2) exponential).
 

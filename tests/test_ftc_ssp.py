@@ -19,6 +19,7 @@ def test_committed_ssp_files_are_the_generated_ones():
     assert (SSP / "dynamic" / "SystemStructure.ssd").read_text() == ssd_text("dynamic")
     for n in case_names():
         assert (SSP / f"{n}.ssv").read_text() == ssv_text(n), n
+        assert (SSP / "dynamic" / f"{n}.ssv").read_text() == ssv_text(n), n
 
 
 def test_master_run_equals_the_in_process_study(build):
@@ -33,6 +34,16 @@ def test_master_run_equals_the_in_process_study(build):
     lab = res.columns["inj.label_wheel_cmd[1]"]
     t = res.columns["time"]
     assert np.all(lab[t < 19.995] == 0) and np.all(lab[t > 20.005] == 1)
+
+
+def test_exudyn_plant_fmu_run_equals_the_in_process_study(build):
+    from mm_cosim.cosim import run_ssp
+
+    build("ftc_platform_plant")
+    res = run_ssp(SSP / "dynamic", ssv="onefault_wpi_a1", stop_time=1.0, record=["plant.eta*"])
+    ref = run_case("onefault_wpi_a1", plant="dynamic", stop_time=1.0)
+    np.testing.assert_allclose(_eta(res), ref["plant.eta"], rtol=0, atol=1e-12)
+    assert ref["plant.eta"][-1, 0] > 0.1  # it moved (0.157 m/s along +x at the start)
 
 
 def test_manipulator_applies_the_same_faults_master_side(build):

@@ -180,8 +180,11 @@ def case_metrics(res: dict, c: Case) -> dict[str, float]:
         cmd = res["ctrl.wheel_cmd"][:, live]
         win = (t > FAULT_TIME - 1.0) & (t < FAULT_TIME + 3.0)
         rate = np.abs(np.diff(cmd, axis=0)) / h
-        out["peak_rate_at_fault"] = float(rate[win[1:]].max())
-        out["peak_rate_before"] = float(rate[(t[1:] > 5.0) & (t[1:] < FAULT_TIME - 1.0)].max())
+        before = (t[1:] > 5.0) & (t[1:] < FAULT_TIME - 1.0)
+        if win[1:].any():  # short runs may end before the fault
+            out["peak_rate_at_fault"] = float(rate[win[1:]].max())
+        if before.any():
+            out["peak_rate_before"] = float(rate[before].max())
     return out
 
 
@@ -289,7 +292,7 @@ def ssd_text(plant: str = "kinematic") -> str:
                          f'endElement="{dc}" endConnector="{dp}[{i}]"/>')
     lines += ['    </ssd:Connections>',
               '    <ssd:ParameterBindings>',
-              f'      <ssd:ParameterBinding source="{"../" if plant != "kinematic" else ""}nofault.ssv"/>',
+              '      <ssd:ParameterBinding source="nofault.ssv"/>',
               '    </ssd:ParameterBindings>',
               '    <ssd:Annotations>', '      <ssc:Annotation type="org.mm-cosim.metrics">',
               '        <mm:Tracking desired="traj.pose_d" actual="plant.ee_pose" t_from="0.0"/>',
@@ -335,7 +338,8 @@ def ssv_text(name: str) -> str:
 
 
 def write_ssp(folder) -> list:
-    """(Re)write ``folder``/SystemStructure.ssd, every case's .ssv and the dynamic variant."""
+    """(Re)write ``folder``/SystemStructure.ssd and every case's .ssv, and the same under
+    ``folder/dynamic`` for the Exudyn plant (an SSP may not reference files outside its folder)."""
     from pathlib import Path
 
     folder = Path(folder)
@@ -344,7 +348,8 @@ def write_ssp(folder) -> list:
     written[0].write_text(ssd_text("kinematic"), encoding="utf-8")
     written[1].write_text(ssd_text("dynamic"), encoding="utf-8")
     for n in case_names():
-        p = folder / f"{n}.ssv"
-        p.write_text(ssv_text(n), encoding="utf-8")
-        written.append(p)
+        for sub in (folder, folder / "dynamic"):
+            p = sub / f"{n}.ssv"
+            p.write_text(ssv_text(n), encoding="utf-8")
+            written.append(p)
     return written
