@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.estop:
+    if args.estop or "--estop" in (args.run_args or []):
         from ..hil.session import estop
 
         res = estop(args.config)

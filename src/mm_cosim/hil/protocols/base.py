@@ -193,6 +193,7 @@ class DriveProtocol(ABC):
         self._closed = False
         self._stopped = False
         self._arming = False
+        self._cycles = 0
         self.emcy_log: list[tuple[int, int, str]] = []  # (node_id, code, text)
         for k in cfg.protocol:
             if k not in ("name", "mode") + self.KEYS:
@@ -269,16 +270,22 @@ class DriveProtocol(ABC):
                 raise
             raise HILError(f"arming failed: {e}") from e
 
+    #: time allowed between arming and the first cycle (the master initializes the other
+    #: units after the plant) before the liveness gate stops the heartbeat
+    FIRST_CYCLE_GRACE_S = 5.0
+
     def _loop_alive(self) -> bool:
         if self._arming:  # SDO configuration may take longer than the stall timeout
             return True
-        return (time.perf_counter() - self._last_cycle) < self.stall_timeout_s
+        limit = self.stall_timeout_s if self._cycles else self.FIRST_CYCLE_GRACE_S
+        return (time.perf_counter() - self._last_cycle) < limit
 
     def cycle(self, targets: np.ndarray) -> Feedback:
         """One step: write targets (SI, config order), trigger, wait for feedback."""
         if not self.armed:
             raise HILError("drives are not armed")
         self._last_cycle = time.perf_counter()
+        self._cycles += 1
         try:
             if self.fault is not None:
                 raise HILError(self.fault)
