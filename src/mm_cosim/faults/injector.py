@@ -13,7 +13,6 @@ latency to each path it sits on (as every block does).
 """
 from __future__ import annotations
 
-import numpy as np
 
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError

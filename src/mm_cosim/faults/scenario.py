@@ -144,7 +144,7 @@ def load_scenario(src: str | Path | list | dict, *, known_targets: dict[str, int
     else:
         s = str(src)
         stripped = s.lstrip()
-        if stripped.startswith(("{", "[")) and not Path(s).suffix.lower() in (".toml", ".json", ".yaml", ".yml"):
+        if stripped.startswith(("{", "[")) and Path(s).suffix.lower() not in (".toml", ".json", ".yaml", ".yml"):
             text, fmt = s, "json"
             data = _parse_text(text, fmt, source)
         elif "\n" in s or "=" in s and not Path(s).exists():

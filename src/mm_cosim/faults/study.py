@@ -133,7 +133,7 @@ def run_blocks(blocks: dict[str, Block], connections, t0: float, h: float, n_ste
     for n in range(n_steps):
         t = t0 + n * h
         vals = [s.copy() for s, _ in conns]  # outputs of step n, read before anyone steps
-        for (s, d), v in zip(conns, vals):
+        for (_src, d), v in zip(conns, vals):
             d[:] = v
         for b in blocks.values():
             b.do_step(t, h)
@@ -320,8 +320,8 @@ def ssv_text(name: str) -> str:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', f"<!-- S5 case {name}: {what}. -->",
              f'<ssv:ParameterSet version="1.0" name="{name}"',
              '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">', '  <ssv:Parameters>']
-    full = {"inj.scenario": "[]", "ctrl.allocation": "nominal" if not c.failed else c.params.get("ctrl.allocation", "wpi"),
-            "ctrl.health_source": "input", **c.params}
+    alloc = "nominal" if not c.failed else c.params.get("ctrl.allocation", "wpi")
+    full = {"inj.scenario": "[]", "ctrl.allocation": alloc, "ctrl.health_source": "input", **c.params}
     for k in sorted(full):
         v = full[k]
         if isinstance(v, bool):
