@@ -317,7 +317,10 @@ values = [1.0, 0.0, 2.0]
 def test_failed_run_is_recorded_and_the_sweep_goes_on(tmp_path, capsys):
     # m = 0: the plant FMU returns discard on its first step (a real failing run)
     spec = write_spec(tmp_path, FAIL)
-    assert main(["sweep", str(spec), "-o", str(tmp_path / "f"), "-j", "2", "--no-progress"]) == 0
+    assert main(["sweep", str(spec), "-o", str(tmp_path / "f"), "-j", "2", "--no-progress", "--stop-time", "0.6"]) == 0
+    man = json.loads((tmp_path / "f" / "sweep_manifest.json").read_text())
+    assert man["stop_time"] == 0.6 and man["counts"] == {"complete": 2, "error": 1}
+    assert json.loads((tmp_path / "f" / "runs" / "run_0002" / "manifest.json").read_text())["stop_time"] == 0.6
     tab = read_table(tmp_path / "f")
     assert tab["status"] == ["complete", "error", "complete"]
     assert "FMUCallError" in tab["error"][1] and "plant" in tab["error"][1]

@@ -4,6 +4,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..errors import ConfigError
+
 
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="run a parameter sweep from a TOML spec",
@@ -21,6 +23,7 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="delete an existing sweep folder first")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="skip the spec's [[plots]]")
+    p.add_argument("--stop-time", type=float, metavar="S", help="override the spec's stop time (s), e.g. for a quick look")
     p.add_argument("--dry-run", action="store_true", help="validate the spec and list the runs, run nothing")
     p.set_defaults(func=run)
 
@@ -28,10 +31,13 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     import os
 
-    from ..errors import ConfigError
     from ..sweep import load_spec, run_sweep
 
     spec = load_spec(args.spec)
+    if args.stop_time is not None:
+        if not args.stop_time > 0:
+            raise ConfigError(f"--stop-time must be > 0, got {args.stop_time}", element="--stop-time")
+        spec.stop_time = args.stop_time
     if args.dry_run:
         pts = spec.points()
         print(f"{spec.name}: {len(pts)} runs of {spec.ssp} ({spec.sampling}, seed {spec.seed})")

@@ -291,6 +291,38 @@ def add_sweep(rep: Report, path: Path) -> None:
                                         "yaxis": {"title": m}}))
     if parts:
         rep.sections.append("<h3>Robustness maps</h3>" + "".join(parts))
+    if man.get("sampling") == "oat" or len(params) == 1:
+        add_sensitivity(rep, path, rows, params)
+
+
+def add_sensitivity(rep: Report, path: Path, rows: list[dict], params: list[str]) -> None:
+    """Interactive form of the thesis' sensitivity figures: per swept parameter, the error-norm
+    history of each run in which only that parameter differs from nominal."""
+    from ..sweep.plots import sensitivity_runs
+
+    parts = []
+    for p in params:
+        data = []
+        for r in sensitivity_runs(rows, p)[:20]:
+            if r["status"] not in ("complete", "incomplete"):
+                continue
+            try:
+                run = load_run(path / r["out_dir"])
+            except ConfigError:
+                continue
+            t = run.time
+            s = _stride(len(t))
+            for sig, e in run.error_norms().items():
+                data.append({"type": "scatter", "mode": "lines", "name": f"{p} = {_fmt(r[f'param:{p}'])} ({sig})",
+                             "x": _arr(t[::s]), "y": _arr(e[::s]), "yaxis": "y" if sig == "position" else "y2",
+                             "line": {"dash": "solid" if sig == "position" else "dot"}})
+        if data:
+            lay = {"title": f"sensitivity to {p}", "xaxis": {"title": "time (s)"}, "yaxis": {"title": "|p̃| (m)"}}
+            if any(d["yaxis"] == "y2" for d in data):
+                lay["yaxis2"] = {"title": "|õ| (rad)", "overlaying": "y", "side": "right"}
+            parts.append(rep.fig(data, lay))
+    if parts:
+        rep.sections.append("<h3>Sensitivity (error-norm histories)</h3>" + "".join(parts))
 
 
 def build_report(paths: list[str | Path], out: str | Path, title: str | None = None,

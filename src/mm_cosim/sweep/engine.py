@@ -175,7 +175,8 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 
         executor = make_executor(workers, scheduler)
     manifest = {
         "kind": "mm_cosim.sweep", "name": spec.name, "spec_file": spec.source, "spec_digest": digest,
-        "spec_text": spec.text, "ssp": str(spec.ssp), "ssv": spec.ssv, "sampling": spec.sampling,
+        "spec_text": spec.text, "ssp": str(spec.ssp), "ssv": spec.ssv, "stop_time": spec.stop_time,
+        "step": spec.step, "algorithm": spec.algorithm, "fixed": spec.fixed, "sampling": spec.sampling,
         "seed": spec.seed, "run_seed": spec.run_seed, "n_runs": len(tasks),
         "parameters": [p.key for p in spec.parameters], "executor": executor.describe(),
         "started": (old or {}).get("started", _now()), "resumed": bool(resume and done),
