@@ -6,6 +6,7 @@ torque control; Heartbeat (Axis_Error, Axis_State) every ``[emulator] heartbeat_
 starts when the axis enters closed loop and is fed by every Set_Input_* frame — expiry
 sets WATCHDOG_TIMER_EXPIRED and drops the axis to IDLE (braked here). Entering closed loop
 without a configured watchdog is refused (INVALID_STATE). Estop -> ESTOP_REQUESTED, IDLE.
+Reboot -> power-on state; once every axis rebooted, the plant restarts from its initial state.
 
 Lock-step: the plant advances when every configured axis has asked for its encoder
 estimate (remote frame) since the last step; the step size is ``[emulator] step_ms``
@@ -34,6 +35,7 @@ class ODriveAxisNode:
         cfg = host.cfg
         host.dbc = load_dbc(cfg.path("dbc") if "dbc" in cfg.protocol else DEFAULT_DBC)
         host._odrive_requested = set()
+        host._odrive_rebooted = set()
         if host.step_s is None:
             host.step_s = float(cfg.emulator.get("step_ms", 10)) / 1e3
         return []
@@ -63,7 +65,7 @@ class ODriveAxisNode:
                          ("Set_Input_Vel", self._on_vel), ("Set_Input_Torque", self._on_torque),
                          ("Set_Limits", self._on_limits), ("RxSdo", self._on_sdo),
                          ("Clear_Errors", self._on_clear), ("Estop", self._on_estop),
-                         ("Get_Encoder_Estimates", self._on_request)):
+                         ("Get_Encoder_Estimates", self._on_request), ("Reboot", self._on_reboot)):
             h.subscribe(self._id(name), fn)
 
     def detach(self) -> None:
@@ -114,6 +116,20 @@ class ODriveAxisNode:
             self.watchdog_s = float(d["Value"])
         self._send("TxSdo", {"Reserved0": 0, "Endpoint_ID": int(d["Endpoint_ID"]), "Reserved1": 0,
                              "Value": float(d["Value"])})
+
+    def _on_reboot(self, msg) -> None:
+        """Back to the power-on state (configuration not saved); when every axis has
+        rebooted, the emulated plant restarts from its initial state."""
+        self.state, self.error, self.control_mode = IDLE, 0, 2
+        self.vel_limit, self.target, self.watchdog_s = np.inf, 0.0, 0.0
+        self.last_feed = self.trip_time = self.trip_reason = None
+        h = self.host
+        h._odrive_rebooted.add(self.drive.node_id)
+        if len(h._odrive_rebooted) == len(h.nodes):
+            h._odrive_rebooted.clear()
+            h._odrive_requested.clear()
+            h.request_reset()
+        self._heartbeat()
 
     def _on_clear(self, msg) -> None:
         self.error = 0

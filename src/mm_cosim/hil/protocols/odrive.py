@@ -12,6 +12,7 @@ Arm (``[protocol]`` keys in brackets):
   from your firmware's ``flat_endpoints.json``): an axis that stops receiving commands
   disarms with WATCHDOG_TIMER_EXPIRED. The watchdog runs from the moment the axis enters
   closed loop, so a master that never sends trips it too;
+* optionally (``reboot_at_arm``) Reboot every axis first (the emulator restarts its plant);
 * every axis' Heartbeat must be seen (supervised: ``drive_heartbeat_timeout_ms``), then
   Set_Axis_State CLOSED_LOOP_CONTROL.
 
@@ -63,7 +64,7 @@ class ODriveProtocol(DriveProtocol):
     name = "odrive"
     EMULATOR = "mm_cosim.hil.emulator.odrive:ODriveAxisNode"
     KEYS = ("dbc", "consumer_timeout_ms", "drive_heartbeat_timeout_ms", "current_limit",
-            "watchdog_endpoint", "heartbeat_period_ms")
+            "watchdog_endpoint", "heartbeat_period_ms", "reboot_at_arm")
 
     def __init__(self, cfg, bus, *, period_s, limits=None, **kw):
         super().__init__(cfg, bus, period_s=period_s, **kw)
@@ -81,6 +82,7 @@ class ODriveProtocol(DriveProtocol):
         self.hb_timeout = float(p.get("drive_heartbeat_timeout_ms", 500)) / 1e3
         self.current_limit = float(p.get("current_limit", 60.0))
         self.watchdog_ep = int(p.get("watchdog_endpoint", WATCHDOG_ENDPOINT))
+        self.reboot_at_arm = bool(p.get("reboot_at_arm", False))
         self.limits = limits
         self.velocity_mode = cfg.mode == "velocity"
         self._index = {k: i for i, k in enumerate(self.node_ids)}
@@ -96,6 +98,7 @@ class ODriveProtocol(DriveProtocol):
         self._hb_seen = np.full(self.n, np.nan)
         self._notifier: can.Notifier | None = None
         self._closed_loop = False
+        self._last_feed = 0.0
 
     def is_known_id(self, arbitration_id: int) -> bool:
         return arbitration_id in self._known
@@ -143,6 +146,12 @@ class ODriveProtocol(DriveProtocol):
     # -- hooks ---------------------------------------------------------------------------
     def _configure(self) -> None:
         send = self.bus.send
+        if self.reboot_at_arm and "Reboot" in self.msg:
+            # a clean start (the emulator also restarts its plant); real ODrives take ~1 s
+            for k in self.node_ids:
+                send(self._frame("Reboot", k))
+            time.sleep(0.05)
+            self._hb_seen[:] = np.nan
         for i, d in enumerate(self.drives):
             k = d.node_id
             send(self._frame("Set_Axis_State", k, {"Axis_Requested_State": IDLE}))
@@ -156,7 +165,13 @@ class ODriveProtocol(DriveProtocol):
                                                    "Current_Limit": self.current_limit}))
             send(self._frame("RxSdo", k, {"Opcode": 1, "Endpoint_ID": self.watchdog_ep, "Reserved": 0,
                                           "Value": self.consumer_s}))
+        # errors reported before this arm belong to the previous session (Clear_Errors was
+        # sent): forget them; a persisting error comes back in the next heartbeat
         self._err[:] = 0
+        self._hb_seen[:] = np.nan
+        with self._fault_lock:
+            self.fault = None
+        self.emcy_log.clear()
         t_end = time.perf_counter() + max(0.5, 3 * self.hb_timeout)
         while np.isnan(self._hb_seen).any() and time.perf_counter() < t_end:
             time.sleep(0.002)
@@ -175,7 +190,12 @@ class ODriveProtocol(DriveProtocol):
         self._write(np.zeros(self.n))
 
     def _poll_states(self) -> list[DriveState]:
-        self._write(np.zeros(self.n))  # feeds the watchdog while we wait for the heartbeats
+        # feed the watchdog while we wait for the heartbeats, at ~100 Hz (not at the poll
+        # rate: a flood backs up a slow link and the drives would see the feed late)
+        now = time.perf_counter()
+        if now - self._last_feed >= 0.01:
+            self._last_feed = now
+            self._write(np.zeros(self.n))
         return [self._neutral(s, e) for s, e in zip(self._state, self._err)]
 
     @staticmethod
