@@ -189,3 +189,86 @@ def test_do_step_error_stops_the_run_with_results(tmp_path, c_fmu):
     assert back.manifest["error"] == {"type": "FMUCallError", "unit": "lag", "time": 0.2,
                                       "function": "fmi2DoStep",
                                       "message": "unit 'lag': fmi2DoStep returned error at t=0.2 s"}
+
+
+# -- FMI 3.0: the same lag as a C FMU 3.0 through FMPy's FMU3Slave -------------------------
+C3_SOURCE = r"""
+#include <math.h>
+#include <stdbool.h>
+#include <stdlib.h>
+#include <string.h>
+typedef void* Inst_;
+typedef struct { double v[3]; } Inst;  /* vr 0 u [mm], 1 y [mm], 2 tau [s] */
+#define EXPORT __attribute__((visibility("default")))
+EXPORT const char* fmi3GetVersion(void) { return "3.0"; }
+EXPORT int fmi3SetDebugLogging(void* c, bool on, size_t n, const char* const cat[]) { return 0; }
+EXPORT void* fmi3InstantiateCoSimulation(const char* name, const char* token, const char* res, bool visible,
+        bool logging, bool eventMode, bool early, const unsigned* req, size_t nreq, void* env, void* log, void* upd) {
+    if (strcmp(token, "{lag3-0001}") != 0) return NULL;
+    Inst* s = (Inst*)calloc(1, sizeof(Inst)); s->v[2] = 0.1; return s; }
+EXPORT void fmi3FreeInstance(void* c) { free(c); }
+EXPORT int fmi3EnterInitializationMode(void* c, bool td, double tol, double t0, bool sd, double t1) { return 0; }
+EXPORT int fmi3ExitInitializationMode(void* c) { return 0; }
+EXPORT int fmi3Terminate(void* c) { return 0; }
+EXPORT int fmi3GetFloat64(void* c, const unsigned vr[], size_t n, double v[], size_t nv) {
+    for (size_t i = 0; i < n; i++) { if (vr[i] > 2) return 3; v[i] = ((Inst*)c)->v[vr[i]]; } return 0; }
+EXPORT int fmi3SetFloat64(void* c, const unsigned vr[], size_t n, const double v[], size_t nv) {
+    for (size_t i = 0; i < n; i++) { if (vr[i] > 2 || vr[i] == 1) return 3; ((Inst*)c)->v[vr[i]] = v[i]; } return 0; }
+EXPORT int fmi3DoStep(void* c, double t, double h, bool noSet, bool* ev, bool* term, bool* early, double* last) {
+    Inst* s = (Inst*)c; double e = exp(-h / s->v[2]);
+    s->v[1] = e * s->v[1] + (1.0 - e) * s->v[0];
+    *ev = false; *term = false; *early = false; *last = t + h; return 0; }
+"""
+
+MODEL_DESCRIPTION3 = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="Lag3" instantiationToken="{lag3-0001}" generationTool="gcc (test)">
+  <CoSimulation modelIdentifier="Lag3" canHandleVariableCommunicationStepSize="true"/>
+  <UnitDefinitions><Unit name="mm"><BaseUnit m="1" factor="0.001"/></Unit><Unit name="s"><BaseUnit s="1"/></Unit></UnitDefinitions>
+  <ModelVariables>
+    <Float64 name="u" valueReference="0" causality="input" start="0" unit="mm" description="input"/>
+    <Float64 name="y" valueReference="1" causality="output" variability="continuous" initial="exact" start="0" unit="mm" description="lagged input"/>
+    <Float64 name="tau" valueReference="2" causality="parameter" variability="fixed" start="0.1" unit="s" description="time constant"/>
+  </ModelVariables>
+  <ModelStructure><Output valueReference="1"/><InitialUnknown valueReference="1"/></ModelStructure>
+</fmiModelDescription>
+"""
+
+
+@pytest.fixture(scope="module")
+def c_fmu3(tmp_path_factory):
+    import fmpy
+    from fmpy.fmi3 import FMU3Slave
+
+    d = tmp_path_factory.mktemp("cfmu3")
+    done = {"fmi3GetVersion", "fmi3SetDebugLogging", "fmi3InstantiateCoSimulation", "fmi3FreeInstance",
+            "fmi3EnterInitializationMode", "fmi3ExitInitializationMode", "fmi3Terminate", "fmi3GetFloat64",
+            "fmi3SetFloat64", "fmi3DoStep"}
+    # FMPy resolves every FMI 3 function at load time: the rest are stubs returning fmi3Error
+    stubs = "".join(f'EXPORT int {n}(void) {{ return 3; }}\n' for n in dir(FMU3Slave)
+                    if n.startswith("fmi3") and n not in done)
+    (d / "lag3.c").write_text(C3_SOURCE + stubs)
+    so = d / "Lag3.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-o", str(so), str(d / "lag3.c"), "-lm"],
+                   check=True, capture_output=True)
+    fmu = d / "Lag3.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("modelDescription.xml", MODEL_DESCRIPTION3)
+        zf.write(so, f"binaries/{fmpy.platform_tuple}/Lag3.so")
+    return fmu
+
+
+def test_fmi3_fmu_in_the_master(tmp_path, c_fmu3):
+    res = tmp_path / "resources"
+    res.mkdir()
+    shutil.copy(c_fmu3, res / "Lag3.fmu")
+    w = SsdWriter("lag3", stop_time=0.3, step=0.01)
+    w.component("ref", "resources/step_reference.fmu", params={"final": 1.0, "t_step": 0.0})
+    w.component("lag", "resources/Lag3.fmu", params={"tau": 0.05})
+    w.connect("ref.r", "lag.u")  # m -> mm
+    w.write(tmp_path)
+    r = run_ssp(tmp_path, algorithm="gauss-seidel")
+    t = r.columns["time"]
+    # r = 1 m from t0 on, so the exact ZOH lag in mm (Gauss-Seidel routing on an FMI 3 unit)
+    np.testing.assert_allclose(r.columns["lag.y"], 1000.0 * (1.0 - np.exp(-t / 0.05)), atol=1e-9)
+    assert r.manifest["units"]["lag"]["participant"] == "FMU3Participant"
+    assert r.manifest["parameters_applied"]["lag.tau"]["value"] == 0.05

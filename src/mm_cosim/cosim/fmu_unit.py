@@ -39,12 +39,21 @@ def read_description(path: str | Path):
         raise ConfigError(f"cannot read the FMU's modelDescription.xml: {e}", source=str(path)) from e
 
 
+#: FMI 3.0 types as the master's four kinds (routing is Real; the others are set at init)
+_FMI3_KIND = {"Float64": "Real", "Float32": "Real", "Int8": "Integer", "UInt8": "Integer",
+              "Int16": "Integer", "UInt16": "Integer", "Int32": "Integer", "UInt32": "Integer",
+              "Int64": "Integer", "UInt64": "Integer", "Boolean": "Boolean", "String": "String",
+              "Enumeration": "Integer", "Binary": "Binary", "Clock": "Clock"}
+
+
 def variables_of(md) -> dict[str, VariableInfo]:
     out = {}
+    fmi3 = str(md.fmiVersion).startswith("3")
     for v in md.modelVariables:
         unit = v.unit if v.unit else (v.declaredType.unit if getattr(v, "declaredType", None) is not None
                                       and getattr(v.declaredType, "unit", None) else None)
-        out[v.name] = VariableInfo(v.name, v.valueReference, v.type, v.causality,
+        typ = _FMI3_KIND.get(v.type, v.type) if fmi3 else v.type
+        out[v.name] = VariableInfo(v.name, v.valueReference, typ, v.causality,
                                    v.variability or "continuous", unit, v.start, v.description or "")
     return out
 
@@ -74,8 +83,21 @@ def _register_log(log: deque) -> int:
     return i
 
 
+def make_fmu_participant(name: str, fmu_path: str | Path, *, model_description=None) -> "FMUParticipant":
+    """The right unit class for the FMU's FMI version (2.0 or 3.0 co-simulation)."""
+    md = model_description or read_description(fmu_path)
+    if str(md.fmiVersion).startswith("3"):
+        return FMU3Participant(name, fmu_path, model_description=md)
+    if md.fmiVersion == "2.0":
+        return FMUParticipant(name, fmu_path, model_description=md)
+    raise ConfigError(f"FMI {md.fmiVersion} is not supported (FMI 2.0 and 3.0 co-simulation)",
+                      source=str(fmu_path))
+
+
 class FMUParticipant(Participant):
-    """One FMU instance. ``unzip_dir`` may be shared by several instances of one FMU."""
+    """One FMI 2.0 FMU instance. ``unzip_dir`` may be shared by several instances."""
+
+    FMI_VERSION = "2.0"
 
     def __init__(self, name: str, fmu_path: str | Path, *, model_description=None,
                  unzip_dir: str | Path | None = None):
@@ -84,8 +106,8 @@ class FMUParticipant(Participant):
         self.md = model_description or read_description(self.path)
         if self.md.coSimulation is None:
             raise ConfigError("FMU does not support co-simulation", source=str(self.path))
-        if self.md.fmiVersion != "2.0":
-            raise ConfigError(f"FMI {self.md.fmiVersion} is not supported (FMI 2.0 co-simulation only)",
+        if self.md.fmiVersion != self.FMI_VERSION:
+            raise ConfigError(f"FMI {self.md.fmiVersion} FMU given to the FMI {self.FMI_VERSION} unit class",
                               source=str(self.path))
         self._vars = variables_of(self.md)
         self._unzip = Path(unzip_dir) if unzip_dir else None
@@ -262,3 +284,110 @@ class FMUParticipant(Participant):
         if self._own_unzip and self._unzip is not None:
             shutil.rmtree(self._unzip, ignore_errors=True)
             self._unzip = None
+
+
+class FMU3Participant(FMUParticipant):
+    """One FMI 3.0 co-simulation FMU instance (FMPy's ``FMU3Slave``); Float64 routing on
+    the prepared-ctypes path like FMI 2.0, other types through FMPy's typed setters.
+    Event mode, clocks and early return are not used (``eventModeUsed=False``)."""
+
+    FMI_VERSION = "3.0"
+
+    def instantiate(self) -> None:
+        from fmpy import extract
+        from fmpy.fmi3 import FMU3Slave
+
+        if self._unzip is None:
+            self._unzip = Path(extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="mm_fmu_")))
+            self._own_unzip = True
+        try:
+            self.fmu = FMU3Slave(guid=self.md.instantiationToken, unzipDirectory=str(self._unzip),
+                                 modelIdentifier=self.md.coSimulation.modelIdentifier,
+                                 instanceName=self.name)
+        except Exception as e:
+            raise FMUCallError(self.name, "load shared library", "error", detail=str(e)) from e
+
+        def log_message(env, status, category, message):
+            self.log.append(f"[{_label(status)}] {message.decode('utf-8', 'replace') if message else ''}")
+
+        try:
+            self.fmu.instantiate(loggingOn=False, logMessage=log_message)
+        except Exception as e:
+            raise FMUCallError(self.name, "fmi3InstantiateCoSimulation", "error",
+                               detail=self._detail(str(e))) from e
+        f = self.fmu._functions
+        self._c = self.fmu.component
+        self._get_real, self._set_real, self._do_step3 = f["fmi3GetFloat64"], f["fmi3SetFloat64"], f["fmi3DoStep"]
+        from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+
+        self._flags = [fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64()]
+        self._refs = [ctypes.byref(x) for x in self._flags]
+        self._state = "instantiated"
+
+    def setup(self, start_time: float, stop_time: float | None) -> None:
+        self._call("enterInitializationMode", None, float(start_time), stop_time)
+        self._state = "initialization"
+
+    def set_real(self, vrs, values) -> None:
+        self._call("setFloat64", [int(v) for v in vrs], [float(x) for x in values])
+
+    def get_real(self, vrs) -> np.ndarray:
+        return np.array(self._call("getFloat64", [int(v) for v in vrs]), dtype=float)
+
+    def set_integer(self, vrs, values) -> None:
+        by_vr = {v.value_reference: v for v in self.md.modelVariables}
+        for vr, x in zip(vrs, values):  # FMI 3 has one setter per integer width
+            t = by_vr[int(vr)].type
+            fn = {"Int64": "setInt64", "UInt64": "setUInt64"}.get(t, "setInt32")
+            self._call(fn, [int(vr)], [int(x)])
+
+    def real_reader(self, vrs):
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*[int(v) for v in vrs])
+        buf = (ctypes.c_double * n)()
+        view = np.ctypeslib.as_array(buf) if n else np.zeros(0)
+        get, c, check = self._get_real, self._c, self._check
+
+        def read() -> np.ndarray:
+            st = get(c, vr, n, buf, n)
+            if st > 1:
+                check("fmi3GetFloat64", st, self._t)
+            return view
+        return read
+
+    def real_writer(self, vrs):
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*[int(v) for v in vrs])
+        buf = (ctypes.c_double * n)()
+        view = np.ctypeslib.as_array(buf) if n else np.zeros(0)
+        set_, c, check = self._set_real, self._c, self._check
+
+        def write(values) -> None:
+            view[:] = values
+            st = set_(c, vr, n, buf, n)
+            if st > 1:
+                check("fmi3SetFloat64", st, self._t)
+        return write
+
+    def do_step(self, t: float, h: float) -> None:
+        self._t = t
+        r = self._refs
+        st = self._do_step3(self._c, t, h, True, r[0], r[1], r[2], r[3])
+        if st > 1:
+            self._check("fmi3DoStep", st, t)
+        if self._flags[1].value:
+            raise FMUCallError(self.name, "fmi3DoStep", "terminateSimulation", time=t,
+                               detail="the FMU asked to terminate the simulation")
+
+    def get_state(self):
+        return self._call("getFMUState")
+
+    def set_state(self, state) -> None:
+        self._call("setFMUState", state)
+
+    def free_state(self, state) -> None:
+        self._call("freeFMUState", state)
+
+    def exit_initialization(self) -> None:
+        self._call("exitInitializationMode")
+        self._state = "stepping"

@@ -161,7 +161,7 @@ class Execution:
 
     # -- units ---------------------------------------------------------------------------
     def _collect(self, system: System, prefix: str, mults: Mapping[str, int]) -> None:
-        from .fmu_unit import FMUParticipant, read_description
+        from .fmu_unit import make_fmu_participant, read_description
 
         for el in system.elements:
             path = prefix + el.name
@@ -176,8 +176,8 @@ class Execution:
                 continue
             fmu = self._fmu_file(el, path)
             md = read_description(fmu)
-            self.units.append(Unit(path, el, FMUParticipant(path, fmu, model_description=md,
-                                                            unzip_dir=None), mult, fmu))
+            self.units.append(Unit(path, el, make_fmu_participant(path, fmu, model_description=md),
+                                   mult, fmu))
 
     def _fmu_file(self, comp: Component, path: str) -> Path:
         src = self.pkg.ssd.path
