@@ -56,6 +56,12 @@ def sig_pow(x: np.ndarray, gamma: float) -> np.ndarray:
     return np.abs(x) ** gamma * np.sign(x)
 
 
+def right_pinv(J: np.ndarray) -> np.ndarray:
+    """``J^+ = J^T (J J^T)^-1`` for a full-row-rank ``J`` (3x3 solve, not an SVD: this
+    runs every step)."""
+    return np.linalg.solve(J @ J.T, J).T
+
+
 def pinv_dot(J: np.ndarray, Jd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``J^+ = J^T (J J^T)^-1`` and its time derivative for a full-row-rank ``J``."""
     A = J @ J.T
@@ -82,9 +88,10 @@ class MecanumAllocation:
         self.tau_joint_max = np.asarray(tau_joint_max, dtype=float)
 
     def wheel_joint(self, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tw = self.Bt_pinv @ sigma[:3]
-        tw = np.clip(tw, -self.tau_wheel_max, self.tau_wheel_max)
-        tj = np.clip(sigma[3:], -self.tau_joint_max, self.tau_joint_max)
+        # np.minimum/maximum: np.clip costs ~20 us on 4-element arrays
+        lw, lj = self.tau_wheel_max, self.tau_joint_max
+        tw = np.minimum(np.maximum(self.Bt_pinv @ sigma[:3], -lw), lw)
+        tj = np.minimum(np.maximum(sigma[3:], -lj), lj)
         return tw, tj
 
     def applied(self, tw: np.ndarray, tj: np.ndarray) -> np.ndarray:
@@ -127,7 +134,7 @@ class ComputedTorqueBase(TaskSpaceLaw):
 
     def torque_for(self, a: np.ndarray, q: np.ndarray, qd: np.ndarray,
                    J: np.ndarray, Jd: np.ndarray) -> np.ndarray:
-        Jp = np.linalg.pinv(J)
+        Jp = right_pinv(J)
         qdd = Jp @ (a - Jd @ qd) - self.k_null * (qd - Jp @ (J @ qd))
         m = self.model
         return m.M(q) @ qdd + m.n(q, qd) + m.g(q)
@@ -152,7 +159,7 @@ CMD_OUTPUTS = (
 COMMON_PARAMS = (
     Param("robot", "jr2_3r", description="robot of the nominal model (mm_cosim.robots)"),
     Param("param_error", 0.1, "1", "relative error of the nominal inertial parameters (0.1 = +10 %)"),
-    Param("tau_wheel_max", 60.0, "N.m", "wheel torque limit", tunable=True),
+    Param("tau_wheel_max", 27.18, "N.m", "wheel torque limit (default: the jr2_3r plant's)", tunable=True),
     Param("tau_joint_max", 0.0, "N.m", "arm joint torque limit, all joints (0: the robot's joint efforts)",
           tunable=True),
 )

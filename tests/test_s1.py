@@ -1,0 +1,90 @@
+"""S1 claims (thesis 4.2.1, 5.1) on our JR2-3R Exudyn plant, through the master with the
+real FMUs (trajectory, controller, plant).
+
+Runs at h = 2 ms instead of the SSD's 1 ms to halve the cost: the steady errors below
+equal the 1 ms ones within 2 % (docs/results_s1_s2.md). One set of gains per comparison:
+the thesis' Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3 (the .ssv files).
+"""
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+from mm_cosim.cosim import run_ssp
+from mm_cosim.metrics import signal_matrix
+
+H = 0.002
+REC = ["traj.pose_d*", "plant.ee_pose*", "ctrl.wheel_cmd*"]
+LAWS = ("s1_npid_estimator", "s1_npid", "s1_lpid", "s1_ctc")
+
+
+def _err(res):
+    d = signal_matrix(res.columns, "traj.pose_d")[:, :3]
+    a = signal_matrix(res.columns, "plant.ee_pose")[:, :3]
+    return res.columns["time"], np.linalg.norm(d - a, axis=1)
+
+
+@pytest.fixture(scope="module")
+def pickplace(build):
+    """Mean |position error| (m) in the final hold at home [25, 30) s, and the max."""
+    out = {}
+    for name in LAWS:
+        res = run_ssp(f"ssp/{name}", ssv="pickplace", step=H, record=REC)
+        assert res.status == "complete"
+        t, e = _err(res)
+        out[name] = (float(e[t >= 25.0].mean()), float(e.max()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def gamma_runs(build):
+    """RMS |position error| (m) after the approach on the eq. 5.1 circle (w = 1 rad/s)
+    for Gamma = 1, 3, 10 with NPID + estimator."""
+    out = {}
+    for G in (1.0, 3.0, 10.0):
+        res = run_ssp("ssp/s1_npid_estimator", ssv="circle", step=H, stop_time=16.0,
+                      params={"traj.omega": 1.0, "ctrl.Gamma": G}, record=REC)
+        t, e = _err(res)
+        out[G] = float(np.sqrt(np.mean(e[t >= 3.0] ** 2)))
+    return out
+
+
+@pytest.mark.slow
+def test_estimator_has_the_smallest_steady_error(pickplace):
+    steady = {k: v[0] for k, v in pickplace.items()}
+    # measured: estimator 2.2 mm, NPID 5.6 mm, LPID 4.6 mm, CTC 176 mm
+    assert pickplace["s1_npid_estimator"][1] < 0.05  # it tracks the whole path
+    others = [steady[k] for k in LAWS[1:]]
+    assert steady["s1_npid_estimator"] < 0.6 * min(others), steady
+    # a visible steady error remains without the estimator (NPID, LPID) and with CTC
+    assert steady["s1_ctc"] > 20 * steady["s1_npid_estimator"], steady
+
+
+@pytest.mark.slow
+def test_gamma_below_the_range_degrades(gamma_runs):
+    assert gamma_runs[1.0] > 2.0 * gamma_runs[3.0], gamma_runs
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (h = 2 ms): RMS error 14.4 mm at Gamma = 3 but 2.1 mm at Gamma = 10; on our plant "
+    "(1 kHz-class sampling, no actuator dynamics) a larger Gamma keeps improving tracking; the "
+    "thesis' 'above 6 destabilises' does not reproduce"))
+def test_gamma_above_the_range_degrades(gamma_runs):
+    assert gamma_runs[10.0] > gamma_runs[3.0], gamma_runs
+
+
+@pytest.mark.parametrize("block,gains", [
+    ("npid_estimator_controller", {"Ko", "Kc", "gamma", "Gamma"}),
+    ("npid_controller", {"Kc", "gamma", "Gamma"}),
+    ("lpid_controller", {"Kc", "Gamma"}),
+    ("ctc_controller", {"Gamma"}),
+])
+def test_controller_fmus_expose_ports_and_tunable_gains(build, block, gains):
+    md = read_model_description(str(build(block)))
+    var = {v.name: v for v in md.modelVariables}
+    for port, n in (("pose_d", 6), ("eta", 6), ("xi", 6), ("ee_pose", 6)):
+        assert all(var[f"{port}[{i}]"].causality == "input" for i in range(1, n + 1))
+    assert [o.variable.name for o in md.outputs] == [f"wheel_cmd[{i}]" for i in range(1, 5)] + [
+        f"joint_cmd[{i}]" for i in range(1, 4)]
+    for g in gains:
+        assert var[g].variability == "tunable" and var[g].causality == "parameter"
