@@ -67,7 +67,8 @@ def tracking_metrics(t: np.ndarray, desired: np.ndarray, actual: np.ndarray,
     fill(np.ones(len(t), dtype=bool), out)
     if t_from is not None:
         out["after_transient"] = {"t_from": float(t_from)}
-        fill(t >= t_from, out["after_transient"])
+        if np.any(t >= t_from):  # a run stopped before t_from has no such window
+            fill(t >= t_from, out["after_transient"])
     return out
 
 
