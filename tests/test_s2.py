@@ -70,3 +70,8 @@ def test_metrics_json_has_position_and_orientation_blocks(build, tmp_path):
         assert len(m[part]["rms"]) == 3 and len(m[part]["itae"]) == 3
         assert m[part]["max_norm"] >= 0.0
     assert res.manifest["seeds"] == {"plant.noise_seed": 1}
+    # thesis-style figure (3-D path, error norm, per-axis errors) from the results folder
+    from mm_cosim.plots_tracking import plot_tracking
+
+    png = plot_tracking([tmp_path / "run", tmp_path / "run"], tmp_path / "fig.png", labels=["a", "b"])
+    assert png.stat().st_size > 10_000

@@ -4,7 +4,8 @@ Kind ``tracking3d`` (registered in :data:`mm_cosim.plotting.FIGURE_KINDS` on imp
 3-D desired vs actual end-effector path, the position error norm ``|mu_d - mu|`` over
 time and the per-axis errors ``x_d - x``, ``y_d - y``, ``z_d - z`` (m), one line per run,
 so several controllers overlay in one figure (``mm-cosim plot RUN1 RUN2 --kind tracking3d``
-once the CLI imports this module, or :func:`plot_tracking`).
+once the CLI imports this module, :func:`plot_tracking`, or
+``python -m mm_cosim.plots_tracking -o FIG.png RUN1 RUN2 ...``).
 """
 from __future__ import annotations
 
@@ -82,3 +83,21 @@ def register() -> None:
 
 
 register()
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m mm_cosim.plots_tracking",
+                                 description="overlay results folders in one tracking3d figure")
+    ap.add_argument("runs", nargs="+", metavar="RUN")
+    ap.add_argument("-o", "--output", default="tracking.png", metavar="FILE.png")
+    ap.add_argument("--label", action="append", dest="labels", help="one per RUN (default: folder names)")
+    ap.add_argument("--title")
+    a = ap.parse_args(argv)
+    print(plot_tracking(a.runs, a.output, labels=a.labels, title=a.title))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
