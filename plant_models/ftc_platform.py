@@ -80,6 +80,7 @@ def se2_step(eta: np.ndarray, xi: np.ndarray, h: float) -> np.ndarray:
 
 
 class _PlatformBase(Block):
+    DEFAULT_EXPERIMENT = (0.0, 40.0, 0.01)  # the S5 runs: 40 s circle, 10 ms steps
     INPUTS = _PORTS_IN
     OUTPUTS = _PORTS_OUT
 

@@ -144,6 +144,8 @@ class FTCController(Block):
     used), ``mode`` (number of wheels taken as failed).
     """
 
+    DEFAULT_EXPERIMENT = (0.0, 40.0, 0.01)  # the S5 runs: 40 s circle, 10 ms steps
+
     INPUTS = (Port("eta_d", 3, "1", "desired pose [x m, y m, psi rad]"),
               Port("eta_d_dot", 3, "1", "desired pose rate [m/s, m/s, rad/s]"),
               Port("eta", 3, "1", "measured pose [x m, y m, psi rad]"),
@@ -281,6 +283,8 @@ class FTCTrajectory(Block):
     Outputs: ``eta_d``, ``eta_d_dot`` ([m, m, rad], [m/s, m/s, rad/s]) and ``pose_d``
     ([x, y, 0, 0, 0, psi], for the tracking metrics against the plant's ``ee_pose``).
     """
+
+    DEFAULT_EXPERIMENT = (0.0, 40.0, 0.01)  # the S5 runs: 40 s circle, 10 ms steps
 
     OUTPUTS = (Port("eta_d", 3, "1", "desired pose [x m, y m, psi rad]"),
                Port("eta_d_dot", 3, "1", "desired pose rate [m/s, m/s, rad/s]"),

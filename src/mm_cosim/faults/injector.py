@@ -51,6 +51,8 @@ class FaultInjector(Block):
     injector's inputs, e.g. ``eta_meas_in[1] > 2``.
     """
 
+    DEFAULT_EXPERIMENT = (0.0, 40.0, 0.01)  # the S5 runs: 40 s circle, 10 ms steps
+
     INPUTS, OUTPUTS = _ports()
     PARAMETERS = (Param("scenario", "", "1", "fault scenario: file path or inline JSON/TOML"),
                   Param("seed", -1, "1", "noise seed (-1: from the scenario, else 0)"))
