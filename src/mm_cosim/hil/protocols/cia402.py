@@ -387,7 +387,7 @@ class CiA402Protocol(DriveProtocol):
     def _exchange(self, cw: int) -> None:
         self._cw = cw
         self._write(np.zeros(self.n))
-        self._trigger_and_wait(min(0.05, self.cfg.feedback_timeout_s))
+        self._trigger_and_wait(max(0.05, self.cfg.feedback_timeout_s))
 
     def _quick_stop(self) -> None:
         if not self._nmt_started:
@@ -397,7 +397,16 @@ class CiA402Protocol(DriveProtocol):
     def _disable(self) -> None:
         if not self._nmt_started:
             return
-        self._exchange(int(Controlword.DISABLE_VOLTAGE))
+        # confirmed by the statuswords of the same exchange; a few retries on a slow bus
+        ok = (CiA402State.SWITCH_ON_DISABLED, CiA402State.FAULT, CiA402State.NOT_READY_TO_SWITCH_ON)
+        for attempt in range(3):
+            self._exchange(int(Controlword.DISABLE_VOLTAGE))
+            bad = [self.drive_label(k) for k, r, st in zip(self.node_ids, self._rx.all(axis=1),
+                                                           self.statewords()) if not r or st not in ok]
+            if not bad:
+                break
+        else:
+            log.error("drives not confirmed disabled: %s", ", ".join(bad))
         try:
             self.network.nmt.state = "PRE-OPERATIONAL"
         except Exception:
