@@ -1,0 +1,110 @@
+"""S3 claims (thesis 5.3, Table 5.4) on our JR2 plant, through the master and real FMUs:
+ssp/s3_jplus (k = 5) vs ssp/s3_resolved (Λ = 3), four shapes, one set of gains.
+
+Budget: 8 runs of 27 s at h = 10 ms (plant 1 ms internal steps) + a 5-point Λ sweep of 3 s.
+"""
+import numpy as np
+import pytest
+
+from mm_cosim.cosim import run_ssp
+
+SHAPES = ("eight", "infinity", "circle", "square")
+R_MIN = 0.705  # ssp/s3_resolved ctrl.R_min (dexterous_r_min of the JR2, rounded)
+POS_LIMIT, ORI_LIMIT = 0.15, 0.1  # design limits (m, rad), thesis 5.3
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def runs():
+    out = {}
+    for ctrl in ("jplus", "resolved"):
+        for shape in SHAPES:
+            r = run_ssp(f"ssp/s3_{ctrl}", ssv=shape)
+            assert r.status == "complete"
+            out[ctrl, shape] = r.metrics
+    return out
+
+
+def rms_norm(m, part="position"):
+    return m["tracking"]["after_transient"][part]["rms_norm"]
+
+
+@pytest.mark.parametrize("ctrl", ["jplus", "resolved"])
+def test_both_stay_within_design_limits_after_the_transient(runs, ctrl):
+    for shape in SHAPES:
+        at = runs[ctrl, shape]["tracking"]["after_transient"]
+        assert at["position"]["max_norm"] <= POS_LIMIT, (ctrl, shape)
+        assert at["orientation"]["max_norm"] <= ORI_LIMIT, (ctrl, shape)
+
+
+def test_position_rms_of_both_within_factor_2_5(runs):
+    for shape in SHAPES:
+        a, b = rms_norm(runs["jplus", shape]), rms_norm(runs["resolved", shape])
+        assert max(a, b) / min(a, b) <= 2.5, (shape, a, b)
+
+
+def test_resolved_motion_has_the_larger_initial_transient(runs):
+    for shape in SHAPES:
+        j = runs["jplus", shape]["tracking"]["position"]["max_norm"]
+        r = runs["resolved", shape]["tracking"]["position"]["max_norm"]
+        assert r > 3 * j, (shape, j, r)
+
+
+@pytest.mark.xfail(strict=True, reason="measured (27 s runs, h = 10 ms): resolved orientation RMS-norm "
+                   "2.4-3.5 mrad vs J+ 0.4-0.6 mrad on all four shapes; on our plant the resolved law "
+                   "rotates the vehicle and the wrist compensates with its slower drive, while J+ "
+                   "controls the EE orientation directly (Table 5.4 has resolved lower)")
+def test_resolved_motion_orientation_rms_lower_than_jplus(runs):
+    for shape in SHAPES:
+        assert rms_norm(runs["resolved", shape], "orientation") < rms_norm(runs["jplus", shape], "orientation")
+
+
+def test_resolved_motion_never_brings_the_ee_inside_r_min(runs):
+    for shape in SHAPES:
+        # the vehicle is resolved exactly R_min behind the EE target; the tracking error of
+        # the real EE is below a millimetre here
+        assert runs["resolved", shape]["min_ee_vehicle_distance"] >= R_MIN - 0.002, shape
+
+
+@pytest.mark.xfail(strict=True, reason="measured: J+ minimum horizontal EE-vehicle distance 0.788 "
+                   "(infinity) .. 0.836 m (circle), all above R_min = 0.705 m: the minimum-norm J+ "
+                   "moves the base for almost all of the translation, so the arm stays near home "
+                   "(0.839 m) on these shapes")
+def test_jplus_brings_the_ee_inside_r_min_on_some_trajectory(runs):
+    assert min(runs["jplus", s]["min_ee_vehicle_distance"] for s in SHAPES) < R_MIN
+
+
+LAMS = (2.0, 4.0, 6.0, 8.0, 10.0)
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    """Λ = 2..10 on the cubic set, first 3 s (the resolved initial transient): time until the
+    EE position error stays below 2 mm, peak wheel and joint speeds."""
+    t_conv, peak_w, peak_q = [], [], []
+    for lam in LAMS:
+        r = run_ssp("ssp/s3_resolved", ssv="cubic", params={"ctrl.lam": lam}, stop_time=3.0)
+        c = r.columns
+        e = np.linalg.norm(np.stack([c[f"traj.pose_d[{i}]"] - c[f"plant.ee_pose[{i}]"] for i in (1, 2, 3)]),
+                           axis=0)
+        above = np.nonzero(e > 0.002)[0]
+        t_conv.append(float(c["time"][above[-1]]) if len(above) else 0.0)
+        peak_w.append(r.metrics["peak_wheel_speed"])
+        peak_q.append(r.metrics["peak_joint_speed"])
+    return np.array(t_conv), np.array(peak_w), np.array(peak_q)
+
+
+def test_lambda_sweep_2_to_8_faster_convergence_higher_peak_speeds(sweep):
+    t_conv, peak_w, peak_q = (x[:4] for x in sweep)
+    assert np.all(np.diff(t_conv) < 0), t_conv
+    assert np.all(np.diff(peak_w) > 0), peak_w
+    assert np.all(np.diff(peak_q) > 0), peak_q
+
+
+@pytest.mark.xfail(strict=True, reason="measured: 2 mm convergence times 1.44, 0.86, 0.63, 0.50, 0.61 s and "
+                   "peak joint speeds 0.91, ~2.5, 4.02, 4.375, 4.370 rad/s for Λ = 2, 4, 6, 8, 10: at Λ = 10 "
+                   "the drives' speed limits and lag give an overshoot, so the trend stops at Λ = 8")
+def test_lambda_sweep_2_to_10_monotone(sweep):
+    t_conv, peak_w, peak_q = sweep
+    assert np.all(np.diff(t_conv) < 0) and np.all(np.diff(peak_w) > 0) and np.all(np.diff(peak_q) > 0)
