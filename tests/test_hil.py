@@ -436,3 +436,40 @@ def test_shipped_configs_load(name):
     assert cfg.n_wheels == 4 and cfg.n_joints == 6
     assert get_protocol(cfg.protocol_name).name == cfg.protocol_name
     assert cfg.bus["interface"] != "udp_multicast"
+
+
+def test_torque_mode_cyclic_sync_torque_and_clamp(tmp_path):
+    cfg = _config(tmp_path)
+    cfg.mode = "torque"
+    cfg.emulator["params"] = {"actuator_mode": "torque"}
+    s = Session(cfg, tmp_path)
+    try:
+        assert all(n._mode() == 10 for n in s.emu.nodes)  # cyclic synchronous torque
+        tmax = float(s.p.limits.torque[4])                 # joint 1 effort from the description
+        assert tmax == pytest.approx(133.0)
+        s.step(wheels=(2.0, 2.0, 2.0, 2.0), joints=(1000.0, 0, 0, 0, 0, 0))
+        assert s.emu.nodes[4].target == pytest.approx(tmax, rel=1e-3)  # clamped on the master side
+        assert s.emu.plant.u["joint_cmd"][0] == pytest.approx(tmax, rel=1e-3)
+        assert s.emu.plant.u["wheel_cmd"][0] == pytest.approx(2.0, abs=1e-3)
+        assert s.emu.plant.y["xi"][3] > 0  # the joint accelerates under the torque
+        # the dev plant's joint (J = 0.5 kg m^2) passes its speed limit within a step: from
+        # then on no torque pushes it further (speed guard), it only coasts down
+        vmax = float(s.p.limits.speed[4])
+        speeds = []
+        for _ in range(5):
+            s.step(wheels=(2.0, 2.0, 2.0, 2.0), joints=(1000.0, 0, 0, 0, 0, 0))
+            speeds.append(s.emu.plant.y["xi"][3])
+        assert max(speeds) > vmax and s.emu.nodes[4].target == 0.0
+        assert np.all(np.diff(speeds[1:]) <= 0)
+    finally:
+        s.close()
+
+
+def test_external_pose_input_replaces_odometry(session):
+    s = session(arm=False)
+    s.p.external_pose = True
+    s.p.exit_initialization()
+    vr = [s.p.variables[f"pose_ext[{i}]"].value_reference for i in range(1, 4)]
+    s.p.set_real(vr, [1.5, -0.5, 0.25])
+    s.step(wheels=(5, 5, 5, 5))
+    np.testing.assert_allclose(s.p.get_real(s.vr_eta)[:3], [1.5, -0.5, 0.25])
