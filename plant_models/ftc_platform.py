@@ -251,5 +251,31 @@ class FTCPlatformDynamic(_PlatformBase):
         self.solver.SolveSteps(self.mbs, self.settings)
         self._publish_state()
 
+    # FMU state (step rejection): the Exudyn coordinates, the drive integrals and the step count;
+    # the solver is rebuilt at the restored time on the next step
     def get_state(self):
-        raise NotImplementedError("the Exudyn FTC plant does not support state save/restore")
+        sd = self.mbs.systemData
+        return {"q": list(sd.GetODE2Coordinates()), "qd": list(sd.GetODE2Coordinates_t()),
+                "integral": self.integral.tolist(), "payload": self._payload,
+                "t": None if self.solver is None else self._tstart + self._n * self._h,
+                "u": {n: a.tolist() for n, a in self.u.items()}, "y": {n: a.tolist() for n, a in self.y.items()},
+                "rng": self.rng.bit_generator.state}
+
+    def set_state(self, state) -> None:
+        import exudyn as exu
+
+        sd = self.mbs.systemData
+        # InitializeSolver starts from the Initial configuration: set all three
+        for cfg in (exu.ConfigurationType.Initial, exu.ConfigurationType.Current, exu.ConfigurationType.StartOfStep):
+            sd.SetODE2Coordinates(state["q"], configuration=cfg)
+            sd.SetODE2Coordinates_t(state["qd"], configuration=cfg)
+        self.integral = np.array(state["integral"])
+        self._I = self.integral
+        if state["payload"] != self._payload:
+            self._payload = state["payload"]
+            self.mbs.SetObjectParameter(self.obj, "massMatrix", exu.MatrixContainer(self._mass()))
+        for k in ("u", "y"):
+            for n, a in state[k].items():
+                getattr(self, k)[n][:] = a
+        self.rng.bit_generator.state = state["rng"]
+        self.solver = None  # re-initialised at the next step's time

@@ -181,3 +181,44 @@ def test_cli_faults_check_summary_and_errors(tmp_path, capsys):
     assert "onefault_pi_a2" in out and "onefault_wpi_a2" in out and "0.111" in out  # thesis value beside ours
     rows = {r["case"]: r for r in json.loads(js.read_text())}
     assert rows["onefault_wpi_a2"]["rms_x"] < rows["onefault_pi_a2"]["rms_x"]
+
+
+def test_injector_fmu_state_roundtrip_replays_noise_and_latches(build):
+    """get/setFMUstate (step rejection): a restored injector repeats its noise and fault latches."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu = str(build("fault_injector"))
+    md = read_model_description(fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu), modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="inj")
+    s.instantiate()
+    try:
+        s.setString([vr["scenario"]], [json.dumps([
+            {"kind": "noise", "target": "wheel_cmd[1]", "sigma": 1.0, "start": 0.0},
+            {"kind": "stuck", "target": "wheel_cmd[2]", "when": "wheel_cmd_in[2] > 3"}])])
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        outs = [vr["wheel_cmd[1]"], vr["wheel_cmd[2]"]]
+
+        def run(n0, n):
+            got = []
+            for k in range(n0, n0 + n):
+                s.setReal([vr["wheel_cmd_in[2]"]], [0.5 * k])
+                s.doStep(0.01 * k, 0.01)
+                got.append(s.getReal(outs))
+            return np.array(got)
+
+        run(0, 5)
+        st = s.getFMUstate()
+        a = run(5, 10)
+        s.setFMUstate(st)
+        b = run(5, 10)
+        s.freeFMUstate(st)
+        np.testing.assert_array_equal(a, b)
+        assert np.all(a[2:, 1] == a[2, 1])  # stuck once wheel_cmd_in[2] passed 3
+    finally:
+        s.terminate()
+        s.freeInstance()

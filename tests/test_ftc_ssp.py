@@ -73,3 +73,27 @@ def test_manipulator_needs_component_targets():
 
     with pytest.raises(ConfigError, match="component.variable"):
         FaultManipulator([{"kind": "dead", "target": "wheel_cmd[1]", "start": 0}])
+
+
+def test_exudyn_plant_state_roundtrip():
+    """Block state save/restore of the Exudyn plant (used by the FMU for step rejection)."""
+    from plant_models.ftc_platform import FTCPlatformDynamic
+
+    b = FTCPlatformDynamic(noise_sigma=0.001)
+    b.initialize(0.0)
+
+    def run(n0, n):
+        out = []
+        for k in range(n0, n0 + n):
+            b.u["wheel_cmd"][:] = [1 + 0.01 * k, 2.0, -1.0, 0.5]
+            b.do_step(0.01 * k, 0.01)
+            out.append(b.y["eta_meas"].copy())
+        return np.array(out)
+
+    run(0, 30)
+    st = b.get_state()
+    a = run(30, 15)
+    b.set_state(st)
+    c = run(30, 15)
+    np.testing.assert_allclose(a, c, rtol=0, atol=1e-12)
+    assert np.abs(a[-1] - a[0]).max() > 1e-3  # it moved in between
