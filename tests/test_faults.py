@@ -76,6 +76,9 @@ def test_noise_is_seeded_recorded_and_independent_per_fault():
     # a second fault does not change the first one's noise stream
     d = _run(f + [{"kind": "noise", "target": "wheel_cmd[2]", "sigma": 1.0, "start": 0.0}], n=50, seed=3)
     np.testing.assert_array_equal(a["wheel_cmd"][:, 0], d["wheel_cmd"][:, 0])
+    w = _run([{"kind": "wrench", "target": "wrench[1]", "mode": "random", "sigma": 2.0, "start": 0.0}],
+             n=400, seed=1)["wrench"][1:, 0]
+    assert 1.7 < w.std() < 2.3 and abs(w.mean()) < 0.3
 
 
 def test_condition_start_latches():

@@ -68,6 +68,20 @@ def test_manipulator_applies_the_same_faults_master_side(build):
     assert man.manifest()["fault_seed"] == 0
 
 
+def test_manipulator_condition_on_an_output(build):
+    from mm_cosim.cosim import run_ssp
+
+    man = FaultManipulator([{"kind": "dead", "target": "plant.wheel_cmd[3]", "when": "plant.eta[1] > 0.3"}])
+    res = run_ssp(SSP, ssv="nofault", stop_time=4.0, manipulators=[man], record=["plant.eta*", "plant.wheel_speed*"])
+    t, x = res.columns["time"], res.columns["plant.eta[1]"]
+    (t_on, target, kind, what), = man.events
+    assert (target, kind, what) == ("plant.wheel_cmd[3]", "dead", "start")
+    # latched at the first step whose start value passed 0.3; the wheel is 0 from the next sample on
+    k = int(np.argmax(x > 0.3))
+    assert t_on == pytest.approx(t[k]) and x[k - 1] <= 0.3
+    assert np.all(res.columns["plant.wheel_speed[3]"][k + 1:] == 0.0) and res.columns["plant.wheel_speed[3]"][k] != 0
+
+
 def test_manipulator_needs_component_targets():
     from mm_cosim.errors import ConfigError
 
