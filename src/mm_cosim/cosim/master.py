@@ -714,17 +714,17 @@ class Execution:
                     except MMCosimError:
                         pass
 
-    def shutdown(self) -> None:
-        """terminate + free every unit; safe after errors and when called twice."""
-        first = None
+    def shutdown(self) -> list[str]:
+        """terminate + free every unit; safe after errors and when called twice. Returns
+        the failures (every unit is still freed) for the manifest."""
+        problems = []
         for u in self.units:
             for fn in (u.participant.terminate, u.participant.free):
                 try:
                     fn()
-                except Exception as e:  # noqa: BLE001 - free everything, report the first failure
-                    first = first or e
-        if first is not None and not isinstance(first, MMCosimError):
-            pass
+                except Exception as e:  # noqa: BLE001 - free everything, report what failed
+                    problems.append(f"{u.name}: {fn.__name__}: {e}")
+        return problems
 
 
 def _declared_unit(u: Unit, var: str) -> str | None:

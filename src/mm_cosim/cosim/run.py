@@ -134,7 +134,7 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
         err = e
         status = "incomplete" if getattr(ex, "rows", 0) > 0 else "failed"
     finally:
-        ex.shutdown()
+        shutdown_problems = ex.shutdown()
     for o in obs:
         if hasattr(o, "on_end"):
             try:
@@ -151,6 +151,8 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
         mets = system_metrics(pkg, columns)
     manifest = _manifest(ex, pkg, status, err, checked, t_wall, t_loop, rows, pacer,
                          step_rejection=step_rejection)
+    if shutdown_problems:
+        manifest["shutdown_problems"] = shutdown_problems
     out_dir = None
     if out is not None:
         units = {}
