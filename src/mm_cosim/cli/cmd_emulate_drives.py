@@ -69,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
         emu.stop()
         for s, h in old.items():
             signal.signal(s, h)
-    summary = ", ".join(f"{n.drive.name}: {getattr(n.state, 'name', n.state)}" for n in emu.nodes)
+    odrive_states = {1: "IDLE", 8: "CLOSED_LOOP_CONTROL"}
+    summary = ", ".join(f"{n.drive.name}: {getattr(n.state, 'name', odrive_states.get(n.state, n.state))}"
+                        for n in emu.nodes)
     print(f"stopped after {emu.n_steps} plant steps; {summary}", file=sys.stderr)
     return 0

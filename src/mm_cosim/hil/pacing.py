@@ -18,6 +18,7 @@ import enum
 import json
 import os
 import time
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -140,13 +141,13 @@ def _f(v) -> float:
     return float("nan") if v is None else float(v)
 
 
-_ACTIVE: "Pacer | None" = None
+_ACTIVE: "weakref.ref[Pacer] | None" = None
 
 
 def active_pacer() -> "Pacer | None":
-    """The most recently started Pacer of this process (the HIL adapter reads its
-    lateness and adds its bus round trip to the same step record)."""
-    return _ACTIVE
+    """The most recently started Pacer of this process that is still alive (the HIL
+    adapter reads its lateness and adds its bus round trip to the same step record)."""
+    return _ACTIVE() if _ACTIVE is not None else None
 
 
 class Pacer:
@@ -180,7 +181,7 @@ class Pacer:
         """Anchor step 0 at ``t_start`` (perf_counter seconds; default now)."""
         global _ACTIVE
         self.t_start = time.perf_counter() if t_start is None else float(t_start)
-        _ACTIVE = self
+        _ACTIVE = weakref.ref(self)
 
     def due(self, n: int) -> float:
         if self.t_start is None:

@@ -25,7 +25,6 @@ import time
 from typing import Any, Callable
 
 import can
-import numpy as np
 
 from ...errors import ConfigError
 from ..config import HILConfig
@@ -184,8 +183,7 @@ class DriveEmulator:
     def axis_state(self, d) -> tuple[float, float]:
         """(angle rad, speed rad/s) of drive ``d``'s axis, in the drive's frame (sign)."""
         _, pk, vk, i = self._slot(d)
-        j = i if d.axis == "wheel" else i
-        return d.sign * float(self.plant.y[pk][j]), d.sign * float(self.plant.y[vk][j])
+        return d.sign * float(self.plant.y[pk][i]), d.sign * float(self.plant.y[vk][i])
 
     def cycle(self, h: float | None = None) -> None:
         """Latch every node's command, advance the plant one step, publish feedback."""
@@ -200,7 +198,7 @@ class DriveEmulator:
                 self._initialized = True
             for n in self.nodes:
                 d = n.drive
-                ck, _, _, i = self._slot(d)
+                ck = self._slot(d)[0]
                 idx = d.index - 1
                 pos, vel = self.axis_state(d)
                 self.plant.u[ck][idx] = d.sign * n.plant_command(pos, vel, h)
