@@ -71,7 +71,7 @@ def test_report_is_self_contained_and_has_every_section(results):
     act = {t.get("name") for t in traces if t["type"] == "scatter"}
     assert {"ctrl.wheel_cmd[1]", "ctrl.joint_cmd[3]"} <= act
     heat = [t for t in traces if t["type"] == "heatmap"]
-    assert heat and heat[0]["x"] == [20.0, 80.0] and heat[0]["y"] == [1.0, 2.0]
+    assert heat and heat[0]["x"] == ["20", "80"] and heat[0]["y"] == ["1", "2"]  # category axes
     assert all(v is not None and v > 0 for row in heat[0]["z"] for v in row)
     # the payload pick is labelled on the time plots
     notes = [a for f in figs for a in f["layout"].get("annotations", [])]

@@ -168,8 +168,16 @@ def add_runs(rep: Report, runs: list[RunData]) -> None:
              if not k.startswith(_MANIFEST_SKIP) and k not in ("events", "faults")}
         flats.append(f)
         keys.update(dict.fromkeys(f))
-    rows = [[k] + [f.get(k, "") for f in flats] for k in keys]
-    rep.sections.append("<h2>Runs</h2>" + _table(["manifest"] + [r.label for r in runs], rows, "manifest"))
+    head = ["manifest"] + [r.label for r in runs]
+    main_keys = [k for k in keys if not k.startswith("parameters.")]
+    pkeys = [k for k in keys if k.startswith("parameters.")]
+    # parameters that differ between the runs go in the summary, all of them in a fold
+    differ = [k for k in pkeys if len({json.dumps(f.get(k), default=str) for f in flats}) > 1]
+    rows = [[k] + [f.get(k, "") for f in flats] for k in main_keys + differ]
+    allp = [[k] + [f.get(k, "") for f in flats] for k in pkeys]
+    rep.sections.append("<h2>Runs</h2>" + _table(head, rows, "manifest")
+                        + (f"<details><summary>all {len(pkeys)} parameters</summary>"
+                           + _table(head, allp, "parameters") + "</details>" if pkeys else ""))
     # metrics
     mflats = [_flat(r.metrics) for r in runs]
     mkeys: dict[str, None] = {}
@@ -270,8 +278,9 @@ def add_sweep(rep: Report, path: Path) -> None:
                 for j in range(i + 1, len(numeric)):
                     x, y = numeric[i], numeric[j]
                     xs, ys, z = heatmap_grid(rows, x, y, m)
-                    if len(xs) * len(ys) <= 2 * len(rows):  # a grid: one cell per value pair
-                        data = [{"type": "heatmap", "x": xs, "y": ys, "z": [_arr(zr) for zr in z],
+                    if len(xs) * len(ys) <= 2 * len(rows):  # a grid: one equal cell per value pair
+                        data = [{"type": "heatmap", "x": [_fmt(v) for v in xs], "y": [_fmt(v) for v in ys],
+                                 "z": [_arr(zr) for zr in z],
                                  "colorscale": "Viridis", "colorbar": {"title": {"text": m}},
                                  "hovertemplate": f"{x}=%{{x}}<br>{y}=%{{y}}<br>{m}=%{{z}}<extra></extra>"}]
                     else:  # scattered samples (random / LHS): coloured markers
@@ -281,8 +290,9 @@ def add_sweep(rep: Report, path: Path) -> None:
                                  "marker": {"color": _arr(vals), "colorscale": "Viridis", "size": 10,
                                             "showscale": True, "colorbar": {"title": {"text": m}}},
                                  "text": [r["run_id"] for r in rows]}]
-                    parts.append(rep.fig(data, {"title": f"{man.get('name', '')}: {m}", "xaxis": {"title": x},
-                                                "yaxis": {"title": y}}))
+                    cat = {"type": "category"} if data[0]["type"] == "heatmap" else {}
+                    parts.append(rep.fig(data, {"title": f"{man.get('name', '')}: {m}",
+                                                "xaxis": {"title": x, **cat}, "yaxis": {"title": y, **cat}}))
         elif numeric:
             x = numeric[0]
             data = [{"type": "scatter", "mode": "markers+lines", "name": m,
