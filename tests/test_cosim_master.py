@@ -212,3 +212,18 @@ def test_real_time_pacing_hook(tmp_path):
     p = Pacer()
     run_ssp("ssp/demo_pid", stop_time=0.02, real_time=p)
     assert p.started == 1 and p.waits == list(range(20))
+
+
+def test_failing_observer_keeps_results(tmp_path):
+    class Boom:
+        def on_step(self, n, t, ex):
+            if n == 9:
+                raise RuntimeError("observer bug")
+
+    with pytest.raises(RuntimeError, match="observer bug") as e:
+        run_ssp("ssp/demo_pid", stop_time=0.1, observers=[Boom()], out=tmp_path)
+    assert e.value.result.status == "incomplete"
+    from mm_cosim.results import read_results
+
+    back = read_results(tmp_path)
+    assert back.manifest["error"]["type"] == "RuntimeError" and len(back.columns["time"]) == 11

@@ -130,7 +130,8 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
             t_loop = time.perf_counter() - t1
     except ConfigError:
         raise
-    except (MMCosimError, KeyboardInterrupt) as e:
+    except (Exception, KeyboardInterrupt) as e:  # noqa: BLE001 - results first, then re-raise
+        # a failing unit (MMCosimError) or an observer/manipulator bug: keep what was recorded
         err = e
         status = "incomplete" if getattr(ex, "rows", 0) > 0 else "failed"
     finally:
@@ -166,7 +167,10 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     if err is not None and raise_on_error:
         if isinstance(err, KeyboardInterrupt):
             raise err
-        err.result = res
+        try:
+            err.result = res
+        except AttributeError:
+            pass
         raise err
     return res
 
