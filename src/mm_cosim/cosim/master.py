@@ -505,8 +505,22 @@ class Execution:
 
     # -- running -------------------------------------------------------------------------------
     def instantiate(self) -> None:
+        """Instantiate every unit; instances of one FMU file share one extracted folder."""
+        import tempfile
+
+        from fmpy import extract
+
+        from .fmu_unit import FMUParticipant
+
         for u in self.units:
-            u.participant.instantiate()
+            p = u.participant
+            if isinstance(p, FMUParticipant) and p._unzip is None and u.fmu_path is not None:
+                d = self._unzipped.get(u.fmu_path)
+                if d is None:
+                    d = Path(extract(str(u.fmu_path), unzipdir=tempfile.mkdtemp(prefix="mm_fmu_")))
+                    self._unzipped[u.fmu_path] = d
+                p._unzip = d
+            p.instantiate()
 
     def initialize(self, checked_params) -> None:
         for u in self.units:
@@ -724,6 +738,11 @@ class Execution:
                     fn()
                 except Exception as e:  # noqa: BLE001 - free everything, report what failed
                     problems.append(f"{u.name}: {fn.__name__}: {e}")
+        import shutil
+
+        for d in self._unzipped.values():
+            shutil.rmtree(d, ignore_errors=True)
+        self._unzipped.clear()
         return problems
 
 
