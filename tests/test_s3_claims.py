@@ -51,8 +51,8 @@ def test_resolved_motion_has_the_larger_initial_transient(runs):
         assert r > 3 * j, (shape, j, r)
 
 
-@pytest.mark.xfail(strict=True, reason="measured (27 s runs, h = 10 ms): resolved orientation RMS-norm "
-                   "2.4-3.5 mrad vs J+ 0.4-0.6 mrad on all four shapes; on our plant the resolved law "
+@pytest.mark.xfail(strict=True, reason="measured (27 s runs, h = 10 ms, after 3 s): resolved orientation "
+                   "RMS-norm 3.28/2.57/1.67/2.00 mrad vs J+ 0.55/0.68/0.39/0.60 mrad (eight/infinity/circle/square); on our plant the resolved law "
                    "rotates the vehicle and the wrist compensates with its slower drive, while J+ "
                    "controls the EE orientation directly (Table 5.4 has resolved lower)")
 def test_resolved_motion_orientation_rms_lower_than_jplus(runs):
