@@ -74,6 +74,9 @@ BAD = [
      'parameters."pid.kp".nominal', "nominal"),
     ('[sweep]\nssp = "{ssp}"\n[parameters."pid.kp"]\nvalues=[1.0]\n[fixed]\n"pid.kp" = 2.0',
      'parameters."pid.kp".targets', "also in [fixed]"),
+    ('[sweep]\nssp = "{ssp}"\n[parameters."pid.kp"]\nvalues=[1.0]\n[gains."pid.kd"]\nbounds=[1, 2]', "gains",
+     "unknown table"),
+    ('[tune]\nssp = "{ssp}"', "sweep", "this is a tune spec: use mm-cosim tune"),
 ]
 
 

@@ -320,13 +320,13 @@ def _parse_plots(src: str, raw: Any, pkeys: list[str]) -> list[PlotSpec]:
 def parse_spec(data: dict, source: str, base_dir: Path, text: str = "") -> SweepSpec:
     """Validate a loaded TOML document (see the module docstring for the schema)."""
     src = source
-    unknown = set(data) - {"sweep", "parameters", "fixed", "plots", "tune", "gains"}
-    if unknown:
-        raise _err(src, sorted(unknown)[0], "unknown table; valid: sweep, parameters, fixed, plots")
     sw = data.get("sweep")
     if not isinstance(sw, dict):
         hint = " (this is a tune spec: use mm-cosim tune)" if "tune" in data else ""
         raise _err(src, "sweep", "missing [sweep] table" + hint)
+    unknown = set(data) - {"sweep", "parameters", "fixed", "plots"}
+    if unknown:
+        raise _err(src, sorted(unknown)[0], "unknown table; valid: sweep, parameters, fixed, plots")
     unknown = set(sw) - _SWEEP_KEYS
     if unknown:
         raise _err(src, f"sweep.{sorted(unknown)[0]}", f"unknown key; valid: {', '.join(sorted(_SWEEP_KEYS))}")
@@ -369,7 +369,7 @@ def parse_spec(data: dict, source: str, base_dir: Path, text: str = "") -> Sweep
     params_raw = data.get("parameters", {})
     if not isinstance(params_raw, dict):
         raise _err(src, "parameters", "expected a table of tables")
-    if not params_raw and "tune" not in data:
+    if not params_raw:
         raise _err(src, "parameters", "no parameters to vary")
     params = [_parse_param(src, k, v, sampling) for k, v in params_raw.items()]
     fixed_raw = data.get("fixed", {})
