@@ -22,7 +22,7 @@ def _block(**kw):
 
 
 def _t_end(b):
-    return b.path.t_end if hasattr(b.path, "t_end") else b.p["t_start"] + b.p["duration"]
+    return b.path.t_end
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -87,6 +87,17 @@ def test_payload_and_disturbance_schedules():
     np.testing.assert_allclose(w[:, 1], 5 * np.sin(0.7 * t), atol=1e-12)
     np.testing.assert_allclose(w[:, 2], 5 * np.cos(0.7 * t), atol=1e-12)
     np.testing.assert_allclose(w[:, 3:], 0.0)
+
+
+def test_eight_equals_the_s3_shape_module():
+    """Same lemniscate as mm_cosim.trajectories.shapes (position part)."""
+    from mm_cosim.trajectories.shapes import ShapePath
+
+    b = _block(**CASES["eight"])
+    ref = ShapePath("eight", duration=20.0, t_start=0.5, size=(0.5, 0.4, 0.1), rot_amp=(0, 0, 0), home=HOME)
+    for t in np.linspace(0.0, 21.0, 57):
+        for mine, theirs in zip(b.sample(t), ref.sample(t)):
+            np.testing.assert_allclose(mine[:3], theirs[:3], atol=1e-12)
 
 
 def test_bad_path_is_config_error():

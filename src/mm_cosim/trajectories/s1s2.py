@@ -20,8 +20,9 @@ phase ``φ`` with ``φ̇ = ω S(τ/ramp_time)`` ramping up and down smoothly
 (``S`` the quintic smoothstep), ``laps`` full laps, then the quintic return home.
 
 ``eight`` (S2, thesis Fig. 4.4/4.5): the Gerono lemniscate of
-:mod:`mm_cosim.trajectories.shapes` (``x = (a/2) sin 2φ, y = b sin φ, z = c sin φ``),
-one lap of ``duration`` s with the quintic time scaling.
+:mod:`mm_cosim.trajectories.shapes` (``x = (a/2) sin 2φ, y = b sin φ, z = c sin φ``,
+``φ = 2π s(τ)``), one lap of ``duration`` s with the quintic time scaling ``s``; evaluated
+here in position only (no orientation part: it runs every step).
 
 Orientation: JR2-3R (3-dof base + 3 arm joints) is controlled in position only, so the
 desired orientation is the constant home orientation (``vel_d``/``acc_d`` angular parts
@@ -38,7 +39,6 @@ import numpy as np
 
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError
-from .shapes import ShapePath
 
 PATHS = ("pickplace", "circle", "eight")
 
@@ -133,6 +133,29 @@ class Piecewise:
         return last.sample(last.T)
 
 
+class Eight:
+    """Gerono lemniscate from home and back in ``T`` s (see module docstring)."""
+
+    def __init__(self, home, size, T: float, t_start: float = 0.0):
+        if not T > 0:
+            raise ConfigError(f"duration must be > 0, got {T}", element="duration")
+        self.h = np.asarray(home, float)[:3]
+        self.a, self.b, self.c = (float(x) for x in size)
+        self.T, self.t0 = float(T), float(t_start)
+        self.t_end = self.t0 + self.T
+
+    def sample(self, t: float):
+        s, sd, sdd = quintic((t - self.t0) / self.T)
+        w = 2 * np.pi
+        ph, phd, phdd = w * s, w * sd / self.T, w * sdd / self.T ** 2
+        s1, c1, s2, c2 = np.sin(ph), np.cos(ph), np.sin(2 * ph), np.cos(2 * ph)
+        a, b, c = self.a, self.b, self.c
+        d0 = np.array([0.5 * a * s2, b * s1, c * s1])
+        d1 = np.array([a * c2, b * c1, c * c1])
+        d2 = np.array([-2 * a * s2, -b * s1, -c * s1])
+        return self.h + d0, d1 * phd, d2 * phd * phd + d1 * phdd
+
+
 def pickplace_path(home, time_scale: float = 1.0, t_start: float = 0.0):
     """S1 task A (see module docstring). Returns ``(Piecewise, t_pick, t_drop)``."""
     h = np.asarray(home, float)[:3]
@@ -222,8 +245,7 @@ class S1S2Trajectory(Block):
             self.path = circle_path(home, p["center"], p["radius"], p["omega"], p["laps"],
                                     p["ramp_time"], p["approach_time"], p["t_start"])
         elif p["path"] == "eight":
-            self.path = ShapePath("eight", duration=p["duration"], t_start=p["t_start"], size=p["size"],
-                                  rot_amp=(0.0, 0.0, 0.0), home=home)
+            self.path = Eight(home, p["size"], p["duration"], p["t_start"])
         else:
             raise ConfigError(f"unknown path '{p['path']}'; valid: {', '.join(PATHS)}", element="path")
         if self.t_off < 0:
@@ -232,10 +254,7 @@ class S1S2Trajectory(Block):
 
     def sample(self, t: float):
         """(pose (6,), vel (6,), acc (6,)) at ``t``."""
-        out = self.path.sample(t)
-        if len(out[0]) == 6:
-            return out
-        p, v, a = out
+        p, v, a = self.path.sample(t)
         z = np.zeros(3)
         return np.concatenate([p, self.home[3:]]), np.concatenate([v, z]), np.concatenate([a, z])
 
@@ -244,10 +263,13 @@ class S1S2Trajectory(Block):
         self._write(t0)
 
     def _write(self, t: float) -> None:
-        pose, vel, acc = self.sample(t)
-        self.y["pose_d"][:] = pose
-        self.y["vel_d"][:] = vel
-        self.y["acc_d"][:] = acc
+        pos, vel, acc = self.path.sample(t)
+        self.y["pose_d"][:3] = pos
+        self.y["pose_d"][3:] = self.home[3:]
+        self.y["vel_d"][:3] = vel
+        self.y["acc_d"][:3] = acc
+        self.y["vel_d"][3:] = 0.0
+        self.y["acc_d"][3:] = 0.0
         on = self.t_on >= 0 and self.t_on <= t < self.t_off
         self.y["payload"][0] = self.p["payload_mass"] if on else 0.0
         A, wd = self.p["dist_amp"], self.p["dist_omega"]
