@@ -21,7 +21,7 @@ C_SOURCE = r"""
 #include "fmi2Functions.h"
 
 /* first-order lag y' = (u - y)/tau, exact ZOH step; u, y in mm. vr: 0 u, 1 y, 2 tau, 3 hmax, 4 fail_at */
-typedef struct { double v[5]; double t; int init; int mode; } Inst;  /* mode: Integer input vr 0 */
+typedef struct { double v[5]; double t; int init; int mode; int steps; } Inst;  /* Integer vr 0 mode (in), 1 count (out) */
 
 FMI2_Export const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 FMI2_Export const char* fmi2GetVersion(void) { return fmi2Version; }
@@ -49,7 +49,8 @@ FMI2_Export fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[
     for (size_t i = 0; i < n; i++) { if (vr[i] > 4 || vr[i] == 1) return fmi2Error; s->v[vr[i]] = v[i]; }
     return fmi2OK; }
 FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
-    for (size_t i = 0; i < n; i++) { if (vr[i] != 0) return fmi2Error; v[i] = ((Inst*)c)->mode; }
+    Inst* s = (Inst*)c;  /* count = steps done + 1000 * mode */
+    for (size_t i = 0; i < n; i++) { if (vr[i] > 1) return fmi2Error; v[i] = vr[i] ? s->steps + 1000 * s->mode : s->mode; }
     return fmi2OK; }
 FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
@@ -76,6 +77,7 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2B
     double e = exp(-h / s->v[2]);
     s->v[1] = e * s->v[1] + (1.0 - e) * s->v[0];
     s->t = t + h;
+    s->steps++;
     return fmi2OK; }
 FMI2_Export fmi2Status fmi2CancelStep(fmi2Component c) { return fmi2Error; }
 FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status* v) { return fmi2Error; }
@@ -104,8 +106,10 @@ MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
       <Real unit="s" start="-1.0"/></ScalarVariable>
     <ScalarVariable name="mode" valueReference="0" causality="input" variability="discrete" description="unused mode">
       <Integer start="0"/></ScalarVariable>
+    <ScalarVariable name="count" valueReference="1" causality="output" variability="discrete" initial="exact" description="steps done + 1000*mode">
+      <Integer start="0"/></ScalarVariable>
   </ModelVariables>
-  <ModelStructure><Outputs><Unknown index="2"/></Outputs><InitialUnknowns><Unknown index="2"/></InitialUnknowns></ModelStructure>
+  <ModelStructure><Outputs><Unknown index="2"/><Unknown index="7"/></Outputs><InitialUnknowns><Unknown index="2"/><Unknown index="7"/></InitialUnknowns></ModelStructure>
 </fmiModelDescription>
 """
 
@@ -175,6 +179,24 @@ def test_type_mismatch_is_config_error(tmp_path, c_fmu):
     (tmp_path / "ok").mkdir()
     r = run_ssp(_system(tmp_path / "ok", c_fmu), params={"lag.mode": 3}, stop_time=0.02)
     assert r.manifest["parameters_applied"]["lag.mode"]["value"] == 3
+
+
+def test_integer_connection_is_routed(tmp_path, c_fmu):
+    res = tmp_path / "resources"
+    res.mkdir()
+    shutil.copy(c_fmu, res / "CLag.fmu")
+    w = SsdWriter("ints", stop_time=0.05, step=0.01)
+    w.component("a", "resources/CLag.fmu")
+    w.component("b", "resources/CLag.fmu")
+    w.connect("a.count", "b.mode")
+    w.write(tmp_path)
+    for alg, lag in (("jacobi", 0), ("gauss-seidel", 1)):
+        r = run_ssp(tmp_path, algorithm=alg)
+        n = np.arange(6)
+        np.testing.assert_array_equal(r.columns["a.count"], n)
+        # b.mode = a.count at the step start (Jacobi) or after a's step (Gauss-Seidel)
+        mode_b = np.r_[0, np.minimum(n[:-1] + lag, 5)]
+        np.testing.assert_array_equal(r.columns["b.count"], n + 1000 * mode_b)
 
 
 def test_do_step_error_stops_the_run_with_results(tmp_path, c_fmu):

@@ -341,6 +341,21 @@ class FMU3Participant(FMUParticipant):
             fn = {"Int64": "setInt64", "UInt64": "setUInt64"}.get(t, "setInt32")
             self._call(fn, [int(vr)], [int(x)])
 
+    def get_integer(self, vrs) -> list[int]:
+        by_vr = {v.value_reference: v for v in self.md.modelVariables}
+        out = []
+        for vr in vrs:
+            t = by_vr[int(vr)].type
+            fn = {"Int64": "getInt64", "UInt64": "getUInt64"}.get(t, "getInt32")
+            out.append(int(self._call(fn, [int(vr)])[0]))
+        return out
+
+    def get_boolean(self, vrs) -> list[bool]:
+        return [bool(x) for x in self._call("getBoolean", [int(v) for v in vrs])]
+
+    def set_boolean(self, vrs, values) -> None:
+        self._call("setBoolean", [int(v) for v in vrs], [bool(x) for x in values])
+
     def real_reader(self, vrs):
         n = len(vrs)
         vr = (ctypes.c_uint * n)(*[int(v) for v in vrs])

@@ -85,6 +85,7 @@ class Route:
     factor: float
     offset: float
     via: str  # the SSD connection(s), for messages
+    type: str = "Real"  # Real | Integer | Boolean (the discrete ones pass values unchanged)
 
 
 def _param_value(raw: str) -> Any:
@@ -325,11 +326,14 @@ class Execution:
                 raise ConfigError(f"connection {label}: type mismatch {a[1]}.{a[2]} is {sv.type}, "
                                   f"{dst[1]}.{dst[2]} is {dv.type}", source=src, element=f"{dst[1]}.{dst[2]}")
             if sv.type != "Real":
+                if sv.type not in ("Integer", "Boolean"):
+                    raise ConfigError(f"connection {label}: {sv.type} connections are not routed "
+                                      f"(Real, Integer, Boolean are)", source=src, element=f"{dst[1]}.{dst[2]}")
                 if (f, o) != (1.0, 0.0):
                     raise ConfigError(f"connection {label}: linear transformation on a {sv.type} connection",
                                       source=src, element=f"{dst[1]}.{dst[2]}")
-                raise ConfigError(f"connection {label}: only Real connections are routed so far "
-                                  f"({sv.type})", source=src, element=f"{dst[1]}.{dst[2]}")
+                routes.append(Route(a[1], a[2], dst[1], dst[2], 1.0, 0.0, label, sv.type))
+                continue
             su_unit = sv.unit or _declared_unit(su, a[2])
             du_unit = dv.unit or _declared_unit(du, dst[2])
             try:
@@ -354,20 +358,40 @@ class Execution:
             u.out_slice = slice(off, off + len(outs))
             off += len(outs)
             self.output_names += [f"{u.name}.{n}" for n in u.out_names]
+        # Integer/Boolean outputs follow all Real ones in the same (float64) vector, so
+        # routing, recording and observers treat them alike; they are read and written
+        # with their own typed call per unit, only for units that have them
+        for u in self.units:
+            u.d_out = []
+            for typ in ("Integer", "Boolean"):
+                outs = [v for v in self._unit_vars(u).values() if v.causality == "output" and v.type == typ]
+                if outs:
+                    u.d_out.append((typ, [v.value_reference for v in outs], np.arange(off, off + len(outs))))
+                    self.output_names += [f"{u.name}.{v.name}" for v in outs]
+                    off += len(outs)
         self.n_signals = off
         self._sig_index = {n: i for i, n in enumerate(self.output_names)}
         by_dst: dict[str, list[Route]] = {}
         for r in self.routes:
             by_dst.setdefault(r.dst_unit, []).append(r)
         for u in self.units:
-            rs = sorted(by_dst.get(u.name, []), key=lambda r: self._unit_vars(u)[r.dst_var].value_reference)
             vs = self._unit_vars(u)
+            allr = by_dst.get(u.name, [])
+            rs = sorted((r for r in allr if r.type == "Real"), key=lambda r: vs[r.dst_var].value_reference)
             u.in_names = [r.dst_var for r in rs]
             u.in_vrs = [vs[r.dst_var].value_reference for r in rs]
             u.in_src = np.array([self._sig_index[f"{r.src_unit}.{r.src_var}"] for r in rs], dtype=np.intp)
             u.in_factor = np.array([r.factor for r in rs])
             u.in_offset = np.array([r.offset for r in rs])
             u.identity = bool(np.all(u.in_factor == 1.0) and np.all(u.in_offset == 0.0))
+            u.d_in = []
+            for typ in ("Integer", "Boolean"):
+                dr = [r for r in allr if r.type == typ]
+                if dr:
+                    u.d_in.append((typ, [vs[r.dst_var].value_reference for r in dr],
+                                   np.array([self._sig_index[f"{r.src_unit}.{r.src_var}"] for r in dr], dtype=np.intp)))
+            u.discrete = bool(u.d_in or u.d_out)
+        self.any_discrete = any(u.discrete for u in self.units)
         self.select_record(record)
 
     def select_record(self, record: Iterable[str] | None, also: Iterable[str] = ()) -> None:
@@ -542,15 +566,36 @@ class Execution:
         for u in self.units:
             if u.out_vrs:
                 self.signals[u.out_slice] = u.read()
+            if u.d_out:
+                self._read_discrete(u)
         for u in self.units:
             if u.in_vrs:
                 u.write(self._gather(u))
+            if u.d_in:
+                self._write_discrete(u)
         for u in self.units:
             u.participant.exit_initialization()
         for u in self.units:
             if u.out_vrs:
                 self.signals[u.out_slice] = u.read()
+            if u.d_out:
+                self._read_discrete(u)
         self._check_finite(self.t0)
+
+    def _write_discrete(self, u: Unit) -> None:
+        p = u.participant
+        for typ, vrs, src in u.d_in:
+            vals = self.signals[src]
+            if typ == "Integer":
+                p.set_integer(vrs, [int(x) for x in vals])
+            else:
+                p.set_boolean(vrs, [bool(x) for x in vals])
+
+    def _read_discrete(self, u: Unit) -> None:
+        p = u.participant
+        for typ, vrs, idx in u.d_out:
+            vals = p.get_integer(vrs) if typ == "Integer" else p.get_boolean(vrs)
+            self.signals[idx] = np.asarray(vals, dtype=float)
 
     def _gather(self, u: Unit) -> np.ndarray:
         buf = u.buf
@@ -597,7 +642,8 @@ class Execution:
         overrides = Overrides(self._resolve_override)
         mans = [m.before_step for m in manipulators]
         seq = [self.by_name[n] for n in self.order] if self.algorithm == "gauss-seidel" else units
-        multi = any(u.step_multiple > 1 for u in units)
+        # the general path (per-unit step multiples) also serves Integer/Boolean routing
+        multi = any(u.step_multiple > 1 for u in units) or (self.any_discrete and not step_rejection)
         if step_rejection and multi:
             raise ConfigError("step rejection and step multiples cannot be combined", element="step_rejection")
         if step_rejection:
@@ -665,26 +711,36 @@ class Execution:
         if extra:
             u.participant.set_real(extra[0], extra[1])
 
+    def _write_unit(self, u: Unit, ov) -> None:
+        if u.in_vrs or ov:
+            self._write_inputs(u, ov)
+        if u.d_in:
+            self._write_discrete(u)
+
+    def _read_unit(self, u: Unit) -> None:
+        if u.out_vrs:
+            self.signals[u.out_slice] = u.read()
+        if u.d_out:
+            self._read_discrete(u)
+
     def _step_multirate(self, n, t, h, ov, seq, gauss) -> None:
-        sig = self.signals
-        due = [u for u in seq if n % u.step_multiple == 0]
+        write, read = self._write_unit, self._read_unit
         if gauss:
             for u in seq:
                 if n % u.step_multiple == 0:
-                    if u.in_vrs or ov:
-                        self._write_inputs(u, ov)
+                    write(u, ov)
                     u.participant.do_step(t, h * u.step_multiple)
-                if (n + 1) % u.step_multiple == 0 and u.out_vrs:
-                    sig[u.out_slice] = u.read()
+                if (n + 1) % u.step_multiple == 0:
+                    read(u)
             return
+        due = [u for u in seq if n % u.step_multiple == 0]
         for u in due:
-            if u.in_vrs or ov:
-                self._write_inputs(u, ov)
+            write(u, ov)
         for u in due:
             u.participant.do_step(t, h * u.step_multiple)
         for u in seq:
-            if (n + 1) % u.step_multiple == 0 and u.out_vrs:
-                sig[u.out_slice] = u.read()
+            if (n + 1) % u.step_multiple == 0:
+                read(u)
 
     def _step_with_rejection(self, n, t, h, ov, seq, gauss, max_split: int = 16) -> None:
         """Try the step; on ``fmi2Discard`` restore every unit's state and redo it as
@@ -699,18 +755,16 @@ class Execution:
                         ts = t + j * (h / m)
                         if gauss:
                             for u in seq:
-                                self._write_inputs(u, ov)
+                                self._write_unit(u, ov)
                                 u.participant.do_step(ts, h / m)
-                                if u.out_vrs:
-                                    self.signals[u.out_slice] = u.read()
+                                self._read_unit(u)
                         else:
                             for u in seq:
-                                self._write_inputs(u, ov)
+                                self._write_unit(u, ov)
                             for u in seq:
                                 u.participant.do_step(ts, h / m)
                             for u in seq:
-                                if u.out_vrs:
-                                    self.signals[u.out_slice] = u.read()
+                                self._read_unit(u)
                     return
                 except FMUCallError as e:
                     if not e.recoverable or m >= max_split:

@@ -20,7 +20,8 @@ Call sequence (the master guarantees it; an implementation may assert it)::
     p.free()                            # idempotent, always safe (also after errors)
 
 Integer/boolean/string variables use ``set_integer/set_boolean/set_string`` and the
-matching getters; they are only set at initialization by the master.
+matching getters. Parameters are set at initialization only; Integer/Boolean
+connections are routed every step (one typed set/get call per unit and type).
 """
 from __future__ import annotations
 
@@ -77,6 +78,12 @@ class Participant(ABC):
 
     def set_string(self, vrs: Sequence[int], values: Sequence[str]) -> None:
         raise NotImplementedError(f"{type(self).__name__} has no string variables")
+
+    def get_integer(self, vrs: Sequence[int]) -> list[int]:
+        raise NotImplementedError(f"{type(self).__name__} has no integer variables")
+
+    def get_boolean(self, vrs: Sequence[int]) -> list[bool]:
+        raise NotImplementedError(f"{type(self).__name__} has no boolean variables")
 
     @abstractmethod
     def do_step(self, t: float, h: float) -> None: ...
