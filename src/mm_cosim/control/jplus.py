@@ -114,21 +114,22 @@ class WholeBodyKinematics:
 
     def jacobian(self, eta) -> np.ndarray:
         """J (6 x 3+n): EE twist [v; ω] (world) = J ξ."""
+        return self.fk_jacobian(eta)[2]
+
+    def fk_jacobian(self, eta) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(p, R, J) from one pass over the arm chain."""
         eta = np.asarray(eta, dtype=float)
         p_ab, R_ab = self.arm_base(eta)
-        q = eta[3:]
-        T = self.arm.fk(q)
+        T, Ja = self.arm.fk_jacobian(eta[3:])
         p = p_ab + R_ab @ T[:3, 3]
-        Ja = self.arm.jacobian(q)
         Rv = rotz(eta[2])
         J = np.zeros((6, self.n))
         J[:3, 0:2] = Rv[:, :2]
-        rel = p - np.array([eta[0], eta[1], self.d_v])
-        J[:3, 2] = cross([0.0, 0.0, 1.0], rel)
+        J[:3, 2] = [-(p[1] - eta[1]), p[0] - eta[0], 0.0]  # ẑ × (p - p_v)
         J[5, 2] = 1.0
         J[:3, 3:] = R_ab @ Ja[:3]
         J[3:, 3:] = R_ab @ Ja[3:]
-        return J
+        return p, R_ab @ T[:3, :3], J
 
     @staticmethod
     def J1(eta) -> np.ndarray:
@@ -161,8 +162,10 @@ class JPlusLaw:
         return np.concatenate([np.asarray(pose_d[:3]) - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
 
     def __call__(self, pose_d, vel_d, eta) -> np.ndarray:
-        e = self.error(pose_d, eta)
-        Jp, self.last_lambda = damped_pinv(self.kin.jacobian(eta), self.eps, self.lam_max)
+        p, R, J = self.kin.fk_jacobian(eta)
+        self.p_ee = p
+        e = np.concatenate([np.asarray(pose_d[:3]) - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
+        Jp, self.last_lambda = damped_pinv(J, self.eps, self.lam_max)
         return Jp @ (np.asarray(vel_d, dtype=float) + self.k * e)
 
 
@@ -188,6 +191,7 @@ class ArmKinematics:
         self.n = rk.n
         self.home = np.asarray(rk.desc.arm.home, dtype=float)
         self.a = np.array([j.a for j in rk.desc.arm.joints])
+        self.lower, self.upper = rk.desc.arm.lower, rk.desc.arm.upper
         self.max_branch_step = float(max_branch_step)
         self.switch_refused = 0
 
@@ -198,22 +202,47 @@ class ArmKinematics:
         return self.rk.arm_fk(q)
 
     def jacobian(self, q) -> np.ndarray:
+        return self.fk_jacobian(q)[1]  # modified DH: joint i turns about z_i
+
+    def fk_jacobian(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """Tool frame and geometric Jacobian from one pass over the DH chain."""
         F = self.rk.arm_frames(np.asarray(q, dtype=float))
         pe = F[-1][:3, 3]
         J = np.zeros((6, self.n))
         for i in range(self.n):
-            z, o = F[1 + i][:3, 2], F[1 + i][:3, 3]  # modified DH: joint i turns about z_i
+            z, o = F[1 + i][:3, 2], F[1 + i][:3, 3]
             J[:3, i] = cross(z, pe - o)
             J[3:, i] = z
-        return J
+        return F[-1], J
 
-    def ik(self, T_target: np.ndarray, q_ref) -> np.ndarray:
+    def ik(self, T_target: np.ndarray, q_ref, warm: bool = False) -> np.ndarray:
+        """Closed-form IK, branch nearest ``q_ref`` (see the class docstring).
+
+        ``warm``: ``q_ref`` is the solution of the previous step; a few Newton steps from it
+        converge (quadratically) to the same branch's exact solution, which is what the
+        closed form would return without a branch switch, at a quarter of its cost. When
+        they do not converge to 1e-10, or leave the joint limits (where the closed form
+        would wrap a joint by 2π), the closed form decides as below."""
         from ..kinematics.ik import UnreachableError
 
         q_ref = np.asarray(q_ref, dtype=float)
+        if warm:
+            q = q_ref.copy()
+            for _ in range(4):
+                T, J = self.fk_jacobian(q)
+                e = np.concatenate([T_target[:3, 3] - T[:3, 3], so3_error(T_target[:3, :3], T[:3, :3])])
+                if e @ e < 1e-20:
+                    break
+                Jp, _ = damped_pinv(J, 0.02, 0.02)
+                q = q + Jp @ e
+            if e @ e < 1e-20 and np.max(np.abs(q - q_ref)) <= self.max_branch_step:
+                if np.all(q >= self.lower) and np.all(q <= self.upper):
+                    return q
+                self.switch_refused += 1  # outside the limits: the closed form would wrap
+                return q
         try:
             q = self.solver.solve(T_target, q_ref)
-            if np.max(np.abs(q - q_ref)) <= self.max_branch_step:
+            if np.max(np.abs(q - q_ref)) <= self.max_branch_step or not warm:
                 return q
         except UnreachableError:
             pass
@@ -223,11 +252,11 @@ class ArmKinematics:
     def newton(self, T_target, q_ref, iters: int = 20, tol: float = 1e-12) -> np.ndarray:
         q = np.array(q_ref, dtype=float)
         for _ in range(iters):
-            T = self.fk(q)
+            T, J = self.fk_jacobian(q)
             e = np.concatenate([T_target[:3, 3] - T[:3, 3], so3_error(T_target[:3, :3], T[:3, :3])])
             if e @ e < tol:
                 break
-            Jp, _ = damped_pinv(self.jacobian(q), 0.02, 0.02)
+            Jp, _ = damped_pinv(J, 0.02, 0.02)
             q = q + Jp @ e
         return q
 
@@ -270,11 +299,12 @@ class KinematicControllerBase(Block):
     def _setup_kin(self):
         self.kin, self.B, self.robot = jr2_kinematics(self.p["robot"])
 
-    def _emit(self, xi: np.ndarray, eta: np.ndarray) -> None:
+    def _emit(self, xi: np.ndarray, eta: np.ndarray, p=None) -> None:
         self.y["xi_cmd"][:] = xi
         self.y["wheel_cmd"][:] = self.B @ xi[:3]
         self.y["joint_cmd"][:] = xi[3:]
-        p, _ = self.kin.fk(eta)
+        if p is None:
+            p, _ = self.kin.fk(eta)
         self.y["ee_vehicle_dist"][0] = float(np.hypot(p[0] - eta[0], p[1] - eta[1]))
 
 
@@ -302,7 +332,7 @@ class JPlusController(KinematicControllerBase):
     def do_step(self, t: float, h: float) -> None:
         eta = self.u["eta"].copy()
         xi = self.law(self.u["pose_d"], self.u["vel_d"], eta)
-        self._emit(xi, eta)
+        self._emit(xi, eta, self.law.p_ee)
 
     def set_state(self, state) -> None:
         super().set_state(state)

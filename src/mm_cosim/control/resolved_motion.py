@@ -108,7 +108,7 @@ class ResolvedMotionLaw:
         T_rel = np.eye(4)
         T_rel[:3, :3] = R_ab.T @ rpy_matrix(pose_d[3:6])
         T_rel[:3, 3] = R_ab.T @ (pd - p_ab)
-        self.qd = kin.arm.ik(T_rel, self.qd)
+        self.qd = kin.arm.ik(T_rel, self.qd, warm=self.started)
         w_v = np.array([0.0, 0.0, th_dot])
         pab_dot = np.array([pv_dot[0], pv_dot[1], 0.0]) + cross(w_v, p_ab - pv3)
         v_rel = R_ab.T @ (vd - pab_dot - cross(w_v, pd - p_ab))
