@@ -22,9 +22,10 @@ order is a topological sort of the unit graph (edge: output's unit -> input's un
 among ready units, and to break a cycle, the earlier one in SSD declaration order goes
 first (``Execution.order`` lists it; the manifest records it).
 
-Initialization: parameters and start values are set in initialization mode, then one
-pass routes the outputs' start values to the inputs, then initialization ends and the
-outputs at ``t0`` are read (row 0 of the results).
+Initialization: parameters and start values are set in initialization mode; then, in
+the Gauss-Seidel order, each unit gets its inputs from the outputs known so far (start
+values, or the values at ``t0`` of units already initialised), ends initialization and
+publishes its outputs at ``t0`` (row 0 of the results).
 """
 from __future__ import annotations
 
@@ -562,24 +563,16 @@ class Execution:
             u.read = u.participant.real_reader(u.out_vrs)
             u.write = u.participant.real_writer(u.in_vrs)
             u.buf = np.zeros(len(u.in_vrs))
-        # route the outputs' start values so that blocks initialise from their inputs
+        # outputs' start values first; then, in the Gauss-Seidel order, each unit gets its
+        # inputs from the units initialised before it, ends initialization and publishes
+        # its outputs at t0 (so a controller initialises from the plant's initial state)
         for u in self.units:
-            if u.out_vrs:
-                self.signals[u.out_slice] = u.read()
-            if u.d_out:
-                self._read_discrete(u)
-        for u in self.units:
-            if u.in_vrs:
-                u.write(self._gather(u))
-            if u.d_in:
-                self._write_discrete(u)
-        for u in self.units:
+            self._read_unit(u)
+        for name in self.order:
+            u = self.by_name[name]
+            self._write_unit(u, ())
             u.participant.exit_initialization()
-        for u in self.units:
-            if u.out_vrs:
-                self.signals[u.out_slice] = u.read()
-            if u.d_out:
-                self._read_discrete(u)
+            self._read_unit(u)
         self._check_finite(self.t0)
 
     def _write_discrete(self, u: Unit) -> None:
@@ -609,7 +602,7 @@ class Execution:
         if not np.isfinite(self.signals).all():
             i = int(np.flatnonzero(~np.isfinite(self.signals))[0])
             name = self.output_names[i]
-            unit = next(u for u in self.units if u.out_slice.start <= i < u.out_slice.stop)
+            unit, _ = self._split(name, "outputs")
             raise SimulationError(f"unit '{unit.name}': output '{name[len(unit.name) + 1:]}' became "
                                   f"{self.signals[i]} at t={t:.6g} s", unit=unit.name,
                                   variable=name[len(unit.name) + 1:], time=t)
