@@ -13,7 +13,7 @@ H_NS = 1_000_000  # 1 ms; libcosim times are integer nanoseconds
 N = 2000
 
 
-def _libcosim_trace(ssp_file, component, variable):
+def _libcosim_trace(ssp_file, component, variable, n=N):
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
@@ -27,8 +27,8 @@ def _libcosim_trace(ssp_file, component, variable):
     obs = CosimObserver.create_time_series()
     ex.add_observer(obs)
     obs.start_time_series(idx, value_reference=vr, variable_type=CosimVariableType.REAL)
-    assert ex.simulate_until(target_time=N * H_NS)
-    steps, times, values = obs.time_series_real_samples(idx, vr, from_step=1, sample_count=N)
+    assert ex.simulate_until(target_time=n * H_NS)
+    steps, times, values = obs.time_series_real_samples(idx, vr, from_step=1, sample_count=n)
     # the binding's (steps, times) arrays come back in odd scales; sample k (from step 1)
     # is taken after step k, i.e. at t = k*h, which we check is evenly spaced
     assert np.all(np.diff(np.asarray(steps, dtype=float)) > 0)
@@ -51,4 +51,17 @@ def test_packed_demo_runs_in_libcosim_like_our_master(packed, tmp_path):
     # libcosim's fixed-step algorithm is Jacobi, as ours: same samples at the same times
     x_ours = np.interp(t_lc, t, x)
     assert len(t_lc) >= N - 1 and x_lc.max() > 0.5  # the step response really happened
+    np.testing.assert_allclose(x_lc, x_ours, atol=1e-9)
+
+
+def test_packed_s3_resolved_runs_in_libcosim_like_our_master(tmp_path):
+    """The exported S3 system (trajectory, resolved-motion controller, JR2 Exudyn plant)."""
+    ssp = tmp_path / "s3_resolved.ssp"
+    assert main(["pack", "ssp/s3_resolved", "-o", str(ssp)]) == 0
+    n = 1000  # 1 s at 1 ms: the start of the eight, where the arm moves most
+    t_lc, x_lc = _libcosim_trace(ssp, "plant", "ee_pose[1]", n=n)
+    ours = run_ssp(ssp, stop_time=n * 1e-3, step=1e-3, algorithm="jacobi", out=tmp_path / "run")
+    assert ours.status == "complete"
+    x_ours = np.interp(t_lc, ours.columns["time"], ours.columns["plant.ee_pose[1]"])
+    assert np.ptp(x_lc) > 1e-3  # the end-effector really moved
     np.testing.assert_allclose(x_lc, x_ours, atol=1e-9)
