@@ -88,3 +88,12 @@ def test_controller_fmus_expose_ports_and_tunable_gains(build, block, gains):
         f"joint_cmd[{i}]" for i in range(1, 4)]
     for g in gains:
         assert var[g].variability == "tunable" and var[g].causality == "parameter"
+
+
+@pytest.mark.parametrize("system", ["s1_npid_estimator", "s1_npid", "s1_lpid", "s1_ctc",
+                                    "s2_backstepping", "s2_adaptive_backstepping"])
+def test_systems_validate(build, system):
+    """SSP schema, wiring (causality, sizes, units) and FMU checks of mm-cosim validate."""
+    from mm_cosim.cli.main import main
+
+    assert main(["validate", f"ssp/{system}"]) == 0
