@@ -157,35 +157,29 @@ class MobileManipulatorPlant(Block):
         if p["max_internal_step"] <= 0:
             raise ConfigError(f"max_internal_step must be > 0, got {p['max_internal_step']}",
                               element="max_internal_step")
-        self.model = TreeModel(s, gravity=p["gravity"], arm_mass_factor=p["arm_mass_factor"],
-                               base_mass_factor=p["base_mass_factor"],
-                               wheel_spin_inertia=bool(p["wheel_spin_inertia"]))
         q0 = np.array(np.broadcast_to(np.asarray(p["eta0"], dtype=float), (3 + n,)))
-        self.model.build(q0, dt=min(1e-3, p["max_internal_step"]))
+        self.model = self._make_model(q0)
         self.B = s.allocation()
         self.velocity_mode = p["actuator_mode"] == "velocity"
+        # actuator vector a = [wheel speeds (4), joint rates (n)] = A(q) qd; generalized
+        # forces Q = A^T tau (virtual power). Apparent inertia of each actuator coordinate
+        # at eta0: 1 / diag(A M^-1 A^T) (automatic gains, stick-slip Coulomb model)
         M = self.model.mass_matrix()
-        self._Mj = np.diag(M)[3:].copy()  # joint inertias at eta0 (automatic drive gains)
+        self._A = self._actuator_matrix(q0)
+        Mapp = 1.0 / np.diag(self._A @ np.linalg.solve(M, self._A.T))
+        Mgain, Mj = self._gain_inertias(M, Mapp)
+        self._Mj = Mj
         bw = p["drive_bandwidth"]
         vec = self._vec
         kp = vec("joint_kp")
-        kp[kp < 0] = bw * self._Mj[kp < 0]
+        kp[kp < 0] = bw * Mj[kp < 0]
         ki = vec("joint_ki")
         ki[ki < 0] = kp[ki < 0] * bw / 4.0
         self._jkp, self._jki = kp, ki
         ff = p["friction_factor"]
-        # actuator vector a = [wheel speeds (4), joint rates (n)] = A(theta) qd, with
-        # A = blockdiag(B J1(theta)^T, I); generalized forces Q = A^T tau (virtual power)
-        self._A = np.zeros((4 + n, 3 + n))
-        self._A[4:, 3:] = np.eye(n)
         self._Rt = np.eye(3)
         cat = np.concatenate
-        self._A[:4, :3] = self.B @ np.array([[math.cos(q0[2]), math.sin(q0[2]), 0.0],
-                                             [-math.sin(q0[2]), math.cos(q0[2]), 0.0], [0.0, 0.0, 1.0]])
-        # apparent inertia of each actuator coordinate at eta0: 1 / diag(A M^-1 A^T)
-        G = self._A @ np.linalg.solve(M, self._A.T)
-        Mapp = 1.0 / np.diag(G)
-        wkp = p["wheel_kp"] if p["wheel_kp"] >= 0 else bw * float(Mapp[:4].mean())
+        wkp = p["wheel_kp"] if p["wheel_kp"] >= 0 else bw * float(Mgain[:4].mean())
         wki = p["wheel_ki"] if p["wheel_ki"] >= 0 else wkp * bw / 4.0
         self._kp = cat([np.full(4, wkp), kp])
         self._ki = cat([np.full(4, wki), ki])
@@ -198,7 +192,7 @@ class MobileManipulatorPlant(Block):
         # drive integrators (N m): joints start at the holding torque at eta0
         self.integ = np.zeros(4 + n)
         if self.velocity_mode:
-            hold = -self.model.rhs()[3:]
+            hold = -self.model.rhs()[self.model.arm_slice]
             self.integ[4:] = np.clip(hold, -self._tmax[4:], self._tmax[4:])
         self.wheel_angle = np.zeros(4)
         self.payload = 0.0
@@ -206,6 +200,31 @@ class MobileManipulatorPlant(Block):
         self._update_outputs()
         self.y["wheel_angle"][:] = self.wheel_angle
         self._add_noise()
+
+    # -- model hooks (the high-fidelity plant overrides these) ------------------------------
+    exact_wheel_angle: ClassVar[bool] = False
+
+    def _make_model(self, q0: np.ndarray):
+        p = self.p
+        model = TreeModel(self._s, gravity=p["gravity"], arm_mass_factor=p["arm_mass_factor"],
+                          base_mass_factor=p["base_mass_factor"],
+                          wheel_spin_inertia=bool(p["wheel_spin_inertia"]))
+        model.build(q0, dt=min(1e-3, p["max_internal_step"]))
+        return model
+
+    def _actuator_matrix(self, q: np.ndarray) -> np.ndarray:
+        """A = blockdiag(B J1(theta)^T, I_n) (reduced plant: wheels roll without slip)."""
+        n = self._n
+        A = np.zeros((4 + n, 3 + n))
+        A[4:, 3:] = np.eye(n)
+        c, s = math.cos(q[2]), math.sin(q[2])
+        A[:4, :3] = self.B @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        return A
+
+    def _gain_inertias(self, M: np.ndarray, Mapp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inertias for the automatic drive gains: actuator apparent inertias (wheels) and
+        the joint diagonal of M."""
+        return Mapp, np.diag(M)[self.model.arm_slice].copy()
 
     # -- helpers -----------------------------------------------------------------------------
     def _vec(self, name: str) -> np.ndarray:
@@ -255,6 +274,12 @@ class MobileManipulatorPlant(Block):
         cmd = np.concatenate([self.u["wheel_cmd"], self.u["joint_cmd"]])
         lim = self._vmax if self.velocity_mode else self._tmax
         cmd = np.minimum(np.maximum(cmd, -lim), lim)
+        if self.exact_wheel_angle:
+            for _ in range(nsub):
+                self._substep(dt, cmd)
+            self._update_outputs()
+            self._add_noise()
+            return
         # wheel angles: trapezoid over the internal steps (wheel speed at each step start)
         w_prev = None
         acc = np.zeros(4)

@@ -162,6 +162,7 @@ class TreeModel:
         self.base_mass_factor = float(base_mass_factor)
         self.wheel_spin_inertia = wheel_spin_inertia
         self.nq = 3 + spec.n
+        self.arm_slice = slice(3, 3 + spec.n)
         self._built = False
         self.payload = 0.0
 
