@@ -282,3 +282,50 @@ def test_zero_command_plant_fmu_stays_at_rest_through_master(tmp_path):
         assert np.abs(c[f"plant.xi[{i + 1}]"]).max() < 1e-9
     for i in range(4):
         assert np.abs(c[f"plant.wheel_angle[{i + 1}]"]).max() < 1e-9
+
+
+# ---------------------------------------------------------------- high-fidelity plant
+@pytest.fixture(scope="module")
+def hifi_run():
+    """jr2_plant_hifi in velocity mode, wheel speeds B xi_d for a slow combined motion
+    (forward, lateral and turning at once), 1.2 s; run once, several claims checked."""
+    from plant_models.jr2_hifi import JR2HifiPlant
+
+    b = JR2HifiPlant(actuator_mode="velocity")
+    B = b.spec().allocation()
+    xi_d = np.array([0.10, -0.05, 0.10])
+
+    def inp(t, blk):
+        blk.u["wheel_cmd"][:] = B @ xi_d
+
+    return b, xi_d, run_block(b, 0.0, 1e-3, 1200, inp)
+
+
+def test_hifi_moves_as_B_predicts_at_low_speed(hifi_run):
+    """Rolling-disc mecanum wheels at low speed: the body twist equals B^+ w (within 2 %),
+    and the pose follows eta_dot = J1 xi_d."""
+    b, xi_d, r = hifi_run
+    t = r["time"]
+    win = t >= 0.6
+    xi_mean = r["xi"][win, :3].mean(axis=0)
+    assert np.linalg.norm(xi_mean - xi_d) / np.linalg.norm(xi_d) < 0.02, xi_mean
+    # pose over the window against the kinematic prediction (exact for a constant twist)
+    e0, e1 = r["eta"][win][0], r["eta"][win][-1]
+    T = t[win][-1] - t[win][0]
+    th = e0[2] + xi_d[2] * np.array([0.0, T])
+    u, v, w = xi_d
+    dx = (u * (np.sin(th[1]) - np.sin(th[0])) + v * (np.cos(th[1]) - np.cos(th[0]))) / w
+    dy = (-u * (np.cos(th[1]) - np.cos(th[0])) + v * (np.sin(th[1]) - np.sin(th[0]))) / w
+    pred = np.array([dx, dy, xi_d[2] * T])
+    meas = e1[:3] - e0[:3]
+    assert np.linalg.norm(meas - pred) / np.linalg.norm(pred) < 0.02, (meas, pred)
+
+
+def test_hifi_stands_on_its_wheels_and_holds_the_arm(hifi_run):
+    b, xi_d, r = hifi_run
+    s = b.spec()
+    q = b.model.q()
+    # chassis height: d_v minus the static penalty sink (mm), no roll/pitch runaway
+    assert abs(q[2] - (s.d_v - b.model.static_sink())) < 2e-3
+    assert np.abs(q[4:6]).max() < 0.01
+    assert np.abs(r["eta"][-1, 3:] - s.home).max() < 2e-3  # zero joint-rate commands
