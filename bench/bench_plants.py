@@ -1,0 +1,136 @@
+"""Cost of one 1 ms step of each plant: in-process (the Block) and as an FMU through the
+master (``mm_cosim.cosim.run_ssp``, one plant component, FMU built on demand).
+
+    python bench/bench_plants.py [--steps 2000] [--hifi-steps 200] [--skip-fmu]
+
+Prints, per plant and measured in this one run: microseconds per 1 ms step and the ratio
+to real time (1 ms / cost; > 1 is faster than real time), and the bare Exudyn step (model
+only, no drives/outputs) for the reduced plants. Velocity mode with a moving command, so
+the drive loops and friction work. Target (issue 3): JR2 reduced >= 20x real time in-process.
+Wall-clock numbers depend on the machine and its load (2 shared cores here): compare the
+ratios of one run.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import textwrap
+import time
+from importlib import import_module
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+PLANTS = (  # block name, module, class, is_hifi
+    ("jr2_plant", "plant_models.jr2", "JR2Plant", False),
+    ("jr2_3r_plant", "plant_models.jr2_3r", "JR23RPlant", False),
+    ("prototype_plant", "plant_models.prototype", "PrototypePlant", False),
+    ("jr2_plant_hifi", "plant_models.jr2_hifi", "JR2HifiPlant", True),
+)
+H = 1e-3
+
+
+def commands(block):
+    s = block.spec()
+    return s.allocation() @ np.array([0.2, -0.1, 0.2]) * (s.wheel_radius / 0.127), np.linspace(0.2, -0.2, s.n)
+
+
+def bench_block(cls, steps: int) -> tuple[float, float | None]:
+    b = cls(actuator_mode="velocity")
+    b.initialize(0.0)
+    w, j = commands(b)
+    b.u["wheel_cmd"][:] = w
+    b.u["joint_cmd"][:] = j
+    for k in range(min(50, steps)):  # warm-up
+        b.do_step(k * H, H)
+    best = float("inf")
+    for rep in range(3):
+        t0 = time.perf_counter()
+        for k in range(steps):
+            b.do_step((rep * steps + k) * H, H)
+        best = min(best, (time.perf_counter() - t0) / steps)
+    bare = None
+    if not getattr(b, "exact_wheel_angle", False):
+        m = b.model
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            m.step(H)
+        bare = (time.perf_counter() - t0) / steps
+    return best, bare
+
+
+SSD = """\
+<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription version="1.0" name="bench_{name}"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon">
+  <ssd:System name="bench_{name}">
+    <ssd:Elements>
+      <ssd:Component name="plant" source="resources/{name}.fmu" type="application/x-fmu-sharedlibrary"/>
+    </ssd:Elements>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0.0" stopTime="{stop}"/>
+</ssd:SystemStructureDescription>
+"""
+
+
+def bench_fmu(name: str, cls, steps: int) -> float:
+    from mm_cosim.cosim import run_ssp
+    from mm_cosim.fmi.build import build_fmu
+
+    build_fmu(name)  # not timed
+    b = cls()
+    w, j = commands(b)
+    params = {"plant.actuator_mode": "velocity"}
+    params.update({f"plant.wheel_cmd[{i + 1}]": float(v) for i, v in enumerate(w)})
+    params.update({f"plant.joint_cmd[{i + 1}]": float(v) for i, v in enumerate(j)})
+    with tempfile.TemporaryDirectory() as td:
+        short = Path(td) / "short"
+        full = Path(td) / "full"
+        for d, n in ((short, 10), (full, steps + 10)):
+            d.mkdir()
+            (d / "SystemStructure.ssd").write_text(textwrap.dedent(SSD.format(name=name, stop=n * H)))
+        # the difference of two runs removes load/instantiate/initialize/write costs;
+        # best of two each, the machine is shared
+        times = {}
+        for d in (short, full, short, full):
+            t0 = time.perf_counter()
+            run_ssp(d, step=H, params=params)
+            dt = time.perf_counter() - t0
+            times[d] = min(times.get(d, float("inf")), dt)
+    return (times[full] - times[short]) / steps
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=2000, help="steps per reduced-plant measurement")
+    ap.add_argument("--hifi-steps", type=int, default=200, help="steps per hifi measurement")
+    ap.add_argument("--skip-fmu", action="store_true", help="in-process only")
+    a = ap.parse_args(argv)
+    print(f"{'plant':18s} {'in-process us':>14s} {'x real time':>11s} {'bare Exudyn us':>15s}"
+          f" {'FMU+master us':>14s} {'x real time':>11s}")
+    out = {}
+    for name, mod, clsname, hifi in PLANTS:
+        cls = getattr(import_module(mod), clsname)
+        n = a.hifi_steps if hifi else a.steps
+        c, bare = bench_block(cls, n)
+        f = None if a.skip_fmu else bench_fmu(name, cls, n)
+        out[name] = (c, bare, f)
+        bare_s = f"{bare * 1e6:15.1f}" if bare is not None else f"{'-':>15s}"
+        f_s = f"{f * 1e6:14.1f} {H / f:11.1f}" if f else f"{'-':>14s} {'-':>11s}"
+        print(f"{name:18s} {c * 1e6:14.1f} {H / c:11.1f} {bare_s} {f_s}", flush=True)
+    c = out["jr2_plant"][0]
+    print(f"\nJR2 reduced in-process: {H / c:.1f}x real time (target >= 20x): "
+          f"{'met' if H / c >= 20 else 'NOT met'}")
+    if out["jr2_plant"][2]:
+        print(f"FMI + master overhead on JR2: {out['jr2_plant'][2] / c:.2f}x the in-process cost")
+    print(f"hifi / reduced JR2 cost: {out['jr2_plant_hifi'][0] / c:.0f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
