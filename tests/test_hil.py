@@ -178,7 +178,8 @@ MASTER = textwrap.dedent("""
     from mm_cosim.hil.config import load_config
     from mm_cosim.hil.adapter import HILParticipant
     cfg = load_config(sys.argv[1], bus_override={"interface": "remote", "channel": sys.argv[2]})
-    cfg.protocol["consumer_timeout_ms"] = 50
+    # consumer 80 ms with a 5 ms heartbeat: the drives must trip within 100 ms of the kill
+    cfg.protocol.update(consumer_timeout_ms=80, heartbeat_period_ms=5)
     p = HILParticipant(cfg, period_s=0.01, signals=sys.argv[3] == "signals")
     p.instantiate(); p.setup(0.0, None); p.exit_initialization()
     print("ARMED", flush=True)
@@ -473,3 +474,36 @@ def test_external_pose_input_replaces_odometry(session):
     s.p.set_real(vr, [1.5, -0.5, 0.25])
     s.step(wheels=(5, 5, 5, 5))
     np.testing.assert_allclose(s.p.get_real(s.vr_eta)[:3], [1.5, -0.5, 0.25])
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_cli_emulate_drives_then_run_with_hil(tmp_path):
+    """The shipped two-command flow (separate emulator process), on a free port."""
+    if not (ROOT / "ssp" / "s3_resolved" / "SystemStructure.ssd").exists():
+        pytest.skip("ssp/s3_resolved not present")
+    port = _free_port()
+    cfg = tmp_path / "cia402.toml"
+    cfg.write_text(CFG.read_text().replace("54701", str(port)).replace(
+        'eds = "cia402_drive.eds"', f'eds = "{ROOT / "hil" / "cia402_drive.eds"}"'))
+    emu = subprocess.Popen([sys.executable, "-m", "mm_cosim.cli.main", "emulate-drives", str(cfg),
+                            "--duration", "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, cwd=ROOT)
+    try:
+        assert "emulating 10 cia402 drives" in emu.stdout.readline()
+        out = tmp_path / "run"
+        r = subprocess.run([sys.executable, "-m", "mm_cosim.cli.main", "run", "ssp/s3_resolved",
+                            "--ssv", "eight", "--stop-time", "3.5", "--no-real-time", "--hil", str(cfg),
+                            "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert "complete" in r.stdout
+        for f in ("timeseries.parquet", "manifest.json", "metrics.json", "can_traffic.asc",
+                  "hil_timing.jsonl", "hil_session.json"):
+            assert (out / f).exists(), f
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        try:
+            err = emu.communicate(timeout=10)[1]
+        except subprocess.TimeoutExpired:
+            emu.kill()
+            err = ""
+    assert "SWITCH_ON_DISABLED" in err  # the session left every drive disabled

@@ -63,7 +63,7 @@ def test_odrive_cycle_odometry_follows_plant(odrive, tmp_path):
 def test_odrive_watchdog_trips_and_master_reports(odrive):
     p, emu = odrive
     p.do_step(0.0, 0.01)
-    time.sleep(0.25)  # master silent for longer than the 100 ms command watchdog
+    time.sleep(0.5)  # master silent for longer than the 200 ms command watchdog
     assert all(s == IDLE for s in emu.states())
     assert all(n.error & 0x800 for n in emu.nodes)
     with pytest.raises(HILError, match="WATCHDOG_TIMER_EXPIRED"):

@@ -88,6 +88,7 @@ class DriveEmulator:
         self._stop = threading.Event()
         self._tick_thread: threading.Thread | None = None
         self.silent = False
+        self.stall_end = 0.0
         self.lock = threading.RLock()
         self.cycle_log: list[float] = []
 
@@ -116,6 +117,9 @@ class DriveEmulator:
             if serve:
                 self._start_server(str(serve), channel)
             self.bus = can.Bus(interface="virtual", channel=channel)
+        # build the plant now: a plant initialized later (GIL-bound) would stall the bus
+        # threads while heartbeats are supervised
+        self.ensure_initialized()
         listeners = [self._dispatch] + self.node_cls.listeners(self)
         self._notifier = can.Notifier(self.bus, listeners, timeout=0.1)
         for n in self.nodes:
@@ -139,9 +143,20 @@ class DriveEmulator:
                                                name="mm-cosim-can-remote")
         self._server_thread.start()
 
+    #: a tick later than this means the emulator process itself stalled (scheduler, GIL)
+    STALL_S = 0.02
+    #: after a stall, time for the bus threads to deliver what queued up meanwhile
+    STALL_GRACE_S = 0.02
+
     def _ticker(self) -> None:
+        prev = time.time()
         while not self._stop.wait(self.tick_s):
             now = time.time()  # wall clock, like the frames' time stamps
+            if now - prev > self.STALL_S:
+                # a real drive's firmware does not stall; the emulator's supervision clock
+                # restarts after its own stall instead of blaming the master for it
+                self.stall_end = now + self.STALL_GRACE_S
+            prev = now
             for n in self.nodes:
                 try:
                     n.tick(now)

@@ -114,7 +114,13 @@ class CiA402DriveNode:
             self._refused = False
             self._rpdo_map = self._tpdo_maps = None
         self.node.nmt.stop_heartbeat()
-        self.node.nmt.state = "PRE-OPERATIONAL"  # boot-up message, as after a power cycle
+        if self is self.host.nodes[-1]:
+            # the last node of the broadcast restarts the plant now (no heartbeat is
+            # supervised yet), then every node boots up: the master waits for the boot-ups
+            self.host.ensure_initialized()
+            for n in self.host.nodes:
+                n.node.nmt.send_command(0x81)          # INITIALISING: sends the boot-up message
+                n.node.nmt.state = "PRE-OPERATIONAL"
 
     def detach(self) -> None:
         """Stop producing (heartbeat); used on stop and when the emulator goes bus-off."""
@@ -190,7 +196,8 @@ class CiA402DriveNode:
             self._prev_nmt = nmt
         master, ms = self.consumer()
         if self.state == S.OPERATION_ENABLED and ms and self.last_master_hb is not None:
-            if now - self.last_master_hb > ms / 1e3:
+            heard = max(self.last_master_hb, self.host.stall_end)  # see DriveEmulator._ticker
+            if now - heard > ms / 1e3:
                 self._trip(f"master heartbeat lost ({(now - self.last_master_hb) * 1e3:.0f} ms "
                            f"> {ms} ms)", emcy=0x8130)
 

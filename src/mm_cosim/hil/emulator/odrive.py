@@ -166,7 +166,7 @@ class ODriveAxisNode:
 
     def tick(self, now: float) -> None:
         if self.state == CLOSED_LOOP and self.last_feed is not None and \
-                now - self.last_feed > self.watchdog_s:
+                now - max(self.last_feed, self.host.stall_end) > self.watchdog_s:
             self._fault(0x800, f"watchdog expired ({(now - self.last_feed) * 1e3:.0f} ms)")
         if now >= self._next_hb:
             self._next_hb = now + self.hb_period

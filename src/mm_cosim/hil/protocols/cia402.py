@@ -1,7 +1,8 @@
 """CANopen CiA 402 drives (``canopen``): master side, state machine, EMCY decoding.
 
-Per drive (node id ``k``), configured by SDO at arm time from the EDS
-(``[protocol] eds``, default ``hil/cia402_drive.eds``):
+Per drive (node id ``k``), at arm time: NMT reset node and wait for every boot-up
+(``boot_timeout_ms``), then by SDO from the EDS (``[protocol] eds``, default
+``hil/cia402_drive.eds``):
 
 * 0x6060 modes of operation: 3 profile velocity (``mode = "velocity"``) or
   10 cyclic synchronous torque (``mode = "torque"``)
@@ -137,7 +138,7 @@ class CiA402Protocol(DriveProtocol):
     name = "cia402"
     EMULATOR = "mm_cosim.hil.emulator.cia402:CiA402DriveNode"
     KEYS = ("eds", "master_node_id", "heartbeat_period_ms", "consumer_timeout_ms",
-            "drive_heartbeat_ms", "drive_heartbeat_timeout_ms", "sdo_timeout_ms")
+            "drive_heartbeat_ms", "drive_heartbeat_timeout_ms", "sdo_timeout_ms", "boot_timeout_ms")
 
     def __init__(self, cfg, bus, *, period_s, limits=None, **kw):
         super().__init__(cfg, bus, period_s=period_s, **kw)
@@ -152,6 +153,8 @@ class CiA402Protocol(DriveProtocol):
         self.drive_hb_ms = int(p.get("drive_heartbeat_ms", 10))
         self.drive_hb_timeout = float(p.get("drive_heartbeat_timeout_ms", 5 * self.drive_hb_ms)) / 1e3
         self.sdo_timeout = float(p.get("sdo_timeout_ms", 300)) / 1e3
+        self.boot_timeout = float(p.get("boot_timeout_ms", 5000)) / 1e3
+        self._booted = np.zeros(len(self.drives), dtype=bool)
         if self.consumer_ms <= 0 or self.hb_period <= 0 or self.hb_period * 1e3 >= self.consumer_ms:
             raise ConfigError("need 0 < heartbeat_period_ms < consumer_timeout_ms "
                               f"(got {self.hb_period * 1e3:g}, {self.consumer_ms})",
@@ -224,7 +227,9 @@ class CiA402Protocol(DriveProtocol):
 
     def _on_heartbeat(self, can_id, data, timestamp) -> None:
         i = self._index.get(can_id - 0x700)
-        if i is not None and data:
+        if i is not None and data and data[0] == 0x00:  # boot-up message
+            self._booted[i] = True
+        elif i is not None and data:
             self._hb_seen[i] = time.perf_counter()
             self._hb_state[i] = data[0]
 
@@ -259,9 +264,16 @@ class CiA402Protocol(DriveProtocol):
 
     def _configure(self) -> None:
         lim = self.limits
-        # reset node: drives restart from their EDS defaults (and boot up pre-operational)
+        # reset node: drives restart from their EDS defaults and boot up pre-operational
+        self._booted = np.zeros(self.n, dtype=bool)
         self.network.nmt.send_command(0x81)
-        time.sleep(0.05)
+        t_end = time.perf_counter() + self.boot_timeout
+        while not self._booted.all() and time.perf_counter() < t_end:
+            time.sleep(0.002)
+        if not self._booted.all():
+            raise HILError("no boot-up after NMT reset within "
+                           f"{self.boot_timeout:.1f} s from " + ", ".join(
+                               self.drive_label(k) for k, b in zip(self.node_ids, self._booted) if not b))
         for i, (d, node) in enumerate(zip(self.drives, self.nodes)):
             self._sdo_write(node, 0x6040, None, int(Controlword.DISABLE_VOLTAGE))
             self._sdo_write(node, 0x6060, None,
