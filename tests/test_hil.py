@@ -376,6 +376,9 @@ def test_config_errors_name_file_and_key(tmp_path):
     bad.write_text(CFG.read_text().replace('serve = "127.0.0.1:54701"', 'serve = "0.0.0.0:54701"'))
     with pytest.raises(ConfigError, match=r"\[emulator\] serve: .*loopback"):
         load_config(bad)
+    bad.write_text(CFG.read_text().replace('can_log = "asc"', 'can_logs = "asc"'))
+    with pytest.raises(ConfigError, match=r"\[session\] can_logs: unknown key"):
+        load_config(bad)
     bad.write_text(CFG.read_text().replace('name = "cia402"', 'name = "profibus"'))
     from mm_cosim.hil.protocols import get_protocol
 

@@ -165,6 +165,12 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
             raise ConfigError(f"unknown table [{k}]; valid: {', '.join(sorted(known))}",
                               source=src, element=k)
     ses = raw.get("session", {})
+    session_keys = ("component", "robot", "deadline_policy", "max_misses", "cpu_affinity", "can_log",
+                    "feedback_timeout_ms", "real_time", "external_pose")
+    for k in ses:
+        if k not in session_keys:
+            raise ConfigError(f"unknown key; valid: {', '.join(session_keys)}", source=src,
+                              element=f"[session] {k}")
     bus = dict(raw.get("bus", {}))
     if bus_override:
         bus.update(bus_override)
@@ -269,4 +275,7 @@ def open_bus(cfg: HILConfig):
     except (can.CanInterfaceNotImplementedError, ValueError, TypeError) as e:
         raise ConfigError(f"cannot use bus {kw}: {e}", source=cfg.source, element="[bus]") from e
     except (can.CanError, OSError) as e:
-        raise HILError(f"{cfg.source}: cannot open CAN bus {kw}: {e}") from e
+        hint = ""
+        if kw.get("interface") == "remote":
+            hint = f" (is `mm-cosim emulate-drives {cfg.source}` running?)"
+        raise HILError(f"{cfg.source}: cannot open CAN bus {kw}: {e}{hint}") from e
