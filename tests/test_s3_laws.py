@@ -155,3 +155,33 @@ def test_bad_gains_are_config_errors(jr2):
         ResolvedMotionLaw(kin, R_min=0.1)
     with pytest.raises(ConfigError, match="robot"):
         JPlusController(robot="nope").initialize(0.0)
+
+
+def test_controller_state_round_trip_continues_identically(jr2):
+    """get_state/set_state (FMU state for step rejection) restore the resolved-motion law."""
+    from mm_cosim.control.resolved_motion import ResolvedMotionController
+
+    kin, _, _, eta0 = jr2
+    path = ShapePath("circle", duration=5.0, size=(0.5, 0.5, 0.1), home=kin.pose(eta0))
+
+    def step(c, k, eta):
+        pd, vd, _ = path.sample(k * H)
+        c.u["pose_d"][:], c.u["vel_d"][:], c.u["eta"][:] = pd, vd, eta
+        c.do_step(k * H, H)
+        return c.y["xi_cmd"].copy()
+
+    a = ResolvedMotionController(R_min=0.705)
+    a.initialize(0.0)
+    eta = eta0.copy()
+    for k in range(30):
+        eta = eta + H * kin.J1(eta) @ step(a, k, eta)
+    import json
+
+    st = json.loads(json.dumps(a.get_state()))  # serialisable, as canSerializeFMUstate promises
+    b = ResolvedMotionController(R_min=0.705)
+    b.initialize(0.0)
+    b.set_state(st)
+    for k in range(30, 40):
+        xa, xb = step(a, k, eta), step(b, k, eta)
+        np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-12)
+        eta = eta + H * kin.J1(eta) @ xa
