@@ -228,15 +228,12 @@ class MobileManipulatorHifiPlant(MobileManipulatorPlant):
         kp, tmax = self._kp, self._tmax
         if self.velocity_mode:
             e = cmd - a
-            tau_est = kp * e + self.integ
-            sat = np.minimum(np.maximum(tau_est, -tmax), tmax)
-            grow = (sat == tau_est) | (e * tau_est < 0.0)
+            self.integ = np.clip(self.integ + self._ki * dt * e, -tmax, tmax)
             ew = np.minimum(np.maximum(e[:4], (-tmax[:4] - self.integ[:4]) / kp[:4]),
                             (tmax[:4] - self.integ[:4]) / kp[:4])
             m.set_wheel_drive(v_offset=a[:4] + ew)
-            tau = sat.copy()
+            tau = np.clip(kp * e + self.integ, -tmax, tmax)
             tau[:4] = self.integ[:4]  # + the implicit P part
-            self.integ += self._ki * dt * e * grow
         else:
             tau = cmd
         lim = self._fc

@@ -24,11 +24,11 @@ Wheel torques ``tau_w`` act on the base through the allocation matrix: by virtua
 and the generalized forces on (x_v, y_v, theta_v) are ``[R(theta) F_b[0:2], F_b[2]]``.
 Friction (viscous ``b w`` + Coulomb ``c``) acts on each wheel and joint. The Coulomb part
 is the force that would stop the coordinate within one internal step, limited to
-``c`` (a stick-slip model that stays stable at any step size; see ``_coulomb``).
+``c`` (a stick-slip model that stays stable at any step size).
 
 Velocity mode: every internal step, a drive PI loop ``tau = kp e + ki int(e)`` with
-``e = sat(cmd) - rate``, saturated at the torque limit, with conditional integration
-(anti-windup), as JR2's built-in drive PID or a CiA 402 drive in profile-velocity mode.
+``e = sat(cmd) - rate``, saturated at the torque limit, the integrator clamped to the
+torque limit (anti-windup), as JR2's built-in drive PID or a CiA 402 drive in profile-velocity mode.
 The joint integrators start at the static holding torque at ``eta0`` (a drive that
 has been holding the arm), so a zero command keeps the robot at rest.
 
@@ -116,11 +116,10 @@ def plant_params(spec: MobileManipulatorSpec) -> tuple[Param, ...]:
     )
 
 
-def _coulomb(c: np.ndarray, rate: np.ndarray, inertia: np.ndarray, dt: float) -> np.ndarray:
-    """Coulomb torque opposing ``rate``: the torque that stops the coordinate within
-    ``dt`` (half of it, for margin), limited to ``c``. Equals ``-c sign(rate)`` while
-    sliding and does not chatter at rest, at any step size."""
-    return -np.clip(0.5 * inertia * rate / dt, -c, c)
+try:  # the clip ufunc itself: np.clip's Python wrapper costs more than the operation
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy < 2
+    from numpy.core.umath import clip as _clip
 
 
 class MobileManipulatorPlant(Block):
@@ -189,6 +188,13 @@ class MobileManipulatorPlant(Block):
         self._vmax = cat([np.full(4, p["wheel_speed_max"]), vec("joint_speed_max")])
         # stick-slip Coulomb model: half the apparent inertia (margin for the coupling)
         self._Mhalf = 0.5 * Mapp
+        self._dt_sub = None
+        self._tmin = -self._tmax
+        self._cmin = -self._fc
+        self._Bt = self.B.T.copy()
+        self._a = np.zeros(4 + n)
+        self._cmd = np.zeros(4 + n)
+        self._Q = np.zeros(self.model.nq)
         # drive integrators (N m): joints start at the holding torque at eta0
         self.integ = np.zeros(4 + n)
         if self.velocity_mode:
@@ -236,30 +242,31 @@ class MobileManipulatorPlant(Block):
 
     def _substep(self, dt: float, cmd: np.ndarray) -> np.ndarray:
         """One internal step with commands ``cmd`` (4 + n); returns the wheel speeds at
-        its start (for the wheel-angle integration). Plain ufuncs: this is the hot loop."""
+        its start (for the wheel-angle integration). Few, plain ufunc calls: this is the
+        hot loop (its Python cost is of the order of the Exudyn step itself)."""
         m = self.model
         q, qd = m.q(), m.qd()
         c, s = math.cos(q[2]), math.sin(q[2])
-        Rt = self._Rt
-        Rt[0, 0] = c; Rt[0, 1] = s; Rt[1, 0] = -s; Rt[1, 1] = c  # noqa: E702 - J1^T
-        A = self._A
-        A[:4, :3] = self.B @ Rt
-        a = A @ qd
+        a = self._a
+        a[:4] = self.B @ (c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2])
+        a[4:] = qd[3:]
         if self.velocity_mode:
             e = cmd - a
-            tau = self._kp * e + self.integ
-            sat = np.minimum(np.maximum(tau, -self._tmax), self._tmax)
-            # conditional integration (anti-windup): not while pushing further into saturation
-            grow = (sat == tau) | (e * tau < 0.0)
-            self.integ += self._ki * dt * e * grow
-            tau = sat
+            # anti-windup by clamping the integrator to the torque limit
+            self.integ = _clip(self.integ + self._ki * dt * e, self._tmin, self._tmax)
+            tau = _clip(self._kp * e + self.integ, self._tmin, self._tmax)
         else:
             tau = cmd
-        lim = self._fc
-        tau = tau - self._fb * a - np.minimum(np.maximum(self._Mhalf * a / dt, -lim), lim)
-        m.set_forces(A.T @ tau)
+        tau = tau - self._fb * a - _clip(self._Mhalf_dt * a, self._cmin, self._fc)
+        Fb = self._Bt @ tau[:4]
+        Q = self._Q
+        Q[0] = c * Fb[0] - s * Fb[1]
+        Q[1] = s * Fb[0] + c * Fb[1]
+        Q[2] = Fb[2]
+        Q[3:] = tau[4:]
+        m.set_forces(Q)
         m.step(dt)
-        return a[:4]
+        return a[:4].copy()
 
     def do_step(self, t: float, h: float) -> None:
         p = self.p
@@ -270,27 +277,28 @@ class MobileManipulatorPlant(Block):
             self.model.set_payload(pm)
             self.payload = pm
         wr = self.u["wrench"]
-        self.model.set_tip_wrench(wr[:3], wr[3:])
-        cmd = np.concatenate([self.u["wheel_cmd"], self.u["joint_cmd"]])
+        if self.model._wrench_set or wr.any():
+            self.model.set_tip_wrench(wr[:3], wr[3:])
+        if dt != self._dt_sub:
+            self._Mhalf_dt = self._Mhalf / dt
+            self._dt_sub = dt
+        cmd = self._cmd
+        cmd[:4] = self.u["wheel_cmd"]
+        cmd[4:] = self.u["joint_cmd"]
         lim = self._vmax if self.velocity_mode else self._tmax
-        cmd = np.minimum(np.maximum(cmd, -lim), lim)
+        _clip(cmd, -lim, lim, out=cmd)
         if self.exact_wheel_angle:
             for _ in range(nsub):
                 self._substep(dt, cmd)
             self._update_outputs()
             self._add_noise()
             return
-        # wheel angles: trapezoid over the internal steps (wheel speed at each step start)
-        w_prev = None
-        acc = np.zeros(4)
-        for _ in range(nsub):
-            w = self._substep(dt, cmd)
-            if w_prev is not None:
-                acc += w_prev + w
-            w_prev = w
-        w_end = self._update_outputs()
-        acc += w_prev + w_end
-        self.wheel_angle += 0.5 * dt * acc
+        # wheel angles: trapezoid over the internal steps (wheel speeds at the step ends)
+        acc = self._substep(dt, cmd)
+        for _ in range(nsub - 1):
+            acc += 2.0 * self._substep(dt, cmd)
+        acc += self._update_outputs()
+        self.wheel_angle += (0.5 * dt) * acc
         self.y["wheel_angle"][:] = self.wheel_angle
         self._add_noise()
 
