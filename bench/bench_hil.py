@@ -98,7 +98,7 @@ def hil_loop(period: float, n: int):
     p.setup(0.0, None)
     p.exit_initialization()
     vr = [p.variables[f"wheel_cmd[{i}]"].value_reference for i in range(1, 5)]
-    pacer = Pacer(period)
+    pacer = Pacer(period)  # default spin window (auto)
     starts = np.empty(n)
     try:
         pacer.start()
@@ -134,6 +134,9 @@ def main(argv=None) -> int:
     print(f"pacing, plain sleep      : {stats(plain)}")
     print(f"pacing, sleep + 300us spin: {stats(hybrid)}")
     print(f"  p99 ratio plain / hybrid: {np.percentile(plain, 99) / np.percentile(hybrid, 99):.1f}")
+    from mm_cosim.hil.pacing import auto_spin_s
+
+    print(f"  default (auto) spin window here: {auto_spin_s() * 1e6:.0f} us")
     pacer, period_err = hil_loop(period, n)
     s = pacer.log.arrays()
     print(f"HIL loop, 10 drives, virtual bus (in-process emulator + kinematic plant):")

@@ -3,7 +3,9 @@
 Step ``n`` is due at ``t_start + n * period / factor`` (integer step count, never an
 accumulated float time). :meth:`Pacer.wait` sleeps to ``due - spin_s`` and then
 busy-waits to ``due``: plain ``time.sleep`` overshoots by 0.1 ms (p99) to a few ms
-(max), spinning the last ~300 µs brings p99 to tens of µs (NOTES.md "CAN").
+(max), spinning the last ~300 µs brings p99 to tens of µs on an idle machine (NOTES.md
+"CAN"); on an overloaded one spinning is worse, so the default window is chosen from the
+load average (:func:`auto_spin_s`).
 
 ``factor`` > 1 runs faster than real time, < 1 slower. Each ``wait`` returns the
 lateness of step ``n`` (s, >= 0 late, negative never: we wait until due) and records
@@ -28,6 +30,18 @@ from ..errors import ConfigError, HILTimeoutError
 
 #: default spin window before the due time (s); NOTES.md: sleep to T-300 µs then spin
 DEFAULT_SPIN_S = 300e-6
+
+
+def auto_spin_s() -> float:
+    """The spin window to use here: DEFAULT_SPIN_S when a core is free (1-min load
+    average below the CPU count), else 0 — busy-waiting on an overloaded machine makes
+    the p99 worse, not better (bench/bench_hil.py measured 0.1-0.8x of plain sleep)."""
+    try:
+        free = os.getloadavg()[0] < (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                                     else (os.cpu_count() or 1))
+    except OSError:
+        free = True
+    return DEFAULT_SPIN_S if free else 0.0
 
 
 class DeadlinePolicy(str, enum.Enum):
@@ -154,11 +168,12 @@ class Pacer:
     """Pace step ``n`` to ``t_start + n * period_s / factor`` on ``time.perf_counter``.
 
     ``pacer.start()`` once, then per step ``lateness = pacer.wait(n)`` before the step's
-    work. ``spin_s`` is the busy-wait window before the due time; ``deadline_s`` the
-    lateness counted as a miss (default one scaled period).
+    work. ``spin_s`` is the busy-wait window before the due time (default
+    :func:`auto_spin_s`: 300 µs when a core is free, else 0); ``deadline_s`` the lateness
+    counted as a miss (default one scaled period).
     """
 
-    def __init__(self, period_s: float, factor: float = 1.0, *, spin_s: float = DEFAULT_SPIN_S,
+    def __init__(self, period_s: float, factor: float = 1.0, *, spin_s: float | None = None,
                  deadline_s: float | None = None, record: bool = True):
         if not period_s > 0:
             raise ConfigError(f"pacing period must be > 0 s, got {period_s!r}", element="period_s")
@@ -166,7 +181,7 @@ class Pacer:
             raise ConfigError(f"real-time factor must be > 0, got {factor!r}", element="real_time")
         self.period_s = float(period_s)
         self.factor = float(factor)
-        self.spin_s = float(spin_s)
+        self.spin_s = auto_spin_s() if spin_s is None else float(spin_s)
         self.scaled_period = self.period_s / self.factor
         self.deadline_s = self.scaled_period if deadline_s is None else float(deadline_s)
         self.record = record
