@@ -510,3 +510,19 @@ def test_cli_emulate_drives_then_run_with_hil(tmp_path):
             emu.kill()
             err = ""
     assert "SWITCH_ON_DISABLED" in err  # the session left every drive disabled
+
+
+def test_cli_hil_alias_and_estop_errors(tmp_path, capsys):
+    from mm_cosim.cli.main import main
+
+    port = _free_port()  # nothing listens there
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CFG.read_text().replace("54701", str(port)).replace(
+        'eds = "cia402_drive.eds"', f'eds = "{ROOT / "hil" / "cia402_drive.eds"}"'))
+    assert main(["hil", str(cfg)]) == 2
+    assert "name the SSP" in capsys.readouterr().err
+    assert main(["hil", str(cfg), "--estop"]) == 1
+    err = capsys.readouterr().err
+    assert "cannot open CAN bus" in err and "emulate-drives" in err and "Traceback" not in err
+    assert main(["emulate-drives", str(CFG), "--serve", "0.0.0.0:1"]) == 2
+    assert "loopback" in capsys.readouterr().err
