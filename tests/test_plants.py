@@ -250,28 +250,31 @@ def test_state_save_restore_reproduces_the_run():
 
 
 # ---------------------------------------------------------------- FMU through the master
+def _single_plant_ssp(folder, block, stop):
+    (folder / "SystemStructure.ssd").write_text(textwrap.dedent(f"""\
+        <?xml version="1.0" encoding="UTF-8"?>
+        <ssd:SystemStructureDescription version="1.0" name="single_plant"
+            xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+            xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon">
+          <ssd:System name="single_plant">
+            <ssd:Elements>
+              <ssd:Component name="plant" source="resources/{block}.fmu"
+                             type="application/x-fmu-sharedlibrary"/>
+            </ssd:Elements>
+          </ssd:System>
+          <ssd:DefaultExperiment startTime="0.0" stopTime="{stop}"/>
+        </ssd:SystemStructureDescription>
+        """))
+    return folder
+
+
 def test_zero_command_plant_fmu_stays_at_rest_through_master(tmp_path):
     """jr2_plant FMU (built on demand) run by mm_cosim.cosim.run_ssp with zero commands, in
     velocity mode with gravity: nothing moves (holding-torque start), to 1e-9."""
     from mm_cosim.cosim import run_ssp
 
-    ssd = tmp_path / "SystemStructure.ssd"
-    ssd.write_text(textwrap.dedent("""\
-        <?xml version="1.0" encoding="UTF-8"?>
-        <ssd:SystemStructureDescription version="1.0" name="plant_at_rest"
-            xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
-            xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
-            xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">
-          <ssd:System name="plant_at_rest">
-            <ssd:Elements>
-              <ssd:Component name="plant" source="resources/jr2_plant.fmu"
-                             type="application/x-fmu-sharedlibrary"/>
-            </ssd:Elements>
-          </ssd:System>
-          <ssd:DefaultExperiment startTime="0.0" stopTime="0.3"/>
-        </ssd:SystemStructureDescription>
-        """))
-    res = run_ssp(tmp_path, step=1e-3, params={"plant.actuator_mode": "velocity"})
+    res = run_ssp(_single_plant_ssp(tmp_path, "jr2_plant", 0.3), step=1e-3,
+                  params={"plant.actuator_mode": "velocity"})
     assert res.status == "complete"
     c = res.columns
     assert len(c["time"]) == 301
@@ -282,6 +285,22 @@ def test_zero_command_plant_fmu_stays_at_rest_through_master(tmp_path):
         assert np.abs(c[f"plant.xi[{i + 1}]"]).max() < 1e-9
     for i in range(4):
         assert np.abs(c[f"plant.wheel_angle[{i + 1}]"]).max() < 1e-9
+
+
+def test_hifi_plant_fmu_drives_forward_through_master(tmp_path):
+    """jr2_plant_hifi as an FMU through the master: equal wheel speeds 1 rad/s drive it
+    straight ahead at about R * 1 rad/s."""
+    from mm_cosim.cosim import run_ssp
+
+    params = {"plant.actuator_mode": "velocity"}
+    params.update({f"plant.wheel_cmd[{i}]": 1.0 for i in range(1, 5)})
+    res = run_ssp(_single_plant_ssp(tmp_path, "jr2_plant_hifi", 0.15), step=1e-3, params=params)
+    assert res.status == "complete"
+    c = res.columns
+    R = load_spec("jr2").wheel_radius
+    assert abs(c["plant.xi[1]"][-1] - R) < 0.05 * R
+    assert abs(c["plant.xi[2]"][-1]) < 0.01 * R and abs(c["plant.xi[3]"][-1]) < 0.01
+    assert np.all(np.isfinite(c["plant.ee_pose[3]"]))
 
 
 # ---------------------------------------------------------------- high-fidelity plant
