@@ -207,6 +207,11 @@ class ShapePath:
         return np.concatenate([pos, rpy]), np.concatenate([vel, w]), np.concatenate([acc, wd])
 
 
+def _cross(a, b) -> np.ndarray:
+    # np.cross costs ~20 µs for a single pair of 3-vectors
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def euler_zyx_rates_to_omega(rpy, rpy_d, rpy_dd):
     """World angular velocity and acceleration of ``R = Rz(ψ) Ry(θ) Rx(φ)`` from roll/pitch/yaw
     rates: ``ω = ψ̇ ẑ + θ̇ a_y + φ̇ a_x`` with ``a_y = Rz ŷ``, ``a_x = Rz Ry x̂``; the axis
@@ -220,8 +225,8 @@ def euler_zyx_rates_to_omega(rpy, rpy_d, rpy_dd):
     w = psd * z + thd * ay + phd * ax
     w_z = psd * z
     w_zy = psd * z + thd * ay
-    ay_dot = np.cross(w_z, ay)
-    ax_dot = np.cross(w_zy, ax)
+    ay_dot = _cross(w_z, ay)
+    ax_dot = _cross(w_zy, ax)
     wd = psdd * z + thdd * ay + thd * ay_dot + phdd * ax + phd * ax_dot
     return w, wd
 
