@@ -45,7 +45,9 @@ def auto_spin_s() -> float:
 
 
 class DeadlinePolicy(str, enum.Enum):
-    """What a loop does on a deadline miss: log a warning, skip work (degrade), or stop."""
+    """What the HIL adapter does on a deadline miss: ``warn`` (log, count, go on),
+    ``degrade`` (tolerate up to ``max_misses`` consecutive misses, then stop) or ``stop``
+    (safe stop at the first miss)."""
 
     WARN = "warn"
     DEGRADE = "degrade"
