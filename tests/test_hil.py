@@ -193,8 +193,23 @@ MASTER = textwrap.dedent("""
 """)
 
 
-def _remote_session(tmp_path, signals: bool):
-    """Emulator served on 127.0.0.1 + a master process stepping until told otherwise."""
+def _remote_session(tmp_path, signals: bool, attempts: int = 3):
+    """Emulator served on 127.0.0.1 + a master process stepping, all drives enabled.
+
+    On a machine shared by many test sessions a process is sometimes not scheduled for
+    longer than the 80 ms consumer time, and the drives (rightly) trip before the test
+    acts: that precondition is retried, the claim measured afterwards is not."""
+    for attempt in range(attempts):
+        emu, proc = _remote_session_once(tmp_path, signals)
+        if all(s == CiA402State.OPERATION_ENABLED for s in emu.states()):
+            return emu, proc
+        proc.kill()
+        proc.wait(5)
+        emu.stop()
+    pytest.fail(f"drives did not stay enabled before the test acted ({attempts} attempts)")
+
+
+def _remote_session_once(tmp_path, signals: bool):
     cfg = _config(tmp_path)
     port = _free_port()
     cfg.emulator.update(serve=f"127.0.0.1:{port}", virtual_channel=f"hil_proc_{os.getpid()}_{port}")
