@@ -197,3 +197,31 @@ def test_allocation_reproduces_force_and_saturates():
     big = al.wheel_joint(100 * sigma)[0]
     assert np.abs(big).max() == pytest.approx(10.0)
     np.testing.assert_allclose(sig_pow(np.array([-4.0, 0.0, 9.0]), 0.5), [-2.0, 0.0, 3.0])
+
+
+# -- block level: parameters are checked, errors name the parameter ----------------------
+from mm_cosim.control.backstepping import AdaptiveBacksteppingController  # noqa: E402
+from mm_cosim.control.npid import NPIDEstimatorController  # noqa: E402
+from mm_cosim.errors import ConfigError  # noqa: E402
+
+
+@pytest.mark.parametrize("cls,kw,match", [
+    (NPIDEstimatorController, {"Gamma": -1.0}, "Gamma = -1.0 must be > 0"),
+    (NPIDEstimatorController, {"gamma": 2.5}, r"gamma = 2.5 must lie in \(0.5, 2\)"),
+    (NPIDEstimatorController, {"Ko": -2.0}, "Ko = -2.0 must be >= 0"),
+    (AdaptiveBacksteppingController, {"K1": 0.0}, "K1 = 0.0 must be > 0"),
+    (AdaptiveBacksteppingController, {"robot": "jr2"}, "has 6 arm joints"),
+    (AdaptiveBacksteppingController, {"wheel_health": (0.0, 1.0, 1.0, 0.0)}, "rank < 3"),
+])
+def test_bad_parameters_are_config_errors(cls, kw, match):
+    with pytest.raises(ConfigError, match=match):
+        cls(**kw).initialize(0.0)
+
+
+def test_failed_wheel_gets_no_torque_and_the_force_is_kept():
+    c = NPIDEstimatorController(wheel_health=(1.0, 0.0, 1.0, 1.0))
+    c.initialize(0.0)
+    sigma = np.array([30.0, -12.0, 4.0, 1.0, 2.0, 3.0])
+    tw, _ = c.alloc.wheel_joint(sigma)
+    assert abs(tw[1]) < 1e-12
+    np.testing.assert_allclose(c.alloc.applied(tw, np.zeros(3))[:3], sigma[:3], atol=1e-9)

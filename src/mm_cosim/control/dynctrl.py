@@ -82,8 +82,10 @@ class MecanumAllocation:
     def __init__(self, B: np.ndarray, tau_wheel_max: float, tau_joint_max: np.ndarray,
                  health=(1.0, 1.0, 1.0, 1.0)):
         self.B = np.asarray(B, dtype=float)
-        H = np.diag(np.asarray(health, dtype=float))
-        self.Bt_pinv = np.linalg.pinv(self.B.T @ H)
+        BtH = self.B.T @ np.diag(np.asarray(health, dtype=float))
+        if np.linalg.matrix_rank(BtH, tol=1e-9) < 3:
+            raise np.linalg.LinAlgError("the live wheels cannot produce a planar force (rank < 3)")
+        self.Bt_pinv = np.linalg.pinv(BtH)
         self.tau_wheel_max = float(tau_wheel_max)
         self.tau_joint_max = np.asarray(tau_joint_max, dtype=float)
 
@@ -162,7 +164,14 @@ COMMON_PARAMS = (
     Param("tau_wheel_max", 27.18, "N.m", "wheel torque limit (default: the jr2_3r plant's)", tunable=True),
     Param("tau_joint_max", 0.0, "N.m", "arm joint torque limit, all joints (0: the robot's joint efforts)",
           tunable=True),
+    Param("wheel_health", (1.0, 1.0, 1.0, 1.0), "1",
+          "wheel weights of the allocation (B^T H)^+ (1 healthy, 0 failed), FL, FR, RL, RR", size=4),
 )
+
+# parameter -> (lower bound, strict) checked at initialize; a bad value names the parameter
+BOUNDS = {"param_error": (-0.9, False), "tau_wheel_max": (0.0, True), "tau_joint_max": (0.0, False),
+          "Gamma": (0.0, True), "Kc": (0.0, False), "gamma": (0.0, True), "Ko": (0.0, False),
+          "k_null": (0.0, False), "K1": (0.0, True), "K2": (0.0, True), "K3": (0.0, False)}
 
 
 class DynamicControllerBlock(Block):
@@ -178,14 +187,39 @@ class DynamicControllerBlock(Block):
     def make_law(self, model: NominalModelLike) -> TaskSpaceLaw:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def check_params(self) -> None:
+        """ConfigError naming the parameter and value when a gain or limit is out of range."""
+        for name, (lo, strict) in BOUNDS.items():
+            if name in self.p:
+                v = float(self.p[name])
+                if not np.isfinite(v) or (v <= lo if strict else v < lo):
+                    rel = ">" if strict else ">="
+                    raise ConfigError(f"{type(self).__name__}: parameter {name} = {v!r} must be {rel} {lo}",
+                                      element=name)
+        if "gamma" in self.p and not 0.5 < float(self.p["gamma"]) < 2.0:
+            raise ConfigError(f"parameter gamma = {self.p['gamma']!r} must lie in (0.5, 2) (thesis 4.1)",
+                              element="gamma")
+        h = np.asarray(self.p["wheel_health"], dtype=float)
+        if np.any((h < 0) | (h > 1)):
+            raise ConfigError(f"wheel_health {h.tolist()} must lie in [0, 1]", element="wheel_health")
+
     def initialize(self, t0: float) -> None:
         from ..robots import load_robot
 
-        model = nominal_model(self.p["robot"], self.p["param_error"])
+        self.check_params()
         desc = load_robot(self.p["robot"])
+        if desc.arm is None or desc.arm.n != N_ARM:
+            n = 0 if desc.arm is None else desc.arm.n
+            raise ConfigError(f"robot '{self.p['robot']}' has {n} arm joints; this controller is for "
+                              f"{N_ARM} (JR2-3R-like robots)", element="robot")
+        model = nominal_model(self.p["robot"], self.p["param_error"])
         self._efforts = np.array([j.effort for j in desc.arm.joints], dtype=float)
-        self.alloc = MecanumAllocation(desc.wheels.allocation_matrix(), self.p["tau_wheel_max"],
-                                       self._joint_limits())
+        try:
+            self.alloc = MecanumAllocation(desc.wheels.allocation_matrix(), self.p["tau_wheel_max"],
+                                           self._joint_limits(), self.p["wheel_health"])
+        except np.linalg.LinAlgError as e:
+            raise ConfigError(f"wheel_health {np.asarray(self.p['wheel_health']).tolist()}: {e}",
+                              element="wheel_health") from e
         self.law = self.make_law(model)
         self.law.reset()
         self.y["wheel_cmd"][:] = 0.0
