@@ -102,8 +102,8 @@ def test_lambda_sweep_2_to_8_faster_convergence_higher_peak_speeds(sweep):
     assert np.all(np.diff(peak_q) > 0), peak_q
 
 
-@pytest.mark.xfail(strict=True, reason="measured: 2 mm convergence times 1.44, 0.86, 0.63, 0.50, 0.61 s and "
-                   "peak joint speeds 0.91, ~2.5, 4.02, 4.375, 4.370 rad/s for Λ = 2, 4, 6, 8, 10: at Λ = 10 "
+@pytest.mark.xfail(strict=True, reason="measured: 2 mm convergence times 1.45, 0.86, 0.63, 0.48, 0.62 s and "
+                   "peak joint speeds 0.95, 2.98, 4.37, 4.484, 4.478 rad/s for Λ = 2, 4, 6, 8, 10: at Λ = 10 "
                    "the drives' speed limits and lag give an overshoot, so the trend stops at Λ = 8")
 def test_lambda_sweep_2_to_10_monotone(sweep):
     t_conv, peak_w, peak_q = sweep
