@@ -225,3 +225,27 @@ def test_failed_wheel_gets_no_torque_and_the_force_is_kept():
     tw, _ = c.alloc.wheel_joint(sigma)
     assert abs(tw[1]) < 1e-12
     np.testing.assert_allclose(c.alloc.applied(tw, np.zeros(3))[:3], sigma[:3], atol=1e-9)
+
+
+@pytest.mark.parametrize("cls", [NPIDEstimatorController, AdaptiveBacksteppingController])
+def test_get_set_state_restores_integrators(cls):
+    """FMU state (step rejection): stepping on from a restored state repeats the outputs."""
+    import json
+
+    c = cls()
+    c.initialize(0.0)
+    c.u["eta"][:] = [0.0, 0.0, 0.0, 0.0, -0.5236, 1.5708]
+    c.u["ee_pose"][:3] = [0.7527, 0.259, 0.4098]
+    c.u["pose_d"][:3] = [0.78, 0.24, 0.43]
+    for n in range(20):
+        c.do_step(n * 1e-3, 1e-3)
+    saved = json.loads(json.dumps(c.get_state()))
+    ref = []
+    for n in range(20, 25):
+        c.do_step(n * 1e-3, 1e-3)
+        ref.append(np.concatenate([c.y["wheel_cmd"], c.y["joint_cmd"]]))
+    c.set_state(saved)
+    for n, r in zip(range(20, 25), ref):
+        c.do_step(n * 1e-3, 1e-3)
+        np.testing.assert_allclose(np.concatenate([c.y["wheel_cmd"], c.y["joint_cmd"]]), r, rtol=1e-12)
+    assert np.abs(ref[-1] - ref[0]).max() > 0  # the state really evolves

@@ -39,6 +39,20 @@ class BacksteppingLaw(TaskSpaceLaw):
             self.observer.reset()
         self._pending = None
 
+    def state(self) -> dict:
+        o = self.observer
+        if o is None or o.x3 is None:
+            return {}
+        return {"x3": o.x3.tolist(), "M_prev": o.M_prev.tolist()}
+
+    def set_state(self, state: dict) -> None:
+        if self.observer is not None:
+            self.observer.reset()
+            if state:
+                self.observer.x3 = np.array(state["x3"], dtype=float)
+                self.observer.M_prev = np.array(state["M_prev"], dtype=float)
+        self._pending = None
+
     def sigma(self, x_d, v_d, a_d, q, qd, mu, h):
         m = self.model
         J, Jd = self.task(q, qd)

@@ -115,6 +115,13 @@ class TaskSpaceLaw:
     def reset(self) -> None:
         pass
 
+    def state(self) -> dict:
+        """Integrator/observer state as JSON-serialisable lists (for FMU get/set state)."""
+        return {}
+
+    def set_state(self, state: dict) -> None:
+        pass
+
     def task(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Position rows of J and J-dot."""
         return self.model.J(q)[:3], self.model.Jdot(q, qd)[:3]
@@ -234,6 +241,21 @@ class DynamicControllerBlock(Block):
     def _joint_limits(self) -> np.ndarray:
         lim = float(self.p["tau_joint_max"])
         return self._efforts.copy() if lim <= 0 else np.full(N_ARM, lim)
+
+    def get_state(self) -> dict:
+        st = super().get_state()
+        if getattr(self, "law", None) is not None:
+            st["law_state"] = self.law.state()
+        return st
+
+    def set_state(self, state: dict) -> None:
+        state = dict(state)
+        law_state = state.pop("law_state", None)
+        super().set_state(state)
+        if law_state is not None:
+            if getattr(self, "law", None) is None:
+                self.initialize(0.0)
+            self.law.set_state(law_state)
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
