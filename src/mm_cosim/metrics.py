@@ -155,6 +155,20 @@ def _peak_abs_elements(columns, attrs):
     return float(np.max(np.abs(x))) if x.size else None
 
 
+def _tracking_position(columns, attrs):
+    """:func:`error_block` (rms/itae per axis, max_norm, ...) of the position part (first 3
+    elements) of ``desired - actual``: the issue-4 ``metrics.json`` "position" block."""
+    t, e = _error(columns, attrs)
+    return error_block(t, e[:, :3]) if len(t) else None
+
+
+def _tracking_orientation(columns, attrs):
+    """:func:`error_block` of the SO(3) orientation error (elements 4..6 as roll, pitch, yaw)."""
+    t, d = _window(columns, attrs, attrs["desired"])
+    _, a = _window(columns, attrs, attrs["actual"])
+    return error_block(t, orientation_error(d[:, 3:6], a[:, 3:6])) if len(t) else None
+
+
 #: An empty window (``t_from`` after the end) gives None.
 #: ``kind -> fn(columns, attrs) -> value`` for ``mm:Metric`` elements; ``columns`` maps
 #: column names (incl. ``time``) to arrays, ``attrs`` is the element's attribute dict
@@ -168,4 +182,6 @@ METRIC_KINDS: dict = {
     "overshoot_percent": _overshoot,
     "min_planar_distance": _min_planar_distance,
     "peak_abs_elements": _peak_abs_elements,
+    "tracking_position": _tracking_position,
+    "tracking_orientation": _tracking_orientation,
 }
