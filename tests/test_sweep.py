@@ -77,6 +77,10 @@ BAD = [
     ('[sweep]\nssp = "{ssp}"\n[parameters."pid.kp"]\nvalues=[1.0]\n[gains."pid.kd"]\nbounds=[1, 2]', "gains",
      "unknown table"),
     ('[tune]\nssp = "{ssp}"', "sweep", "this is a tune spec: use mm-cosim tune"),
+    ('[sweep]\nssp = "{ssp}"\n[parameters.payload]\nvalues=[1.0]', "parameters.\"payload\"",
+     "map it with targets"),
+    ('[sweep]\nssp = "{ssp}"\n[parameters.mode]\nvalues=["a"]\ntargets={"pid.kp"={scale=2.0}}',
+     'parameters."mode".targets', "need numeric values"),
 ]
 
 

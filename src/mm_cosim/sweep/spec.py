@@ -211,7 +211,10 @@ def _variable(src, key, name):
 
 def _parse_targets(src, key, raw, pkey) -> tuple[Target, ...]:
     if raw is None:
-        return (Target(_variable(src, f"{key}", pkey)),)
+        if not ("." in pkey and not pkey.startswith(".") and not pkey.endswith(".")):
+            raise _err(src, key, f"{pkey!r} is not a 'component.variable' name: name one, or map it "
+                                 "with targets = [\"component.variable\", ...]")
+        return (Target(pkey),)
     if isinstance(raw, str):
         raw = [raw]
     if isinstance(raw, list):
@@ -278,8 +281,12 @@ def _parse_param(src: str, pkey: str, raw: Any, sampling: str) -> ParamSpec:
     for k in ("label", "unit"):
         if k in raw and not isinstance(raw[k], str):
             raise _err(src, f"{key}.{k}", f"expected a string, got {raw[k]!r}")
-    return ParamSpec(pkey, values, rng, num, integer, nominal, _parse_targets(src, key, raw.get("targets"), pkey),
-                     raw.get("label", ""), raw.get("unit", ""))
+    targets = _parse_targets(src, key, raw.get("targets"), pkey)
+    affine = any(t.scale != 1.0 or t.offset != 0.0 for t in targets)
+    if affine and values is not None and not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                 for v in values):
+        raise _err(src, f"{key}.targets", "scale/offset need numeric values")
+    return ParamSpec(pkey, values, rng, num, integer, nominal, targets, raw.get("label", ""), raw.get("unit", ""))
 
 
 def _parse_plots(src: str, raw: Any, pkeys: list[str]) -> list[PlotSpec]:
