@@ -103,3 +103,20 @@ def test_eight_equals_the_s3_shape_module():
 def test_bad_path_is_config_error():
     with pytest.raises(ConfigError, match="unknown path 'square'"):
         S1S2Trajectory(path="square").initialize(0.0)
+
+
+@pytest.mark.parametrize("ssv", ["s1_npid_estimator/pickplace.ssv", "s1_ctc/circle.ssv",
+                                 "s2_backstepping/ideal.ssv", "s2_adaptive_backstepping/uncertain.ssv"])
+def test_parameter_sets_start_the_path_where_the_plant_starts(ssv):
+    """traj.home of every parameter set = the jr2_3r plant's initial EE pose (at the set's eta0)."""
+    from pathlib import Path
+
+    from mm_cosim.cosim.ssp import load_ssv
+    from plant_models.jr2_3r import JR23RPlant
+
+    ps = load_ssv(Path(__file__).resolve().parents[1] / "ssp" / ssv)
+    val = {p.name: p.value for p in ps.parameters}
+    home = [val[f"traj.home[{i}]"] for i in range(1, 7)]
+    plant = JR23RPlant(eta0=[val[f"plant.eta0[{i}]"] for i in range(1, 7)])
+    plant.initialize(0.0)
+    np.testing.assert_allclose(home, plant.y["ee_pose"], atol=1e-8)

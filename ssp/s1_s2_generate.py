@@ -1,0 +1,201 @@
+"""Writes the S1/S2 systems ssp/s1_* and ssp/s2_* (SystemStructure.ssd + parameter sets).
+
+    python ssp/s1_s2_generate.py
+
+The committed XML is the product; edit this script and rerun it instead of hand-editing
+the ~200 scalar connections. ``traj.home`` is the jr2_3r plant's initial EE pose at its
+default ``eta0`` (computed here from the plant block, so the path starts where the robot is).
+"""
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+N = 3
+NQ = 6
+
+def conns(ports):
+    out = []
+    for name, size, kind in ports:
+        names = [name] if size == 1 else [f"{name}[{i}]" for i in range(1, size + 1)]
+        for n in names:
+            unit = "kg" if name in ("payload", "payload_mass") else "rad/s" if name == "wheel_speed" else "1"
+            out.append(f'          <ssd:Connector name="{n}" kind="{kind}"><ssc:Real unit="{unit}"/></ssd:Connector>')
+    return "\n".join(out)
+
+def links(a, pa, b, pb, size):
+    if size == 1:
+        return [f'      <ssd:Connection startElement="{a}" startConnector="{pa}" endElement="{b}" endConnector="{pb}"/>']
+    return [f'      <ssd:Connection startElement="{a}" startConnector="{pa}[{i}]" endElement="{b}" endConnector="{pb}[{i}]"/>'
+            for i in range(1, size + 1)]
+
+TRAJ = [("pose_d", 6, "output"), ("vel_d", 6, "output"), ("acc_d", 6, "output"), ("payload", 1, "output"), ("wrench", 6, "output")]
+CTRL = [("pose_d", 6, "input"), ("vel_d", 6, "input"), ("acc_d", 6, "input"), ("eta", NQ, "input"), ("xi", NQ, "input"),
+        ("ee_pose", 6, "input"), ("wheel_cmd", 4, "output"), ("joint_cmd", N, "output")]
+PLANT = [("wheel_cmd", 4, "input"), ("joint_cmd", N, "input"), ("payload_mass", 1, "input"), ("wrench", 6, "input"),
+         ("eta", NQ, "output"), ("xi", NQ, "output"), ("wheel_speed", 4, "output"), ("ee_pose", 6, "output"),
+         ("eta_meas", NQ, "output"), ("xi_meas", NQ, "output"), ("ee_pose_meas", 6, "output")]
+
+def ssd(name, comment, traj_block, ctrl_block, sets, stop, t_from):
+    c = []
+    for p in ("pose_d", "vel_d", "acc_d"):
+        c += links("traj", p, "ctrl", p, 6)
+    c += links("plant", "eta_meas", "ctrl", "eta", NQ)
+    c += links("plant", "xi_meas", "ctrl", "xi", NQ)
+    c += links("plant", "ee_pose_meas", "ctrl", "ee_pose", 6)
+    c += links("ctrl", "wheel_cmd", "plant", "wheel_cmd", 4)
+    c += links("ctrl", "joint_cmd", "plant", "joint_cmd", N)
+    c += links("traj", "payload", "plant", "payload_mass", 1)
+    c += links("traj", "wrench", "plant", "wrench", 6)
+    connections = "\n".join(c)
+    return f'''<?xml version="1.0" encoding="UTF-8"?>
+<!-- {comment}
+     traj -> ctrl (desired pose/velocity/acceleration), plant measurements -> ctrl,
+     ctrl wheel/joint torques -> plant, traj payload/disturbance wrench -> plant.
+     Parameter sets: {", ".join(s + ".ssv" for s in sets)} (conditions). FMUs are built on demand from fmus/. -->
+<ssd:SystemStructureDescription version="1.0" name="{name}"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"
+    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+    xmlns:mm="urn:mm-cosim:ssp:1">
+  <ssd:System name="{name}">
+    <ssd:ParameterBindings>
+      <ssd:ParameterBinding source="{sets[0]}.ssv"/>
+    </ssd:ParameterBindings>
+    <ssd:Elements>
+      <ssd:Component name="traj" source="resources/{traj_block}.fmu" type="application/x-fmu-sharedlibrary">
+        <ssd:Connectors>
+{conns(TRAJ)}
+        </ssd:Connectors>
+      </ssd:Component>
+      <ssd:Component name="ctrl" source="resources/{ctrl_block}.fmu" type="application/x-fmu-sharedlibrary">
+        <ssd:Connectors>
+{conns(CTRL)}
+        </ssd:Connectors>
+      </ssd:Component>
+      <ssd:Component name="plant" source="resources/jr2_3r_plant.fmu" type="application/x-fmu-sharedlibrary">
+        <ssd:Connectors>
+{conns(PLANT)}
+        </ssd:Connectors>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+{connections}
+    </ssd:Connections>
+    <ssd:Annotations>
+      <ssc:Annotation type="org.mm-cosim.metrics">
+        <!-- one wrapper element: the SSP schema allows a single child per ssc:Annotation -->
+        <mm:Metrics>
+          <mm:Tracking desired="traj.pose_d" actual="plant.ee_pose" t_from="{t_from}"/>
+          <mm:Metric name="position" kind="tracking_position" desired="traj.pose_d" actual="plant.ee_pose"/>
+          <mm:Metric name="orientation" kind="tracking_orientation" desired="traj.pose_d" actual="plant.ee_pose"/>
+          <mm:Metric name="peak_wheel_speed" kind="peak_abs" signal="plant.wheel_speed"/>
+          <mm:Metric name="peak_wheel_torque" kind="peak_abs" signal="ctrl.wheel_cmd"/>
+          <mm:Metric name="peak_joint_torque" kind="peak_abs" signal="ctrl.joint_cmd"/>
+        </mm:Metrics>
+      </ssc:Annotation>
+    </ssd:Annotations>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0.0" stopTime="{stop}">
+    <ssd:Annotations>
+      <ssc:Annotation type="org.mm-cosim.experiment">
+        <mm:Experiment step="0.001" algorithm="jacobi"/>
+      </ssc:Annotation>
+    </ssd:Annotations>
+  </ssd:DefaultExperiment>
+</ssd:SystemStructureDescription>
+'''
+
+def ssv(name, comment, params):
+    lines = []
+    for k, v in params:
+        if isinstance(v, str):
+            lines.append(f'    <ssv:Parameter name="{k}"><ssv:String value="{v}"/></ssv:Parameter>')
+        elif isinstance(v, bool):
+            lines.append(f'    <ssv:Parameter name="{k}"><ssv:Boolean value="{str(v).lower()}"/></ssv:Parameter>')
+        elif isinstance(v, int) and k.endswith("seed"):
+            lines.append(f'    <ssv:Parameter name="{k}"><ssv:Integer value="{v}"/></ssv:Parameter>')
+        elif isinstance(v, (list, tuple)):
+            for i, x in enumerate(v, 1):
+                lines.append(f'    <ssv:Parameter name="{k}[{i}]"><ssv:Real value="{x!r}"/></ssv:Parameter>')
+        else:
+            lines.append(f'    <ssv:Parameter name="{k}"><ssv:Real value="{float(v)!r}"/></ssv:Parameter>')
+    body = "\n".join(lines)
+    return f'''<?xml version="1.0" encoding="UTF-8"?>
+<!-- {comment} -->
+<ssv:ParameterSet version="1.0" name="{name}"
+    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">
+  <ssv:Parameters>
+{body}
+  </ssv:Parameters>
+</ssv:ParameterSet>
+'''
+
+def _home():
+    from plant_models.jr2_3r import JR23RPlant
+
+    b = JR23RPlant()
+    b.initialize(0.0)
+    return [round(float(x), 9) for x in b.y["ee_pose"]], [float(x) for x in b.p["eta0"]]
+
+
+HOME, ETA0 = (json.loads(sys.argv[1]), json.loads(sys.argv[2])) if len(sys.argv) > 2 else _home()
+
+S1 = {"s1_npid_estimator": ("npid_estimator_controller", "NPID + uncertainty estimator (thesis eq. 4.1)"),
+      "s1_npid": ("npid_controller", "NPID without the estimator (eq. 4.1, Ko = 0)"),
+      "s1_lpid": ("lpid_controller", "linear task-space PID (LPID baseline)"),
+      "s1_ctc": ("ctc_controller", "task-space computed torque (CTC baseline)")}
+S2 = {"s2_backstepping": ("backstepping_controller", "conventional backstepping (thesis eq. 4.17)"),
+      "s2_adaptive_backstepping": ("adaptive_backstepping_controller", "adaptive backstepping + disturbance observer (eq. 4.18, 4.33-4.34)")}
+
+def common_plant(friction, noise):
+    return [("plant.actuator_mode", "torque"), ("plant.friction_factor", friction),
+            ("plant.noise_sigma", noise), ("plant.noise_seed", 1), ("plant.eta0", ETA0)]
+
+S1_GAINS = {"s1_npid_estimator": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0), ("ctrl.gamma", 1.2), ("ctrl.Ko", 20.0)],
+            "s1_npid": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0), ("ctrl.gamma", 1.2)],
+            "s1_lpid": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0)],
+            "s1_ctc": [("ctrl.Gamma", 3.0)]}
+
+for name, (blk, what) in S1.items():
+    d = ROOT / name
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "SystemStructure.ssd").write_text(ssd(name, f"S1 (thesis 4.2.1, 5.1): JR2-3R end-effector position tracking with {what}.",
+                                               "s1_trajectory", blk, ["pickplace", "circle"], 30.0, 5.0))
+    ctrl = [("ctrl.robot", "jr2_3r"), ("ctrl.param_error", 0.1)] + S1_GAINS[name]
+    (d / "pickplace.ssv").write_text(ssv("pickplace",
+        "S1 task A: pick-and-place path with an unknown 2 kg payload (picked after the descent, dropped after the "
+        "upward ramp), +10 % nominal-model error, friction, sensor noise and the eq. 5.2 disturbance (A = 5 N, wd = 0.5 rad/s). "
+        "traj.home = the plant's initial EE pose. Thesis gains Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3.",
+        [("traj.path", "pickplace"), ("traj.home", HOME), ("traj.payload_mass", 2.0),
+         ("traj.dist_amp", 5.0), ("traj.dist_omega", 0.5)] + ctrl + common_plant(1.0, 1e-4)))
+    (d / "circle.ssv").write_text(ssv("circle",
+        "S1 task B (sensitivity): eq. 5.1 circle mu = c + 0.3 [sin wt, -cos wt, sin wt], w = 0.5 rad/s, centre "
+        "[0.6, 0.3, 0.75] m (eq. 5.1 has z_c = 0.95: on our JR2-3R its top, 1.25 m, is the arm's full stretch, "
+        "so z_c is lowered by 0.2 m); 1 kg payload carried all along, +10 % model error, friction, noise, "
+        "eq. 5.2 disturbance A = 5 N, wd = 1 rad/s. Approach 3 s + lap 14.6 s + return 3 s, then hold at home.",
+        [("traj.path", "circle"), ("traj.home", HOME), ("traj.center", [0.6, 0.3, 0.75]), ("traj.radius", 0.3),
+         ("traj.omega", 0.5), ("traj.laps", 1.0), ("traj.ramp_time", 2.0), ("traj.approach_time", 3.0),
+         ("traj.payload_mass", 1.0), ("traj.payload_t_on", 0.0),
+         ("traj.dist_amp", 5.0), ("traj.dist_omega", 1.0)] + ctrl + common_plant(1.0, 1e-4)))
+
+for name, (blk, what) in S2.items():
+    d = ROOT / name
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "SystemStructure.ssd").write_text(ssd(name, f"S2 (thesis 4.2.2, 5.2): JR2-3R end-effector tracking of the eight-shaped path with {what}.",
+                                               "s2_trajectory", blk, ["ideal", "uncertain"], 32.0, 0.0))
+    ctrl = [("ctrl.robot", "jr2_3r"), ("ctrl.param_error", 0.1), ("ctrl.K1", 3.0), ("ctrl.K2", 3.0)]
+    if "adaptive" in name:
+        ctrl.append(("ctrl.K3", 3.0))
+    traj = [("traj.path", "eight"), ("traj.home", HOME), ("traj.size", [0.5, 0.4, 0.1]), ("traj.duration", 30.0),
+            ("traj.t_start", 1.0)]
+    (d / "ideal.ssv").write_text(ssv("ideal",
+        "S2 ideal condition (Table 5.3): no disturbance, no friction, no noise, no payload; +10 % nominal-model error. "
+        "K1 = K2 = K3 = 3 I (Table 5.1).",
+        traj + [("traj.payload_mass", 0.0)] + ctrl + common_plant(0.0, 0.0)))
+    (d / "uncertain.ssv").write_text(ssv("uncertain",
+        "S2 uncertain condition (Table 5.3): +10 % model error, joint/wheel friction, sensor noise (sigma 1e-3, seed 1), "
+        "payload changing along the path (2 kg picked at t = 8 s, dropped at t = 24 s).",
+        traj + [("traj.payload_mass", 2.0), ("traj.payload_t_on", 8.0), ("traj.payload_t_off", 24.0)]
+        + ctrl + common_plant(1.0, 1e-3)))
+print("ok")
