@@ -134,7 +134,8 @@ class ComputedTorqueBase(TaskSpaceLaw):
         sigma   = M_hat qd_dot* + n_hat + g_hat
 
     The null-space term damps the 3 redundant (self-motion) velocities; the thesis'
-    ``A_w^+`` leaves them undamped, which lets the base drift on our plant.
+    ``A_w^+`` does not act on them, so nothing but friction would stop a self-motion
+    (e.g. the base turning while the arm compensates).
     """
 
     def __init__(self, model: NominalModelLike, k_null: float = 5.0):
