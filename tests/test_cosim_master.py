@@ -227,3 +227,9 @@ def test_failing_observer_keeps_results(tmp_path):
 
     back = read_results(tmp_path)
     assert back.manifest["error"]["type"] == "RuntimeError" and len(back.columns["time"]) == 11
+
+
+def test_real_time_with_the_hil_pacer():
+    r = run_ssp("ssp/demo_pid", stop_time=0.05, real_time=10.0)
+    rt = r.manifest["real_time"]
+    assert rt["factor"] == 10.0 and rt["steps"] == 50

@@ -216,11 +216,10 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
     if step_rejection:
         m["rejected_steps"] = getattr(ex, "rejected_steps", 0)
     if pacer is not None and hasattr(pacer, "log"):
-        try:
-            lat = np.asarray(getattr(pacer.log, "lateness", []), dtype=float)
-            if lat.size:
-                m["real_time"] = {"factor": getattr(pacer, "factor", None), "lateness_max_s": float(lat.max()),
-                                  "lateness_p99_s": float(np.percentile(lat, 99))}
+        try:  # the HIL pacer's own summary (lateness/compute percentiles, misses)
+            log = pacer.log
+            summary = log.summary() if hasattr(log, "summary") else {}
+            m["real_time"] = {"factor": getattr(pacer, "factor", None), **summary}
         except Exception:  # noqa: BLE001 - timing stats are informative only
             pass
     return m
