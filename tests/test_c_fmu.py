@@ -1,7 +1,6 @@
 """A C FMU (not made by pythonfmu), compiled here with gcc against FMPy's FMI 2.0 headers,
 run in one master with pythonfmu FMUs: unit conversion (m -> mm), step rejection
 (the C FMU returns fmi2Discard for steps longer than its ``hmax``) and get/setFMUstate."""
-import math
 import shutil
 import subprocess
 import zipfile

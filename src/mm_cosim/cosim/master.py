@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import fnmatch
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -39,7 +38,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..errors import ConfigError, FMUCallError, MMCosimError, SimulationError
-from .observers import Overrides, WallClock, as_observer
+from .observers import Overrides, as_observer
 from .participant import Participant, VariableInfo
 from .ssp import Component, SspPackage, System, load_ssp, load_ssv
 from .units import UnitError, conversion

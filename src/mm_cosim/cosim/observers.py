@@ -16,10 +16,8 @@ that step only. Manipulators run in the order given.
 """
 from __future__ import annotations
 
-import time
 from typing import Callable
 
-import numpy as np
 
 from ..errors import ConfigError
 
@@ -86,22 +84,8 @@ class Overrides:
         self.pending.clear()
 
 
-class WallClock:
-    """Records the wall time of the stepping loop (the manifest's ``wall_time_s``)."""
-
-    def on_start(self, ex) -> None:
-        self.t_start = time.perf_counter()
-        self.elapsed = 0.0
-
-    def on_end(self, ex, status) -> None:
-        self.elapsed = time.perf_counter() - self.t_start
-
-
 def as_observer(o):
     if callable(o) and not any(hasattr(o, m) for m in ("on_start", "on_step", "on_end")):
         return LiveCallback(o)
     return o
 
-
-def finite_or_raise(values: np.ndarray) -> bool:
-    return bool(np.isfinite(values).all())

@@ -11,7 +11,7 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ..errors import ConfigError, MMCosimError
+from ..errors import ConfigError
 from ..results import RunResult, write_results
 from .master import Execution, load
 from .participant import Participant
