@@ -7,7 +7,10 @@ Prints, from the same run of this script:
     block reads the others' outputs at t, then all step to t + h): sim time / wall;
   * the ratio co-simulation wall / in-process wall.
 
-Usage: python bench/bench_s3.py [--stop 5] [--step 0.001]
+The two are run alternately ``--repeat`` times and the best (minimum) wall time of each is
+used, which filters out the other jobs on a shared machine.
+
+Usage: python bench/bench_s3.py [--stop 5] [--step 0.001] [--repeat 3]
 """
 from __future__ import annotations
 
@@ -62,14 +65,21 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stop", type=float, default=5.0, help="simulated seconds (default 5)")
     ap.add_argument("--step", type=float, default=0.001, help="communication step (default 1 ms)")
+    ap.add_argument("--repeat", type=int, default=3, help="alternating repetitions, best taken (default 3)")
     a = ap.parse_args()
     from mm_cosim.fmi.build import build_fmu
 
     for b in ("shape_trajectory", "resolved_motion_controller", "jr2_plant"):
         build_fmu(b)  # build outside the timed region
-    w_co, w_loop, ee_co = cosim(a.stop, a.step)
-    w_in, ee_in = in_process(a.stop, a.step)
-    print(f"S3 resolved eight, JR2 9 dof, h = {a.step * 1e3:g} ms, {a.stop:g} s simulated")
+    co, ip = [], []
+    for _ in range(max(1, a.repeat)):
+        co.append(cosim(a.stop, a.step))
+        ip.append(in_process(a.stop, a.step))
+    w_co, w_loop, ee_co = min(co, key=lambda r: r[0])
+    w_loop = min(r[1] for r in co)
+    w_in, ee_in = min(ip, key=lambda r: r[0])
+    print(f"S3 resolved eight, JR2 9 dof, h = {a.step * 1e3:g} ms, {a.stop:g} s simulated, "
+          f"best of {max(1, a.repeat)}")
     print(f"  co-simulation (master + 3 FMUs): wall {w_co:.2f} s (stepping loop {w_loop:.2f} s), "
           f"sim/wall {a.stop / w_co:.2f}")
     print(f"  in-process blocks (no FMI):      wall {w_in:.2f} s, sim/wall {a.stop / w_in:.2f}")
