@@ -82,6 +82,8 @@ def write_results(out_dir: str | os.PathLike, columns: dict[str, np.ndarray], ma
         names = list(columns)
         data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names]) if names else np.zeros((0, 0))
         np.savetxt(out / CSV, data, delimiter=",", header=",".join(names), comments="", fmt="%.17g")
+    elif (out / CSV).exists():  # a stale CSV of an earlier run into the same folder
+        (out / CSV).unlink()
     if metrics:
         write_json(out / METRICS, metrics)
     elif (out / METRICS).exists():
