@@ -233,8 +233,10 @@ class ArmKinematics:
                 e = np.concatenate([T_target[:3, 3] - T[:3, 3], so3_error(T_target[:3, :3], T[:3, :3])])
                 if e @ e < 1e-20:
                     break
-                Jp, _ = damped_pinv(J, 0.02, 0.02)
-                q = q + Jp @ e
+                try:  # square 6x6 and regular away from singularities; else the closed form decides
+                    q = q + np.linalg.solve(J, e)
+                except np.linalg.LinAlgError:
+                    break
             if e @ e < 1e-20 and np.max(np.abs(q - q_ref)) <= self.max_branch_step:
                 if np.all(q >= self.lower) and np.all(q <= self.upper):
                     return q
