@@ -343,3 +343,9 @@ def test_crashed_worker_is_recorded_and_the_sweep_goes_on(tmp_path):
     assert tab["status"] == ["complete", "crashed", "complete"]
     assert "worker process died" in tab["error"][1]
     assert res.manifest["counts"] == {"complete": 2, "crashed": 1}
+    # --resume keeps the crashed row; --retry-failed runs it again (real master: a failed run)
+    again = run_sweep(spec, tmp_path / "c", workers=1, resume=True, runner=f"{__name__}:crash_when_massless")
+    assert again.manifest["reused_runs"] == 3 and again.counts == {"complete": 2, "crashed": 1}
+    retried = run_sweep(spec, tmp_path / "c", workers=1, resume=True, retry_failed=True)
+    assert retried.manifest["reused_runs"] == 2
+    assert read_table(res.out_dir)["status"] == ["complete", "error", "complete"]
