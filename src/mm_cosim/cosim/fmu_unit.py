@@ -9,9 +9,11 @@ messages of the FMU are kept (last 20) and appended to the error detail.
 from __future__ import annotations
 
 import ctypes
+import os
 import shutil
 import tempfile
 from collections import deque
+from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
 
@@ -28,7 +30,17 @@ def _label(st: int) -> str:
 
 
 def read_description(path: str | Path):
-    """FMPy model description; a bad file becomes a ConfigError naming it."""
+    """FMPy model description (cached per file version: instances of one FMU parse it
+    once); a bad file becomes a ConfigError naming it. Treat the result as read-only."""
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise ConfigError("FMU file not found", source=str(path)) from e
+    return _read_description(str(path), st.st_mtime_ns, st.st_size)
+
+
+@lru_cache(maxsize=256)
+def _read_description(path: str, _mtime: int, _size: int):
     from fmpy import read_model_description
 
     try:
