@@ -7,8 +7,9 @@ Prints, per plant and measured in this one run: microseconds per 1 ms step and t
 to real time (1 ms / cost; > 1 is faster than real time), and the bare Exudyn step (model
 only, no drives/outputs) for the reduced plants. Velocity mode with a moving command, so
 the drive loops and friction work. Target (issue 3): JR2 reduced >= 20x real time in-process.
-Wall-clock numbers depend on the machine and its load (2 shared cores here): compare the
-ratios of one run.
+Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
+FMPy), best of three, so other processes on the 2 shared cores disturb them less than wall
+clock would; they still depend on the machine: compare the ratios of one run.
 """
 from __future__ import annotations
 
@@ -49,17 +50,17 @@ def bench_block(cls, steps: int) -> tuple[float, float | None]:
         b.do_step(k * H, H)
     best = float("inf")
     for rep in range(3):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(steps):
             b.do_step((rep * steps + k) * H, H)
-        best = min(best, (time.perf_counter() - t0) / steps)
+        best = min(best, (time.process_time() - t0) / steps)
     bare = None
     if not getattr(b, "exact_wheel_angle", False):
         m = b.model
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(steps):
             m.step(H)
-        bare = (time.perf_counter() - t0) / steps
+        bare = (time.process_time() - t0) / steps
     return best, bare
 
 
@@ -98,9 +99,9 @@ def bench_fmu(name: str, cls, steps: int) -> float:
         # best of two each, the machine is shared
         times = {}
         for d in (short, full, short, full):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             run_ssp(d, step=H, params=params)
-            dt = time.perf_counter() - t0
+            dt = time.process_time() - t0
             times[d] = min(times.get(d, float("inf")), dt)
     return (times[full] - times[short]) / steps
 

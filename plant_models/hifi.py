@@ -152,6 +152,7 @@ class HifiTreeModel(TreeModel):
         self.solver = exu.MainSolverImplicitSecondOrder()
         self.solver.InitializeSolver(mbs, ss)
         self._dt = dt
+        self._it = self.solver.it
         self._sd = mbs.systemData
         self._built = True
         self._wrench_set = False

@@ -189,6 +189,7 @@ class MobileManipulatorPlant(Block):
         # stick-slip Coulomb model: half the apparent inertia (margin for the coupling)
         self._Mhalf = 0.5 * Mapp
         self._dt_sub = None
+        self._h = None
         self._tmin = -self._tmax
         self._cmin = -self._fc
         self._Bt = self.B.T.copy()
@@ -269,8 +270,11 @@ class MobileManipulatorPlant(Block):
         return a[:4].copy()
 
     def do_step(self, t: float, h: float) -> None:
-        p = self.p
-        nsub = max(int(p["substeps"]), math.ceil(h / p["max_internal_step"] - 1e-9))
+        if h != self._h:
+            p = self.p
+            self._nsub = max(int(p["substeps"]), math.ceil(h / p["max_internal_step"] - 1e-9))
+            self._h = h
+        nsub = self._nsub
         dt = h / nsub
         pm = float(self.u["payload_mass"][0])
         if pm != self.payload:
@@ -315,10 +319,7 @@ class MobileManipulatorPlant(Block):
         xi[2:] = qd[2:]
         w = self.B @ xi[:3]
         y["wheel_speed"][:] = w
-        pos, R = m.tip_pose()
-        ee = y["ee_pose"]
-        ee[:3] = pos
-        ee[3:] = rpy_from_matrix(R)
+        m.tip_pose_rpy(y["ee_pose"])
         return w
 
     def _add_noise(self) -> None:

@@ -238,6 +238,7 @@ class TreeModel:
         self.solver = exu.MainSolverExplicit()
         self.solver.InitializeSolver(mbs, ss)
         self._dt = dt
+        self._it = self.solver.it
         self._sd = mbs.systemData
         self._built = True
         self._wrench_set = False
@@ -312,7 +313,7 @@ class TreeModel:
 
     # -- stepping ---------------------------------------------------------------------------
     def step(self, dt: float) -> None:
-        it = self.solver.it
+        it = self._it  # the solver's iteration data (a reference; looking it up costs ~4 us)
         if dt != self._dt:
             it.currentStepSize = dt
             it.maxStepSize = dt
@@ -322,6 +323,17 @@ class TreeModel:
             raise RuntimeError(f"Exudyn step failed at t={it.currentTime}")
 
     # -- outputs -----------------------------------------------------------------------------
+    def tip_pose_rpy(self, out: np.ndarray) -> None:
+        """``out[:] = [x, y, z, roll, pitch, yaw]`` of the end-effector (the outputs' fast path)."""
+        out[:3] = self.mbs.GetSensorValues(self._s_tip)
+        if self._tool_rot is not None:
+            out[3:] = rpy_from_matrix(self.tip_pose()[1])
+            return
+        r00, _, _, r10, _, _, r20, r21, r22 = self.mbs.GetSensorValues(self._s_rot).tolist()
+        out[3] = math.atan2(r21, r22)
+        out[4] = math.atan2(-r20, math.hypot(r00, r10))
+        out[5] = math.atan2(r10, r00)
+
     def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """End-effector position (m) and rotation matrix (link rotation times the tool
         rotation), world frame, from the Exudyn sensors."""
