@@ -59,5 +59,19 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def console_main() -> None:
+    """The ``mm-cosim`` console script: :func:`main`, then exit without interpreter
+    teardown. FMU binaries stay loaded for the life of the process (pythonfmu leaves
+    Python objects that point into them, so they are pinned), and finalising them
+    together with Exudyn/Pinocchio at exit has been seen to abort in glibc after a
+    complete run. Everything is written and flushed before we leave."""
+    import os
+
+    rc = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()
