@@ -149,6 +149,8 @@ class HifiTreeModel(TreeModel):
         ss.solution.file.write = False
         ss.solution.file.writeInitialValues = False
         ss.solution.sensors.writePeriod = 1e9
+        # sensors are read on demand (GetSensorValues evaluates them); no per-step update
+        ss.solution.sensors.active = False
         self.solver = exu.MainSolverImplicitSecondOrder()
         self.solver.InitializeSolver(mbs, ss)
         self._dt = dt

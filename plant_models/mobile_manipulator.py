@@ -116,6 +116,11 @@ def plant_params(spec: MobileManipulatorSpec) -> tuple[Param, ...]:
     )
 
 
+def _cos_sin(theta) -> tuple[float, float]:
+    th = float(theta)
+    return math.cos(th), math.sin(th)
+
+
 try:  # the clip ufunc itself: np.clip's Python wrapper costs more than the operation
     from numpy._core.umath import clip as _clip
 except ImportError:  # numpy < 2
@@ -195,6 +200,7 @@ class MobileManipulatorPlant(Block):
         self._Bt = self.B.T.copy()
         self._a = np.zeros(4 + n)
         self._cmd = np.zeros(4 + n)
+        self._cs = None
         self._Q = np.zeros(self.model.nq)
         # drive integrators (N m): joints start at the holding torque at eta0
         self.integ = np.zeros(4 + n)
@@ -246,24 +252,25 @@ class MobileManipulatorPlant(Block):
         its start (for the wheel-angle integration). Few, plain ufunc calls: this is the
         hot loop (its Python cost is of the order of the Exudyn step itself)."""
         m = self.model
-        q, qd = m.q(), m.qd()
-        c, s = math.cos(q[2]), math.sin(q[2])
+        qd = m.qd()
+        c, s = self._cs if self._cs is not None else _cos_sin(m.q()[2])
+        self._cs = None
+        x0, x1, x2 = qd[:3].tolist()
         a = self._a
-        a[:4] = self.B @ (c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2])
+        a[:4] = self.B @ (c * x0 + s * x1, -s * x0 + c * x1, x2)
         a[4:] = qd[3:]
         if self.velocity_mode:
             e = cmd - a
             # anti-windup by clamping the integrator to the torque limit
-            self.integ = _clip(self.integ + self._ki * dt * e, self._tmin, self._tmax)
+            self.integ = _clip(self.integ + self._kidt * e, self._tmin, self._tmax)
             tau = _clip(self._kp * e + self.integ, self._tmin, self._tmax)
         else:
-            tau = cmd
-        tau = tau - self._fb * a - _clip(self._Mhalf_dt * a, self._cmin, self._fc)
-        Fb = self._Bt @ tau[:4]
+            tau = cmd.copy()
+        tau -= self._fb * a
+        tau -= _clip(self._Mhalf_dt * a, self._cmin, self._fc)
+        f0, f1, f2 = (self._Bt @ tau[:4]).tolist()
         Q = self._Q
-        Q[0] = c * Fb[0] - s * Fb[1]
-        Q[1] = s * Fb[0] + c * Fb[1]
-        Q[2] = Fb[2]
+        Q[:3] = (c * f0 - s * f1, s * f0 + c * f1, f2)
         Q[3:] = tau[4:]
         m.set_forces(Q)
         m.step(dt)
@@ -285,6 +292,7 @@ class MobileManipulatorPlant(Block):
             self.model.set_tip_wrench(wr[:3], wr[3:])
         if dt != self._dt_sub:
             self._Mhalf_dt = self._Mhalf / dt
+            self._kidt = self._ki * dt
             self._dt_sub = dt
         cmd = self._cmd
         cmd[:4] = self.u["wheel_cmd"]
@@ -313,11 +321,12 @@ class MobileManipulatorPlant(Block):
         y = self.y
         y["eta"][:] = q
         xi = y["xi"]
-        c, s = math.cos(q[2]), math.sin(q[2])
-        xi[0] = c * qd[0] + s * qd[1]
-        xi[1] = -s * qd[0] + c * qd[1]
-        xi[2:] = qd[2:]
-        w = self.B @ xi[:3]
+        c, s = self._cs = _cos_sin(q[2])  # reused by the next internal step
+        x0, x1, x2 = qd[:3].tolist()
+        xb = (c * x0 + s * x1, -s * x0 + c * x1, x2)
+        xi[:3] = xb
+        xi[3:] = qd[3:]
+        w = self.B @ xb
         y["wheel_speed"][:] = w
         m.tip_pose_rpy(y["ee_pose"])
         return w
@@ -358,6 +367,7 @@ class MobileManipulatorPlant(Block):
             self.model.set_payload(state["payload"])
             self.payload = state["payload"]
             self.model.set_state(state["q"], state["qd"])
+            self._cs = None
             self.integ = np.array(state["integ"])
             self.wheel_angle = np.array(state["wheel_angle"])
             self._rng.bit_generator.state = state["rng"]
