@@ -348,3 +348,42 @@ def test_hifi_stands_on_its_wheels_and_holds_the_arm(hifi_run):
     assert abs(q[2] - (s.d_v - b.model.static_sink())) < 2e-3
     assert np.abs(q[4:6]).max() < 0.01
     assert np.abs(r["eta"][-1, 3:] - s.home).max() < 2e-3  # zero joint-rate commands
+
+
+def test_plant_fmu_state_get_set_through_fmpy(build):
+    """fmi2GetFMUstate/fmi2SetFMUstate on the jr2_3r_plant FMU: replaying from a saved
+    state reproduces the run exactly, noise included."""
+    import fmpy
+    from fmpy.fmi2 import FMU2Slave
+
+    path = str(build("jr2_3r_plant"))
+    md = fmpy.read_model_description(path)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    f = FMU2Slave(guid=md.guid, unzipDirectory=fmpy.extract(path),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="p")
+    f.instantiate()
+    try:
+        f.setupExperiment(startTime=0.0)
+        f.setString([vr["actuator_mode"]], ["velocity"])
+        f.setReal([vr["noise_sigma"]], [0.01])
+        f.enterInitializationMode()
+        f.exitInitializationMode()
+        f.setReal([vr["wheel_cmd[1]"], vr["joint_cmd[1]"]], [2.0, 0.3])
+        outs = [vr["eta_meas[4]"], vr["eta[1]"], vr["wheel_angle[1]"]]
+        for k in range(50):
+            f.doStep(k * 1e-3, 1e-3)
+        st = f.getFMUstate()
+        runs = []
+        for _ in range(2):
+            f.setFMUstate(st)
+            run = []
+            for k in range(50, 70):
+                f.doStep(k * 1e-3, 1e-3)
+                run.append(f.getReal(outs))
+            runs.append(run)
+        f.freeFMUstate(st)
+        assert np.array_equal(np.array(runs[0]), np.array(runs[1]))
+        assert abs(runs[0][-1][1]) > 1e-4  # it moved
+    finally:
+        f.terminate()
+        f.freeInstance()
