@@ -269,7 +269,12 @@ def ssd_text(plant: str = "kinematic") -> str:
              '    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription"',
              '    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
              '    xmlns:mm="urn:mm-cosim:ssp:1">',
-             '  <ssd:System name="s5_ftc">', '    <ssd:Elements>']
+             '  <ssd:System name="s5_ftc">',
+             # SSP schema order: ParameterBindings before Elements
+             '    <ssd:ParameterBindings>',
+             '      <ssd:ParameterBinding source="nofault.ssv"/>',
+             '    </ssd:ParameterBindings>',
+             '    <ssd:Elements>']
     for comp in ("traj", "ctrl", "inj", "plant"):
         lines.append(f'      <ssd:Component name="{comp}" source="resources/{sources[comp]}.fmu" '
                      'type="application/x-fmu-sharedlibrary">')
@@ -291,12 +296,12 @@ def ssd_text(plant: str = "kinematic") -> str:
             lines.append(f'      <ssd:Connection startElement="{sc}" startConnector="{sp}[{i}]" '
                          f'endElement="{dc}" endConnector="{dp}[{i}]"/>')
     lines += ['    </ssd:Connections>',
-              '    <ssd:ParameterBindings>',
-              '      <ssd:ParameterBinding source="nofault.ssv"/>',
-              '    </ssd:ParameterBindings>',
               '    <ssd:Annotations>', '      <ssc:Annotation type="org.mm-cosim.metrics">',
-              '        <mm:Tracking desired="traj.pose_d" actual="plant.ee_pose" t_from="0.0"/>',
-              '        <mm:Metric name="peak_wheel_speed" kind="peak_abs" signal="plant.wheel_speed"/>',
+              # one wrapper element: the SSP schema allows a single child per ssc:Annotation
+              '        <mm:Metrics>',
+              '          <mm:Tracking desired="traj.pose_d" actual="plant.ee_pose" t_from="0.0"/>',
+              '          <mm:Metric name="peak_wheel_speed" kind="peak_abs" signal="plant.wheel_speed"/>',
+              '        </mm:Metrics>',
               '      </ssc:Annotation>', '    </ssd:Annotations>', '  </ssd:System>',
               f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{STOP["circle"]}">',
               '    <ssd:Annotations>', '      <ssc:Annotation type="org.mm-cosim.experiment">',
@@ -316,7 +321,7 @@ def ssv_text(name: str) -> str:
                 f"{'reduced-B inverse' if c.allocation == 'pi' else 'weighted pseudo-inverse'} allocation")
     elif what is None:
         what = (f"{c.task}, configuration {c.config}, actuators {c.failed[0]} and {c.failed[1]} dead from t = 0, "
-                "LOS on the differential-drive reduction" + (f" (run with --stop-time {STOP['setpoint']:g})" if c.task == "setpoint" else ""))
+                "LOS on the differential-drive reduction" + (f" (run to t = {STOP['setpoint']:g} s)" if c.task == "setpoint" else ""))
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', f"<!-- S5 case {name}: {what}. -->",
              f'<ssv:ParameterSet version="1.0" name="{name}"',
              '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">', '  <ssv:Parameters>']
