@@ -179,13 +179,30 @@ class FMUParticipant(Participant):
         self._get_real, self._set_real, self._do_step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
         self._state = "instantiated"
 
+    def _error_note(self) -> str | None:
+        """A message an mm_cosim FMU left in its resources folder (see fmi.slave)."""
+        if self._unzip is None:
+            return None
+        from ..fmi.slave import read_error_note
+
+        return read_error_note(self._unzip / "resources", self.name)
+
     def _detail(self, extra: str = "") -> str:
         msgs = [m for m in self.log if m.strip()]
         last = ""
-        if msgs:
+        # mm_cosim's BlockSlave logs the block's own exception first ("initialize failed:
+        # ...", "do_step failed at t=...: ..."); pythonfmu's generic "Fatal py exception
+        # encountered" line that follows says less, so prefer ours
+        ours = [m for m in msgs if m.lstrip().startswith(("initialize failed:", "do_step failed"))]
+        note = self._error_note()
+        if note:
+            last = note
+        elif ours:
+            last = ours[-1].strip().splitlines()[0]
+        elif msgs:
             # keep the message and the exception line of a traceback, not the whole stack
-            lines = [ln for ln in msgs[-1].splitlines() if ln.strip()]
-            last = lines[0] if len(lines) <= 2 else f"{lines[0]} ... {lines[-1]}"
+            lines = [ln.strip() for ln in msgs[-1].splitlines() if ln.strip()]
+            last = " ".join(lines) if len(lines) <= 2 else f"{lines[0]} ... {lines[-1]}"
         return "; ".join(x for x in (extra, last) if x)
 
     def _check(self, fn: str, st: int, t: float | None = None) -> None:

@@ -146,14 +146,19 @@ class BlockSlave(Fmi2Slave):
         self._t0 = float(start_time)
 
     def exit_initialization_mode(self):
-        for vr in self._pvr:
-            self._apply_real_param(vr)
-        for name, value in self._other.items():
-            self.block.set_param(name, value)
         try:
+            for vr in self._pvr:
+                self._apply_real_param(vr)
+            for name, value in self._other.items():
+                self.block.set_param(name, value)
             self.block.initialize(self._t0)
-        except Exception as e:  # report through the FMI logger, then fail the call
-            self.log(f"initialize failed: {e}\n{traceback.format_exc()}", Fmi2Status.error)
+        except Exception as e:
+            msg = f"initialize failed: {e}"
+            self.log(f"{msg}\n{traceback.format_exc()}", Fmi2Status.error)
+            # pythonfmu drops queued log messages and the exception text when a call
+            # raises, so the host would only see "Fatal py exception encountered";
+            # leave the message where a host can read it (mm_cosim's master does)
+            write_error_note(self.resources, self.instance_name, msg)
             raise
         self._initialized = True
 
@@ -207,6 +212,32 @@ class BlockSlave(Fmi2Slave):
             for i in out_idx:
                 SubElement(iu, "Unknown", {"index": str(i)})
         return root
+
+
+ERROR_NOTE = "mm_error_{instance}.txt"
+
+
+def write_error_note(resources: str | None, instance: str, message: str) -> None:
+    """Write ``message`` to ``resources/mm_error_<instance>.txt`` (best effort)."""
+    if not resources:
+        return
+    try:
+        with open(os.path.join(resources, ERROR_NOTE.format(instance=instance)), "w", encoding="utf-8") as f:
+            f.write(message)
+    except OSError:  # a read-only resources folder: the FMI log still has the message
+        pass
+
+
+def read_error_note(resources: str | os.PathLike, instance: str) -> str | None:
+    """The message left by :func:`write_error_note`, removed once read."""
+    p = os.path.join(resources, ERROR_NOTE.format(instance=instance))
+    try:
+        with open(p, encoding="utf-8") as f:
+            msg = f.read().strip()
+        os.remove(p)
+        return msg or None
+    except OSError:
+        return None
 
 
 def _getter(buf: np.ndarray, i: int):
