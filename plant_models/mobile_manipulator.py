@@ -201,12 +201,18 @@ class MobileManipulatorPlant(Block):
         self._a = np.zeros(4 + n)
         self._cmd = np.zeros(4 + n)
         self._cs = None
+        # plain-float copies for the hot loop
+        self._Bl = self.B.tolist()
+        self._Btl = self._Bt.tolist()
+        self._kp_l, self._tmax_l = self._kp.tolist(), self._tmax.tolist()
+        self._fb_l, self._fc_l = self._fb.tolist(), self._fc.tolist()
         self._Q = np.zeros(self.model.nq)
         # drive integrators (N m): joints start at the holding torque at eta0
         self.integ = np.zeros(4 + n)
         if self.velocity_mode:
             hold = -self.model.rhs()[self.model.arm_slice]
             self.integ[4:] = np.clip(hold, -self._tmax[4:], self._tmax[4:])
+        self.integ = self.integ.tolist()  # plain floats (hot loop); the hifi plant takes lists too
         self.wheel_angle = np.zeros(4)
         self.payload = 0.0
         self._rng = np.random.default_rng(int(p["noise_seed"]))
@@ -247,34 +253,45 @@ class MobileManipulatorPlant(Block):
         c, s = math.cos(q[2]), math.sin(q[2])
         return np.array([c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]])
 
-    def _substep(self, dt: float, cmd: np.ndarray) -> np.ndarray:
+    def _substep(self, dt: float, cmd: np.ndarray) -> list:
         """One internal step with commands ``cmd`` (4 + n); returns the wheel speeds at
-        its start (for the wheel-angle integration). Few, plain ufunc calls: this is the
-        hot loop (its Python cost is of the order of the Exudyn step itself)."""
+        its start (for the wheel-angle integration). This is the hot loop: plain Python
+        floats are faster than numpy calls on 10-element vectors (measured 7.7 vs 11.5 us)."""
         m = self.model
-        qd = m.qd()
+        qd = m.qd().tolist()
         c, s = self._cs if self._cs is not None else _cos_sin(m.q()[2])
         self._cs = None
-        x0, x1, x2 = qd[:3].tolist()
-        a = self._a
-        a[:4] = self.B @ (c * x0 + s * x1, -s * x0 + c * x1, x2)
-        a[4:] = qd[3:]
-        if self.velocity_mode:
-            e = cmd - a
-            # anti-windup by clamping the integrator to the torque limit
-            self.integ = _clip(self.integ + self._kidt * e, self._tmin, self._tmax)
-            tau = _clip(self._kp * e + self.integ, self._tmin, self._tmax)
-        else:
-            tau = cmd.copy()
-        tau -= self._fb * a
-        tau -= _clip(self._Mhalf_dt * a, self._cmin, self._fc)
-        f0, f1, f2 = (self._Bt @ tau[:4]).tolist()
-        Q = self._Q
-        Q[:3] = (c * f0 - s * f1, s * f0 + c * f1, f2)
-        Q[3:] = tau[4:]
-        m.set_forces(Q)
+        x0, x1, x2 = qd[0], qd[1], qd[2]
+        u, v = c * x0 + s * x1, -s * x0 + c * x1
+        a = [r0 * u + r1 * v + r2 * x2 for r0, r1, r2 in self._Bl] + qd[3:]
+        integ, tmax, fb, fc, Md = self.integ, self._tmax_l, self._fb_l, self._fc_l, self._Md_l
+        tau = [0.0] * len(a)
+        vel = self.velocity_mode
+        cl = self._cmd_l
+        for i, ai in enumerate(a):
+            tm = tmax[i]
+            if vel:
+                e = cl[i] - ai
+                # anti-windup by clamping the integrator to the torque limit
+                ii = integ[i] + self._kidt_l[i] * e
+                ii = tm if ii > tm else (-tm if ii < -tm else ii)
+                integ[i] = ii
+                t = self._kp_l[i] * e + ii
+                t = tm if t > tm else (-tm if t < -tm else t)
+            else:
+                t = cl[i]
+            f = Md[i] * ai  # stick-slip Coulomb, limited to c
+            cc = fc[i]
+            f = cc if f > cc else (-cc if f < -cc else f)
+            tau[i] = t - fb[i] * ai - f
+        t0, t1, t2, t3 = tau[0], tau[1], tau[2], tau[3]
+        (b00, b01, b02, b03), (b10, b11, b12, b13), (b20, b21, b22, b23) = self._Btl
+        f0 = b00 * t0 + b01 * t1 + b02 * t2 + b03 * t3
+        f1 = b10 * t0 + b11 * t1 + b12 * t2 + b13 * t3
+        f2 = b20 * t0 + b21 * t1 + b22 * t2 + b23 * t3
+        m.set_forces([c * f0 - s * f1, s * f0 + c * f1, f2] + tau[4:])
         m.step(dt)
-        return a[:4].copy()
+        return a[:4]
 
     def do_step(self, t: float, h: float) -> None:
         if h != self._h:
@@ -291,6 +308,8 @@ class MobileManipulatorPlant(Block):
         if self.model._wrench_set or wr.any():
             self.model.set_tip_wrench(wr[:3], wr[3:])
         if dt != self._dt_sub:
+            self._Md_l = (self._Mhalf / dt).tolist()
+            self._kidt_l = (self._ki * dt).tolist()
             self._Mhalf_dt = self._Mhalf / dt
             self._kidt = self._ki * dt
             self._dt_sub = dt
@@ -299,6 +318,7 @@ class MobileManipulatorPlant(Block):
         cmd[4:] = self.u["joint_cmd"]
         lim = self._vmax if self.velocity_mode else self._tmax
         _clip(cmd, -lim, lim, out=cmd)
+        self._cmd_l = cmd.tolist()
         if self.exact_wheel_angle:
             for _ in range(nsub):
                 self._substep(dt, cmd)
@@ -306,9 +326,9 @@ class MobileManipulatorPlant(Block):
             self._add_noise()
             return
         # wheel angles: trapezoid over the internal steps (wheel speeds at the step ends)
-        acc = self._substep(dt, cmd)
+        acc = np.array(self._substep(dt, cmd))
         for _ in range(nsub - 1):
-            acc += 2.0 * self._substep(dt, cmd)
+            acc += 2.0 * np.array(self._substep(dt, cmd))
         acc += self._update_outputs()
         self.wheel_angle += (0.5 * dt) * acc
         self.y["wheel_angle"][:] = self.wheel_angle
@@ -353,7 +373,7 @@ class MobileManipulatorPlant(Block):
         st = {"u": {k: v.tolist() for k, v in self.u.items()}, "y": {k: v.tolist() for k, v in self.y.items()},
               "p": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.p.items()}}
         if hasattr(self, "model"):
-            st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(), integ=self.integ.tolist(), wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
+            st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(), integ=np.asarray(self.integ, dtype=float).tolist(), wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
                       rng=self._rng.bit_generator.state)
         return st
 
@@ -368,7 +388,7 @@ class MobileManipulatorPlant(Block):
             self.payload = state["payload"]
             self.model.set_state(state["q"], state["qd"])
             self._cs = None
-            self.integ = np.array(state["integ"])
+            self.integ = list(state["integ"])
             self.wheel_angle = np.array(state["wheel_angle"])
             self._rng.bit_generator.state = state["rng"]
 
