@@ -326,11 +326,13 @@ class MobileManipulatorPlant(Block):
             self._add_noise()
             return
         # wheel angles: trapezoid over the internal steps (wheel speeds at the step ends)
-        acc = np.array(self._substep(dt, cmd))
+        acc = self._substep(dt, cmd)
         for _ in range(nsub - 1):
-            acc += 2.0 * np.array(self._substep(dt, cmd))
-        acc += self._update_outputs()
-        self.wheel_angle += (0.5 * dt) * acc
+            acc = [x + 2.0 * y for x, y in zip(acc, self._substep(dt, cmd))]
+        hd = 0.5 * dt
+        wa = self.wheel_angle
+        for i, (x, y) in enumerate(zip(acc, self._update_outputs())):
+            wa[i] += hd * (x + y)
         self.y["wheel_angle"][:] = self.wheel_angle
         self._add_noise()
 
@@ -343,10 +345,10 @@ class MobileManipulatorPlant(Block):
         xi = y["xi"]
         c, s = self._cs = _cos_sin(q[2])  # reused by the next internal step
         x0, x1, x2 = qd[:3].tolist()
-        xb = (c * x0 + s * x1, -s * x0 + c * x1, x2)
-        xi[:3] = xb
+        u, v = c * x0 + s * x1, -s * x0 + c * x1
+        xi[:3] = (u, v, x2)
         xi[3:] = qd[3:]
-        w = self.B @ xb
+        w = [r0 * u + r1 * v + r2 * x2 for r0, r1, r2 in self._Bl]
         y["wheel_speed"][:] = w
         m.tip_pose_rpy(y["ee_pose"])
         return w
