@@ -258,9 +258,11 @@ class MobileManipulatorPlant(Block):
         its start (for the wheel-angle integration). This is the hot loop: plain Python
         floats are faster than numpy calls on 10-element vectors (measured 7.7 vs 11.5 us)."""
         m = self.model
-        qd = m.qd().tolist()
-        c, s = self._cs if self._cs is not None else _cos_sin(m.q()[2])
-        self._cs = None
+        if self._cs is not None:  # the state the outputs were computed from
+            qd, (c, s) = self._qd_l, self._cs
+            self._cs = None
+        else:
+            qd, (c, s) = m.qd().tolist(), _cos_sin(m.q()[2])
         x0, x1, x2 = qd[0], qd[1], qd[2]
         u, v = c * x0 + s * x1, -s * x0 + c * x1
         a = [r0 * u + r1 * v + r2 * x2 for r0, r1, r2 in self._Bl] + qd[3:]
@@ -305,7 +307,7 @@ class MobileManipulatorPlant(Block):
             self.model.set_payload(pm)
             self.payload = pm
         wr = self.u["wrench"]
-        if self.model._wrench_set or wr.any():
+        if self.model._wrench_set or any(wr.tolist()):
             self.model.set_tip_wrench(wr[:3], wr[3:])
         if dt != self._dt_sub:
             self._Md_l = (self._Mhalf / dt).tolist()
@@ -343,8 +345,9 @@ class MobileManipulatorPlant(Block):
         y = self.y
         y["eta"][:] = q
         xi = y["xi"]
-        c, s = self._cs = _cos_sin(q[2])  # reused by the next internal step
-        x0, x1, x2 = qd[:3].tolist()
+        c, s = self._cs = _cos_sin(q[2])  # reused by the next internal step,
+        self._qd_l = ql = qd.tolist()       # as are the rates
+        x0, x1, x2 = ql[0], ql[1], ql[2]
         u, v = c * x0 + s * x1, -s * x0 + c * x1
         xi[:3] = (u, v, x2)
         xi[3:] = qd[3:]
