@@ -238,7 +238,9 @@ class FTCPlatformDynamic(_PlatformBase):
         if pm != self._payload:
             self._payload = pm
             self.mbs.SetObjectParameter(self.obj, "massMatrix", exu.MatrixContainer(self._mass()))
-        if self.solver is None or self._h != h:
+        # hosts that accumulate time (FMPy: h = t_next - t) pass steps that differ from
+        # the nominal one in the last bits; only a real change of step re-initialises
+        if self.solver is None or abs(self._h - h) > 1e-9 * h:
             s = self.settings
             s.timeIntegration.numberOfSteps = int(p["substeps"])
             s.timeIntegration.startTime = t

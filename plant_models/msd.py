@@ -34,7 +34,7 @@ class MassSpringDamper(Block):
         self._h = h
 
     def do_step(self, t: float, h: float) -> None:
-        if self._h != h:
+        if self._h is None or abs(self._h - h) > 1e-9 * h:  # FMPy passes t_next - t
             self._discretise(h)
         z = self._phi @ np.array([self.state[0], self.state[1], self.u["F"][0]])
         self.state = z[:2]

@@ -40,24 +40,59 @@ def exported(tmp_path_factory):
     return get
 
 
+def _input_signal(cls, t0, h):
+    """A smooth, deterministic excitation of every input: start value at t0, then a
+    slow sine (so that routing or value-reference errors change the outputs)."""
+    w = 2.0 / (N_STEPS * h)
+    sig = {}
+    for k, port in enumerate(cls.INPUTS):
+        start = port.start_array()
+        amp = 0.05 * (1.0 + np.abs(start))
+        phase = 0.3 * np.arange(port.size)
+        sig[port.name] = lambda t, s=start, a=amp, ph=phase, kk=k: s + a * np.sin(w * (t - t0) * (1 + 0.1 * kk) + ph) - a * np.sin(ph)
+    return sig
+
+
 @pytest.mark.parametrize("name", BLOCKS)
 def test_block_exports_clean_and_matches_in_process(name, exported):
     fmu = exported(name)
     errors = [p for p in check_fmu(fmu) if p.severity == "error"]
     assert not errors, "\n".join(map(str, errors))
     md = read_model_description(str(fmu))
-    t0, _, h = _block_class(name).DEFAULT_EXPERIMENT
+    cls = _block_class(name)
+    t0, _, h = cls.DEFAULT_EXPERIMENT
     stop = t0 + N_STEPS * h
     outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    sig = _input_signal(cls, t0, h)
+    times = t0 + h * np.arange(N_STEPS + 1)
+    inp = None
+    if cls.INPUTS:
+        cols = [("time", np.float64)] + [(n, np.float64) for p in cls.INPUTS for n in p.names()]
+        inp = np.zeros(len(times), dtype=cols)
+        inp["time"] = times
+        for p in cls.INPUTS:
+            vals = np.array([sig[p.name](t) for t in times])
+            for i, n in enumerate(p.names()):
+                inp[n] = vals[:, i]
     res = simulate_fmu(str(fmu), start_time=t0, stop_time=stop, step_size=h, output_interval=h,
-                       output=outputs)
-    ref = run_block(_block_class(name)(), t0, h, N_STEPS)
-    # same code and same start values on both sides: equal up to float round-off of
-    # the time grid (FMPy computes t = t0 + n*h as we do)
+                       output=outputs, input=inp)
+
+    def drive(t, b):
+        for p in cls.INPUTS:
+            b.u[p.name][:] = sig[p.name](t)
+
+    ref = run_block(cls(), t0, h, N_STEPS, drive)
+    # same code, same start values, same input samples at t0 + n*h on both sides: equal
+    # up to float round-off (FMPy interpolates inputs linearly between our samples and
+    # evaluates them exactly at the sample times)
     assert len(res) == N_STEPS + 1
-    for port in _block_class(name).OUTPUTS:
+    moved = False
+    for port in cls.OUTPUTS:
         got = np.column_stack([res[n] for n in port.names()])
         np.testing.assert_allclose(got, ref[port.name], rtol=1e-9, atol=1e-12, err_msg=f"{name}.{port.name}")
+        moved |= bool(np.ptp(got) > 0)
+    if cls.INPUTS:
+        assert moved, f"{name}: no output responds to its inputs within {N_STEPS} steps"
 
 
 def test_model_description_quality(exported):
