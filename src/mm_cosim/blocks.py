@@ -33,13 +33,25 @@ from .errors import ConfigError
 
 @dataclass(frozen=True)
 class Port:
-    """A real-valued input or output of ``size`` elements, with SI ``unit`` ("1" for none)."""
+    """A real-valued input or output of ``size`` elements, with SI ``unit`` ("1" for none).
+
+    ``units`` gives one unit per element where they differ (a pose ``[x, y, z, roll,
+    pitch, yaw]`` is ``("m", "m", "m", "rad", "rad", "rad")``); it overrides ``unit``.
+    """
 
     name: str
     size: int = 1
     unit: str = "1"
     description: str = ""
     start: float | tuple[float, ...] = 0.0
+    units: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        if self.units is not None and len(self.units) != self.size:
+            raise ValueError(f"port {self.name}: {len(self.units)} units for {self.size} elements")
+
+    def element_units(self) -> list[str]:
+        return list(self.units) if self.units is not None else [self.unit] * self.size
 
     def names(self) -> list[str]:
         if self.size == 1:

@@ -88,11 +88,11 @@ class BlockSlave(Fmi2Slave):
                 view = self._buf[off:off + port.size]
                 view[:] = port.start_array()
                 store[port.name] = view
-                for i, nm in enumerate(port.names()):
+                for i, (nm, unit) in enumerate(zip(port.names(), port.element_units())):
                     self._reg(Real(nm, causality=caus, description=port.description,
                                    variability=Fmi2Variability.continuous,
                                    getter=_getter(self._buf, off + i), setter=_setter(self._buf, off + i)),
-                              port.unit)
+                              unit)
                 off += port.size
         for prm in rparams:
             val = np.broadcast_to(np.asarray(self.block.p[prm.name], dtype=float), (prm.size,))
