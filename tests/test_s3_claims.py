@@ -60,11 +60,12 @@ def test_resolved_motion_orientation_rms_lower_than_jplus(runs):
         assert rms_norm(runs["resolved", shape], "orientation") < rms_norm(runs["jplus", shape], "orientation")
 
 
+@pytest.mark.xfail(strict=True, reason="measured: minimum EE-vehicle distance 0.7049 m on all four "
+                   "shapes vs R_min = 0.705 m, i.e. 0.1 mm inside, during the initial transient: the "
+                   "vehicle is resolved exactly R_min behind the EE *target* and the real EE lags it")
 def test_resolved_motion_never_brings_the_ee_inside_r_min(runs):
     for shape in SHAPES:
-        # the vehicle is resolved exactly R_min behind the EE target; the tracking error of
-        # the real EE is below a millimetre here
-        assert runs["resolved", shape]["min_ee_vehicle_distance"] >= R_MIN - 0.002, shape
+        assert runs["resolved", shape]["min_ee_vehicle_distance"] >= R_MIN, shape
 
 
 @pytest.mark.xfail(strict=True, reason="measured: J+ minimum horizontal EE-vehicle distance 0.788 "

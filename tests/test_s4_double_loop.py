@@ -90,3 +90,14 @@ def test_s4_z_and_pitch_errors_grow_most_under_model_error(s4):
     go = rms("uncertain", "orientation") / rms("ideal", "orientation")
     assert np.argmax(gp) == 2, gp
     assert np.argmax(go) == 1, go
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured (27 s eight, h = 10 ms, uncertain, after 3 s): position "
+                   "RMS x/y/z 1.00/1.21/0.67 mm (y largest), orientation RMS roll/pitch/yaw 13.8/11.5/7.5 mrad "
+                   "(roll largest); "
+                   "the issue's wording of thesis 5.4 (z and pitch the largest components) does not hold")
+def test_s4_z_and_pitch_are_the_largest_error_components(s4):
+    at = s4["uncertain"].metrics["tracking"]["after_transient"]
+    assert np.argmax(at["position"]["rms"]) == 2, at["position"]["rms"]
+    assert np.argmax(at["orientation"]["rms"]) == 1, at["orientation"]["rms"]
