@@ -261,11 +261,7 @@ class MobileManipulatorHifiPlant(MobileManipulatorPlant):
         self.wheel_angle = q[6:10].copy()
         y["wheel_angle"][:] = self.wheel_angle
         y["wheel_speed"][:] = qd[6:10]
-        pos, R = m.tip_pose()
-        y["ee_pose"][:3] = pos
-        from .tree import rpy_from_matrix
-
-        y["ee_pose"][3:] = rpy_from_matrix(R)
+        m.tip_pose_rpy(y["ee_pose"])
         return qd[6:10]
 
     def get_state(self):

@@ -47,7 +47,7 @@ import numpy as np
 from mm_cosim.blocks import Block, Param, Port
 from mm_cosim.errors import ConfigError
 
-from .tree import MobileManipulatorSpec, TreeModel, rpy_from_matrix
+from .tree import MobileManipulatorSpec, TreeModel
 
 MODES = ("torque", "velocity")
 
@@ -179,7 +179,6 @@ class MobileManipulatorPlant(Block):
         kp[kp < 0] = bw * Mj[kp < 0]
         ki = vec("joint_ki")
         ki[ki < 0] = kp[ki < 0] * bw / 4.0
-        self._jkp, self._jki = kp, ki
         ff = p["friction_factor"]
         self._Rt = np.eye(3)
         cat = np.concatenate
@@ -248,10 +247,6 @@ class MobileManipulatorPlant(Block):
     # -- helpers -----------------------------------------------------------------------------
     def _vec(self, name: str) -> np.ndarray:
         return np.array(np.broadcast_to(np.asarray(self.p[name], dtype=float), (self._n,)))
-
-    def _body_rates(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        c, s = math.cos(q[2]), math.sin(q[2])
-        return np.array([c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[2]])
 
     def _substep(self, dt: float, cmd: np.ndarray) -> list:
         """One internal step with commands ``cmd`` (4 + n); returns the wheel speeds at
@@ -378,7 +373,9 @@ class MobileManipulatorPlant(Block):
         st = {"u": {k: v.tolist() for k, v in self.u.items()}, "y": {k: v.tolist() for k, v in self.y.items()},
               "p": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.p.items()}}
         if hasattr(self, "model"):
-            st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(), integ=np.asarray(self.integ, dtype=float).tolist(), wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
+            st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(),
+                      integ=np.asarray(self.integ, dtype=float).tolist(),
+                      wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
                       rng=self._rng.bit_generator.state)
         return st
 
