@@ -28,9 +28,15 @@ is the force that would stop the coordinate within one internal step, limited to
 
 Velocity mode: every internal step, a drive PI loop ``tau = kp e + ki int(e)`` with
 ``e = sat(cmd) - rate``, saturated at the torque limit, the integrator clamped to the
-torque limit (anti-windup), as JR2's built-in drive PID or a CiA 402 drive in profile-velocity mode.
+torque limit (anti-windup), as JR2's built-in drive PID or a CiA 402 drive in
+profile-velocity mode.
 The joint integrators start at the static holding torque at ``eta0`` (a drive that
 has been holding the arm), so a zero command keeps the robot at rest.
+
+Dynamics: Exudyn builds M(q), Coriolis and gravity from the robot description; the
+thesis' Newton-Euler recursion (eq. 3.5-3.10, with sign/index typos, e.g. a missing
+``+`` and cross product in 3.6 and 3.10) is not transcribed. The model is checked against
+Pinocchio (CRBA/RNEA) on the URDF of the same description instead (tests/test_plants.py).
 
 Time: each communication step ``h`` is split into ``max(substeps, ceil(h /
 max_internal_step))`` equal internal steps; commands are held over the communication
