@@ -69,6 +69,12 @@ def system_metrics(pkg: SspPackage, columns: dict[str, np.ndarray]) -> dict:
             except KeyError as e:
                 raise ConfigError(f"metric {ln} {attrs}: no recorded signal or attribute {e}",
                                   source=src, element=ln) from None
+    # the documented metrics.json shape has "position"/"orientation" at the top level
+    # ({"position": {"rms": [x, y, z], "itae": [...], "max_norm": v}, ...}); an explicit
+    # mm:Metric of that name wins
+    for key in ("position", "orientation"):
+        if key in out.get("tracking", {}) and key not in out:
+            out[key] = out["tracking"][key]
     return out
 
 

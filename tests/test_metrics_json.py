@@ -1,0 +1,21 @@
+"""metrics.json has the documented top-level shape for every system with a tracking target."""
+import json
+
+import numpy as np
+
+from mm_cosim.cosim import run_ssp
+from mm_cosim.metrics import signal_matrix, tracking_metrics
+
+
+def test_metrics_json_top_level_position_orientation(tmp_path):
+    r = run_ssp("ssp/s3_resolved", ssv="eight", stop_time=0.5, out=tmp_path / "run")
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    for part in ("position", "orientation"):
+        assert len(m[part]["rms"]) == 3 and len(m[part]["itae"]) == 3
+        assert m[part]["max_norm"] >= max(m[part]["rms"])
+    # recomputed from the recorded columns, not trusted
+    ref = tracking_metrics(r.columns["time"], signal_matrix(r.columns, "traj.pose_d"),
+                           signal_matrix(r.columns, "plant.ee_pose"))
+    np.testing.assert_allclose(m["position"]["rms"], ref["position"]["rms"], rtol=1e-12)
+    np.testing.assert_allclose(m["orientation"]["itae"], ref["orientation"]["itae"], rtol=1e-12)
+    assert m["position"]["max_norm"] > 0
