@@ -95,7 +95,13 @@ def main(argv=None) -> int:
     ap.add_argument("--label", action="append", dest="labels", help="one per RUN (default: folder names)")
     ap.add_argument("--title")
     a = ap.parse_args(argv)
-    print(plot_tracking(a.runs, a.output, labels=a.labels, title=a.title))
+    from .errors import ConfigError, MMCosimError
+
+    try:
+        print(plot_tracking(a.runs, a.output, labels=a.labels, title=a.title))
+    except MMCosimError as e:  # same contract as mm-cosim: message, no traceback
+        print(f"plots_tracking: error: {e}", file=__import__("sys").stderr)
+        return 2 if isinstance(e, ConfigError) else 1
     return 0
 
 

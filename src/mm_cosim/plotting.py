@@ -114,3 +114,7 @@ def plot_runs(runs: Sequence[str | os.PathLike | RunResult], out_png: str | os.P
 
     plt.close(fig)
     return out
+
+
+# figure kinds of other modules register themselves on import
+from . import plots_tracking as _plots_tracking  # noqa: E402,F401  (registers "tracking3d")

@@ -111,6 +111,11 @@ def run(args: argparse.Namespace) -> int:
 
         png = plot_runs([res], out / "plot.png", title=f"{pkg.name} ({res.status})", labels=[pkg.name])
         con.print(f"plot: {png}")
+        if (res.metrics or {}).get("tracking"):
+            # the thesis-style figure: 3-D desired vs actual path, error norm, per-axis errors
+            png = plot_runs([res], out / "tracking.png", kind="tracking3d",
+                            title=f"{pkg.name} ({res.status})", labels=[pkg.name])
+            con.print(f"tracking figure: {png}")
     con.print(f"results: {res.out_dir}")
     if res.error is not None:
         raise res.error
