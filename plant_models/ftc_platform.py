@@ -33,20 +33,23 @@ import numpy as np
 from mm_cosim.blocks import Block, Param, Port
 from mm_cosim.control.ftc import ROBOT
 from mm_cosim.errors import ConfigError
+from .mobile_manipulator import POSE_UNITS, WRENCH_UNITS  # one unit per pose/wrench element
 
 _W = ROBOT.wheels
 
 _PORTS_IN = (Port("wheel_cmd", 4, "rad/s", "wheel command FL FR RL RR (rad/s; N.m in torque mode)"),
              Port("payload_mass", 1, "kg", "payload mass on the platform"),
-             Port("wrench", 6, "1", "external wrench [Fx N, Fy N, Fz N, Mx N.m, My N.m, Mz N.m] (inertial)"))
-_PORTS_OUT = (Port("eta", 3, "1", "pose [x m, y m, psi rad]"),
-              Port("xi", 3, "1", "body twist [u m/s, v m/s, r rad/s]"),
+             Port("wrench", 6, description="external wrench [Fx N, Fy N, Fz N, Mx N.m, My N.m, Mz N.m] (inertial)",
+                  units=WRENCH_UNITS))
+_ETA_U, _XI_U = ("m", "m", "rad"), ("m/s", "m/s", "rad/s")
+_PORTS_OUT = (Port("eta", 3, description="pose [x m, y m, psi rad]", units=_ETA_U),
+              Port("xi", 3, description="body twist [u m/s, v m/s, r rad/s]", units=_XI_U),
               Port("wheel_angle", 4, "rad", "wheel angle FL FR RL RR"),
               Port("wheel_speed", 4, "rad/s", "wheel speed FL FR RL RR"),
-              Port("ee_pose", 6, "1", "platform frame [x, y, z m, roll, pitch, yaw rad]"),
-              Port("eta_meas", 3, "1", "measured pose (noisy)"),
-              Port("xi_meas", 3, "1", "measured body twist (noisy)"),
-              Port("ee_pose_meas", 6, "1", "measured platform frame (noisy)"))
+              Port("ee_pose", 6, description="platform frame [x, y, z m, roll, pitch, yaw rad]", units=POSE_UNITS),
+              Port("eta_meas", 3, description="measured pose (noisy)", units=_ETA_U),
+              Port("xi_meas", 3, description="measured body twist (noisy)", units=_XI_U),
+              Port("ee_pose_meas", 6, description="measured platform frame (noisy)", units=POSE_UNITS))
 _COMMON = (Param("config", 1, "1", "roller configuration 1..4 (docs/ftc.md)"),
            Param("wheel_radius", _W.radius, "m", "wheel radius"),
            Param("lx", _W.lx, "m", "half wheelbase"),

@@ -56,26 +56,33 @@ from mm_cosim.errors import ConfigError
 from .tree import MobileManipulatorSpec, TreeModel
 
 MODES = ("torque", "velocity")
+POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+WRENCH_UNITS = ("N", "N", "N", "N.m", "N.m", "N.m")
 
 
 def plant_ports(n: int) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
-    """The plant port scheme for ``n`` arm joints (inputs, outputs)."""
+    """The plant port scheme for ``n`` arm joints (inputs, outputs). Commands keep unit
+    "1": they are N.m or rad/s depending on ``actuator_mode``."""
     m = 3 + n
+    eta_u = ("m", "m") + ("rad",) * (1 + n)
+    xi_u = ("m/s", "m/s") + ("rad/s",) * (1 + n)
     ins = (
         Port("wheel_cmd", 4, "1", "wheel command FL, FR, RL, RR: N.m (torque mode) or rad/s (velocity mode)"),
         Port("joint_cmd", n, "1", "joint command: N.m (torque mode) or rad/s (velocity mode)"),
         Port("payload_mass", 1, "kg", "payload point mass at the end-effector"),
-        Port("wrench", 6, "1", "external force (N) and torque (N.m) on the end-effector, world frame"),
+        Port("wrench", 6, description="external force (N) and torque (N.m) on the end-effector, world frame",
+             units=WRENCH_UNITS),
     )
     outs = (
-        Port("eta", m, "1", "x_v, y_v (m), theta_v (rad), joint angles (rad)"),
-        Port("xi", m, "1", "body twist u, v (m/s), r (rad/s), joint rates (rad/s)"),
+        Port("eta", m, description="x_v, y_v (m), theta_v (rad), joint angles (rad)", units=eta_u),
+        Port("xi", m, description="body twist u, v (m/s), r (rad/s), joint rates (rad/s)", units=xi_u),
         Port("wheel_angle", 4, "rad", "wheel angles FL, FR, RL, RR"),
         Port("wheel_speed", 4, "rad/s", "wheel speeds FL, FR, RL, RR"),
-        Port("ee_pose", 6, "1", "end-effector x, y, z (m) and roll, pitch, yaw (rad), world frame"),
-        Port("eta_meas", m, "1", "eta + sensor noise"),
-        Port("xi_meas", m, "1", "xi + sensor noise"),
-        Port("ee_pose_meas", 6, "1", "ee_pose + sensor noise"),
+        Port("ee_pose", 6, description="end-effector x, y, z (m) and roll, pitch, yaw (rad), world frame",
+             units=POSE_UNITS),
+        Port("eta_meas", m, description="eta + sensor noise", units=eta_u),
+        Port("xi_meas", m, description="xi + sensor noise", units=xi_u),
+        Port("ee_pose_meas", 6, description="ee_pose + sensor noise", units=POSE_UNITS),
     )
     return ins, outs
 
