@@ -28,40 +28,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
-def ht(R=None, p=None) -> np.ndarray:
-    """4x4 homogeneous transformation from rotation ``R`` and translation ``p``."""
-    T = np.eye(4)
-    if R is not None:
-        T[:3, :3] = R
-    if p is not None:
-        T[:3, 3] = p
-    return T
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) (URDF / ZYX convention)."""
-    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
-
-
-def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`rpy_matrix`: (roll, pitch, yaw), pitch in [-pi/2, pi/2]."""
-    r00, r10, r20, r21, r22 = float(R[0, 0]), float(R[1, 0]), float(R[2, 0]), float(R[2, 1]), float(R[2, 2])
-    return np.array([math.atan2(r21, r22), math.atan2(-r20, math.hypot(r00, r10)), math.atan2(r10, r00)])
+# one set of rotation helpers for the whole project (same conventions as the FK module)
+from mm_cosim.kinematics.frames import matrix_to_rpy as rpy_from_matrix  # noqa: E402,F401
+from mm_cosim.kinematics.frames import rotx as rot_x  # noqa: E402
+from mm_cosim.kinematics.frames import roty as rot_y  # noqa: E402,F401
+from mm_cosim.kinematics.frames import rotz as rot_z  # noqa: E402
+from mm_cosim.kinematics.frames import rpy_to_matrix as rpy_matrix  # noqa: E402,F401
+from mm_cosim.kinematics.frames import transform as ht  # noqa: E402
 
 
 def mdh(alpha: float, a: float, d: float, offset: float) -> np.ndarray:

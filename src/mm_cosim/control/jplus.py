@@ -26,18 +26,13 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..kinematics.frames import matrix_to_rpy, rpy_to_matrix
+from ..kinematics.frames import matrix_to_rpy, rotz, rpy_to_matrix
 
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError
 
 
 # -- small SO(3)/planar helpers -----------------------------------------------------------
-def rotz(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def rpy_matrix(rpy) -> np.ndarray:
     """R = Rz(yaw) Ry(pitch) Rx(roll)."""
     return rpy_to_matrix(float(rpy[0]), float(rpy[1]), float(rpy[2]))

@@ -33,8 +33,8 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def matrix_to_rpy(R: np.ndarray) -> np.ndarray:
     """Inverse of :func:`rpy_to_matrix` (pitch in [-π/2, π/2]); at pitch = ±π/2 roll is set to 0."""
-    sp = -R[2, 0]
-    pitch = math.asin(max(-1.0, min(1.0, sp)))
+    # atan2 of the pitch (not asin of R[2, 0]) keeps full precision near ±π/2
+    pitch = math.atan2(-float(R[2, 0]), math.hypot(float(R[0, 0]), float(R[1, 0])))
     if abs(R[2, 0]) > 1.0 - 1e-12:
         return np.array([0.0, pitch, math.atan2(-R[0, 1], R[1, 1])])
     return np.array([math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])])
