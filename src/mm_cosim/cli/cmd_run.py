@@ -103,7 +103,12 @@ def run(args: argparse.Namespace) -> int:
         t = Table(title="metrics")
         t.add_column("metric")
         t.add_column("value", justify="right")
-        for k, v in _flatten(res.metrics):
+        shown = dict(res.metrics)
+        if "tracking" in shown:  # top-level position/orientation repeat tracking.*
+            for key in ("position", "orientation"):
+                if shown.get(key) is shown["tracking"].get(key):
+                    shown.pop(key)
+        for k, v in _flatten(shown):
             t.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
         con.print(t)
     if args.plot and res.columns and len(res.columns["time"]) > 1:
