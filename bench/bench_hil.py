@@ -153,4 +153,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mm_cosim.cli.main import exit_without_teardown
+
+    exit_without_teardown(main())

@@ -93,4 +93,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from mm_cosim.cli.main import exit_without_teardown
+
+    exit_without_teardown(main())

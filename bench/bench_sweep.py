@@ -95,4 +95,6 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from mm_cosim.cli.main import exit_without_teardown
+
+    exit_without_teardown(main())
