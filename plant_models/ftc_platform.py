@@ -5,7 +5,7 @@ Both follow the plant port scheme of docs/CONTRIBUTING.md with no arm (n = 0): i
 (3), ``wheel_angle``/``wheel_speed`` (4), ``ee_pose`` (6, the platform frame at z = 0),
 and the noisy ``*_meas`` copies (``noise_sigma``, seeded by ``noise_seed``).
 
-Wheel/roller layout: roller configuration ``config`` 1..4 (:data:`mm_cosim.control.ftc.CONFIGS`,
+Wheel/roller layout: roller configuration ``config`` 1..4 (:data:`mm_cosim.kinematics.mecanum.CONFIGS`,
 docs/ftc.md), wheel radius ``wheel_radius``, half wheelbase ``lx``, half track ``ly``; defaults from
 ``load_robot("ftc_platform")`` (the thesis' 253 mm "diameter of wheel" cannot fit a 335 x 310 mm
 platform; the robot file takes 100 mm and keeps 253 mm as a documented alternative).
@@ -31,10 +31,12 @@ from __future__ import annotations
 import numpy as np
 
 from mm_cosim.blocks import Block, Param, Port
-from mm_cosim.control.ftc import ROBOT
 from mm_cosim.errors import ConfigError
+from mm_cosim.kinematics.mecanum import config_matrix  # the kinematics', not the controller's, B
+from mm_cosim.robots import load_robot
 from .mobile_manipulator import POSE_UNITS, WRENCH_UNITS  # one unit per pose/wrench element
 
+ROBOT = load_robot("ftc_platform")
 _W = ROBOT.wheels
 
 _PORTS_IN = (Port("wheel_cmd", 4, "rad/s", "wheel command FL FR RL RR (rad/s; N.m in torque mode)"),
@@ -64,8 +66,6 @@ _COMMON = (Param("config", 1, "1", "roller configuration 1..4 (docs/ftc.md)"),
 
 
 def _B(p) -> np.ndarray:
-    from mm_cosim.control.ftc import config_matrix
-
     return config_matrix(int(p["config"]), float(p["wheel_radius"]), float(p["lx"]), float(p["ly"]))
 
 

@@ -31,6 +31,26 @@ def test_four_configurations_full_rank_and_square_o_layout_singular():
         blk.initialize(0.0)
 
 
+def test_plant_takes_b_from_the_kinematics_not_from_the_controller():
+    """A wrong B in the controller must not also be the plant's: both import it from
+    mm_cosim.kinematics.mecanum (control.ftc re-exports the old names)."""
+    import ast
+    import pathlib
+
+    from mm_cosim.kinematics import mecanum
+
+    assert CONFIGS is mecanum.CONFIGS and config_matrix is mecanum.config_matrix
+    src = pathlib.Path(__file__).resolve().parents[1] / "plant_models" / "ftc_platform.py"
+    mods = {n.module for n in ast.walk(ast.parse(src.read_text())) if isinstance(n, ast.ImportFrom)}
+    mods |= {a.name for n in ast.walk(ast.parse(src.read_text())) if isinstance(n, ast.Import) for a in n.names}
+    assert "mm_cosim.kinematics.mecanum" in mods
+    assert not any(m and m.startswith("mm_cosim.control") for m in mods), mods
+    # configuration 1 is the standard "X" layout of the module docstring
+    k = LX + LY
+    np.testing.assert_allclose(config_matrix(1, R, LX, LY),
+                               np.array([[1, -1, -k], [1, 1, k], [1, 1, -k], [1, -1, k]]) / R, atol=1e-12)
+
+
 def test_weighted_inverse_is_exact_on_a_stopped_wheel_and_reduced_b_is_not():
     rng = np.random.default_rng(0)
     for k in CONFIGS:

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError
-from ..kinematics.mecanum import allocation_matrix
+from ..kinematics.mecanum import CONFIGS, config_matrix  # noqa: F401  re-exported (old home, kept importable)
 from ..robots import load_robot
 
 #: geometry defaults of every S5 block: ``load_robot("ftc_platform")`` (Table 4.4; its wheel
@@ -55,31 +55,10 @@ from ..robots import load_robot
 ROBOT = load_robot("ftc_platform")
 R0, LX0, LY0 = ROBOT.wheels.radius, ROBOT.wheels.lx, ROBOT.wheels.ly
 
-#: roller arrangements (FL, FR, RL, RR roller angle, deg); names and sketches in docs/ftc.md
-CONFIGS: dict[int, tuple[float, float, float, float]] = {
-    1: (-45.0, 45.0, 45.0, -45.0),   # "X": standard, contact rollers form a diamond
-    2: (45.0, 45.0, -45.0, -45.0),   # front pair / rear pair alike
-    3: (45.0, -45.0, -45.0, 45.0),   # "O": mirror of 1; singular for a square wheel layout
-    4: (45.0, -45.0, 45.0, -45.0),   # left pair / right pair alike
-}
 PAIRS = ((1, 2), (3, 4), (1, 3), (2, 4), (1, 4), (2, 3))
 #: pair of LIVE wheels -> thesis name (Tables 5.6/5.7)
 PAIR_NAMES = {(1, 2): "front", (3, 4): "rear", (1, 3): "left", (2, 4): "right",
               (1, 4): "primary diagonal", (2, 3): "secondary diagonal"}
-
-
-def config_matrix(config: int, R: float, lx: float, ly: float) -> np.ndarray:
-    """``B`` (4x3) of roller configuration 1..4; ConfigError when singular (rank < 3)."""
-    if config not in CONFIGS:
-        raise ConfigError(f"unknown wheel configuration {config}; valid: 1, 2, 3, 4", element="config")
-    if R <= 0 or lx <= 0 or ly <= 0:
-        raise ConfigError(f"wheel_radius, lx, ly must be > 0, got {R}, {lx}, {ly}", element="geometry")
-    B = allocation_matrix(R, lx, ly, np.deg2rad(CONFIGS[config]))
-    s = np.linalg.svd(B, compute_uv=False)
-    if s[-1] < 1e-9 * s[0]:
-        raise ConfigError(f"wheel configuration {config} with aspect ratio ly/lx = {ly / lx:.6g} is singular: "
-                          "B has rank 2, the wheels cannot control the yaw rate", element="config")
-    return B
 
 
 def rot(psi: float) -> np.ndarray:

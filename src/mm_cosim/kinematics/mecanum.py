@@ -24,10 +24,17 @@ Inverse: ``xi = B⁺ w`` (Moore–Penrose). With a diagonal health matrix ``H``
   minimum norm, ``B⁺ κ = ξ`` (the thesis writes (B·H)⁺ with B its 3x4 forward matrix).
 * :func:`reduced_inverse`: the plain inverse of the reduced B (failed rows removed), the
   baseline of the thesis' one-fault comparison.
+
+The four roller configurations of the S5 platform (:data:`CONFIGS`, :func:`config_matrix`)
+live here, not in the controller, so that the plant (``plant_models/ftc_platform.py``) and the
+FTC controller (:mod:`mm_cosim.control.ftc`) both take B from the kinematics and neither
+depends on the other's model.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from ..errors import ConfigError
 
 WHEELS = ("FL", "FR", "RL", "RR")
 X_ROLLERS = np.deg2rad([-45.0, 45.0, 45.0, -45.0])
@@ -47,6 +54,31 @@ def allocation_matrix(R: float, lx: float, ly: float, gammas=X_ROLLERS) -> np.nd
     t = np.tan(g)
     B = np.column_stack([np.ones(4), t, -pos[:, 1] + t * pos[:, 0]])
     return B / R
+
+
+#: roller arrangements (FL, FR, RL, RR roller angle, deg) of the S5 platform; names and
+#: sketches in docs/ftc.md
+CONFIGS: dict[int, tuple[float, float, float, float]] = {
+    1: (-45.0, 45.0, 45.0, -45.0),   # "X": standard, contact rollers form a diamond
+    2: (45.0, 45.0, -45.0, -45.0),   # front pair / rear pair alike
+    3: (45.0, -45.0, -45.0, 45.0),   # "O": mirror of 1; singular for a square wheel layout
+    4: (45.0, -45.0, 45.0, -45.0),   # left pair / right pair alike
+}
+
+
+def config_matrix(config: int, R: float, lx: float, ly: float) -> np.ndarray:
+    """``B`` (4x3) of roller configuration 1..4 (:data:`CONFIGS`); ConfigError when singular
+    (rank < 3) or for a non-positive geometry."""
+    if config not in CONFIGS:
+        raise ConfigError(f"unknown wheel configuration {config}; valid: 1, 2, 3, 4", element="config")
+    if R <= 0 or lx <= 0 or ly <= 0:
+        raise ConfigError(f"wheel_radius, lx, ly must be > 0, got {R}, {lx}, {ly}", element="geometry")
+    B = allocation_matrix(R, lx, ly, np.deg2rad(CONFIGS[config]))
+    s = np.linalg.svd(B, compute_uv=False)
+    if s[-1] < 1e-9 * s[0]:
+        raise ConfigError(f"wheel configuration {config} with aspect ratio ly/lx = {ly / lx:.6g} is singular: "
+                          "B has rank 2, the wheels cannot control the yaw rate", element="config")
+    return B
 
 
 def pinv(B: np.ndarray) -> np.ndarray:
