@@ -1,5 +1,5 @@
 """Export blocks as standalone FMI 2.0 co-simulation FMUs for external tools.
 
-:func:`mm_cosim.fmi.build.build_fmu` makes the FMU; :mod:`.portable` makes its Linux
-binary load in plain C hosts; :mod:`.checks` validates the result.
+:func:`mm_cosim.fmi.build.build_fmu` makes the FMU (with the project's C runtime,
+:mod:`mm_cosim.fmi.runtime_build`); :mod:`.checks` validates the result.
 """
