@@ -14,6 +14,8 @@ shared; the ratio that matters for real-time use is sim / wall on an idle machin
 """
 from __future__ import annotations
 
+import sys
+
 import argparse
 import time
 
@@ -93,6 +95,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from mm_cosim.cli.main import exit_without_teardown
-
-    exit_without_teardown(main())
+    sys.exit(main())

@@ -14,6 +14,8 @@ Usage: python bench/bench_s3.py [--stop 5] [--step 0.001] [--repeat 3]
 """
 from __future__ import annotations
 
+import sys
+
 import argparse
 import time
 
@@ -88,6 +90,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    from mm_cosim.cli.main import exit_without_teardown
-
-    exit_without_teardown(main())
+    sys.exit(main())

@@ -95,6 +95,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    from mm_cosim.cli.main import exit_without_teardown
-
-    exit_without_teardown(main())
+    sys.exit(main())

@@ -20,23 +20,3 @@ def build():
         return build_fmu(name, params=params or None)
 
     return _b
-
-
-_EXIT_STATUS: list[int] = []
-
-
-def pytest_sessionfinish(session, exitstatus):
-    _EXIT_STATUS.append(int(exitstatus))
-
-
-@pytest.hookimpl(trylast=True)
-def pytest_unconfigure(config):
-    """Leave without interpreter teardown once pytest has reported (see
-    ``mm_cosim.cli.main.console_main``: pinned FMU binaries and native libraries have
-    been seen to abort in glibc at finalisation after an all-green run)."""
-    import sys
-
-    if _EXIT_STATUS and os.environ.get("MM_COSIM_FULL_TEARDOWN") != "1":
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT_STATUS[-1])

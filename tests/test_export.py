@@ -1,11 +1,9 @@
-"""Exported FMUs: standard-clean, equal to the block in-process, loadable in a C host."""
+"""Exported FMUs: standard-clean, equal to the block in-process, state and instances.
+
+The C-host, clean-environment and libcosim runs of every block are in
+tests/test_export_runtime.py."""
 from __future__ import annotations
 
-import importlib
-import os
-import shutil
-import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
@@ -23,8 +21,7 @@ N_STEPS = 20
 
 
 def _block_class(name):
-    e = registry()[name]
-    return getattr(importlib.import_module(f"fmus.{e.source.stem}"), e.class_name).block_class
+    return registry()[name].block_class()
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +31,7 @@ def exported(tmp_path_factory):
 
     def get(name):
         if name not in cache:
-            cache[name] = build_fmu(name, out=out / f"{name}.fmu", portable=True)
+            cache[name] = build_fmu(name, out=out / f"{name}.fmu")
         return cache[name]
 
     return get
@@ -112,47 +109,6 @@ def test_param_start_values_baked_in(tmp_path):
     assert res["u"][-1] == pytest.approx(12.5)
 
 
-@pytest.fixture(scope="module")
-def c_host(tmp_path_factory):
-    import fmpy
-
-    if shutil.which("gcc") is None:
-        pytest.skip("gcc not installed")
-    exe = tmp_path_factory.mktemp("chost") / "c_host"
-    inc = Path(fmpy.__file__).parent / "c-code"
-    src = Path(__file__).parent / "data" / "c_host.c"
-    subprocess.run(["gcc", "-o", str(exe), str(src), f"-I{inc}", "-ldl"], check=True)
-    return exe
-
-
-def _run_c_host(exe, fmu, tmp, n=10, h=0.01):
-    md = read_model_description(str(fmu))
-    d = extract(str(fmu), unzipdir=str(tmp / "unz"))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    # a clean environment: no LD_PRELOAD, no PYTHONPATH, no PYTHONHOME, no venv
-    env = {"PATH": "/usr/bin:/bin", "HOME": os.environ.get("HOME", "/tmp")}
-    return subprocess.run([str(exe), d, md.coSimulation.modelIdentifier, md.guid, str(n), str(h),
-                           str(vr["r"]), "1.0", str(vr["u"])], capture_output=True, text=True,
-                          env=env, timeout=120)
-
-
-def test_c_host_loads_portable_fmu_without_preload(c_host, tmp_path):
-    fmu = build_fmu("pid_controller", out=tmp_path / "pid.fmu", portable=True)
-    r = _run_c_host(c_host, fmu, tmp_path)
-    assert r.returncode == 0, r.stderr
-    got = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
-    ref = simulate_fmu(str(fmu), stop_time=0.1, step_size=0.01, output_interval=0.01,
-                       start_values={"r": 1.0})
-    np.testing.assert_allclose(got[:, 1], ref["u"][1:], rtol=1e-12)
-
-
-def test_c_host_fails_on_plain_pythonfmu_binary(c_host, tmp_path):
-    """The problem the patch solves, kept visible: the unpatched binary does not load."""
-    fmu = build_fmu("pid_controller", out=tmp_path / "plain.fmu", portable=False)
-    r = _run_c_host(c_host, fmu, tmp_path)
-    assert r.returncode != 0 and "undefined symbol" in r.stderr
-
-
 def test_two_instances_and_second_load_in_one_process(exported, tmp_path):
     fmu = exported("pid_controller")
     md = read_model_description(str(fmu))
@@ -215,7 +171,9 @@ def test_fmu_is_self_contained(exported):
     names = zipfile.ZipFile(exported("pid_controller")).namelist()
     assert "resources/mm_cosim/control/pid.py" in names
     assert "resources/mmfmu_pid_controller.py" in names
-    assert "binaries/linux64/libmm_pyshim.so" in names
+    assert "binaries/linux64/libmmfmu_python.so" in names and "binaries/linux64/PidController.so" in names
+    assert "resources/mm_runtime.txt" in names
+    assert not [n for n in names if n.startswith("binaries/") and "linux64" not in n]  # no pythonfmu binaries
 
 
 def test_validate_names_the_offending_variable(exported, tmp_path, capsys):

@@ -24,27 +24,37 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="List exportable blocks (--list) or build BLOCK as an FMU.")
     p.add_argument("block", nargs="?", help="block name (see --list)")
     p.add_argument("--list", action="store_true", help="list exportable blocks")
+    p.add_argument("--all", action="store_true", help="with --list: include the test doubles")
+    p.add_argument("--format", choices=("text", "json"), default="text",
+                   help="with --list: plain text (default) or JSON")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="parameter start value baked into the FMU (repeatable)")
     p.add_argument("-o", "--output", metavar="FILE.fmu", help="output file")
     p.add_argument("--no-portable", action="store_true",
-                   help="skip the libpython patch of the Linux binary (Python hosts only)")
+                   help="no effect (kept for old scripts): every FMU carries the project's runtime, "
+                        "which loads in Python and C hosts alike")
     p.set_defaults(func=run)
 
 
+def list_blocks(include_tests: bool, fmt: str) -> str:
+    """The registry as plain text (name, two spaces, description) or JSON."""
+    from ..fmi.build import registry
+
+    reg = sorted(registry(include_tests=include_tests).items())
+    if fmt == "json":
+        import json
+
+        return json.dumps([{"name": n, "description": e.description, "target": e.target, "test": e.test}
+                           for n, e in reg], indent=1)
+    width = max((len(n) for n, _ in reg), default=0)
+    return "\n".join(f"{n:{width}s}  {e.description}" + ("  [test]" if e.test else "") for n, e in reg)
+
+
 def run(args: argparse.Namespace) -> int:
-    from ..fmi.build import build_fmu, registry
+    from ..fmi.build import build_fmu
 
     if args.list:
-        from rich.console import Console
-        from rich.table import Table
-
-        t = Table(title="exportable blocks")
-        t.add_column("block")
-        t.add_column("description")
-        for name, e in sorted(registry().items()):
-            t.add_row(name, e.description)
-        Console().print(t)
+        print(list_blocks(args.all, args.format))
         return 0
     if not args.block:
         raise ConfigError("name a block to export, or use --list", element="BLOCK")
@@ -53,6 +63,6 @@ def run(args: argparse.Namespace) -> int:
     if not args.output.endswith(".fmu"):
         raise ConfigError(f"output must end in .fmu: {args.output}", element="-o")
     params = parse_assignments(args.param)
-    path = build_fmu(args.block, out=args.output, params=params, portable=not args.no_portable)
+    path = build_fmu(args.block, out=args.output, params=params)
     print(f"wrote {path}")
     return 0

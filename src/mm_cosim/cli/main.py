@@ -59,22 +59,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
-def exit_without_teardown(rc: int | None) -> None:
-    """Flush and leave the process without interpreter teardown. FMU binaries stay loaded
-    for the life of the process (pythonfmu leaves Python objects that point into them, so
-    they are pinned), and finalising them together with Exudyn/Pinocchio at exit has been
-    seen to abort in glibc ("corrupted double-linked list") after a complete run.
-    Scripts that ran FMUs (benchmarks, the console script) end with this."""
-    import os
-
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(int(rc or 0))
-
-
 def console_main() -> None:
-    """The ``mm-cosim`` console script: :func:`main`, then :func:`exit_without_teardown`."""
-    exit_without_teardown(main())
+    """The ``mm-cosim`` console script: :func:`main`, then a normal interpreter exit."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover

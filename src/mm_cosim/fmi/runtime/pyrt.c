@@ -703,9 +703,9 @@ MM_EXPORT fmi2Status mmrt_SetFMUstate(fmi2Component c, fmi2FMUstate s) {
     mm_state *ms = s;
     if (!ms) return fmi2Error;
     mm_gil g = mm_gil_enter();
-    Py_INCREF(ms->obj);
+    PyObject *args = Py_BuildValue("(O)", ms->obj);
     mm_gil_leave(g);
-    fmi2Status st = mm_call(I, "_set_fmu_state", "fmi2SetFMUstate", Py_BuildValue("(N)", ms->obj));
+    fmi2Status st = mm_call(I, "_set_fmu_state", "fmi2SetFMUstate", args);
     if (st == fmi2OK) I->state = ms->cstate;
     return st;
 }
