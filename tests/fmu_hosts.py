@@ -75,15 +75,20 @@ def run_c_host(exe: Path, fmu: Path, folder: Path, n: int, h: float, timeout: fl
     return r, y
 
 
-def run_fmpy(fmu: Path, folder: Path, n: int, h: float, instance: str = "fmpy") -> np.ndarray:
-    """The same call sequence as the C host through FMPy's FMU2Slave (in this process)."""
+def run_fmpy(fmu: Path, folder: Path, n: int, h: float, instance: str = "fmpy", *,
+             t0: float | None = None, constant: bool = False) -> np.ndarray:
+    """The same call sequence as the C host through FMPy's FMU2Slave (in this process).
+    ``constant``: the inputs stay at the first row of the signal (the libcosim runs)."""
     from fmpy.fmi2 import FMU2Slave
 
-    md, ins, outs, t0 = describe(fmu)
+    md, ins, outs, md_t0 = describe(fmu)
+    t0 = md_t0 if t0 is None else t0
     d = Path(folder) / "fmu_fmpy"
     if not d.is_dir():
         unzip(fmu, d)
     u = input_signal(ins, n, h)
+    if constant:
+        u = np.repeat(u[:1], n, axis=0)
     vin, vout = [v.valueReference for v in ins], [v.valueReference for v in outs]
     s = FMU2Slave(guid=md.guid, unzipDirectory=str(d), modelIdentifier=md.coSimulation.modelIdentifier,
                   instanceName=instance)
@@ -104,4 +109,31 @@ def run_fmpy(fmu: Path, folder: Path, n: int, h: float, instance: str = "fmpy") 
         s.terminate()
     finally:
         s.freeInstance()
+    return y
+
+
+def run_libcosim(fmu: Path, n: int, h_ns: int, instance: str = "unit") -> np.ndarray:
+    """One-slave libcosim execution (libcosimpy), inputs held at the first row of the
+    signal (initial values), outputs read after every step."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.ERROR)
+    md, ins, outs, _ = describe(fmu)
+    u0 = input_signal(ins, n, h_ns * 1e-9)[0]
+    ex = CosimExecution.from_step_size(step_size=h_ns)
+    idx = ex.add_local_slave(CosimLocalSlave(fmu_path=str(fmu), instance_name=instance))
+    for v, x in zip(ins, u0):
+        ex.real_initial_value(idx, v.valueReference, float(x))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    vout = [v.valueReference for v in outs]
+    y = np.zeros((n, len(outs)))
+    for k in range(n):
+        if not ex.step():
+            raise RuntimeError(f"libcosim step {k} failed for {fmu.name}")
+        if vout:
+            y[k] = obs.last_real_values(idx, vout)
     return y
