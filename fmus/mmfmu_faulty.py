@@ -7,3 +7,4 @@ class FaultySource(BlockSlave):
     """Ports: see :class:`mm_cosim.cosim.testblocks.Faulty`."""
 
     block_class = Faulty
+    output_dependencies = {"y": (), "y_u": ("u",)}  # y is a clock signal

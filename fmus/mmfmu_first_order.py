@@ -7,3 +7,4 @@ class FirstOrderBlock(BlockSlave):
     """Ports: see :class:`mm_cosim.cosim.testblocks.FirstOrder`."""
 
     block_class = FirstOrder
+    output_dependencies = False  # outputs are states: no direct feedthrough

@@ -7,3 +7,4 @@ class FtcPlatformKinematic(BlockSlave):
     """Ports: see :class:`plant_models.ftc_platform.FTCPlatformKinematic`."""
 
     block_class = FTCPlatformKinematic
+    output_dependencies = False  # outputs are states: no direct feedthrough

@@ -7,3 +7,4 @@ class FtcPlatformPlant(BlockSlave):
     """Ports: see :class:`plant_models.ftc_platform.FTCPlatformDynamic`."""
 
     block_class = FTCPlatformDynamic
+    output_dependencies = False  # outputs are states: no direct feedthrough

@@ -12,3 +12,4 @@ class Jr23rPlant(BlockSlave):
     """
 
     block_class = _Block
+    output_dependencies = False  # outputs are states: no direct feedthrough

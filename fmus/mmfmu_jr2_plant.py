@@ -17,3 +17,4 @@ class Jr2Plant(BlockSlave):
     """
 
     block_class = JR2Plant
+    output_dependencies = False  # outputs are states: no direct feedthrough

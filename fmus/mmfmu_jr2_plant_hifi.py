@@ -12,3 +12,4 @@ class Jr2PlantHifi(BlockSlave):
     """
 
     block_class = JR2HifiPlant
+    output_dependencies = False  # outputs are states: no direct feedthrough

@@ -7,3 +7,4 @@ class MsdPlant(BlockSlave):
     """Ports: see :class:`plant_models.msd.MassSpringDamper`."""
 
     block_class = MassSpringDamper
+    output_dependencies = False  # outputs are states: no direct feedthrough

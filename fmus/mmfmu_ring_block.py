@@ -7,3 +7,4 @@ class RingBlockSlave(BlockSlave):
     """Ports: see :class:`mm_cosim.cosim.testblocks.RingBlock`."""
 
     block_class = RingBlock
+    output_dependencies = False  # outputs are states: no direct feedthrough

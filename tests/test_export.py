@@ -199,3 +199,21 @@ def test_validate_names_the_offending_variable(exported, tmp_path, capsys):
     rc = main(["validate", str(bad)])
     out = capsys.readouterr()
     assert rc != 0 and "u" in out.out + out.err
+
+
+def test_outputs_declare_their_input_dependencies(exported):
+    """ModelStructure/Outputs: controllers depend on all inputs, state-only plants on none,
+    a per-port declaration (faulty: y_u = u, y = sine of time) is honoured."""
+    def deps(name):
+        md = read_model_description(str(exported(name)))
+        return {o.variable.name: sorted(d.name for d in (o.dependencies or [])) for o in md.outputs}, md
+
+    pid, md = deps("pid_controller")
+    assert pid == {"u": ["r", "y"]}
+    assert 'dependencies="1 2"' in zipfile.ZipFile(exported("pid_controller")).read("modelDescription.xml").decode()
+    msd, _ = deps("msd_plant")
+    assert msd == {"x": [], "v": []}
+    faulty, _ = deps("faulty")
+    assert faulty == {"y": [], "y_u": ["u"]}
+    jr2, _ = deps("jr2_plant")
+    assert jr2 and all(v == [] for v in jr2.values())
