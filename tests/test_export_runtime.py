@@ -129,3 +129,16 @@ def test_same_named_fmus_side_by_side_keep_their_own_code(tmp_path):
     yb = fh.run_fmpy(b, tmp_path / "b", 5, H, instance="b")
     assert np.abs(ya).max() > 0
     np.testing.assert_allclose(yb, 2.5 * ya, rtol=1e-12)  # u = kp * e
+
+
+@pytest.mark.timeout(900)
+def test_script_running_three_systems_exits_normally():
+    """tools/run_three_systems.py (three run_ssp systems, Exudyn and Pinocchio included)
+    exits 0 through the normal interpreter teardown, several fresh processes in a row
+    (the full 20-run loop: ``python tools/run_three_systems.py --runs 20``)."""
+    script = Path(__file__).resolve().parents[1] / "tools" / "run_three_systems.py"
+    for i in range(3):
+        r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, f"run {i}: exit {r.returncode}\n{r.stderr[-3000:]}"
+        assert "corrupted" not in r.stderr and "free()" not in r.stderr
+        assert r.stdout.count(": complete") == 3
