@@ -76,9 +76,11 @@ def run_c_host(exe: Path, fmu: Path, folder: Path, n: int, h: float, timeout: fl
 
 
 def run_fmpy(fmu: Path, folder: Path, n: int, h: float, instance: str = "fmpy", *,
-             t0: float | None = None, constant: bool = False) -> np.ndarray:
+             t0: float | None = None, constant: bool = False, ns_step: int | None = None) -> np.ndarray:
     """The same call sequence as the C host through FMPy's FMU2Slave (in this process).
-    ``constant``: the inputs stay at the first row of the signal (the libcosim runs)."""
+    ``constant``: the inputs stay at the first row of the signal; ``ns_step``: times as
+    libcosim computes them from integer nanoseconds: ``t_k = (k * ns_step) / 1e9`` and the
+    step ``t_(k+1) - t_k`` (a difference of doubles, not ``ns_step / 1e9``)."""
     from fmpy.fmi2 import FMU2Slave
 
     md, ins, outs, md_t0 = describe(fmu)
@@ -103,7 +105,11 @@ def run_fmpy(fmu: Path, folder: Path, n: int, h: float, instance: str = "fmpy", 
         for k in range(n):
             if vin:
                 s.setReal(vin, list(u[k]))
-            s.doStep(t0 + k * h, h)
+            if ns_step:
+                tk = (k * ns_step) / 1e9
+                s.doStep(tk, ((k + 1) * ns_step) / 1e9 - tk)
+            else:
+                s.doStep(t0 + k * h, h)
             if vout:
                 y[k] = s.getReal(vout)
         s.terminate()

@@ -52,7 +52,8 @@ def test_block_runs_in_a_clean_c_host_like_fmpy(name, host, tmp_path):
     for y in runs:
         np.testing.assert_array_equal(y, ref, err_msg=f"{name}: C host and FMPy differ")
     _, ins, outs, _ = fh.describe(fmu)
-    assert np.ptp(ref, axis=0).max() > 0, f"{name}: no output moved in 1 s"
+    if ins:  # sources without inputs may be constant (step_reference with t_step = 0)
+        assert np.ptp(ref, axis=0).max() > 0, f"{name}: no output responds to its inputs in 1 s"
 
 
 libcosim = pytest.importorskip("libcosimpy")
@@ -63,10 +64,10 @@ libcosim = pytest.importorskip("libcosimpy")
 def test_block_runs_in_libcosim_like_fmpy(name, tmp_path):
     fmu = build_fmu(name)
     got = fh.run_libcosim(fmu, N, 1_000_000)
-    ref = fh.run_fmpy(fmu, tmp_path, N, H, t0=0.0, constant=True)
-    # libcosim's times are integer ns turned into doubles (t = k * 1e-9 * 1e6), which can
-    # differ from k * 1e-3 in the last bit: equal to round-off, not bit for bit
-    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12, err_msg=name)
+    # FMPy driven with libcosim's times: integer ns as doubles, t_k = k*1e6/1e9, and the
+    # step as the difference t_(k+1) - t_k (not 1e-3: the plants amplify that last bit)
+    ref = fh.run_fmpy(fmu, tmp_path, N, H, t0=0.0, constant=True, ns_step=1_000_000)
+    np.testing.assert_array_equal(got, ref, err_msg=f"{name}: libcosim and FMPy differ")
 
 
 @pytest.mark.timeout(300)
