@@ -95,6 +95,19 @@ def _register_log(log: deque) -> int:
     return i
 
 
+def _gil_keeping(fmu, functions: dict) -> dict:
+    """The hot-path functions of an FMU with mm_cosim's own runtime (it takes the GIL
+    itself with PyGILState_Ensure) through ``ctypes.PyDLL``: the call keeps the GIL
+    instead of ctypes dropping it and the FMU taking it back, twice per call."""
+    dll = ctypes.PyDLL(None, handle=fmu.dll._handle)
+    out = dict(functions)
+    for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"):
+        g = getattr(dll, name)
+        g.argtypes, g.restype = functions[name].argtypes, functions[name].restype
+        out[name] = g
+    return out
+
+
 def make_fmu_participant(name: str, fmu_path: str | Path, *, model_description=None) -> "FMUParticipant":
     """The right unit class for the FMU's FMI version (2.0 or 3.0 co-simulation)."""
     md = model_description or read_description(fmu_path)
@@ -175,6 +188,8 @@ class FMUParticipant(Participant):
         except Exception:  # noqa: BLE001 - logging is a nicety; an FMU may refuse it
             pass
         f = self.fmu._functions
+        if (self._unzip / "resources" / "mm_runtime.txt").is_file():
+            f = _gil_keeping(self.fmu, f)
         self._c = self.fmu.component
         self._get_real, self._set_real, self._do_step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
         self._state = "instantiated"
