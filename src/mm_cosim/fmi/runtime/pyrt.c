@@ -219,6 +219,8 @@ static const char *MM_BOOT =
     "        for p in sites:\n"
     "            if os.path.isdir(p) and p not in sys.path:\n"
     "                site.addsitedir(p)\n"
+    "    # unzip folders of freed instances (the master removes them): drop them from the path\n"
+    "    sys.path[:] = [p for p in sys.path if not (p.endswith('resources') and not os.path.isdir(p))]\n"
     "    if resources not in sys.path:\n"
     "        sys.path.insert(0, resources)\n"
     "    module, cls = cfg['module'], cfg['class']\n"
@@ -429,6 +431,12 @@ MM_EXPORT fmi2Component mmrt_Instantiate(fmi2String name, fmi2String guid, const
 
 MM_EXPORT void mmrt_FreeInstance(fmi2Component c) {
     mm_inst *I = c;
+    if (!Py_IsInitialized() || _Py_IsFinalizing()) {
+        /* a host freeing instances while (or after) its Python shuts down: taking the GIL
+         * now would block or end this thread; leave the Python objects to the interpreter */
+        mm_inst_free(I);
+        return;
+    }
     mm_gil g = mm_gil_enter();
     mm_release_buffers(I);
     Py_CLEAR(I->step_fn);
