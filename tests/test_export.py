@@ -5,7 +5,6 @@ tests/test_export_runtime.py."""
 from __future__ import annotations
 
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -51,17 +51,15 @@ def test_block_runs_in_a_clean_c_host_like_fmpy(name, host, tmp_path):
     ref = fh.run_fmpy(fmu, tmp_path, N, H)
     for y in runs:
         np.testing.assert_array_equal(y, ref, err_msg=f"{name}: C host and FMPy differ")
-    _, ins, outs, _ = fh.describe(fmu)
+    ins = fh.describe(fmu)[1]
     if ins:  # sources without inputs may be constant (step_reference with t_step = 0)
         assert np.ptp(ref, axis=0).max() > 0, f"{name}: no output responds to its inputs in 1 s"
-
-
-libcosim = pytest.importorskip("libcosimpy")
 
 
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize("name", BLOCKS)
 def test_block_runs_in_libcosim_like_fmpy(name, tmp_path):
+    pytest.importorskip("libcosimpy")
     fmu = build_fmu(name)
     got = fh.run_libcosim(fmu, N, 1_000_000)
     # FMPy driven with libcosim's times: integer ns as doubles, t_k = k*1e6/1e9, and the
@@ -78,6 +76,7 @@ def test_ftc_platform_plant_does_not_hang_in_either_host(host, tmp_path):
     r, y = fh.run_c_host(host, fmu, tmp_path, N, H, timeout=240)
     assert r.returncode == 0, r.stderr[-3000:]
     assert np.isfinite(y).all()
+    pytest.importorskip("libcosimpy")
     assert np.isfinite(fh.run_libcosim(fmu, N, 1_000_000)).all()
 
 
