@@ -116,7 +116,7 @@ def test_python_error_reaches_the_host_logger_not_stdout(host, tmp_path):
     fmu = build_fmu("faulty", params={"fail_at": 0.5})
     r, _ = fh.run_c_host(host, fmu, tmp_path, N, H)
     assert r.returncode == 11  # fmi2DoStep returned fmi2Error
-    assert "do_step at t=0.5" in r.stderr and "failed" in r.stderr
+    assert "do_step failed at t=0.5" in r.stderr and "RuntimeError" in r.stderr
     assert "Traceback" not in r.stdout + r.stderr and r.stdout == ""
 
 

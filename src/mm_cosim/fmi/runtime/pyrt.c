@@ -21,7 +21,8 @@
  * block's do_step directly.
  *
  * Errors: a Python exception becomes fmi2Error (fmi2Fatal where the instance cannot go
- * on) and a message "<call> failed: <Type>: <text> (at file:line)" to the host's logger.
+ * on) and one message to the host's logger: "initialize failed: <Type>: <text> (at
+ * file:line)", "do_step failed at t=<t>: ...", "<fmi2 function> failed: ...".
  * Nothing is printed to stdout.
  */
 #define PY_SSIZE_T_CLEAN
@@ -124,7 +125,7 @@ static inline void mm_gil_leave(mm_gil s) {
 }
 
 /* -- Python errors -> logger --------------------------------------------------------------- */
-static fmi2Status mm_pyerr(mm_inst *I, fmi2Status st, const char *where) {
+static fmi2Status mm_pyerr_at(mm_inst *I, fmi2Status st, const char *where, const char *at) {
     PyObject *t, *v, *tb;
     PyErr_Fetch(&t, &v, &tb);
     PyErr_NormalizeException(&t, &v, &tb);
@@ -167,13 +168,15 @@ static fmi2Status mm_pyerr(mm_inst *I, fmi2Status st, const char *where) {
         Py_DECREF(cur);
         PyErr_Clear();
     }
-    mm_logf(I, st, cat_of(st), "%s failed: %s: %s%s", where, tn, msg, loc);
+    mm_logf(I, st, cat_of(st), "%s failed%s: %s: %s%s", where, at, tn, msg, loc);
     Py_XDECREF(s);
     Py_XDECREF(t);
     Py_XDECREF(v);
     Py_XDECREF(tb);
     return st;
 }
+
+static fmi2Status mm_pyerr(mm_inst *I, fmi2Status st, const char *where) { return mm_pyerr_at(I, st, where, ""); }
 
 /* forward the slave's queued log messages (pythonfmu LogMsg: status, category, msg) */
 static void mm_flush_log(mm_inst *I) {
@@ -514,9 +517,9 @@ MM_EXPORT fmi2Status mmrt_DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Bo
     PyObject *args[2] = {PyFloat_FromDouble(t), PyFloat_FromDouble(h)};
     PyObject *r = (args[0] && args[1]) ? PyObject_Vectorcall(I->step_fn, args, 2, NULL) : NULL;
     if (!r) {
-        char where[96];
-        snprintf(where, sizeof where, "do_step at t=%.17g", t);
-        st = mm_pyerr(I, fmi2Error, where);
+        char at[64];
+        snprintf(at, sizeof at, " at t=%.17g", t);
+        st = mm_pyerr_at(I, fmi2Error, "do_step", at);
     }
     Py_XDECREF(r);
     Py_XDECREF(args[0]);
