@@ -14,9 +14,8 @@ shared; the ratio that matters for real-time use is sim / wall on an idle machin
 """
 from __future__ import annotations
 
-import sys
-
 import argparse
+import sys
 import time
 
 import numpy as np

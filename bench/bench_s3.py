@@ -14,9 +14,8 @@ Usage: python bench/bench_s3.py [--stop 5] [--step 0.001] [--repeat 3]
 """
 from __future__ import annotations
 
-import sys
-
 import argparse
+import sys
 import time
 
 import numpy as np
