@@ -52,7 +52,7 @@ def default_out(spec: SweepSpec) -> Path:
     return Path(spec.out) if spec.out else Path("runs") / "sweeps" / spec.name
 
 
-def make_tasks(spec: SweepSpec, out_dir: Path, runner: str | None = None) -> list[dict]:
+def make_tasks(spec: SweepSpec, out_dir: Path, runner: str | None = None, reuse: bool = True) -> list[dict]:
     tasks = []
     for i, pt in enumerate(spec.points()):
         rid = f"run_{i:04d}"
@@ -61,7 +61,7 @@ def make_tasks(spec: SweepSpec, out_dir: Path, runner: str | None = None) -> lis
                       "ssp": str(spec.ssp), "ssv": spec.ssv, "stop_time": spec.stop_time,
                       "step": spec.step, "algorithm": spec.algorithm, "rel_dir": rel,
                       "out_dir": str((out_dir / rel).resolve()), "runner": runner,
-                      "keep_timeseries": spec.keep_timeseries})
+                      "keep_timeseries": spec.keep_timeseries, "reuse": reuse})
     return tasks
 
 
@@ -132,11 +132,13 @@ def _crash_row(task: dict, exc: BaseException) -> dict:
 def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 1,
               scheduler: str | None = None, executor=None, resume: bool = False,
               overwrite: bool = False, retry_failed: bool = False, progress: bool = False,
-              runner: str | None = None, make_plots: bool = True) -> SweepResult:
+              runner: str | None = None, make_plots: bool = True, reuse: bool = True) -> SweepResult:
     """Execute every run of ``spec`` (see the module docstring). ``executor`` (a
     :mod:`mm_cosim.sweep.executors` object) is used as given and left open; otherwise
     one is made from ``workers``/``scheduler`` and closed at the end. ``runner`` is an
-    importable ``"module:function"`` replacing :func:`mm_cosim.cosim.run_ssp`."""
+    importable ``"module:function"`` replacing :func:`mm_cosim.cosim.run_ssp`. ``reuse``:
+    workers keep their FMU instances between runs (:mod:`mm_cosim.sweep.runner`); False
+    loads every run afresh (same results, bit for bit)."""
     out_dir = Path(out) if out is not None else default_out(spec)
     man_path = out_dir / MANIFEST
     digest = spec.digest()
@@ -160,7 +162,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 
         raise ConfigError(f"{out_dir} exists and is not a sweep folder; choose another --out", source=spec.source)
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    tasks = make_tasks(spec, out_dir, runner)
+    tasks = make_tasks(spec, out_dir, runner, reuse)
     done: dict[int, dict] = {}
     if resume:
         for t in tasks:
@@ -180,7 +182,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 
         "seed": spec.seed, "run_seed": spec.run_seed, "n_runs": len(tasks),
         "parameters": [p.key for p in spec.parameters], "executor": executor.describe(),
         "started": (old or {}).get("started", _now()), "resumed": bool(resume and done),
-        "reused_runs": len(done), "status": "running", "versions": _versions(),
+        "reused_runs": len(done), "worker_reuse": bool(reuse), "status": "running", "versions": _versions(),
     }
     _write_json(man_path, manifest)
     t_start = time.perf_counter()

@@ -5,9 +5,24 @@ The row is plain JSON (``run_id``, ``index``, ``status``, ``error``, ``wall_time
 ``metric:<name>`` per scalar metric) and is also written to ``<run>/row.json`` when the
 run ends, which is what ``--resume`` looks for. A run that raises is recorded with
 status ``error`` and the message; it never propagates out of :func:`run_one`.
+
+Worker reuse (``task["reuse"]``, default on, default runner only): a worker process keeps
+the FMU instances of a system between runs instead of extracting, loading and
+instantiating every FMU again (about half a second per run for S2, dominated by unzipping
+and deleting the FMU folders). Each kept instance is a :class:`ReusedFMU`, handed to the
+master through ``run_ssp(replace=...)``: at the start of every run after the first it is
+reset with ``fmi2Reset`` (FMI 2.0 4.2.1: back to the state right after
+``fmi2Instantiate``, all variables at their start values; pythonfmu re-creates the slave
+object), then the master sets the run's start values as for a fresh instance. The master's
+``free`` keeps it; a run that does not complete frees the instances it used, so the next
+run starts from a fresh load. A reset that fails falls back to a fresh instance too.
+Results are bit-identical to fresh runs (tests/test_sweep_reuse.py). The run's
+manifest.json still names each unit's FMU file, with ``"reused"`` = how many runs this
+instance served before.
 """
 from __future__ import annotations
 
+import atexit
 import importlib
 import json
 import math
@@ -15,10 +30,183 @@ import os
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
+
+from ..cosim.participant import Participant
 
 DEFAULT_RUNNER = "mm_cosim.cosim:run_ssp"
 ROW_FILE = "row.json"
+
+
+class ReusedFMU(Participant):
+    """An FMU unit (FMI 2.0/3.0 :class:`~mm_cosim.cosim.fmu_unit.FMUParticipant`) kept alive
+    across runs of one worker (see the module docstring). Delegates every call to the
+    wrapped unit; ``instantiate`` resets a used instance, ``free`` keeps it, :meth:`close`
+    really frees it."""
+
+    def __init__(self, name: str, fmu_path: Path, model_description=None):
+        from ..cosim.fmu_unit import make_fmu_participant
+
+        self.name = name
+        self.fmu_path = Path(fmu_path)
+        self._md = model_description
+        self.inner = make_fmu_participant(name, fmu_path, model_description=model_description)
+        self.runs = 0  # runs this instance served (0: not instantiated yet)
+        self.resets = 0
+
+    # -- life cycle ---------------------------------------------------------------------
+    def instantiate(self) -> None:
+        if self.runs and self.inner.fmu is not None:
+            try:
+                self.inner.fmu.reset()  # fmi2Reset / fmi3Reset
+                self.inner.log.clear()
+                self.inner._t = None
+                self.resets += 1
+                self.runs += 1
+                return
+            except Exception:  # noqa: BLE001 - an FMU that cannot reset gets a fresh instance
+                self.close()
+        if self.inner.fmu is None and self.runs:
+            from ..cosim.fmu_unit import make_fmu_participant
+
+            self.inner = make_fmu_participant(self.name, self.fmu_path, model_description=self._md)
+        self.inner.instantiate()
+        self.runs = 1
+
+    def setup(self, start_time: float, stop_time: float | None) -> None:
+        self.inner.setup(start_time, stop_time)
+
+    def exit_initialization(self) -> None:
+        self.inner.exit_initialization()
+
+    def terminate(self) -> None:
+        self.inner.terminate()
+
+    def free(self) -> None:
+        """Kept for the next run (the master calls this at the end of every run)."""
+
+    def close(self) -> None:
+        """Free the instance and its extracted folder (idempotent)."""
+        try:
+            self.inner.terminate()
+        except Exception:  # noqa: BLE001 - freeing matters, not how terminate went
+            pass
+        self.inner.free()
+
+    # -- delegated ----------------------------------------------------------------------
+    @property
+    def variables(self):
+        return self.inner.variables
+
+    @property
+    def can_get_set_state(self) -> bool:  # type: ignore[override]
+        return self.inner.can_get_set_state
+
+    def set_real(self, vrs: Sequence[int], values) -> None:
+        self.inner.set_real(vrs, values)
+
+    def get_real(self, vrs: Sequence[int]):
+        return self.inner.get_real(vrs)
+
+    def set_integer(self, vrs, values) -> None:
+        self.inner.set_integer(vrs, values)
+
+    def set_boolean(self, vrs, values) -> None:
+        self.inner.set_boolean(vrs, values)
+
+    def set_string(self, vrs, values) -> None:
+        self.inner.set_string(vrs, values)
+
+    def get_integer(self, vrs):
+        return self.inner.get_integer(vrs)
+
+    def get_boolean(self, vrs):
+        return self.inner.get_boolean(vrs)
+
+    def real_reader(self, vrs):
+        return self.inner.real_reader(vrs)
+
+    def real_writer(self, vrs):
+        return self.inner.real_writer(vrs)
+
+    def do_step(self, t: float, h: float) -> None:
+        self.inner.do_step(t, h)
+
+    def get_state(self):
+        return self.inner.get_state()
+
+    def set_state(self, state) -> None:
+        self.inner.set_state(state)
+
+    def free_state(self, state) -> None:
+        self.inner.free_state(state)
+
+
+# this worker's kept instances: (ssp path, component path) -> ReusedFMU
+_KEPT: dict[tuple[str, str], ReusedFMU] = {}
+# ssp path -> component paths of its FMU units, with (file, size, mtime) of each FMU
+_SYSTEMS: dict[str, dict[str, tuple[str, int, int]]] = {}
+
+
+def _fmu_key(path: Path) -> tuple[str, int, int]:
+    st = path.stat()
+    return (str(path), st.st_size, st.st_mtime_ns)
+
+
+def kept_units(ssp: str, stop_time=None, step=None) -> dict[str, ReusedFMU]:
+    """The :class:`ReusedFMU` of every FMU component of ``ssp`` in this worker, made on the
+    first call (the system is loaded once with :func:`mm_cosim.cosim.load` to find them).
+    An FMU file that changed since gets a fresh instance."""
+    from ..cosim import load
+    from ..cosim.fmu_unit import FMUParticipant
+
+    key = str(Path(ssp).resolve())
+    comps = _SYSTEMS.get(key)
+    if comps is None:
+        ex = load(ssp, stop_time=stop_time, step=step)
+        comps = {u.name: _fmu_key(Path(u.fmu_path)) for u in ex.units
+                 if isinstance(u.participant, FMUParticipant) and u.fmu_path is not None}
+        _SYSTEMS[key] = comps
+    out = {}
+    for name, fk in comps.items():
+        kept = _KEPT.get((key, name))
+        if kept is not None and _fmu_key(kept.fmu_path) != fk:
+            kept.close()
+            kept = None
+        if kept is None:
+            kept = _KEPT[(key, name)] = ReusedFMU(name, Path(fk[0]))
+        out[name] = kept
+    return out
+
+
+def release(ssp: str | None = None) -> None:
+    """Free this worker's kept instances (of one system, or all)."""
+    key = None if ssp is None else str(Path(ssp).resolve())
+    for k in [k for k in _KEPT if key is None or k[0] == key]:
+        try:
+            _KEPT.pop(k).close()
+        except Exception:  # noqa: BLE001 - free the others
+            pass
+    if key is None:
+        _SYSTEMS.clear()
+    else:
+        _SYSTEMS.pop(key, None)
+
+
+atexit.register(release)
+
+
+def _note_reuse(out_dir: Path, units: dict[str, ReusedFMU]) -> None:
+    """Name the FMU files and the reuse count in the run's manifest.json (the master only
+    knows the replacement participants)."""
+    f = out_dir / "manifest.json"
+    if not f.is_file():
+        return
+    man = json.loads(f.read_text(encoding="utf-8"))
+    for name, u in units.items():
+        man.setdefault("units", {})[name] = {"fmu": str(u.fmu_path), "participant": type(u.inner).__name__,
+                                             "reused": u.runs - 1}
+    f.write_text(json.dumps(man, indent=1, default=str), encoding="utf-8")
 
 
 def resolve(path: str) -> Callable:
@@ -71,14 +259,28 @@ def run_one(task: dict) -> dict:
                            "out_dir": task["rel_dir"], "status": "error", "error": ""}
     row.update({f"param:{k}": _jsonable(v) for k, v in task["point"].items()})
     t0 = time.perf_counter()
+    units: dict[str, ReusedFMU] = {}
     try:
         runner = resolve(task.get("runner") or DEFAULT_RUNNER)
         kw = {"stop_time": task["stop_time"], "step": task["step"], "ssv": task["ssv"],
               "params": task["params"], "out": str(out_dir)}
         if task.get("algorithm") and task["algorithm"] != "jacobi":
             kw["algorithm"] = task["algorithm"]
-        res = runner(task["ssp"], **kw)
+        if task.get("reuse", True) and (task.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER:
+            units = kept_units(task["ssp"], task["stop_time"], task["step"])
+            kw["replace"] = units
+        try:
+            res = runner(task["ssp"], **kw)
+        except BaseException:
+            if units:
+                _note_reuse(out_dir, units)
+                release(task["ssp"])  # the next run loads afresh
+            raise
         row["status"] = str(getattr(res, "status", "complete"))
+        if units:
+            _note_reuse(out_dir, units)
+            if row["status"] != "complete" or (getattr(res, "manifest", None) or {}).get("shutdown_problems"):
+                release(task["ssp"])
         metrics = getattr(res, "metrics", None) or {}
         for k, v in flatten_metrics(metrics).items():
             row[f"metric:{k}"] = v

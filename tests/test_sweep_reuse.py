@@ -1,0 +1,122 @@
+"""Sweep workers keep their FMU instances between runs (fmi2Reset + the run's start values):
+the results equal fresh loads bit for bit, on a process pool and on a Dask LocalCluster,
+also around a failing run (its instances are dropped and the next run loads afresh)."""
+from __future__ import annotations
+
+import json
+import math
+import textwrap
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from mm_cosim.sweep import load_spec, read_table, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "ssp" / "demo_pid"
+
+# one worker, so every run after the first is served by reused instances; m = 0 makes the
+# plant FMU fail on its first step (a real failing run in the middle)
+SPEC = """
+[sweep]
+ssp = "{ssp}"
+ssv = "gains"
+stop_time = 0.5
+step = 0.01
+sampling = "grid"
+[parameters."plant.m"]
+values = [1.0, 2.0, 0.0, 0.5, 1.0]
+[parameters."pid.kp"]
+values = [20.0, 80.0]
+"""
+N_RUNS = 10
+
+
+def _spec(tmp_path: Path):
+    p = tmp_path / "reuse.toml"
+    p.write_text(textwrap.dedent(SPEC).replace("{ssp}", str(DEMO)), encoding="utf-8")
+    return load_spec(p)
+
+
+def _same(a, b) -> bool:
+    """Equal element by element, NaN equal to NaN (a failed run's metrics)."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+            continue
+        if x != y:
+            return False
+    return True
+
+
+def _assert_same_results(out_a: Path, out_b: Path) -> None:
+    ta, tb = read_table(out_a), read_table(out_b)
+    assert set(ta) == set(tb)
+    for k in ta:
+        if k != "wall_time_s":
+            assert _same(ta[k], tb[k]), k
+    for rel, status in zip(ta["out_dir"], ta["status"]):
+        if status != "complete":
+            continue
+        a = pq.read_table(out_a / rel / "timeseries.parquet")
+        b = pq.read_table(out_b / rel / "timeseries.parquet")
+        assert a.column_names == b.column_names
+        assert a.num_rows == b.num_rows == 51
+        for name in a.column_names:  # bit for bit: equal float64 values, column by column
+            assert a.column(name).to_pylist() == b.column(name).to_pylist(), (rel, name)
+
+
+def _reused(out: Path, rel: str) -> dict[str, int]:
+    man = json.loads((out / rel / "manifest.json").read_text(encoding="utf-8"))
+    return {name: u.get("reused") for name, u in man["units"].items()}
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fresh")
+    spec = _spec(tmp)
+    res = run_sweep(spec, tmp / "out", workers=1, reuse=False, make_plots=False)
+    assert res.manifest["worker_reuse"] is False
+    return spec, res
+
+
+def test_pool_worker_reuse_equals_fresh_runs_bit_for_bit(fresh, tmp_path):
+    spec, ref = fresh
+    res = run_sweep(spec, tmp_path / "reused", workers=1, make_plots=False)
+    assert res.manifest["worker_reuse"] is True
+    tab = read_table(res.out_dir)
+    assert len(tab["status"]) == N_RUNS
+    assert tab["status"].count("error") == 2 and tab["status"].count("complete") == 8
+    _assert_same_results(ref.out_dir, res.out_dir)
+    # the instances really were kept: run k (of one worker) was served by instances used k
+    # times before, except after a failed run (runs 4 and 5 fail: m = 0), which drops them
+    counts = [_reused(res.out_dir, rel) for rel in tab["out_dir"]]
+    failed = [i for i, s in enumerate(tab["status"]) if s != "complete"]
+    assert failed == [4, 5]
+    assert counts[0] == {"ref": 0, "pid": 0, "plant": 0}
+    assert counts[3] == {"ref": 3, "pid": 3, "plant": 3}
+    assert counts[6] == {"ref": 0, "pid": 0, "plant": 0}
+    assert counts[9] == {"ref": 3, "pid": 3, "plant": 3}
+    # the fresh sweep's manifests name the same FMU files
+    for rel in tab["out_dir"][:4]:
+        a = json.loads((ref.out_dir / rel / "manifest.json").read_text())["units"]
+        b = json.loads((res.out_dir / rel / "manifest.json").read_text())["units"]
+        assert {k: v["fmu"] for k, v in a.items()} == {k: v["fmu"] for k, v in b.items()}
+
+
+def test_two_pool_workers_with_reuse_equal_fresh_runs(fresh, tmp_path):
+    spec, ref = fresh
+    res = run_sweep(spec, tmp_path / "two", workers=2, make_plots=False)
+    _assert_same_results(ref.out_dir, res.out_dir)
+    assert max(max(_reused(res.out_dir, rel).values()) for rel in read_table(res.out_dir)["out_dir"]) >= 1
+
+
+def test_dask_worker_reuse_equals_fresh_runs_bit_for_bit(fresh, tmp_path):
+    spec, ref = fresh
+    res = run_sweep(spec, tmp_path / "dask", workers=1, scheduler="local", make_plots=False)
+    assert res.manifest["executor"]["kind"] == "dask"
+    _assert_same_results(ref.out_dir, res.out_dir)
+    tab = read_table(res.out_dir)
+    assert _reused(res.out_dir, tab["out_dir"][3]) == {"ref": 3, "pid": 3, "plant": 3}
