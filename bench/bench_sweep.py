@@ -3,8 +3,12 @@
 Measures, in one session, the wall time of the same sweep on a process pool with 1 and 2
 workers and on a Dask LocalCluster (127.0.0.1) with 2 workers, and prints the ratios:
 
-* speed-up 2 workers vs 1 (target >= 1.8x on 2 otherwise idle cores);
-* Dask LocalCluster vs process pool, both 2 workers (target within 10 %).
+* speed-up 2 workers vs 1 (target >= 1.85x on 2 otherwise idle cores, issue 13);
+* Dask LocalCluster vs process pool, both 2 workers (target within 5 %);
+* the per-run overhead (run wall time minus the master's stepping loop, median over the
+  runs, from each run's manifest): workers keep their FMU instances between runs
+  (``mm_cosim.sweep.runner``: fmi2Reset + start values), so this is load/instantiate for
+  the first run of each worker only; ``--no-reuse`` measures the old reload per run.
 
 The horizon is shortened (``--stop-time``, default 3 s of the 32 s path) so that the
 whole benchmark takes a few minutes; per-run cost is ~2.6 ms per 1 ms step here. FMUs are
@@ -14,11 +18,12 @@ the last bits between worker processes (first seen in the trajectory FMU's ``vel
 t = 1.001 s, for 1 vs 2 pool workers alike), so the largest relative difference is printed.
 The demo-system test (tests/test_sweep.py) asserts bit-identical pool and Dask tables.
 
-    python bench/bench_sweep.py [--stop-time 3] [--runs 16] [--out bench/out/sweep]
+    python bench/bench_sweep.py [--stop-time 3] [--runs 16] [--out bench/out/sweep] [--no-reuse]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -35,6 +40,7 @@ def main() -> int:
     ap.add_argument("--stop-time", type=float, default=3.0)
     ap.add_argument("--runs", type=int, default=16, help="first N runs of the 16-run grid")
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "sweep"))
+    ap.add_argument("--no-reuse", action="store_true", help="load every run afresh (the old behaviour)")
     args = ap.parse_args()
 
     from mm_cosim.fmi.build import build_fmu
@@ -63,7 +69,7 @@ def main() -> int:
         ex.map(abs, range(kw["workers"]))  # worker processes up (start-up is in the total only)
         t1 = time.perf_counter()
         try:
-            res = run_sweep(spec, out / f"case{i}", executor=ex)
+            res = run_sweep(spec, out / f"case{i}", executor=ex, reuse=not args.no_reuse)
         finally:
             t2 = time.perf_counter()
             ex.close()
@@ -71,12 +77,17 @@ def main() -> int:
         tab = read_table(res.out_dir)
         tables[name] = tab
         runs = sum(tab["wall_time_s"])
+        over = []
+        for rel, wall in zip(tab["out_dir"], tab["wall_time_s"]):
+            man = json.loads((res.out_dir / rel / "manifest.json").read_text(encoding="utf-8"))
+            over.append(wall - man["loop_time_s"])
         print(f"  {name:30s} {times[name]:7.1f} s wall, {exec_times[name]:7.1f} s after start-up  "
-              f"({res.counts}, sum of run times {runs:.1f} s)", flush=True)
+              f"({res.counts}, sum of run times {runs:.1f} s, per-run overhead median "
+              f"{1e3 * float(np.median(over)):.0f} ms, first run {1e3 * over[0]:.0f} ms)", flush=True)
     names = [c[0] for c in cases]
     for label, t in (("total", times), ("after executor start-up", exec_times)):
-        print(f"{label}: speed-up 2 workers vs 1 {t[names[0]] / t[names[1]]:.2f}x (target >= 1.8x); "
-              f"Dask / pool (2 workers) {t[names[2]] / t[names[1]]:.3f} (target 0.90..1.10)")
+        print(f"{label}: speed-up 2 workers vs 1 {t[names[0]] / t[names[1]]:.2f}x (target >= 1.85x); "
+              f"Dask / pool (2 workers) {t[names[2]] / t[names[1]]:.3f} (target 0.95..1.05)")
     first = tables[names[0]]
     exact, worst = True, 0.0
     for tab in tables.values():
