@@ -12,7 +12,12 @@ by the roller angle (``dryFrictionAngle = -gamma_i``, the convention of
 this is Exudyn's mecanum-wheel model, with wheel slip, load transfer and pitch/roll.
 
 Integration: implicit generalized-alpha (the contacts are stiff), fixed step ``<=
-max_internal_step``. Costs about 3 ms of CPU per 1 ms step for JR2 (bench/bench_plants.py).
+max_internal_step``, modified Newton with relative tolerance ``newton_tolerance``, the
+contact/friction states updated ``contact_iterations`` times per step. One Newton Jacobian serves up to
+``jacobian_steps`` steps (Exudyn would recompute it at every ``SolveSteps`` call, i.e.
+every step): ~0.2 ms of CPU
+per 1 ms step for JR2 instead of ~1.2 ms (bench/bench_plants.py, docs/plants.md). The
+reuse needs a Python host (FMPy, in-process); it switches itself off in a C host.
 
 Outputs follow the reduced plant's port scheme, with ``eta = [x, y, yaw, q_arm]``,
 ``xi = [u, v, r, qd_arm]`` (u, v: chassis-origin velocity in the yaw-rotated frame,
@@ -26,6 +31,7 @@ from typing import ClassVar
 import numpy as np
 
 from mm_cosim.blocks import Param
+from mm_cosim.errors import ConfigError
 
 from .mobile_manipulator import MobileManipulatorPlant, _cached_spec, plant_params, plant_ports
 from .tree import Inertial, MobileManipulatorSpec, TreeModel, combine, ht
@@ -36,16 +42,38 @@ HIFI_PARAMS = (
     Param("roller_friction", 0.8, "1", "dry friction coefficient along the roller axis (traction)"),
     Param("roller_free_friction", 0.0, "1", "dry friction across the roller axis (free rolling direction)"),
     Param("friction_zone", 0.01, "m/s", "slip velocity of full dry friction (regularisation)"),
+    Param("jacobian_steps", 50, description="internal steps one Newton Jacobian serves at most (1: a new one "
+          "every step, Exudyn's SolveSteps default; earlier when Newton converges poorly, the payload changes "
+          "or a state is restored)"),
+    Param("newton_tolerance", 1e-5, "1", "relative Newton tolerance of the implicit step"),
+    Param("contact_iterations", 1, description="discontinuous (contact/friction state) iterations per step"),
 )
+
+
+def _python_host() -> bool:
+    """True when the interpreter was started as a Python program (FMPy, pytest, the CLI),
+    not embedded by a C host through pythonfmu: there pythonfmu holds the GIL across
+    doStep, and an Exudyn Python user function would wait forever for it (NOTES.md)."""
+    import sys
+
+    argv = getattr(sys, "argv", None)
+    return bool(argv and argv[0])
 
 
 class HifiTreeModel(TreeModel):
     """Floating-base tree with four rolling-disc wheels (see module docstring)."""
 
     def __init__(self, spec: MobileManipulatorSpec, *, contact_stiffness=2e5, contact_damping=4e3,
-                 roller_friction=0.8, roller_free_friction=0.0, friction_zone=0.01, **kw):
+                 roller_friction=0.8, roller_free_friction=0.0, friction_zone=0.01, jacobian_steps=50,
+                 newton_tolerance=1e-5, contact_iterations=1, **kw):
         kw.pop("wheel_spin_inertia", None)  # the wheels are bodies here
         super().__init__(spec, **kw)
+        self.jacobian_steps = int(jacobian_steps)
+        self.jacobian_reuse = self.jacobian_steps > 1 and _python_host()
+        self._jac_age = 0
+        self.newton_tolerance = float(newton_tolerance)
+        self.contact_iterations = int(contact_iterations)
+        self._jac_stale = True
         self.nq = 10 + spec.n
         self.arm_slice = slice(10, 10 + spec.n)
         self.wheel_slice = slice(6, 10)
@@ -145,6 +173,10 @@ class HifiTreeModel(TreeModel):
         ss.timeIntegration.endTime = dt
         ss.timeIntegration.verboseMode = 0
         ss.timeIntegration.newton.useModifiedNewton = True
+        ss.timeIntegration.newton.relativeTolerance = self.newton_tolerance
+        # contact and friction states (the connectors' data coordinates) are updated once
+        # per step by default instead of re-solving the step until they settle (5 max)
+        ss.timeIntegration.discontinuous.maxIterations = self.contact_iterations
         ss.timeIntegration.generalizedAlpha.spectralRadius = 0.8
         ss.solution.file.write = False
         ss.solution.file.writeInitialValues = False
@@ -156,13 +188,45 @@ class HifiTreeModel(TreeModel):
         self._dt = dt
         self._it = self.solver.it
         self._sd = mbs.systemData
+        self._bind()
+        if self.jacobian_reuse:
+            # SolveSteps requests a new Jacobian at every call (CSolverBase::SolveSteps:
+            # "jacobianUpdateRequested = true"), i.e. at every communication step: ~75 % of
+            # the cost. The pre-step function (called inside SolveSteps, before Newton)
+            # withdraws that request; modified Newton still recomputes the Jacobian when it
+            # converges poorly (contractivity / iteration limits of the Newton settings)
+            self._jac_stale = True
+            mbs.SetPreStepUserFunction(self._keep_jacobian)
         self._built = True
         self._wrench_set = False
         self._base_offset = np.zeros(3)
-        self._voff = np.zeros(nq)
+        self._voff = [0.0] * nq
         tr = s.tool_ht[:3, :3]
         self._tool_rot = None if np.allclose(tr, np.eye(3), atol=0, rtol=0) else tr.copy()
 
+
+    def _keep_jacobian(self, mbs, t) -> bool:
+        sol = self.solver
+        self._jac_age += 1
+        if self._jac_stale or self._jac_age >= self.jacobian_steps or self._it.newtonJacobiCount == 0:
+            self._jac_stale = False
+            self._jac_age = 0
+            return True
+        conv = sol.conv  # a copy: written back as a whole
+        if conv.jacobianUpdateRequested:
+            conv.jacobianUpdateRequested = False
+            sol.conv = conv
+        return True
+
+    def set_payload(self, mass: float) -> None:
+        old = self.payload
+        super().set_payload(mass)
+        if self.payload != old:
+            self._jac_stale = True  # the masses changed: a fresh Jacobian at the next step
+
+    def set_state(self, q, qd) -> None:
+        super().set_state(q, qd)
+        self._jac_stale = True
 
     def set_wheel_drive(self, kp: float | None = None, v_offset=None) -> None:
         """Wheel velocity-loop P gain (N m s/rad) and its target speeds (rad/s)."""
@@ -170,9 +234,10 @@ class HifiTreeModel(TreeModel):
             D = np.zeros(self.nq)
             D[6:10] = kp
             self.mbs.SetObjectParameter(self.kt, "jointDControlVector", D)
+            self._jac_stale = True
         if v_offset is not None:
             self._voff[6:10] = v_offset
-            self.mbs.SetObjectParameter(self.kt, "jointVelocityOffsetVector", self._voff)
+            self._set_param(self.kt, "jointVelocityOffsetVector", self._voff)
 
 
 class MobileManipulatorHifiPlant(MobileManipulatorPlant):
@@ -183,11 +248,20 @@ class MobileManipulatorHifiPlant(MobileManipulatorPlant):
     def _make_model(self, q0: np.ndarray):
         p = self.p
         n = self._n
+        if not p["newton_tolerance"] > 0:
+            raise ConfigError(f"newton_tolerance must be > 0, got {p['newton_tolerance']}", element="newton_tolerance")
+        if int(p["jacobian_steps"]) < 1:
+            raise ConfigError(f"jacobian_steps must be >= 1, got {p['jacobian_steps']}", element="jacobian_steps")
+        if int(p["contact_iterations"]) < 1:
+            raise ConfigError(f"contact_iterations must be >= 1, got {p['contact_iterations']}",
+                              element="contact_iterations")
         model = HifiTreeModel(self._s, gravity=p["gravity"], arm_mass_factor=p["arm_mass_factor"],
                               base_mass_factor=p["base_mass_factor"],
                               contact_stiffness=p["contact_stiffness"], contact_damping=p["contact_damping"],
                               roller_friction=p["roller_friction"],
-                              roller_free_friction=p["roller_free_friction"], friction_zone=p["friction_zone"])
+                              roller_free_friction=p["roller_free_friction"], friction_zone=p["friction_zone"],
+                              jacobian_steps=int(p["jacobian_steps"]), newton_tolerance=p["newton_tolerance"],
+                              contact_iterations=int(p["contact_iterations"]))
         qf = np.zeros(10 + n)
         qf[0], qf[1], qf[3] = q0[0], q0[1], q0[2]
         qf[2] = self._s.d_v - model.static_sink()
@@ -217,6 +291,7 @@ class MobileManipulatorHifiPlant(MobileManipulatorPlant):
 
     def initialize(self, t0: float) -> None:
         super().initialize(t0)
+        self._Mhalf_l = self._Mhalf.tolist()
         if self.velocity_mode:
             self.model.set_wheel_drive(kp=float(self._kp[0]))
 
@@ -226,43 +301,56 @@ class MobileManipulatorHifiPlant(MobileManipulatorPlant):
         torque limit at the step start); I parts, joint loops and friction as in the
         reduced plant."""
         m = self.model
-        qd = m.qd()
-        a = np.concatenate([qd[6:10], qd[10:]])
-        kp, tmax = self._kp, self._tmax
+        qd = self._qd_l if self._qd_l is not None else m.qd().tolist()
+        self._qd_l = None
+        a = qd[6:10]
+        a += qd[10:]
+        cl, fb, fc, mh = self._cmd_l, self._fb_l, self._fc_l, self._Mhalf_l
         if self.velocity_mode:
-            e = cmd - a
-            self.integ = np.clip(self.integ + self._ki * dt * e, -tmax, tmax)
-            ew = np.minimum(np.maximum(e[:4], (-tmax[:4] - self.integ[:4]) / kp[:4]),
-                            (tmax[:4] - self.integ[:4]) / kp[:4])
-            m.set_wheel_drive(v_offset=a[:4] + ew)
-            tau = np.clip(kp * e + self.integ, -tmax, tmax)
-            tau[:4] = self.integ[:4]  # + the implicit P part
+            kp, tmax, kidt = self._kp_l, self._tmax_l, self._kidt_l
+            integ, tau, vo = [], [], []
+            for i, (ai, ci, ii, k, tm) in enumerate(zip(a, cl, self.integ, kp, tmax)):
+                e = ci - ai
+                ii = ii + kidt[i] * e
+                ii = tm if ii > tm else (-tm if ii < -tm else ii)
+                integ.append(ii)
+                if i < 4:  # wheel: P part implicit, towards a speed offset within the torque limit
+                    lo, hi = (-tm - ii) / k, (tm - ii) / k
+                    vo.append(ai + (hi if e > hi else (lo if e < lo else e)))
+                    tau.append(ii)
+                else:
+                    t = k * e + ii
+                    tau.append(tm if t > tm else (-tm if t < -tm else t))
+            self.integ = integ
+            m.set_wheel_drive(v_offset=vo)
         else:
-            tau = cmd
-        lim = self._fc
-        tau = tau - self._fb * a - np.minimum(np.maximum(self._Mhalf * a / dt, -lim), lim)
-        Q = np.zeros(m.nq)
-        Q[6:] = tau
+            tau = list(cl)
+        Q = [0.0] * 6
+        for ti, ai, b, c, h in zip(tau, a, fb, fc, mh):
+            f = h * ai / dt
+            f = c if f > c else (-c if f < -c else f)
+            Q.append(ti - b * ai - f)
         m.set_forces(Q)
         m.step(dt)
 
-    def _update_outputs(self) -> np.ndarray:
+    def _update_outputs(self) -> list:
         m = self.model
-        q, qd = m.q(), m.qd()
+        q, qd = m.q().tolist(), m.qd().tolist()
+        self._qd_l = qd  # the next internal step starts from this state
         y = self.y
-        eta, xi = y["eta"], y["xi"]
-        eta[0], eta[1], eta[2] = q[0], q[1], q[3]
-        eta[3:] = q[10:]
+        eta = [q[0], q[1], q[3]]
+        eta += q[10:]
+        y["eta"][:] = eta
         c, s = math.cos(q[3]), math.sin(q[3])
-        xi[0] = c * qd[0] + s * qd[1]
-        xi[1] = -s * qd[0] + c * qd[1]
-        xi[2] = qd[3]
-        xi[3:] = qd[10:]
-        self.wheel_angle = q[6:10].copy()
-        y["wheel_angle"][:] = self.wheel_angle
-        y["wheel_speed"][:] = qd[6:10]
+        xi = [c * qd[0] + s * qd[1], -s * qd[0] + c * qd[1], qd[3]]
+        xi += qd[10:]
+        y["xi"][:] = xi
+        self.wheel_angle = np.array(q[6:10])
+        y["wheel_angle"][:] = q[6:10]
+        w = qd[6:10]
+        y["wheel_speed"][:] = w
         m.tip_pose_rpy(y["ee_pose"])
-        return qd[6:10]
+        return w
 
     def get_state(self):
         st = super().get_state()
@@ -272,6 +360,7 @@ class MobileManipulatorHifiPlant(MobileManipulatorPlant):
 
     def set_state(self, state) -> None:
         super().set_state(state)
+        self._qd_l = None
         if "data" in state:
             self.model.mbs.systemData.SetDataCoordinates(state["data"][0])
 

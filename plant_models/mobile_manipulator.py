@@ -217,6 +217,7 @@ class MobileManipulatorPlant(Block):
         self._Bl = self.B.tolist()
         self._Btl = self._Bt.tolist()
         self._kp_l, self._tmax_l = self._kp.tolist(), self._tmax.tolist()
+        self._vmax_l = self._vmax.tolist()
         self._fb_l, self._fc_l = self._fb.tolist(), self._fc.tolist()
         self._Q = np.zeros(self.model.nq)
         # drive integrators (N m): joints start at the holding torque at eta0
@@ -261,10 +262,12 @@ class MobileManipulatorPlant(Block):
     def _vec(self, name: str) -> np.ndarray:
         return np.array(np.broadcast_to(np.asarray(self.p[name], dtype=float), (self._n,)))
 
-    def _substep(self, dt: float, cmd: np.ndarray) -> list:
-        """One internal step with commands ``cmd`` (4 + n); returns the wheel speeds at
-        its start (for the wheel-angle integration). This is the hot loop: plain Python
-        floats are faster than numpy calls on 10-element vectors (measured 7.7 vs 11.5 us)."""
+    def _substep(self, dt: float, cmd: np.ndarray | None = None) -> list:
+        """One internal step with the saturated commands of this communication step
+        (``self._cmd_l``, 4 + n floats); returns the wheel speeds at its start (for the
+        wheel-angle integration). This is the hot loop: plain Python floats over zipped
+        lists are faster than numpy calls on 10-element vectors (measured, see
+        docs/plants.md), and give the same IEEE results element by element."""
         m = self.model
         if self._cs is not None:  # the state the outputs were computed from
             qd, (c, s) = self._qd_l, self._cs
@@ -273,35 +276,42 @@ class MobileManipulatorPlant(Block):
             qd, (c, s) = m.qd().tolist(), _cos_sin(m.q()[2])
         x0, x1, x2 = qd[0], qd[1], qd[2]
         u, v = c * x0 + s * x1, -s * x0 + c * x1
-        a = [r0 * u + r1 * v + r2 * x2 for r0, r1, r2 in self._Bl] + qd[3:]
-        integ, tmax, fb, fc, Md = self.integ, self._tmax_l, self._fb_l, self._fc_l, self._Md_l
-        tau = [0.0] * len(a)
-        vel = self.velocity_mode
-        cl = self._cmd_l
-        for i, ai in enumerate(a):
-            tm = tmax[i]
-            if vel:
-                e = cl[i] - ai
+        a = [r0 * u + r1 * v + r2 * x2 for r0, r1, r2 in self._Bl]
+        wheels = a[:]
+        a += qd[3:]
+        tau = []
+        push = tau.append
+        if self.velocity_mode:
+            integ = []
+            keep = integ.append
+            for ai, ci, ii, kd, kp, tm, md, cc, b in zip(a, self._cmd_l, self.integ, self._kidt_l, self._kp_l,
+                                                        self._tmax_l, self._Md_l, self._fc_l, self._fb_l):
+                e = ci - ai
                 # anti-windup by clamping the integrator to the torque limit
-                ii = integ[i] + self._kidt_l[i] * e
+                ii = ii + kd * e
                 ii = tm if ii > tm else (-tm if ii < -tm else ii)
-                integ[i] = ii
-                t = self._kp_l[i] * e + ii
+                keep(ii)
+                t = kp * e + ii
                 t = tm if t > tm else (-tm if t < -tm else t)
-            else:
-                t = cl[i]
-            f = Md[i] * ai  # stick-slip Coulomb, limited to c
-            cc = fc[i]
-            f = cc if f > cc else (-cc if f < -cc else f)
-            tau[i] = t - fb[i] * ai - f
+                f = md * ai  # stick-slip Coulomb, limited to c
+                f = cc if f > cc else (-cc if f < -cc else f)
+                push(t - b * ai - f)
+            self.integ = integ
+        else:
+            for ai, t, md, cc, b in zip(a, self._cmd_l, self._Md_l, self._fc_l, self._fb_l):
+                f = md * ai
+                f = cc if f > cc else (-cc if f < -cc else f)
+                push(t - b * ai - f)
         t0, t1, t2, t3 = tau[0], tau[1], tau[2], tau[3]
         (b00, b01, b02, b03), (b10, b11, b12, b13), (b20, b21, b22, b23) = self._Btl
         f0 = b00 * t0 + b01 * t1 + b02 * t2 + b03 * t3
         f1 = b10 * t0 + b11 * t1 + b12 * t2 + b13 * t3
         f2 = b20 * t0 + b21 * t1 + b22 * t2 + b23 * t3
-        m.set_forces([c * f0 - s * f1, s * f0 + c * f1, f2] + tau[4:])
+        Q = [c * f0 - s * f1, s * f0 + c * f1, f2]
+        Q += tau[4:]
+        m.set_forces(Q)
         m.step(dt)
-        return a[:4]
+        return wheels
 
     def do_step(self, t: float, h: float) -> None:
         if h != self._h:
@@ -310,11 +320,12 @@ class MobileManipulatorPlant(Block):
             self._h = h
         nsub = self._nsub
         dt = h / nsub
-        pm = float(self.u["payload_mass"][0])
+        u = self.u
+        pm = float(u["payload_mass"][0])
         if pm != self.payload:
             self.model.set_payload(pm)
             self.payload = pm
-        wr = self.u["wrench"]
+        wr = u["wrench"]
         if self.model._wrench_set or any(wr.tolist()):
             self.model.set_tip_wrench(wr[:3], wr[3:])
         if dt != self._dt_sub:
@@ -323,42 +334,47 @@ class MobileManipulatorPlant(Block):
             self._Mhalf_dt = self._Mhalf / dt
             self._kidt = self._ki * dt
             self._dt_sub = dt
-        cmd = self._cmd
-        cmd[:4] = self.u["wheel_cmd"]
-        cmd[4:] = self.u["joint_cmd"]
-        lim = self._vmax if self.velocity_mode else self._tmax
-        _clip(cmd, -lim, lim, out=cmd)
-        self._cmd_l = cmd.tolist()
         if self.exact_wheel_angle:
+            cmd = self._cmd
+            cmd[:4] = u["wheel_cmd"]
+            cmd[4:] = u["joint_cmd"]
+            lim = self._vmax if self.velocity_mode else self._tmax
+            _clip(cmd, -lim, lim, out=cmd)
+            self._cmd_l = cmd.tolist()
             for _ in range(nsub):
                 self._substep(dt, cmd)
             self._update_outputs()
             self._add_noise()
             return
+        # commands saturated at the speed (velocity mode) or torque limits, held over the
+        # communication step; min(max(x, -m), m) as np.clip, NaN passes through
+        cl = u["wheel_cmd"].tolist()
+        cl += u["joint_cmd"].tolist()
+        self._cmd_l = [-m if x < -m else (m if x > m else x)
+                       for x, m in zip(cl, self._vmax_l if self.velocity_mode else self._tmax_l)]
         # wheel angles: trapezoid over the internal steps (wheel speeds at the step ends)
-        acc = self._substep(dt, cmd)
+        acc = self._substep(dt)
         for _ in range(nsub - 1):
-            acc = [x + 2.0 * y for x, y in zip(acc, self._substep(dt, cmd))]
+            acc = [x + 2.0 * y for x, y in zip(acc, self._substep(dt))]
         hd = 0.5 * dt
-        wa = self.wheel_angle
-        for i, (x, y) in enumerate(zip(acc, self._update_outputs())):
-            wa[i] += hd * (x + y)
-        self.y["wheel_angle"][:] = self.wheel_angle
+        wa = [a + hd * (x + y) for a, x, y in zip(self.wheel_angle.tolist(), acc, self._update_outputs())]
+        self.wheel_angle[:] = wa
+        self.y["wheel_angle"][:] = wa
         self._add_noise()
 
-    def _update_outputs(self) -> np.ndarray:
+    def _update_outputs(self) -> list:
         """True outputs from the model state; returns the wheel speeds."""
         m = self.model
-        q, qd = m.q(), m.qd()
+        q = m.q()
         y = self.y
         y["eta"][:] = q
-        xi = y["xi"]
         c, s = self._cs = _cos_sin(q[2])  # reused by the next internal step,
-        self._qd_l = ql = qd.tolist()       # as are the rates
+        self._qd_l = ql = m.qd().tolist()   # as are the rates
         x0, x1, x2 = ql[0], ql[1], ql[2]
         u, v = c * x0 + s * x1, -s * x0 + c * x1
-        xi[:3] = (u, v, x2)
-        xi[3:] = qd[3:]
+        xi = [u, v, x2]
+        xi += ql[3:]
+        y["xi"][:] = xi
         w = [r0 * u + r1 * v + r2 * x2 for r0, r1, r2 in self._Bl]
         y["wheel_speed"][:] = w
         m.tip_pose_rpy(y["ee_pose"])
@@ -366,12 +382,13 @@ class MobileManipulatorPlant(Block):
 
     def _add_noise(self) -> None:
         y = self.y
-        sig = self.p["noise_sigma"]
-        sig_xi = self.p["noise_sigma_xi"]
+        p = self.p
+        sig = p["noise_sigma"]
+        sig_xi = p["noise_sigma_xi"]
         if sig_xi < 0:
             sig_xi = sig
-        nq = 3 + self._n
         if sig > 0 or sig_xi > 0:
+            nq = 3 + self._n
             z = self._rng.standard_normal(2 * nq + 6)
             y["eta_meas"][:] = y["eta"] + sig * z[:nq]
             y["xi_meas"][:] = y["xi"] + sig_xi * z[nq:2 * nq]

@@ -215,17 +215,29 @@ class TreeModel:
         self._dt = dt
         self._it = self.solver.it
         self._sd = mbs.systemData
+        self._bind()
         self._built = True
         self._wrench_set = False
         self._base_offset = np.array([0.0, 0.0, s.d_v])
         tr = s.tool_ht[:3, :3]
         self._tool_rot = None if np.allclose(tr, np.eye(3), atol=0, rtol=0) else tr.copy()
 
+    def _bind(self) -> None:
+        """Bound Exudyn methods of the hot path, looked up once (each attribute lookup on
+        the pybind objects costs ~0.1-0.3 us)."""
+        self._solve = self.solver.SolveSteps
+        self._set_param = self.mbs.SetObjectParameter
+        self._sensor = self.mbs.GetSensorValues
+        self.q = self._sd.GetODE2Coordinates  # -> float64 array (a copy)
+        self.qd = self._sd.GetODE2Coordinates_t
+
     # -- state ----------------------------------------------------------------------------
-    def q(self) -> np.ndarray:
+    def q(self) -> np.ndarray:  # replaced by the bound Exudyn getter in build()
+        """Coordinates (m, m, rad, rad...), a new float64 array."""
         return np.asarray(self._sd.GetODE2Coordinates())
 
-    def qd(self) -> np.ndarray:
+    def qd(self) -> np.ndarray:  # replaced by the bound Exudyn getter in build()
+        """Rates, a new float64 array."""
         return np.asarray(self._sd.GetODE2Coordinates_t())
 
     def set_state(self, q, qd) -> None:
@@ -238,8 +250,9 @@ class TreeModel:
             self._sd.SetODE2Coordinates_t(np.asarray(qd, dtype=float).tolist(), configuration=cfg)
 
     # -- inputs ---------------------------------------------------------------------------
-    def set_forces(self, Q: np.ndarray) -> None:
-        self.mbs.SetObjectParameter(self.kt, "jointForceVector", Q)
+    def set_forces(self, Q) -> None:
+        """Generalized forces (list or array of nq), held until the next call."""
+        self._set_param(self.kt, "jointForceVector", Q)
 
     def set_tip_wrench(self, force, torque) -> None:
         """World-frame force (N) at the end-effector point and torque (N m), held until the
@@ -288,26 +301,27 @@ class TreeModel:
 
     # -- stepping ---------------------------------------------------------------------------
     def step(self, dt: float) -> None:
+        """One ``SolveSteps`` call advancing by ``dt`` (the solver was initialised once in
+        :meth:`build`; the step size is only touched when it changes)."""
         it = self._it  # the solver's iteration data (a reference; looking it up costs ~4 us)
         if dt != self._dt:
             it.currentStepSize = dt
             it.maxStepSize = dt
             self._dt = dt
         it.endTime = it.currentTime + dt
-        if not self.solver.SolveSteps(self.mbs, self.ss):
+        if not self._solve(self.mbs, self.ss):
             raise RuntimeError(f"Exudyn step failed at t={it.currentTime}")
 
     # -- outputs -----------------------------------------------------------------------------
     def tip_pose_rpy(self, out: np.ndarray) -> None:
         """``out[:] = [x, y, z, roll, pitch, yaw]`` of the end-effector (the outputs' fast path)."""
-        out[:3] = self.mbs.GetSensorValues(self._s_tip)
+        sensor = self._sensor
+        out[:3] = sensor(self._s_tip)
         if self._tool_rot is not None:
             out[3:] = rpy_from_matrix(self.tip_pose()[1])
             return
-        r00, _, _, r10, _, _, r20, r21, r22 = self.mbs.GetSensorValues(self._s_rot).tolist()
-        out[3] = math.atan2(r21, r22)
-        out[4] = math.atan2(-r20, math.hypot(r00, r10))
-        out[5] = math.atan2(r10, r00)
+        r00, _, _, r10, _, _, r20, r21, r22 = sensor(self._s_rot).tolist()
+        out[3:] = (math.atan2(r21, r22), math.atan2(-r20, math.hypot(r00, r10)), math.atan2(r10, r00))
 
     def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """End-effector position (m) and rotation matrix (link rotation times the tool
