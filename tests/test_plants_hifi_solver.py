@@ -1,0 +1,86 @@
+"""The rolling-disc plant's solver settings (plant_models/hifi.py): one Newton Jacobian
+serves many steps (Exudyn's SolveSteps would compute one per communication step) without
+changing the solution beyond the Newton tolerance; the faster defaults (newton_tolerance
+1e-5, contact_iterations 1) agree with the strict settings in steady motion; bad values
+are refused by name. Speed itself is measured by bench/bench_plants.py, not here."""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from mm_cosim.errors import ConfigError
+
+STEPS = 400
+H = 1e-3
+
+
+def _run(**params):
+    """Velocity mode: a combined motion, a payload pick at step 150, a command step at 200."""
+    from plant_models.jr2_hifi import JR2HifiPlant
+
+    b = JR2HifiPlant(actuator_mode="velocity", **params)
+    b.initialize(0.0)
+    B = b.spec().allocation()
+    out = []
+    for k in range(STEPS):
+        xi_d = np.array([0.10, -0.05, 0.10]) if k < 200 else np.array([0.20, 0.05, -0.10])
+        b.u["wheel_cmd"][:] = B @ xi_d
+        b.u["joint_cmd"][:] = np.linspace(0.2, -0.2, 6) if k < 200 else 0.0
+        if k == 150:
+            b.u["payload_mass"][:] = 2.0
+        b.do_step(k * H, H)
+        out.append(np.concatenate([b.y["eta"], b.y["xi"], b.y["wheel_speed"]]))
+    return b, np.array(out)
+
+
+@pytest.fixture(scope="module")
+def fresh():
+    return _run(jacobian_steps=1)
+
+
+def test_kept_jacobian_gives_the_solution_of_fresh_jacobians(fresh):
+    bf, yf = fresh
+    bk, yk = _run()  # default: one Jacobian for up to 50 steps
+    jf = bf.model.solver.it.newtonJacobiCount
+    jk = bk.model.solver.it.newtonJacobiCount
+    assert bk.model.jacobian_reuse and not bf.model.jacobian_reuse
+    assert jf >= STEPS  # a new Jacobian at every SolveSteps call (Exudyn's default)
+    assert jk <= STEPS // 10, jk  # every 50 steps + the payload change + poor convergence
+    # same equations, same tolerance: the solutions differ by the Newton tolerance only
+    assert np.abs(yk - yf).max() < 1e-4, np.abs(yk - yf).max()
+
+
+def test_fast_defaults_agree_with_strict_settings_in_steady_motion(fresh):
+    _, y = fresh  # defaults for tolerance and contact iterations
+    _, ys = _run(jacobian_steps=1, newton_tolerance=1e-8, contact_iterations=5)
+    # steady parts of both motions: body twist within 1 % of its size, pose within 1 mm
+    for win in (slice(100, 150), slice(330, 400)):
+        xi, xis = y[win, 9:12].mean(axis=0), ys[win, 9:12].mean(axis=0)
+        assert np.linalg.norm(xi - xis) < 0.01 * np.linalg.norm(xis), (xi, xis)
+    assert np.abs(y[:, :3] - ys[:, :3]).max() < 1e-3
+
+
+def test_a_c_host_gets_no_python_user_function(monkeypatch):
+    """Embedded by a C host (empty sys.argv), pythonfmu holds the GIL across doStep and an
+    Exudyn Python user function would wait forever: the reuse switches itself off."""
+    from plant_models.hifi import HifiTreeModel, _python_host
+    from plant_models.spec import load_spec
+
+    assert _python_host()
+    monkeypatch.setattr(sys, "argv", [""])
+    assert not _python_host()
+    m = HifiTreeModel(load_spec("jr2"))
+    assert not m.jacobian_reuse
+
+
+@pytest.mark.parametrize("name, value", [("jacobian_steps", 0), ("newton_tolerance", 0.0),
+                                         ("contact_iterations", 0)])
+def test_bad_solver_settings_are_refused_by_name(name, value):
+    from plant_models.jr2_hifi import JR2HifiPlant
+
+    b = JR2HifiPlant(**{name: value})
+    with pytest.raises(ConfigError) as e:
+        b.initialize(0.0)
+    assert e.value.element == name
