@@ -1,12 +1,15 @@
 """Cost of one 1 ms step of each plant: in-process (the Block) and as an FMU through the
 master (``mm_cosim.cosim.run_ssp``, one plant component, FMU built on demand).
 
-    python bench/bench_plants.py [--steps 2000] [--hifi-steps 200] [--skip-fmu]
+    python bench/bench_plants.py [--steps 2000] [--hifi-steps 500] [--skip-fmu]
+    EXUDYN_MODULE=fast python bench/bench_plants.py   # Exudyn's build without range checks
 
 Prints, per plant and measured in this one run: microseconds per 1 ms step and the ratio
-to real time (1 ms / cost; > 1 is faster than real time), and the bare Exudyn step (model
-only, no drives/outputs) for the reduced plants. Velocity mode with a moving command, so
-the drive loops and friction work. Target (issue 3): JR2 reduced >= 20x real time in-process.
+to real time (1 ms / cost; > 1 is faster than real time), the bare Exudyn step (model
+only, no drives/outputs) for the reduced plants and the Python part (in-process minus
+bare). Velocity mode with a moving command, so the drive loops and friction work.
+Targets (issue 13 / 16): JR2 reduced <= 30 us per step in-process (>= 33x real time);
+rolling-disc JR2 (hifi) >= 5x real time. The load average is printed with the numbers.
 Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
 FMPy), best of three, so other processes on the 2 shared cores disturb them less than wall
 clock would; they still depend on the machine: compare the ratios of one run.
@@ -46,7 +49,7 @@ def bench_block(cls, steps: int) -> tuple[float, float | None]:
     w, j = commands(b)
     b.u["wheel_cmd"][:] = w
     b.u["joint_cmd"][:] = j
-    for k in range(min(50, steps)):  # warm-up
+    for k in range(min(50, steps)):  # warm-up (hifi: its first Newton Jacobian)
         b.do_step(k * H, H)
     best = float("inf")
     for rep in range(3):
@@ -109,11 +112,18 @@ def bench_fmu(name: str, cls, steps: int) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=2000, help="steps per reduced-plant measurement")
-    ap.add_argument("--hifi-steps", type=int, default=200, help="steps per hifi measurement")
+    ap.add_argument("--hifi-steps", type=int, default=500, help="steps per hifi measurement")
     ap.add_argument("--skip-fmu", action="store_true", help="in-process only")
     a = ap.parse_args(argv)
+    import os
+
+    import exudyn
+
+    module = getattr(exudyn, "_compiledModuleName", "exudynCPP")
+    print(f"Exudyn {exudyn.__version__} ({module}), load average {os.getloadavg()[0]:.1f} "
+          f"(2 shared cores: compare the numbers of one run)")
     print(f"{'plant':18s} {'in-process us':>14s} {'x real time':>11s} {'bare Exudyn us':>15s}"
-          f" {'FMU+master us':>14s} {'x real time':>11s}")
+          f" {'Python us':>10s} {'FMU+master us':>14s} {'x real time':>11s}")
     out = {}
     for name, mod, clsname, hifi in PLANTS:
         cls = getattr(import_module(mod), clsname)
@@ -121,15 +131,17 @@ def main(argv=None) -> int:
         c, bare = bench_block(cls, n)
         f = None if a.skip_fmu else bench_fmu(name, cls, n)
         out[name] = (c, bare, f)
-        bare_s = f"{bare * 1e6:15.1f}" if bare is not None else f"{'-':>15s}"
+        bare_s = f"{bare * 1e6:15.1f} {(c - bare) * 1e6:10.1f}" if bare is not None else f"{'-':>15s} {'-':>10s}"
         f_s = f"{f * 1e6:14.1f} {H / f:11.1f}" if f else f"{'-':>14s} {'-':>11s}"
         print(f"{name:18s} {c * 1e6:14.1f} {H / c:11.1f} {bare_s} {f_s}", flush=True)
     c = out["jr2_plant"][0]
-    print(f"\nJR2 reduced in-process: {H / c:.1f}x real time (target >= 20x): "
-          f"{'met' if H / c >= 20 else 'NOT met'}")
+    print(f"\nJR2 reduced in-process: {c * 1e6:.1f} us per step, {H / c:.1f}x real time (target <= 30 us, "
+          f">= 33x): {'met' if c <= 30e-6 else 'NOT met'}")
+    ch = out["jr2_plant_hifi"][0]
+    print(f"JR2 hifi in-process: {H / ch:.1f}x real time (target >= 5x): {'met' if H / ch >= 5 else 'NOT met'}")
     if out["jr2_plant"][2]:
         print(f"FMI + master overhead on JR2: {out['jr2_plant'][2] / c:.2f}x the in-process cost")
-    print(f"hifi / reduced JR2 cost: {out['jr2_plant_hifi'][0] / c:.0f}x")
+    print(f"hifi / reduced JR2 cost: {out['jr2_plant_hifi'][0] / c:.0f}x; load average now {os.getloadavg()[0]:.1f}")
     return 0
 
 
