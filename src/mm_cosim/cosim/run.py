@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import platform
 import sys
 import time
@@ -21,6 +22,13 @@ _PACKAGES = ("mm-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "exudyn", "pyarr
 
 
 def package_versions() -> dict[str, str]:
+    """Versions for the manifest (a new dict; looked up once per process: reading the
+    distributions' metadata costs ~30 ms, paid by every run of a sweep worker otherwise)."""
+    return dict(_package_versions())
+
+
+@functools.lru_cache(maxsize=1)
+def _package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for p in _PACKAGES:
         try:
