@@ -120,3 +120,39 @@ def test_dask_worker_reuse_equals_fresh_runs_bit_for_bit(fresh, tmp_path):
     _assert_same_results(ref.out_dir, res.out_dir)
     tab = read_table(res.out_dir)
     assert _reused(res.out_dir, tab["out_dir"][3]) == {"ref": 3, "pid": 3, "plant": 3}
+
+
+def _task(tmp_path: Path, i: int, kp: float) -> dict:
+    return {"index": i, "run_id": f"r{i}", "point": {"pid.kp": kp}, "params": {"pid.kp": kp},
+            "ssp": str(DEMO), "ssv": "gains", "stop_time": 0.3, "step": 0.01, "algorithm": None,
+            "rel_dir": f"r{i}", "out_dir": str(tmp_path / f"r{i}"), "runner": None, "keep_timeseries": True}
+
+
+def test_an_fmu_that_cannot_reset_gets_a_fresh_instance(tmp_path, monkeypatch):
+    """In this process (as a worker would): the first run instantiates, the second resets;
+    with fmi2Reset failing, the second run gets fresh instances and the same results."""
+    from fmpy.fmi2 import FMU2Slave
+
+    from mm_cosim.sweep import runner
+
+    runner.release()
+    try:
+        a = runner.run_one(_task(tmp_path / "a", 0, 20.0))
+        b = runner.run_one(_task(tmp_path / "a", 1, 80.0))
+        assert a["status"] == b["status"] == "complete"
+        assert _reused(tmp_path / "a", "r1") == {"ref": 1, "pid": 1, "plant": 1}
+
+        def broken_reset(self):
+            raise RuntimeError("fmi2Reset refused")
+
+        monkeypatch.setattr(FMU2Slave, "reset", broken_reset)
+        c = runner.run_one(_task(tmp_path / "b", 1, 80.0))
+        assert c["status"] == "complete"
+        assert _reused(tmp_path / "b", "r1") == {"ref": 0, "pid": 0, "plant": 0}
+        assert {k: v for k, v in c.items() if k.startswith("metric:")} == \
+            {k: v for k, v in b.items() if k.startswith("metric:")}
+        ta = pq.read_table(tmp_path / "a" / "r1" / "timeseries.parquet")
+        tc = pq.read_table(tmp_path / "b" / "r1" / "timeseries.parquet")
+        assert ta.to_pylist() == tc.to_pylist()
+    finally:
+        runner.release()
