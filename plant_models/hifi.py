@@ -228,6 +228,11 @@ class HifiTreeModel(TreeModel):
         super().set_state(q, qd)
         self._jac_stale = True
 
+    def step(self, dt: float) -> None:
+        if dt != self._dt:
+            self._jac_stale = True  # the Jacobian's integration factors depend on the step
+        super().step(dt)
+
     def set_wheel_drive(self, kp: float | None = None, v_offset=None) -> None:
         """Wheel velocity-loop P gain (N m s/rad) and its target speeds (rad/s)."""
         if kp is not None:
