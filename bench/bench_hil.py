@@ -69,7 +69,7 @@ def stats(x) -> str:
 
 
 def pacing_only(period: float, n: int, spin: float) -> np.ndarray:
-    from mm_cosim.hil.pacing import Pacer
+    from mm_cosim.cosim.pacing import Pacer
 
     p = Pacer(period, spin_s=spin)
     p.start()
@@ -84,7 +84,7 @@ def hil_loop(period: float, n: int):
     from mm_cosim.hil.adapter import HILParticipant
     from mm_cosim.hil.config import load_config
     from mm_cosim.hil.emulator import DriveEmulator
-    from mm_cosim.hil.pacing import Pacer
+    from mm_cosim.cosim.pacing import Pacer
 
     cfg = load_config(ROOT / "hil" / "jr2_cia402_emulated.toml")
     cfg.emulator.update(plant="mm_cosim.hil.devplant:KinematicPlant", params={"actuator_mode": "velocity"})
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     ap.add_argument("--pin", type=int, action="append", help="pin to CPU (repeatable)")
     a = ap.parse_args(argv)
     if a.pin:
-        from mm_cosim.hil.pacing import pin_cpu
+        from mm_cosim.cosim.pacing import pin_cpu
 
         print("pinned to CPUs", pin_cpu(a.pin))
     period = 1.0 / a.rate
@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     print(f"pacing, plain sleep      : {stats(plain)}")
     print(f"pacing, sleep + 300us spin: {stats(hybrid)}")
     print(f"  p99 ratio plain / hybrid: {np.percentile(plain, 99) / np.percentile(hybrid, 99):.1f}")
-    from mm_cosim.hil.pacing import auto_spin_s
+    from mm_cosim.cosim.pacing import auto_spin_s
 
     print(f"  default (auto) spin window here: {auto_spin_s() * 1e6:.0f} us")
     pacer, period_err = hil_loop(period, n)

@@ -164,7 +164,7 @@ def test_1b_logs_next_to_results(s3_runs):
     syncs = [m for m in frames if m.arbitration_id == 0x080 and not m.is_rx]
     tpdos = [m for m in frames if 0x181 <= m.arbitration_id <= 0x2FF and m.is_rx]
     assert len(syncs) >= steps and len(tpdos) >= 2 * 10 * steps
-    from mm_cosim.hil.pacing import TimingLog
+    from mm_cosim.cosim.pacing import TimingLog
 
     tl = TimingLog.load(logs / "hil_timing.jsonl")
     assert tl.n == list(range(steps)) and np.all(np.asarray(tl.bus) > 0)
@@ -407,7 +407,7 @@ def test_config_errors_name_file_and_key(tmp_path):
 @pytest.mark.parametrize("policy,max_misses,stops_at", [("warn", 50, None), ("degrade", 3, 3),
                                                         ("stop", 50, 0)])
 def test_deadline_policy(session, policy, max_misses, stops_at):
-    from mm_cosim.hil.pacing import DeadlineMiss, DeadlinePolicy, Pacer
+    from mm_cosim.cosim.pacing import DeadlineMiss, DeadlinePolicy, Pacer
 
     s = session()
     s.p.policy = DeadlinePolicy(policy)
@@ -436,7 +436,7 @@ def _nullcontext():
 
 
 def test_cpu_pinning_errors_name_the_cpu():
-    from mm_cosim.hil.pacing import pin_cpu
+    from mm_cosim.cosim.pacing import pin_cpu
 
     if not hasattr(os, "sched_setaffinity"):
         pytest.skip("no CPU affinity on this platform")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mm_cosim.errors import ConfigError
-from mm_cosim.hil.pacing import DeadlinePolicy, Pacer, TimingLog
+from mm_cosim.cosim.pacing import DeadlinePolicy, Pacer, TimingLog
 
 
 @pytest.mark.parametrize("factor", [1.0, 4.0])

@@ -8,7 +8,7 @@ import pytest
 
 from mm_cosim.cosim import run_ssp
 from mm_cosim.errors import ConfigError
-from mm_cosim.hil.pacing import TimingLog
+from mm_cosim.cosim.pacing import TimingLog
 from mm_cosim.hil.replay import TimingReplay
 
 SSP = Path(__file__).resolve().parents[1] / "ssp" / "demo_pid"

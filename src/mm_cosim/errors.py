@@ -60,3 +60,36 @@ class HILError(MMCosimError):
 
 class HILTimeoutError(HILError):
     """A deadline, heartbeat or bus round trip timed out."""
+
+
+class Interrupted(MMCosimError):
+    """A run stopped between two steps by SIGINT or SIGTERM (results so far kept).
+
+    ``signal`` is the signal's name, ``exit_code`` the shell convention 128 + number
+    (130 for SIGINT, 143 for SIGTERM), ``time`` the simulation time reached."""
+
+    def __init__(self, signal: str, signum: int, time: float | None = None):
+        self.signal, self.signum, self.time = signal, signum, time
+        self.exit_code = 128 + signum
+        at = f" at t={time:.6g} s" if time is not None else ""
+        super().__init__(f"stopped by {signal}{at}")
+
+
+class UnitTerminated(MMCosimError):
+    """A unit asked to end the simulation (FMI 2 ``fmi2Discard`` with
+    ``fmi2Terminated`` true, FMI 3 ``terminateSimulation``). Not a failure: the master
+    ends the run ``complete`` at ``time`` and records the unit as ``terminated_by``."""
+
+    def __init__(self, unit: str, time: float, detail: str = ""):
+        self.unit, self.time, self.detail = unit, time, detail
+        super().__init__(f"unit '{unit}' requested termination at t={time:.6g} s"
+                         + (f": {detail}" if detail else ""))
+
+
+class UnitCrashed(MMCosimError):
+    """An isolated unit's worker process died (signal) or did not answer in time."""
+
+    def __init__(self, unit: str, message: str, *, time: float | None = None, signal: str | None = None):
+        self.unit, self.time, self.signal = unit, time, signal
+        at = f" at t={time:.6g} s" if time is not None else ""
+        super().__init__(f"unit '{unit}'{at}: {message}")

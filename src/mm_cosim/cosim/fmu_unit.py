@@ -3,15 +3,19 @@
 The hot path bypasses FMPy's per-call list conversions: :meth:`FMUParticipant.real_reader`
 and :meth:`real_writer` pre-build the ctypes value-reference and value arrays once, so a
 step costs one C call per direction and unit, with the status checked here (error and
-fatal raise :class:`FMUCallError`, discard raises it with ``recoverable=True``). Log
-messages of the FMU are kept (last 20) and appended to the error detail.
+fatal raise :class:`FMUCallError`, discard raises it with ``recoverable=True``, unless
+the FMU says it terminated (``fmi2GetBooleanStatus(fmi2Terminated)``): then
+:class:`UnitTerminated`, which ends the run normally). Integer and Boolean ports have
+prepared readers/writers too. Log messages of the FMU are kept (last 20) and appended
+to the error detail. FMUs are extracted by :func:`extract_fmu` (archive limits, unique
+temp folder named after the pid).
 """
 from __future__ import annotations
 
 import ctypes
 import os
 import shutil
-import tempfile
+import zipfile
 from collections import deque
 from functools import lru_cache
 from pathlib import Path
@@ -19,8 +23,25 @@ from typing import Sequence
 
 import numpy as np
 
-from ..errors import ConfigError, FMUCallError
+from ..errors import ConfigError, FMUCallError, UnitTerminated
 from .participant import Participant, VariableInfo
+
+_FMI2_TERMINATED = 3  # fmi2StatusKind fmi2Terminated
+
+
+def extract_fmu(path: str | Path) -> Path:
+    """Extract an FMU into a new temp folder (see :mod:`.tempdirs`) within the archive
+    limits of :func:`.ssp.safe_extract`; the caller removes the folder."""
+    from . import tempdirs
+    from .ssp import safe_extract
+
+    d = tempdirs.make("fmu")
+    try:
+        safe_extract(Path(path), d, what="FMU")
+    except BaseException:
+        shutil.rmtree(d, ignore_errors=True)
+        raise
+    return d
 
 _LABEL = ["ok", "warning", "discard", "error", "fatal", "pending"]
 
@@ -43,12 +64,46 @@ def read_description(path: str | Path):
 def _read_description(path: str, _mtime: int, _size: int):
     from fmpy import read_model_description
 
+    from .ssp import MAX_XML_BYTES
+
+    if not zipfile.is_zipfile(path):
+        raise ConfigError("not an FMU: the file is not a zip archive", source=str(path))
     try:
-        return read_model_description(str(path), validate=False)
+        with zipfile.ZipFile(path) as zf:
+            info = zf.getinfo("modelDescription.xml")
+    except KeyError:
+        raise ConfigError("not an FMU: no modelDescription.xml in the archive", source=str(path)) from None
+    except (zipfile.BadZipFile, OSError) as e:
+        raise ConfigError(f"not a valid FMU archive: {e}", source=str(path)) from None
+    limit = int(os.environ.get("MM_COSIM_MAX_XML_BYTES", MAX_XML_BYTES))
+    if info.file_size > limit:
+        raise ConfigError(f"modelDescription.xml is {info.file_size} bytes, more than the limit {limit} "
+                          f"(MM_COSIM_MAX_XML_BYTES)", source=str(path), element="modelDescription.xml")
+    try:
+        md = read_model_description(str(path), validate=False)
     except FileNotFoundError as e:
         raise ConfigError("FMU file not found", source=str(path)) from e
     except Exception as e:
         raise ConfigError(f"cannot read the FMU's modelDescription.xml: {e}", source=str(path)) from e
+    if not md.fmiVersion:
+        raise ConfigError("modelDescription.xml has no fmiVersion attribute", source=str(path),
+                          element="fmiModelDescription")
+    return md
+
+
+def unit_definitions(md) -> dict:
+    """The FMU's ``UnitDefinitions`` as :class:`.ssp.Unit` records (name -> unit)."""
+    from .ssp import Unit
+
+    out = {}
+    for u in getattr(md, "unitDefinitions", None) or ():
+        b = getattr(u, "baseUnit", None)
+        if b is None:  # a name without a definition: read it as the built-in unit of that name
+            continue
+        exps = tuple(int(getattr(b, k, 0) or 0) for k in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"))
+        out[u.name] = Unit(u.name, exps, float(getattr(b, "factor", 1.0) or 1.0),
+                           float(getattr(b, "offset", 0.0) or 0.0))
+    return out
 
 
 #: FMI 3.0 types as the master's four kinds (routing is Real; the others are set at init)
@@ -95,24 +150,27 @@ def _register_log(log: deque) -> int:
     return i
 
 
-def make_fmu_participant(name: str, fmu_path: str | Path, *, model_description=None) -> "FMUParticipant":
+def make_fmu_participant(name: str, fmu_path: str | Path, *, model_description=None,
+                         unzip_dir=None) -> "FMUParticipant":
     """The right unit class for the FMU's FMI version (2.0 or 3.0 co-simulation)."""
     md = model_description or read_description(fmu_path)
     if str(md.fmiVersion).startswith("3"):
-        return FMU3Participant(name, fmu_path, model_description=md)
+        return FMU3Participant(name, fmu_path, model_description=md, unzip_dir=unzip_dir)
     if md.fmiVersion == "2.0":
-        return FMUParticipant(name, fmu_path, model_description=md)
+        return FMUParticipant(name, fmu_path, model_description=md, unzip_dir=unzip_dir)
     raise ConfigError(f"FMI {md.fmiVersion} is not supported (FMI 2.0 and 3.0 co-simulation)",
                       source=str(fmu_path))
 
 
 class FMUParticipant(Participant):
-    """One FMI 2.0 FMU instance. ``unzip_dir`` may be shared by several instances."""
+    """One FMI 2.0 FMU instance. ``unzip_dir`` (a folder, or a callable returning one
+    when the unit is instantiated) may be shared by several instances; the owner of a
+    shared folder removes it. Without it the instance extracts its own copy."""
 
     FMI_VERSION = "2.0"
 
     def __init__(self, name: str, fmu_path: str | Path, *, model_description=None,
-                 unzip_dir: str | Path | None = None):
+                 unzip_dir=None):
         self.name = name
         self.path = Path(fmu_path)
         self.md = model_description or read_description(self.path)
@@ -122,7 +180,9 @@ class FMUParticipant(Participant):
             raise ConfigError(f"FMI {self.md.fmiVersion} FMU given to the FMI {self.FMI_VERSION} unit class",
                               source=str(self.path))
         self._vars = variables_of(self.md)
-        self._unzip = Path(unzip_dir) if unzip_dir else None
+        self.unit_definitions = unit_definitions(self.md)
+        self._unzip_provider = unzip_dir if callable(unzip_dir) else None
+        self._unzip = Path(unzip_dir) if unzip_dir and not callable(unzip_dir) else None
         self._own_unzip = False
         self.fmu = None
         self.can_get_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
@@ -136,14 +196,11 @@ class FMUParticipant(Participant):
 
     # -- life cycle -------------------------------------------------------------------
     def instantiate(self) -> None:
-        from fmpy import extract
         from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                                fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
         from fmpy.fmi1 import calloc, free
 
-        if self._unzip is None:
-            self._unzip = Path(extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="mm_fmu_")))
-            self._own_unzip = True
+        self._ensure_unzipped()
         try:
             self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self._unzip),
                                  modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -177,7 +234,19 @@ class FMUParticipant(Participant):
         f = self.fmu._functions
         self._c = self.fmu.component
         self._get_real, self._set_real, self._do_step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
+        self._typed = {"Integer": (f["fmi2GetInteger"], f["fmi2SetInteger"], ctypes.c_int, "Integer"),
+                       "Boolean": (f["fmi2GetBoolean"], f["fmi2SetBoolean"], ctypes.c_int, "Boolean")}
+        self._bool_status = f.get("fmi2GetBooleanStatus")
         self._state = "instantiated"
+
+    def _ensure_unzipped(self) -> None:
+        if self._unzip is not None:
+            return
+        if self._unzip_provider is not None:
+            self._unzip = Path(self._unzip_provider())
+        else:
+            self._unzip = extract_fmu(self.path)
+            self._own_unzip = True
 
     def _error_note(self) -> str | None:
         """A message an mm_cosim FMU left in its resources folder (see fmi.slave)."""
@@ -280,10 +349,71 @@ class FMUParticipant(Participant):
                 check("fmi2SetReal", st, self._t)
         return write
 
+    def typed_reader(self, typ: str, vrs: Sequence[int]):
+        """Like :meth:`real_reader` for ``Integer``/``Boolean`` (values as float64)."""
+        if typ == "Real":
+            return self.real_reader(vrs)
+        get = self._typed[typ][0]
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*[int(v) for v in vrs])
+        buf = (ctypes.c_int * n)()
+        ints = np.ctypeslib.as_array(buf) if n else np.zeros(0, dtype=np.intc)
+        view = np.zeros(n)
+        c, check, fn = self._c, self._check, f"fmi2Get{typ}"
+
+        def read() -> np.ndarray:
+            st = get(c, vr, n, buf)
+            if st > 1:
+                check(fn, st, self._t)
+            view[:] = ints
+            if typ == "Boolean":
+                np.not_equal(view, 0.0, out=view, casting="unsafe")
+            return view
+        return read
+
+    def typed_writer(self, typ: str, vrs: Sequence[int]):
+        """Like :meth:`real_writer` for ``Integer``/``Boolean`` (float64 values in)."""
+        if typ == "Real":
+            return self.real_writer(vrs)
+        set_ = self._typed[typ][1]
+        n = len(vrs)
+        vr = (ctypes.c_uint * n)(*[int(v) for v in vrs])
+        buf = (ctypes.c_int * n)()
+        ints = np.ctypeslib.as_array(buf) if n else np.zeros(0, dtype=np.intc)
+        c, check, fn = self._c, self._check, f"fmi2Set{typ}"
+        boolean = typ == "Boolean"
+
+        def write(values) -> None:
+            if boolean:
+                np.not_equal(values, 0.0, out=ints, casting="unsafe")
+            else:
+                ints[:] = values
+            st = set_(c, vr, n, buf)
+            if st > 1:
+                check(fn, st, self._t)
+        return write
+
+    def _terminated(self) -> bool:
+        """After fmi2Discard: did the FMU set fmi2Terminated (it wants the run to end)?"""
+        if self._bool_status is None:
+            return False
+        flag = ctypes.c_int(0)
+        try:
+            st = self._bool_status(self._c, _FMI2_TERMINATED, ctypes.byref(flag))
+        except Exception:  # noqa: BLE001 - an FMU may not implement it
+            return False
+        if st != 0 or not flag.value:
+            return False
+        # pythonfmu reports fmi2Terminated after any do_step returning False; a slave that
+        # logged an error (mm_cosim's blocks log the exception) failed, it did not finish
+        return not (self._error_note() or any(m.startswith(("[error]", "[fatal]")) for m in self.log))
+
     def do_step(self, t: float, h: float) -> None:
         self._t = t
         st = self._do_step(self._c, t, h, 1)
         if st > 1:
+            if st == 2 and self._terminated():
+                raise UnitTerminated(self.name, t, self._detail())
             self._check("fmi2DoStep", st, t)
 
     # -- state (step rejection) ---------------------------------------------------------
@@ -323,12 +453,9 @@ class FMU3Participant(FMUParticipant):
     FMI_VERSION = "3.0"
 
     def instantiate(self) -> None:
-        from fmpy import extract
         from fmpy.fmi3 import FMU3Slave
 
-        if self._unzip is None:
-            self._unzip = Path(extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="mm_fmu_")))
-            self._own_unzip = True
+        self._ensure_unzipped()
         try:
             self.fmu = FMU3Slave(guid=self.md.instantiationToken, unzipDirectory=str(self._unzip),
                                  modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -420,8 +547,22 @@ class FMU3Participant(FMUParticipant):
         if st > 1:
             self._check("fmi3DoStep", st, t)
         if self._flags[1].value:
-            raise FMUCallError(self.name, "fmi3DoStep", "terminateSimulation", time=t,
-                               detail="the FMU asked to terminate the simulation")
+            raise UnitTerminated(self.name, t, "fmi3DoStep set terminateSimulation")
+
+    def typed_reader(self, typ: str, vrs):
+        if typ == "Real":
+            return self.real_reader(vrs)
+        vrs = list(vrs)
+        get = self.get_integer if typ == "Integer" else self.get_boolean
+        return lambda: np.asarray(get(vrs), dtype=float)
+
+    def typed_writer(self, typ: str, vrs):
+        if typ == "Real":
+            return self.real_writer(vrs)
+        vrs = list(vrs)
+        if typ == "Integer":
+            return lambda values: self.set_integer(vrs, [int(x) for x in values])
+        return lambda values: self.set_boolean(vrs, [bool(x) for x in values])
 
     def get_state(self):
         return self._call("getFMUState")

@@ -37,41 +37,56 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from ..errors import ConfigError, FMUCallError, MMCosimError, SimulationError
+from ..errors import ConfigError, FMUCallError, SimulationError, UnitTerminated
+from .factory import FMUFactory, ParticipantFactory, ReplacingFactory
 from .observers import Overrides, as_observer
 from .participant import Participant, VariableInfo
 from .ssp import Component, SspPackage, System, load_ssp, load_ssv
-from .units import UnitError, conversion
+from .units import UnitError, check_unit, conversion
 
-ALGORITHMS = ("jacobi", "gauss-seidel")
+ALGORITHMS = ("jacobi", "gauss-seidel")  # see .algorithm
+
+#: most steps a run may have (refused at load above it; MM_COSIM_MAX_STEPS changes it)
+MAX_STEPS = 10**9
+
+
+def max_step_count() -> int:
+    import os
+
+    try:
+        return int(os.environ.get("MM_COSIM_MAX_STEPS", MAX_STEPS))
+    except ValueError:
+        raise ConfigError(f"MM_COSIM_MAX_STEPS={os.environ['MM_COSIM_MAX_STEPS']!r} is not an integer",
+                          element="MM_COSIM_MAX_STEPS") from None
 
 
 def normalise_algorithm(name: str) -> str:
-    a = str(name).strip().lower().replace("_", "-")
-    if a in ("gs", "gauss-seidel", "gaussseidel", "seidel"):
-        return "gauss-seidel"
-    if a == "jacobi":
-        return "jacobi"
-    raise ConfigError(f"unknown algorithm {name!r}; valid: {', '.join(ALGORITHMS)}", element="algorithm")
+    from .algorithm import normalise_algorithm as _n
+
+    return _n(name)
 
 
 # -- load-time structures (runtime objects, kept apart from the parsed description) ------
-@dataclass
+@dataclass(eq=False)
 class Unit:
+    """A unit of the loaded system and its routing (runtime; the SSD stays in ``component``).
+
+    ``in_groups``: per type with connected inputs ``(type, vrs, src_idx, factor, offset,
+    identity)``; ``out_groups``: per type with outputs ``(type, vrs, slice)`` into the
+    signal vector; ``writers``/``readers`` are the prepared calls made from them."""
+
     name: str  # dotted path, e.g. "plant" or "sub.plant"
     component: Component | None
     participant: Participant
     step_multiple: int = 1
     fmu_path: Path | None = None
-    # routing
-    in_names: list[str] = field(default_factory=list)
-    in_vrs: list[int] = field(default_factory=list)
-    in_src: np.ndarray | None = None
-    in_factor: np.ndarray | None = None
-    in_offset: np.ndarray | None = None
-    out_names: list[str] = field(default_factory=list)
-    out_vrs: list[int] = field(default_factory=list)
-    out_slice: slice = field(default_factory=lambda: slice(0, 0))
+    in_names: list[str] = field(default_factory=list)  # Real inputs (override positions)
+    out_names: list[str] = field(default_factory=list)  # Real outputs
+    in_groups: list = field(default_factory=list)
+    out_groups: list = field(default_factory=list)
+    real_group: int | None = None  # index of the Real group in in_groups
+    writers: list = field(default_factory=list)
+    readers: list = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -88,13 +103,16 @@ class Route:
     type: str = "Real"  # Real | Integer | Boolean (the discrete ones pass values unchanged)
 
 
-def _param_value(raw: str) -> Any:
+def _param_value(raw: str, source: str = "--param", name: str = "") -> Any:
     s = raw.strip()
     for conv in (int, float):
         try:
-            return conv(s)
+            v = conv(s)
         except ValueError:
-            pass
+            continue
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"value {raw!r} is not a finite number", source=source, element=name or raw)
+        return v
     if s.lower() in ("true", "false"):
         return s.lower() == "true"
     return s
@@ -109,7 +127,7 @@ def parse_param_args(items: Iterable[str], source: str = "--param") -> dict[str,
         k, v = it.split("=", 1)
         if "." not in k.strip():
             raise ConfigError(f"expected COMP.VAR=VALUE, got {it!r}", source=source, element=it)
-        out[k.strip()] = _param_value(v)
+        out[k.strip()] = _param_value(v, source, k.strip())
     return out
 
 
@@ -119,7 +137,8 @@ class Execution:
     def __init__(self, pkg: SspPackage, *, step: float | None = None, stop_time: float | None = None,
                  start_time: float | None = None, algorithm: str | None = None,
                  replace: Mapping[str, Participant] | None = None,
-                 step_multiples: Mapping[str, int] | None = None, record: Iterable[str] | None = None):
+                 step_multiples: Mapping[str, int] | None = None, record: Iterable[str] | None = None,
+                 factory: ParticipantFactory | None = None):
         self.pkg = pkg
         ssd = pkg.ssd
         src = ssd.path
@@ -133,20 +152,39 @@ class Execution:
             raise ConfigError("no step size: give --step or the org.mm-cosim.experiment annotation",
                               source=src)
         self.t_stop, self.h = float(stop), float(h)
-        if not (self.h > 0 and math.isfinite(self.h)):
+        for what, v in (("start time", self.t0), ("stop time", self.t_stop), ("step", self.h)):
+            if not math.isfinite(v):
+                raise ConfigError(f"{what} must be a finite number, got {v}", source=src,
+                                  element={"start time": "startTime", "stop time": "stopTime"}.get(what, "step"))
+        if not self.h > 0:
             raise ConfigError(f"step must be > 0, got {self.h}", source=src, element="step")
         if not self.t_stop > self.t0:
             raise ConfigError(f"stop time {self.t_stop} must be greater than start time {self.t0}",
                               source=src, element="stopTime")
         ratio = (self.t_stop - self.t0) / self.h
+        max_steps = max_step_count()
+        if not math.isfinite(ratio) or ratio > max_steps:
+            raise ConfigError(f"step {self.h} s from {self.t0} to {self.t_stop} s is {ratio:.3g} steps, more "
+                              f"than the limit {max_steps} (MM_COSIM_MAX_STEPS)", source=src, element="step")
         self.n_steps = int(round(ratio))
         if abs(ratio - self.n_steps) > 1e-6 * max(1.0, ratio):
             raise ConfigError(f"stop - start = {self.t_stop - self.t0} is not a multiple of the step {self.h}",
                               source=src, element="step")
         self.algorithm = normalise_algorithm(algorithm or de.algorithm or "jacobi")
-        self._unzipped: dict[Path, Path] = {}
         self.units: list[Unit] = []
         self._replace = dict(replace or {})
+        inner = factory if factory is not None else FMUFactory()
+        self.factory = ReplacingFactory(self._replace, inner) if self._replace else inner
+        try:
+            self._load(ssd, step_multiples, record)
+        except BaseException:
+            self.factory.close()
+            raise
+        self.applied: dict[str, dict] = {}
+        self.status = "created"
+
+    def _load(self, ssd, step_multiples, record) -> None:
+        src = ssd.path
         self._collect(ssd.system, "", step_multiples or {})
         unknown = set(self._replace) - {u.name for u in self.units}
         if unknown:
@@ -155,15 +193,12 @@ class Execution:
         self.by_name = {u.name: u for u in self.units}
         self._check_declared()
         self.routes = self._resolve_connections(ssd.system, "")
+        self._route_to = {f"{r.dst_unit}.{r.dst_var}": r for r in self.routes}
         self._layout(record)
         self.order = self._gs_order()
-        self.applied: dict[str, dict] = {}
-        self.status = "created"
 
     # -- units ---------------------------------------------------------------------------
     def _collect(self, system: System, prefix: str, mults: Mapping[str, int]) -> None:
-        from .fmu_unit import make_fmu_participant, read_description
-
         for el in system.elements:
             path = prefix + el.name
             if isinstance(el, System):
@@ -172,34 +207,8 @@ class Execution:
             mult = int(mults.get(path, el.step_multiple))
             if mult < 1:
                 raise ConfigError(f"step multiple {mult} of '{path}' must be >= 1", element=path)
-            if path in self._replace:
-                self.units.append(Unit(path, el, self._replace[path], mult))
-                continue
-            fmu = self._fmu_file(el, path)
-            md = read_description(fmu)
-            self.units.append(Unit(path, el, make_fmu_participant(path, fmu, model_description=md),
-                                   mult, fmu))
-
-    def _fmu_file(self, comp: Component, path: str) -> Path:
-        src = self.pkg.ssd.path
-        if not comp.source.lower().endswith(".fmu"):
-            raise ConfigError(f"component '{path}' source '{comp.source}' is not an .fmu", source=src,
-                              element=path)
-        f = self.pkg.resolve(comp.source)
-        if not f.is_relative_to(self.pkg.root):
-            raise ConfigError(f"component '{path}' source '{comp.source}' points outside the SSP",
-                              source=src, element=path)
-        if f.is_file():
-            return f
-        from ..fmi.build import build_fmu, registry
-
-        block = Path(comp.source).stem
-        reg = registry()
-        if Path(comp.source).parent.name == "resources" and block in reg:
-            return build_fmu(block)
-        raise ConfigError(f"FMU file '{comp.source}' of component '{path}' not found (and '{block}' "
-                          f"is not a buildable block; blocks: {', '.join(sorted(reg))})",
-                          source=src, element=path)
+            participant, fmu = self.factory.create(path, el, self.pkg)
+            self.units.append(Unit(path, el, participant, mult, fmu))
 
     # -- connections -------------------------------------------------------------------------
     def _check_declared(self) -> None:
@@ -224,9 +233,27 @@ class Execution:
                     raise ConfigError(f"type mismatch: connector '{u.name}.{c.name}' (line {c.line}) is "
                                       f"declared {c.type} but the FMU variable is {v.type}", source=src,
                                       element=f"{u.name}.{c.name}")
+                defs = self._unit_defs(u)
+                for what, unit in (("connector", c.unit), ("FMU variable", v.unit)):
+                    try:
+                        check_unit(unit, defs)
+                    except UnitError as e:
+                        raise ConfigError(f"{what} '{u.name}.{c.name}' (line {c.line}): {e}", source=src,
+                                          element=f"{u.name}.{c.name}") from None
+                try:
+                    conversion(c.unit, v.unit, defs, strict=True)
+                except UnitError:
+                    raise ConfigError(f"unit mismatch: connector '{u.name}.{c.name}' (line {c.line}) is "
+                                      f"declared [{c.unit}] but the FMU variable is [{v.unit}]", source=src,
+                                      element=f"{u.name}.{c.name}") from None
 
     def _unit_vars(self, unit: Unit) -> dict[str, VariableInfo]:
         return unit.participant.variables
+
+    def _unit_defs(self, unit: Unit) -> dict:
+        """Unit definitions valid for ``unit``'s variables: its own (an FMU's
+        UnitDefinitions), overridden by the SSD's ``ssc:Unit`` definitions."""
+        return {**(getattr(unit.participant, "unit_definitions", None) or {}), **self.pkg.ssd.units}
 
     def _resolve_connections(self, root: System, _prefix: str) -> list[Route]:
         src = self.pkg.ssd.path
@@ -337,7 +364,10 @@ class Execution:
             su_unit = sv.unit or _declared_unit(su, a[2])
             du_unit = dv.unit or _declared_unit(du, dst[2])
             try:
-                cf, co = conversion(su_unit, du_unit, units_defs)
+                check_unit(su_unit, self._unit_defs(su))
+                check_unit(du_unit, self._unit_defs(du))
+                cf, co = conversion(su_unit, du_unit, units_defs, from_defs=self._unit_defs(su),
+                                    to_defs=self._unit_defs(du))
             except UnitError as e:
                 raise ConfigError(f"connection {label}: unit mismatch {a[1]}.{a[2]} [{su_unit}] -> "
                                   f"{dst[1]}.{dst[2]} [{du_unit}]: {e}", source=src,
@@ -349,26 +379,21 @@ class Execution:
 
     # -- layout of the signal vector ------------------------------------------------------
     def _layout(self, record: Iterable[str] | None) -> None:
+        """One float64 signal vector: all Real outputs of all units, then the Integer and
+        Boolean ones (so routing, recording and observers treat them alike); each unit
+        reads and writes each type with one prepared call."""
         off = 0
         self.output_names: list[str] = []
-        for u in self.units:
-            outs = [v for v in self._unit_vars(u).values() if v.causality == "output" and v.type == "Real"]
-            u.out_names = [v.name for v in outs]
-            u.out_vrs = [v.value_reference for v in outs]
-            u.out_slice = slice(off, off + len(outs))
-            off += len(outs)
-            self.output_names += [f"{u.name}.{n}" for n in u.out_names]
-        # Integer/Boolean outputs follow all Real ones in the same (float64) vector, so
-        # routing, recording and observers treat them alike; they are read and written
-        # with their own typed call per unit, only for units that have them
-        for u in self.units:
-            u.d_out = []
-            for typ in ("Integer", "Boolean"):
+        for typ in ("Real", "Integer", "Boolean"):
+            for u in self.units:
                 outs = [v for v in self._unit_vars(u).values() if v.causality == "output" and v.type == typ]
-                if outs:
-                    u.d_out.append((typ, [v.value_reference for v in outs], np.arange(off, off + len(outs))))
-                    self.output_names += [f"{u.name}.{v.name}" for v in outs]
-                    off += len(outs)
+                if not outs:
+                    continue
+                u.out_groups.append((typ, [v.value_reference for v in outs], slice(off, off + len(outs))))
+                if typ == "Real":
+                    u.out_names = [v.name for v in outs]
+                self.output_names += [f"{u.name}.{v.name}" for v in outs]
+                off += len(outs)
         self.n_signals = off
         self._sig_index = {n: i for i, n in enumerate(self.output_names)}
         by_dst: dict[str, list[Route]] = {}
@@ -377,21 +402,19 @@ class Execution:
         for u in self.units:
             vs = self._unit_vars(u)
             allr = by_dst.get(u.name, [])
-            rs = sorted((r for r in allr if r.type == "Real"), key=lambda r: vs[r.dst_var].value_reference)
-            u.in_names = [r.dst_var for r in rs]
-            u.in_vrs = [vs[r.dst_var].value_reference for r in rs]
-            u.in_src = np.array([self._sig_index[f"{r.src_unit}.{r.src_var}"] for r in rs], dtype=np.intp)
-            u.in_factor = np.array([r.factor for r in rs])
-            u.in_offset = np.array([r.offset for r in rs])
-            u.identity = bool(np.all(u.in_factor == 1.0) and np.all(u.in_offset == 0.0))
-            u.d_in = []
-            for typ in ("Integer", "Boolean"):
-                dr = [r for r in allr if r.type == typ]
-                if dr:
-                    u.d_in.append((typ, [vs[r.dst_var].value_reference for r in dr],
-                                   np.array([self._sig_index[f"{r.src_unit}.{r.src_var}"] for r in dr], dtype=np.intp)))
-            u.discrete = bool(u.d_in or u.d_out)
-        self.any_discrete = any(u.discrete for u in self.units)
+            for typ in ("Real", "Integer", "Boolean"):
+                rs = sorted((r for r in allr if r.type == typ), key=lambda r: vs[r.dst_var].value_reference)
+                if not rs:
+                    continue
+                f = np.array([r.factor for r in rs])
+                o = np.array([r.offset for r in rs])
+                if typ == "Real":
+                    u.in_names = [r.dst_var for r in rs]
+                    u.real_group = len(u.in_groups)
+                u.in_groups.append((typ, [vs[r.dst_var].value_reference for r in rs],
+                                    np.array([self._sig_index[f"{r.src_unit}.{r.src_var}"] for r in rs],
+                                             dtype=np.intp),
+                                    f, o, bool(np.all(f == 1.0) and np.all(o == 0.0))))
         self.select_record(record)
 
     def select_record(self, record: Iterable[str] | None, also: Iterable[str] = ()) -> None:
@@ -425,7 +448,7 @@ class Execution:
     def unconnected_inputs(self) -> list[str]:
         out = []
         for u in self.units:
-            connected = set(u.in_names)
+            connected = {r.dst_var for r in self.routes if r.dst_unit == u.name}
             out += [f"{u.name}.{v.name}" for v in self._unit_vars(u).values()
                     if v.causality == "input" and v.name not in connected]
         return out
@@ -499,12 +522,9 @@ class Execution:
         if hasattr(ssv, "parameters"):
             return ssv
         s = str(ssv)
-        cands = [Path(s), self.pkg.root / s, self.pkg.root / f"{s}.ssv"]
-        if isinstance(self.pkg.origin, Path) and self.pkg.origin.is_dir():
-            cands.append(self.pkg.origin / f"{s}.ssv")
-        for c in cands:
-            if c.is_file():
-                return load_ssv(c)
+        f = self.pkg.find_parameter_set(s)
+        if f is not None:
+            return load_ssv(f)
         names = ", ".join(f.stem for f in self.pkg.parameter_set_files()) or "(none)"
         raise ConfigError(f"no parameter set '{s}'; sets in the SSP: {names}", source=str(self.pkg.origin),
                           element="ssv")
@@ -529,22 +549,9 @@ class Execution:
 
     # -- running -------------------------------------------------------------------------------
     def instantiate(self) -> None:
-        """Instantiate every unit; instances of one FMU file share one extracted folder."""
-        import tempfile
-
-        from fmpy import extract
-
-        from .fmu_unit import FMUParticipant
-
+        """Instantiate every unit (the factory shares extracted folders between instances)."""
         for u in self.units:
-            p = u.participant
-            if isinstance(p, FMUParticipant) and p._unzip is None and u.fmu_path is not None:
-                d = self._unzipped.get(u.fmu_path)
-                if d is None:
-                    d = Path(extract(str(u.fmu_path), unzipdir=tempfile.mkdtemp(prefix="mm_fmu_")))
-                    self._unzipped[u.fmu_path] = d
-                p._unzip = d
-            p.instantiate()
+            u.participant.instantiate()
 
     def initialize(self, checked_params) -> None:
         for u in self.units:
@@ -559,43 +566,54 @@ class Execution:
             self.applied[name] = {"value": val, "source": source}
         self.signals = np.zeros(self.n_signals)
         for u in self.units:
-            u.read = u.participant.real_reader(u.out_vrs)
-            u.write = u.participant.real_writer(u.in_vrs)
-            u.buf = np.zeros(len(u.in_vrs))
+            p = u.participant
+            u.writers = [(p.typed_writer(typ, vrs), src, f, o, ident, np.zeros(len(vrs)))
+                         for typ, vrs, src, f, o, ident in u.in_groups]
+            u.readers = [(p.typed_reader(typ, vrs), sl) for typ, vrs, sl in u.out_groups]
         # outputs' start values first; then, in the Gauss-Seidel order, each unit gets its
         # inputs from the units initialised before it, ends initialization and publishes
         # its outputs at t0 (so a controller initialises from the plant's initial state)
         for u in self.units:
-            self._read_unit(u)
+            self.read(u)
         for name in self.order:
             u = self.by_name[name]
-            self._write_unit(u, ())
+            self.write(u, ())
             u.participant.exit_initialization()
-            self._read_unit(u)
+            self.read(u)
         self._check_finite(self.t0)
 
-    def _write_discrete(self, u: Unit) -> None:
-        p = u.participant
-        for typ, vrs, src in u.d_in:
-            vals = self.signals[src]
-            if typ == "Integer":
-                p.set_integer(vrs, [int(x) for x in vals])
-            else:
-                p.set_boolean(vrs, [bool(x) for x in vals])
+    # the io role the algorithms use: write a unit's inputs, publish its outputs
+    def write(self, u: Unit, ov) -> None:
+        sig = self.signals
+        for k, (write, src, f, o, ident, buf) in enumerate(u.writers):
+            np.take(sig, src, out=buf)
+            if not ident:
+                buf *= f
+                buf += o
+            if ov and k == u.real_group:
+                self._apply_overrides(u, buf, ov)
+            write(buf)
+        if ov:
+            self._apply_vr_overrides(u, ov)
 
-    def _read_discrete(self, u: Unit) -> None:
-        p = u.participant
-        for typ, vrs, idx in u.d_out:
-            vals = p.get_integer(vrs) if typ == "Integer" else p.get_boolean(vrs)
-            self.signals[idx] = np.asarray(vals, dtype=float)
+    def read(self, u: Unit) -> None:
+        sig = self.signals
+        for read, sl in u.readers:
+            sig[sl] = read()
 
-    def _gather(self, u: Unit) -> np.ndarray:
-        buf = u.buf
-        np.take(self.signals, u.in_src, out=buf)
-        if not u.identity:
-            buf *= u.in_factor
-            buf += u.in_offset
-        return buf
+    def _apply_overrides(self, u: Unit, buf, ov) -> None:
+        for (kind, ou, pos), val in ov:
+            if ou is u and kind == "in":
+                buf[pos] = val
+
+    def _apply_vr_overrides(self, u: Unit, ov) -> None:
+        vrs, vals = [], []
+        for (kind, ou, pos), val in ov:
+            if ou is u and kind == "vr":
+                vrs.append(pos)
+                vals.append(val)
+        if vrs:
+            u.participant.set_real(vrs, vals)
 
     def _check_finite(self, t: float) -> None:
         if not np.isfinite(self.signals).all():
@@ -618,36 +636,59 @@ class Execution:
                               element=name)
         return ("vr", u, vi.value_reference)
 
-    def run(self, *, observers=(), manipulators=(), pacer=None, step_rejection: bool = False):
-        """Step from ``t0`` to ``t_stop``. Returns the recorded (rows, values) array."""
-        h, t0, n_steps = self.h, self.t0, self.n_steps
-        units = self.units
-        rec = np.empty((n_steps + 1, len(self._rec_idx)))
-        rec[0] = self.signals[self._rec_idx]
-        self.rows = 1
-        self.rec = rec
-        obs = [as_observer(o) for o in observers]
-        obs_step = [o.on_step for o in obs if hasattr(o, "on_step")]
-        for o in obs:
-            if hasattr(o, "on_start"):
-                o.on_start(self)
-        overrides = Overrides(self._resolve_override)
-        mans = [m.before_step for m in manipulators]
-        seq = [self.by_name[n] for n in self.order] if self.algorithm == "gauss-seidel" else units
-        # the general path (per-unit step multiples) also serves Integer/Boolean routing
-        multi = any(u.step_multiple > 1 for u in units) or (self.any_discrete and not step_rejection)
-        if step_rejection and multi:
-            raise ConfigError("step rejection and step multiples cannot be combined", element="step_rejection")
+    def input_value(self, name: str) -> float:
+        """What the connections set ``component.input`` to now (an output's value when
+        ``name`` is an output): the read side of :class:`~.observers.Overrides`."""
+        r = self._route_to.get(name)
+        if r is not None:
+            return r.factor * self.value(f"{r.src_unit}.{r.src_var}") + r.offset
+        return self.value(name)
+
+    def make_stepper(self, step_rejection: bool = False):
+        """The stepping core for this system: the algorithm, wrapped for multi-rate or
+        step rejection only when needed."""
+        from . import algorithm as A
+
+        alg = A.make_algorithm(self.algorithm)
+        seq = [self.by_name[n] for n in self.order] if alg.ordered else list(self.units)
         if step_rejection:
-            bad = [u.name for u in units if not u.participant.can_get_set_state]
-            if bad:
-                raise ConfigError(f"step rejection needs get/setFMUstate; not supported by: {', '.join(bad)}",
-                                  element="step_rejection")
-        self.rejected_steps = 0
+            return A.StepRejection(alg, self, seq, self.h)
+        if any(u.step_multiple > 1 for u in seq):
+            return A.MultiRate(alg, self, seq, self.h)
+        return A.plain(alg, self, seq, self.h)
+
+    def run(self, *, observers=(), manipulators=(), pacer=None, step_rejection: bool = False,
+            recorder=None, stop=None):
+        """Step from ``t0`` to ``t_stop`` (or until a unit asks to terminate: then
+        :attr:`terminated_by` names it and :attr:`t_end` is the time reached).
+
+        ``recorder`` (a :class:`~.recorder.Recorder`, default an in-memory one) receives
+        the rows; ``stop`` (a :class:`~.interrupt.StopGuard`) is checked between steps.
+        Returns the recorder."""
+        from .observers import attach_all
+        from .recorder import Recorder
+
+        h, t0, n_steps = self.h, self.t0, self.n_steps
+        rec = recorder if recorder is not None else Recorder(self.recorded, t0, h)
+        self.recorder = rec
         sig, rec_idx = self.signals, self._rec_idx
-        gauss = self.algorithm == "gauss-seidel"
+        row = np.empty(len(rec_idx))
+        rec.append(np.take(sig, rec_idx, out=row))
+        self.rows = rec.rows
+        self.terminated_by = None
+        self.t_end = t0
+        obs = [as_observer(o) for o in observers]
+        attach_all(obs, manipulators, self)
+        obs_step = [o.on_step for o in obs if hasattr(o, "on_step")]
+        overrides = Overrides(self._resolve_override, self.input_value)
+        mans = [m.before_step for m in manipulators]
+        stepper = self.make_stepper(step_rejection)
+        self.rejected_steps = 0
+        isfinite = math.isfinite
         for n in range(n_steps):
             t = t0 + n * h
+            if stop is not None and stop.signum is not None:
+                stop.check(t)
             if mans:
                 overrides.clear()
                 for m in mans:
@@ -657,126 +698,27 @@ class Execution:
                 ov = ()
             if pacer is not None:
                 pacer.wait(n)
-            if step_rejection:
-                self._step_with_rejection(n, t, h, ov, seq, gauss)
-            elif multi:
-                self._step_multirate(n, t, h, ov, seq, gauss)
-            elif gauss:
-                for u in seq:
-                    if u.in_vrs or ov:
-                        self._write_inputs(u, ov)
-                    u.participant.do_step(t, h)
-                    if u.out_vrs:
-                        sig[u.out_slice] = u.read()
-            else:
-                for u in units:
-                    if u.in_vrs or ov:
-                        self._write_inputs(u, ov)
-                for u in units:
-                    u.participant.do_step(t, h)
-                for u in units:
-                    if u.out_vrs:
-                        sig[u.out_slice] = u.read()
+            try:
+                stepper(n, t, ov)
+            except UnitTerminated as e:
+                self.terminated_by = {"unit": e.unit, "time": t, "message": str(e)}
+                break
+            finally:
+                self.rejected_steps = getattr(stepper, "rejected", 0)
             t1 = t0 + (n + 1) * h
-            if not np.isfinite(sig).all():
+            if not isfinite(sig.sum()):
                 self._check_finite(t1)
-            rec[n + 1] = sig[rec_idx]
-            self.rows = n + 2
+            rec.append(np.take(sig, rec_idx, out=row))
+            self.rows = rec.rows
+            self.t_end = t1
             for f in obs_step:
                 f(n, t1, self)
         return rec
 
-    def _write_inputs(self, u: Unit, ov) -> None:
-        buf = self._gather(u) if u.in_vrs else None
-        extra = None
-        for (kind, ou, pos), val in ov:
-            if ou is not u:
-                continue
-            if kind == "in":
-                buf[pos] = val
-            else:
-                extra = extra or ([], [])
-                extra[0].append(pos)
-                extra[1].append(val)
-        if buf is not None:
-            u.write(buf)
-        if extra:
-            u.participant.set_real(extra[0], extra[1])
-
-    def _write_unit(self, u: Unit, ov) -> None:
-        if u.in_vrs or ov:
-            self._write_inputs(u, ov)
-        if u.d_in:
-            self._write_discrete(u)
-
-    def _read_unit(self, u: Unit) -> None:
-        if u.out_vrs:
-            self.signals[u.out_slice] = u.read()
-        if u.d_out:
-            self._read_discrete(u)
-
-    def _step_multirate(self, n, t, h, ov, seq, gauss) -> None:
-        write, read = self._write_unit, self._read_unit
-        if gauss:
-            for u in seq:
-                if n % u.step_multiple == 0:
-                    write(u, ov)
-                    u.participant.do_step(t, h * u.step_multiple)
-                if (n + 1) % u.step_multiple == 0:
-                    read(u)
-            return
-        due = [u for u in seq if n % u.step_multiple == 0]
-        for u in due:
-            write(u, ov)
-        for u in due:
-            u.participant.do_step(t, h * u.step_multiple)
-        for u in seq:
-            if (n + 1) % u.step_multiple == 0:
-                read(u)
-
-    def _step_with_rejection(self, n, t, h, ov, seq, gauss, max_split: int = 16) -> None:
-        """Try the step; on ``fmi2Discard`` restore every unit's state and redo it as
-        2, 4, ... substeps (times ``t + j*h/m``) up to ``max_split``."""
-        states = [u.participant.get_state() for u in seq]
-        sig0 = self.signals.copy()
-        m = 1
-        try:
-            while True:
-                try:
-                    for j in range(m):
-                        ts = t + j * (h / m)
-                        if gauss:
-                            for u in seq:
-                                self._write_unit(u, ov)
-                                u.participant.do_step(ts, h / m)
-                                self._read_unit(u)
-                        else:
-                            for u in seq:
-                                self._write_unit(u, ov)
-                            for u in seq:
-                                u.participant.do_step(ts, h / m)
-                            for u in seq:
-                                self._read_unit(u)
-                    return
-                except FMUCallError as e:
-                    if not e.recoverable or m >= max_split:
-                        raise
-                    self.rejected_steps += 1
-                    for u, s in zip(seq, states):
-                        u.participant.set_state(s)
-                    self.signals[:] = sig0
-                    m *= 2
-        finally:
-            for u, s in zip(seq, states):
-                if hasattr(u.participant, "free_state"):
-                    try:
-                        u.participant.free_state(s)
-                    except MMCosimError:
-                        pass
-
     def shutdown(self) -> list[str]:
-        """terminate + free every unit; safe after errors and when called twice. Returns
-        the failures (every unit is still freed) for the manifest."""
+        """terminate + free every unit, then the factory's resources (extracted FMUs,
+        workers); safe after errors and when called twice. Returns the failures (every
+        unit is still freed) for the manifest."""
         problems = []
         for u in self.units:
             for fn in (u.participant.terminate, u.participant.free):
@@ -784,11 +726,10 @@ class Execution:
                     fn()
                 except Exception as e:  # noqa: BLE001 - free everything, report what failed
                     problems.append(f"{u.name}: {fn.__name__}: {e}")
-        import shutil
-
-        for d in self._unzipped.values():
-            shutil.rmtree(d, ignore_errors=True)
-        self._unzipped.clear()
+        try:
+            self.factory.close()
+        except Exception as e:  # noqa: BLE001
+            problems.append(f"factory: close: {e}")
         return problems
 
 
@@ -807,7 +748,11 @@ def _coerce(vi: VariableInfo, val: Any, name: str, source: str) -> Any:
         if t == "Real":
             if isinstance(val, str) or isinstance(val, bool):
                 raise ValueError
-            return float(val)
+            x = float(val)
+            if not math.isfinite(x):
+                raise ConfigError(f"parameter '{name}': value {val!r} is not a finite number", source=source,
+                                  element=name)
+            return x
         if t in ("Integer", "Enumeration"):
             if isinstance(val, bool) or (isinstance(val, float) and not val.is_integer()) or isinstance(val, str):
                 raise ValueError
@@ -821,7 +766,7 @@ def _coerce(vi: VariableInfo, val: Any, name: str, source: str) -> Any:
                 raise ValueError
             return bool(val)
         return str(val)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ConfigError(f"parameter '{name}': value {val!r} does not fit type {t}", source=source,
                           element=name) from None
 

@@ -12,14 +12,44 @@ reads any output by ``component.variable`` name.
 
 Manipulator protocol: ``before_step(n, t, overrides)`` is called before step n (time
 ``t``); ``overrides.set("comp.var", value)`` forces an input (or tunable parameter) for
-that step only. Manipulators run in the order given.
+that step only, ``overrides.get("comp.var")`` reads the value the connections would
+give it. Manipulators run in the order given.
+
+Both may define ``attach(execution)``: the master calls it once, after initialization
+and before ``on_start``, handing over the loaded :class:`~.master.Execution` (public
+attributes only: ``signals``, ``output_names``, ``signal_index``, ``value``,
+``input_value``, ``t0``, ``h``, ``n_steps``, ``routes``).
 """
 from __future__ import annotations
 
-from typing import Callable
-
+from typing import Callable, Protocol, runtime_checkable
 
 from ..errors import ConfigError
+
+
+@runtime_checkable
+class Observer(Protocol):
+    """Watches a run; every method is optional (see module docstring)."""
+
+    def on_step(self, n: int, t: float, execution) -> None: ...
+
+
+@runtime_checkable
+class Manipulator(Protocol):
+    """Changes inputs before each step (see module docstring)."""
+
+    def before_step(self, n: int, t: float, overrides: "Overrides") -> None: ...
+
+
+def attach_all(observers, manipulators, execution) -> None:
+    """Call ``attach(execution)`` on every observer and manipulator that has it, then
+    the observers' ``on_start``."""
+    for o in [*manipulators, *observers]:
+        if hasattr(o, "attach"):
+            o.attach(execution)
+    for o in observers:
+        if hasattr(o, "on_start"):
+            o.on_start(execution)
 
 
 class LiveCallback:
@@ -67,12 +97,21 @@ class ProgressBar:
 
 
 class Overrides:
-    """Per-step input overrides handed to manipulators (see module docstring)."""
+    """Per-step input overrides handed to manipulators (see module docstring).
 
-    def __init__(self, resolver: Callable[[str], object]):
+    ``set(name, value)`` forces an input for this step; ``get(name)`` reads what the
+    connections would set the input to now (or an output's current value)."""
+
+    def __init__(self, resolver: Callable[[str], object], getter: Callable[[str], float] | None = None):
         self._resolve = resolver
+        self._getter = getter
         self._cache: dict[str, object] = {}
         self.pending: list[tuple[object, float]] = []
+
+    def get(self, name: str) -> float:
+        if self._getter is None:
+            raise ConfigError("these overrides cannot read values", element=name)
+        return float(self._getter(name))
 
     def set(self, name: str, value: float) -> None:
         tgt = self._cache.get(name)

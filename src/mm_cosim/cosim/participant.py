@@ -20,7 +20,11 @@ Call sequence (the master guarantees it; an implementation may assert it)::
     p.free()                            # idempotent, always safe (also after errors)
 
 Integer/boolean/string variables use ``set_integer/set_boolean/set_string`` and the
-matching getters. Parameters are set at initialization only; Integer/Boolean
+matching getters; ``typed_reader``/``typed_writer`` prepare Integer/Boolean access like
+``real_reader``/``real_writer``. ``do_step`` raises :class:`~mm_cosim.errors.UnitTerminated`
+when the unit asks to end the simulation (the run ends ``complete``). A participant
+owns its private state; the master uses only the methods listed here. (A future
+``reset()`` hook, back to the state after ``instantiate``, fits here for reuse.) Parameters are set at initialization only; Integer/Boolean
 connections are routed every step (one typed set/get call per unit and type).
 """
 from __future__ import annotations
@@ -106,6 +110,28 @@ class Participant(ABC):
         """Return ``write(values)`` setting ``vrs`` (prepared once, like :meth:`real_reader`)."""
         vrs = list(vrs)
         return lambda values: self.set_real(vrs, values)
+
+    def typed_reader(self, typ: str, vrs: Sequence[int]):
+        """``read() -> np.ndarray`` (float64) of ``Real``, ``Integer`` or ``Boolean``
+        variables ``vrs`` (Boolean as 0.0/1.0). Default: the generic getters."""
+        if typ == "Real":
+            return self.real_reader(vrs)
+        vrs = list(vrs)
+        get = self.get_integer if typ == "Integer" else self.get_boolean
+        return lambda: np.asarray(get(vrs), dtype=float)
+
+    def typed_writer(self, typ: str, vrs: Sequence[int]):
+        """``write(values)`` (float64 array) for ``Real``, ``Integer`` or ``Boolean``."""
+        if typ == "Real":
+            return self.real_writer(vrs)
+        vrs = list(vrs)
+        if typ == "Integer":
+            return lambda values: self.set_integer(vrs, [int(x) for x in values])
+        return lambda values: self.set_boolean(vrs, [bool(x) for x in values])
+
+    #: units the variables' unit strings may use beyond the built-in ones
+    #: (name -> :class:`mm_cosim.cosim.ssp.Unit`; an FMU's ``UnitDefinitions``)
+    unit_definitions: dict = {}
 
     # optional: step rejection support
     can_get_set_state: bool = False

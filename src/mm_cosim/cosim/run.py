@@ -12,63 +12,60 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..errors import ConfigError
-from ..results import RunResult, write_results
+from ..results import ResultsFolder, RunResult
 from .master import Execution, load
 from .participant import Participant
 from .ssp import SspPackage, load_ssp
 
+_VERSIONS: dict[str, str] = {}
 _PACKAGES = ("mm-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "exudyn", "pyarrow", "lxml")
 
 
 def package_versions() -> dict[str, str]:
-    out = {"python": platform.python_version()}
+    if _VERSIONS:
+        return dict(_VERSIONS)
+    out = _VERSIONS
+    out["python"] = platform.python_version()
     for p in _PACKAGES:
         try:
             out[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
             pass
-    return out
+    return dict(out)
 
 
 def metric_signals(pkg: SspPackage) -> list[str]:
     """Signal base names the root system's metrics annotation refers to."""
     out = []
-    for a in pkg.ssd.system.annotations:
-        if a.type == "org.mm-cosim.metrics":
-            for el in a.element.iter():
-                out += [el.get(k) for k in ("signal", "desired", "actual") if el.get(k)]
+    for m in pkg.ssd.system.metrics:
+        out += m.signals()
     return out
 
 
 def system_metrics(pkg: SspPackage, columns: dict[str, np.ndarray]) -> dict:
     """Metrics declared in the root system's ``org.mm-cosim.metrics`` annotation."""
     from .. import metrics as M
-    from .ssp import _local
 
     out: dict = {}
     src = pkg.ssd.path
-    for a in pkg.ssd.system.annotations:
-        if a.type != "org.mm-cosim.metrics":
-            continue
-        for el in a.element.iter():
-            ln = _local(el.tag)
-            attrs = dict(el.attrib)
-            try:
-                if ln == "Tracking":
-                    d = M.signal_matrix(columns, attrs["desired"])
-                    act = M.signal_matrix(columns, attrs["actual"])
-                    tf = float(attrs["t_from"]) if "t_from" in attrs else None
-                    out["tracking"] = {"desired": attrs["desired"], "actual": attrs["actual"],
-                                       **M.tracking_metrics(columns["time"], d, act, tf)}
-                elif ln == "Metric":
-                    name, kind = attrs.get("name"), attrs.get("kind")
-                    if not name or kind not in M.METRIC_KINDS:
-                        raise ConfigError(f"mm:Metric needs name and a kind in {sorted(M.METRIC_KINDS)}, "
-                                          f"got name={name!r} kind={kind!r}", source=src, element="Metric")
-                    out[name] = M.METRIC_KINDS[kind](columns, attrs)
-            except KeyError as e:
-                raise ConfigError(f"metric {ln} {attrs}: no recorded signal or attribute {e}",
-                                  source=src, element=ln) from None
+    for spec in pkg.ssd.system.metrics:
+        ln, attrs = spec.kind, dict(spec.attrs)
+        try:
+            if ln == "Tracking":
+                d = M.signal_matrix(columns, attrs["desired"])
+                act = M.signal_matrix(columns, attrs["actual"])
+                tf = float(attrs["t_from"]) if "t_from" in attrs else None
+                out["tracking"] = {"desired": attrs["desired"], "actual": attrs["actual"],
+                                   **M.tracking_metrics(columns["time"], d, act, tf)}
+            elif ln == "Metric":
+                name, kind = attrs.get("name"), attrs.get("kind")
+                if not name or kind not in M.METRIC_KINDS:
+                    raise ConfigError(f"mm:Metric needs name and a kind in {sorted(M.METRIC_KINDS)}, "
+                                      f"got name={name!r} kind={kind!r}", source=src, element="Metric")
+                out[name] = M.METRIC_KINDS[kind](columns, attrs)
+        except KeyError as e:
+            raise ConfigError(f"metric {ln} {attrs}: no recorded signal or attribute {e}",
+                              source=src, element=ln) from None
     # the documented metrics.json shape has "position"/"orientation" at the top level
     # ({"position": {"rms": [x, y, z], "itae": [...], "max_norm": v}, ...}); an explicit
     # mm:Metric of that name wins
@@ -83,37 +80,74 @@ def _make_pacer(real_time, h: float):
         return None
     if hasattr(real_time, "wait"):
         return real_time
-    try:
-        from ..hil.pacing import Pacer
-    except ImportError as e:
-        raise ConfigError("HIL support not available (mm_cosim.hil.pacing)", element="real_time") from e
+    from .pacing import Pacer
+
     factor = 1.0 if real_time is True else float(real_time)
     return Pacer(h, factor)
 
 
-def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, algorithm: str = "jacobi",
+def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, algorithm: str | None = None,
             ssv=None, params: Mapping[str, Any] | None = None, out=None,
             replace: Mapping[str, Participant] | None = None, observers: Iterable = (),
             manipulators: Iterable = (), real_time=None, progress: bool = False,
             start_time: float | None = None, record: Iterable[str] | None = None,
             step_multiples: Mapping[str, int] | None = None, step_rejection: bool = False,
-            csv: bool = False, raise_on_error: bool = True) -> RunResult:
+            csv: bool = False, raise_on_error: bool = True, factory=None,
+            flush_s: float = 2.0) -> RunResult:
     """Run an SSP (folder, ``.ssd`` or ``.ssp``) and return a :class:`RunResult`.
 
-    ``algorithm=None`` takes the SSD's experiment annotation (default jacobi). ``out``:
-    results folder (None: nothing written). ``real_time``: a factor (1.0 = wall clock)
-    or a pacer with ``start()``/``wait(n)``. ``record``: output names or glob patterns
-    (default all outputs). On a failure mid-run the results so far are written with
-    status ``incomplete`` and the error is raised (with ``.result``) unless
-    ``raise_on_error`` is False. Bad input raises :class:`ConfigError` before any step.
+    ``algorithm=None`` (default) takes the SSD's experiment annotation (else jacobi).
+    ``out``: results folder, a path or an open :class:`~mm_cosim.results.ResultsFolder`
+    (None: nothing written); it is created, checked and locked before anything is
+    loaded, and streamed to every ``flush_s`` seconds of wall time while running.
+    ``real_time``: a factor (1.0 = wall clock) or a pacer with ``start()``/``wait(n)``.
+    ``record``: output names or glob patterns (default all outputs). ``factory``: the
+    :class:`~.factory.ParticipantFactory` (default FMU units).
+
+    On a failure mid-run the results so far are written with status ``incomplete`` and
+    the error is raised (with ``.result``) unless ``raise_on_error`` is False. SIGINT and
+    SIGTERM end the run between steps the same way with :class:`~mm_cosim.errors.Interrupted`.
+    A unit asking to terminate ends it ``complete`` with ``terminated_by`` in the
+    manifest. Bad input raises :class:`ConfigError` before any step.
     """
+    from . import tempdirs
+    from .interrupt import StopGuard
+
     t_wall = time.perf_counter()
-    pkg = ssp if isinstance(ssp, SspPackage) else load_ssp(ssp)
+    folder = None
+    if out is not None:
+        folder = out if isinstance(out, ResultsFolder) else ResultsFolder.open(out)
+    own_pkg = not isinstance(ssp, SspPackage)
+    pkg = None
+    try:
+        with StopGuard() as stop:
+            tempdirs.sweep_stale()
+            pkg = ssp if not own_pkg else load_ssp(ssp)
+            return _run(pkg, folder, stop, t_wall, stop_time=stop_time, step=step, algorithm=algorithm,
+                        ssv=ssv, params=params, replace=replace, observers=observers,
+                        manipulators=manipulators, real_time=real_time, progress=progress,
+                        start_time=start_time, record=record, step_multiples=step_multiples,
+                        step_rejection=step_rejection, csv=csv, raise_on_error=raise_on_error,
+                        factory=factory, flush_s=flush_s)
+    finally:
+        if own_pkg and pkg is not None:
+            pkg.close()
+        if folder is not None and folder is not out:
+            folder.close()
+
+
+def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, replace, observers,
+         manipulators, real_time, progress, start_time, record, step_multiples, step_rejection, csv,
+         raise_on_error, factory, flush_s) -> RunResult:
     ex = load(pkg, step=step, stop_time=stop_time, start_time=start_time, algorithm=algorithm,
-              replace=replace, step_multiples=step_multiples, record=record)
-    checked = ex.check_parameters(ex.collect_parameters(ssv, params))
-    if record is not None:  # metrics need their signals whatever the selection
-        ex.select_record(record, also=metric_signals(pkg))
+              replace=replace, step_multiples=step_multiples, record=record, factory=factory)
+    try:
+        checked = ex.check_parameters(ex.collect_parameters(ssv, params))
+        if record is not None:  # metrics need their signals whatever the selection
+            ex.select_record(record, also=metric_signals(pkg))
+    except BaseException:
+        ex.shutdown()
+        raise
     obs = list(observers)
     if progress:
         from .observers import ProgressBar
@@ -122,24 +156,44 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     pacer = _make_pacer(real_time, ex.h)
     status, err = "failed", None
     t_loop = 0.0
+    units = _column_units(ex)
+    recorder = None
+
+    def sink(cols: dict[str, np.ndarray]) -> None:
+        folder.write_part(cols, units)
+        folder.write_manifest(_manifest(ex, pkg, "running", None, checked, t_wall, 0.0, recorder.rows,
+                                        pacer, step_rejection=step_rejection))
+
+    from .recorder import Recorder
+
+    recorder = Recorder(ex.recorded, ex.t0, ex.h, sink=sink if folder is not None else None, flush_s=flush_s)
+    ex.rows = 0
     try:
+        if folder is not None:
+            folder.write_manifest(_manifest(ex, pkg, "running", None, checked, t_wall, 0.0, 0, pacer,
+                                            step_rejection=step_rejection))
+        stop.check(ex.t0)
         ex.instantiate()
         ex.initialize(checked)
-        ex.rows = 0
+        stop.check(ex.t0)
         if pacer is not None:
             pacer.start()
         t1 = time.perf_counter()
         try:
-            ex.run(observers=obs, manipulators=manipulators, pacer=pacer, step_rejection=step_rejection)
+            ex.run(observers=obs, manipulators=manipulators, pacer=pacer, step_rejection=step_rejection,
+                   recorder=recorder, stop=stop)
             status = "complete"
         finally:
             t_loop = time.perf_counter() - t1
-    except ConfigError:
-        raise
-    except (Exception, KeyboardInterrupt) as e:  # noqa: BLE001 - results first, then re-raise
+    except ConfigError as e:
+        if recorder.rows == 0:
+            ex.shutdown()
+            raise
+        err, status = e, "incomplete"
+    except (Exception, KeyboardInterrupt, SystemExit) as e:  # noqa: BLE001 - results first, then re-raise
         # a failing unit (MMCosimError) or an observer/manipulator bug: keep what was recorded
         err = e
-        status = "incomplete" if getattr(ex, "rows", 0) > 0 else "failed"
+        status = "incomplete" if recorder.rows > 0 else "failed"
     finally:
         shutdown_problems = ex.shutdown()
     for o in obs:
@@ -148,11 +202,9 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
                 o.on_end(ex, status)
             except Exception:  # noqa: BLE001 - an observer must not hide the run's result
                 pass
-    rows = getattr(ex, "rows", 0)
-    columns: dict[str, np.ndarray] = {"time": ex.t0 + np.arange(rows) * ex.h}
-    if rows:
-        for j, name in enumerate(ex.recorded):
-            columns[name] = ex.rec[:rows, j].copy()
+    rows = recorder.rows
+    ex.rows = rows
+    columns = recorder.columns()
     mets = {}
     if status == "complete":
         mets = system_metrics(pkg, columns)
@@ -161,17 +213,11 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     if shutdown_problems:
         manifest["shutdown_problems"] = shutdown_problems
     out_dir = None
-    if out is not None:
-        units = {}
-        for u in ex.units:
-            for n, v in u.participant.variables.items():
-                if f"{u.name}.{n}" in columns and v.unit:
-                    units[f"{u.name}.{n}"] = v.unit
-        units["time"] = "s"
-        out_dir = write_results(out, columns, manifest, mets, units=units, csv=csv)
+    if folder is not None:
+        out_dir = folder.finish(columns, manifest, mets, units=units, csv=csv)
     res = RunResult(status, out_dir, mets, columns, manifest, err)
     if err is not None and raise_on_error:
-        if isinstance(err, KeyboardInterrupt):
+        if isinstance(err, (KeyboardInterrupt, SystemExit)):
             raise err
         try:
             err.result = res
@@ -179,6 +225,17 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
             pass
         raise err
     return res
+
+
+def _column_units(ex: Execution) -> dict[str, str]:
+    units = {}
+    rec = set(ex.recorded)
+    for u in ex.units:
+        for n, v in u.participant.variables.items():
+            if f"{u.name}.{n}" in rec and v.unit:
+                units[f"{u.name}.{n}"] = v.unit
+    units["time"] = "s"
+    return units
 
 
 def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_loop, rows, pacer,
@@ -193,8 +250,9 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
     seeds = {k: v for k, v in params.items() if k.lower().endswith("seed")}
     m = {
         "status": status,
-        "error": None if err is None else {"type": type(err).__name__, "message": str(err),
-                                           **{k: getattr(err, k) for k in ("unit", "variable", "time", "function")
+        "error": None if err is None else {"type": type(err).__name__, "message": str(err) or repr(err),
+                                           **{k: getattr(err, k) for k in ("unit", "variable", "time", "function",
+                                                                            "signal")
                                               if getattr(err, k, None) is not None}},
         "ssp": str(Path(pkg.origin).resolve()),
         "ssp_sha256": pkg.sha256,
@@ -203,10 +261,11 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
         "order": ex.order if ex.algorithm == "gauss-seidel" else [u.name for u in ex.units],
         "step": ex.h,
         "start_time": ex.t0,
-        "stop_time": ex.t_stop,
+        "stop_time": ex.t_end if getattr(ex, "terminated_by", None) else ex.t_stop,
         "n_steps": ex.n_steps,
         "steps_done": max(0, rows - 1),
         "step_multiples": {u.name: u.step_multiple for u in ex.units if u.step_multiple != 1},
+        "terminated_by": getattr(ex, "terminated_by", None),
         "units": {u.name: {"fmu": str(u.fmu_path) if u.fmu_path else None,
                            "participant": type(u.participant).__name__} for u in ex.units},
         "connections": len(ex.routes),

@@ -16,12 +16,19 @@ mm_cosim extensions (all inside ``ssc:Annotation`` elements, ignored by other to
 
 ``load_ssp(path)`` accepts an unpacked folder (with ``SystemStructure.ssd``), a ``.ssd``
 file or a ``.ssp`` zip (extracted to a temporary folder; members escaping it are refused).
+
+Archives (``.ssp`` and ``.fmu``) are extracted by :func:`safe_extract` within
+:class:`ArchiveLimits` (total extracted bytes, member count; environment variables
+``MM_COSIM_MAX_EXTRACT_BYTES`` and ``MM_COSIM_MAX_MEMBERS`` change the defaults). Files
+of an SSP folder reached through a symlink that leaves the folder are refused. Numbers
+must be finite (``nan``, ``inf`` and ``1e400`` are refused with file, line and value).
 """
 from __future__ import annotations
 
 import hashlib
+import math
 import os
-import tempfile
+import shutil
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -114,6 +121,24 @@ class Annotation:
 
 
 @dataclass(frozen=True)
+class MetricSpec:
+    """One entry of the ``org.mm-cosim.metrics`` annotation: ``kind`` is ``Tracking``
+    (attributes desired, actual, t_from) or ``Metric`` (name, kind, ...); ``attrs`` are
+    the XML attributes as strings."""
+
+    kind: str
+    attrs: tuple[tuple[str, str], ...]
+    line: int | None = None
+
+    def get(self, key: str, default=None):
+        return dict(self.attrs).get(key, default)
+
+    def signals(self) -> list[str]:
+        d = dict(self.attrs)
+        return [d[k] for k in ("signal", "desired", "actual") if d.get(k)]
+
+
+@dataclass(frozen=True)
 class Component:
     name: str
     source: str
@@ -133,6 +158,7 @@ class System:
     parameter_bindings: tuple[ParameterBinding, ...] = ()
     annotations: tuple[Annotation, ...] = ()
     line: int | None = None
+    metrics: tuple[MetricSpec, ...] = ()  # the org.mm-cosim.metrics annotation, typed
 
     def element(self, name: str) -> "Component | System | None":
         for e in self.elements:
@@ -177,7 +203,8 @@ class SspPackage:
     root: Path  # folder holding SystemStructure.ssd (extracted for zips)
     origin: Path  # what the user named (folder, .ssd or .ssp)
     sha256: str
-    _tmp: object = None  # TemporaryDirectory kept alive for extracted zips
+    _tmp: Path | None = None  # the extraction folder of a .ssp (removed by close())
+    _pid: int = field(default_factory=os.getpid)  # a forked child never removes it
 
     @property
     def name(self) -> str:
@@ -187,7 +214,38 @@ class SspPackage:
         return (self.root / source).resolve()
 
     def parameter_set_files(self) -> list[Path]:
-        return sorted(self.root.glob("*.ssv"))
+        return sorted(f for f in self.root.glob("*.ssv") if f.resolve().is_relative_to(self.root))
+
+    def find_parameter_set(self, name: str) -> Path | None:
+        """``name`` as a file, or ``name``/``name.ssv`` inside the SSP (or next to the
+        .ssp archive); None when there is none. Paths inside the SSP must stay inside."""
+        cands = [Path(name)]
+        inside = [self.root / name, self.root / f"{name}.ssv"]
+        if isinstance(self.origin, Path) and self.origin.is_dir():
+            inside.append(self.origin / f"{name}.ssv")
+        for c in cands:
+            if c.is_file():
+                return c
+        for c in inside:
+            if c.is_file():
+                if not c.resolve().is_relative_to(self.root.resolve()) and not (
+                        isinstance(self.origin, Path) and c.resolve().is_relative_to(self.origin.resolve())):
+                    raise ConfigError(f"parameter set '{name}' is a symlink to {c.resolve()}, outside the SSP",
+                                      source=str(self.origin), element="ssv")
+                return c
+        return None
+
+    def close(self) -> None:
+        """Remove the extraction folder of a .ssp (idempotent)."""
+        if self._tmp is not None and os.getpid() == self._pid:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter teardown
+            pass
 
 
 # -- XML helpers -------------------------------------------------------------------------
@@ -221,10 +279,14 @@ def _float(el, attr: str, src: str, default=None) -> float | None:
     if v is None:
         return default
     try:
-        return float(v)
+        x = float(v)
     except ValueError:
         raise ConfigError(f"attribute {attr}={v!r} is not a number (line {el.sourceline})",
                           source=src, element=_local(el.tag)) from None
+    if not math.isfinite(x):
+        raise ConfigError(f"attribute {attr}={v!r} is not a finite number (line {el.sourceline})",
+                          source=src, element=_local(el.tag))
+    return x
 
 
 def _req(el, attr: str, src: str) -> str:
@@ -279,6 +341,9 @@ def _parameter_set(el, src: str) -> ParameterSet:
                 except ValueError:
                     raise ConfigError(f"parameter '{name}': bad {ln} value {raw!r} (line {t.sourceline})",
                                       source=src, element=name) from None
+                if ln == "Real" and not math.isfinite(val):
+                    raise ConfigError(f"parameter '{name}': value {raw!r} is not a finite number "
+                                      f"(line {t.sourceline})", source=src, element=name)
                 if ln == "Boolean" and raw.strip().lower() not in ("true", "false", "1", "0"):
                     raise ConfigError(f"parameter '{name}': bad Boolean value {raw!r}", source=src,
                                       element=name)
@@ -290,9 +355,25 @@ def _parameter_set(el, src: str) -> ParameterSet:
     return ParameterSet(el.get("name", Path(src).stem), tuple(params), src)
 
 
+#: largest SSD/SSV/SSM file read (bytes); larger ones are refused before parsing
+MAX_XML_BYTES = 64 * 2**20
+
+
+def _check_size(path: Path, what: str) -> None:
+    try:
+        n = path.stat().st_size
+    except OSError as e:
+        raise ConfigError(f"cannot read {what}: {e.strerror}", source=str(path)) from None
+    limit = int(os.environ.get("MM_COSIM_MAX_XML_BYTES", MAX_XML_BYTES))
+    if n > limit:
+        raise ConfigError(f"{what} is {n} bytes, more than the limit {limit} (MM_COSIM_MAX_XML_BYTES)",
+                          source=str(path))
+
+
 def load_ssv(path: str | os.PathLike) -> ParameterSet:
     """Parse a ``.ssv`` parameter set file."""
     path = Path(path)
+    _check_size(path, "parameter set")
     root = _parse_xml(path, "parameter set")
     if _local(root.tag) != "ParameterSet":
         raise ConfigError(f"root element is {_local(root.tag)}, expected ssv:ParameterSet", source=str(path))
@@ -365,6 +446,28 @@ def _annotations(el) -> tuple[Annotation, ...]:
     return tuple(Annotation(a.get("type", ""), a) for a in _children(an, "Annotation"))
 
 
+def _unique_connectors(connectors, owner: str, src: str) -> tuple[Connector, ...]:
+    seen: dict[str, Connector] = {}
+    for c in connectors:
+        if c.name in seen:
+            raise ConfigError(f"duplicate connector name '{c.name}' in '{owner}' (lines {seen[c.name].line} "
+                              f"and {c.line})", source=src, element=f"{owner}.{c.name}")
+        seen[c.name] = c
+    return tuple(connectors)
+
+
+def _metric_specs(annotations, src: str) -> tuple[MetricSpec, ...]:
+    out = []
+    for a in annotations:
+        if a.type != "org.mm-cosim.metrics":
+            continue
+        for el in a.element.iter():
+            ln = _local(el.tag)
+            if ln in ("Tracking", "Metric"):
+                out.append(MetricSpec(ln, tuple((str(k), str(v)) for k, v in el.attrib.items()), el.sourceline))
+    return tuple(out)
+
+
 def _system(el, root: Path, src: str) -> System:
     name = _req(el, "name", src)
     elements: list = []
@@ -386,15 +489,17 @@ def _system(el, root: Path, src: str) -> System:
         seen.add(item.name)
         elements.append(item)
     conns = _child(el, "Connectors")
-    connectors = tuple(_connector(c, src) for c in (_children(conns, "Connector") if conns is not None else []))
+    connectors = _unique_connectors([_connector(c, src) for c in (_children(conns, "Connector")
+                                                                  if conns is not None else [])], name, src)
     cs = _child(el, "Connections")
     connections = []
     for c in (_children(cs, "Connection") if cs is not None else []):
         connections.append(Connection(c.get("startElement") or None, _req(c, "startConnector", src),
                                       c.get("endElement") or None, _req(c, "endConnector", src),
                                       _transformation(c, src), c.sourceline))
+    anns = _annotations(el)
     return System(name, tuple(elements), connectors, tuple(connections), _bindings(el, root, src),
-                  _annotations(el), el.sourceline)
+                  anns, el.sourceline, _metric_specs(anns, src))
 
 
 def _component(el, root: Path, src: str) -> Component:
@@ -404,7 +509,8 @@ def _component(el, root: Path, src: str) -> Component:
                           source=src, element=name)
     source = _req(el, "source", src)
     conns = _child(el, "Connectors")
-    connectors = tuple(_connector(c, src) for c in (_children(conns, "Connector") if conns is not None else []))
+    connectors = _unique_connectors([_connector(c, src) for c in (_children(conns, "Connector")
+                                                                  if conns is not None else [])], name, src)
     mult = 1
     for a in _annotations(el):
         if a.type == "org.mm-cosim.component":
@@ -433,7 +539,11 @@ def _units(el, src: str) -> dict[str, Unit]:
         if bu is None:
             out[name] = Unit(name, (0,) * 8)
             continue
-        exps = tuple(int(bu.get(k, "0")) for k in _SI)
+        try:
+            exps = tuple(int(bu.get(k, "0")) for k in _SI)
+        except ValueError:
+            raise ConfigError(f"unit '{name}': BaseUnit exponents must be integers (line {bu.sourceline})",
+                              source=src, element=name) from None
         out[name] = Unit(name, exps, _float(bu, "factor", src, 1.0), _float(bu, "offset", src, 0.0))
     return out
 
@@ -442,6 +552,7 @@ def parse_ssd(path: str | os.PathLike, root: Path | None = None) -> SystemStruct
     """Parse ``SystemStructure.ssd`` (files it references are resolved against ``root``)."""
     path = Path(path)
     root = Path(root) if root is not None else path.parent
+    _check_size(path, "system structure")
     el = _parse_xml(path, "system structure")
     src = str(path)
     if _local(el.tag) != "SystemStructureDescription":
@@ -466,33 +577,98 @@ def parse_ssd(path: str | os.PathLike, root: Path | None = None) -> SystemStruct
 
 
 # -- loading folders and archives -----------------------------------------------------------
+def _file_sha(h, f: Path) -> None:
+    with open(f, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+
+
 def _digest(files: list[Path], root: Path) -> str:
     h = hashlib.sha256()
     for f in files:
         h.update(str(f.relative_to(root)).encode())
-        h.update(f.read_bytes())
+        _file_sha(h, f)
     return h.hexdigest()
 
 
-def safe_extract(zip_path: Path, dest: Path) -> None:
-    """Extract ``zip_path`` into ``dest``, refusing absolute paths and ``..`` escapes."""
-    dest = dest.resolve()
+@dataclass(frozen=True)
+class ArchiveLimits:
+    """Limits for extracting an archive (zip bombs): total bytes written, member count."""
+
+    max_bytes: int = 2**30
+    max_members: int = 10000
+
+    @classmethod
+    def from_env(cls) -> "ArchiveLimits":
+        d = cls()
+        try:
+            return cls(int(os.environ.get("MM_COSIM_MAX_EXTRACT_BYTES", d.max_bytes)),
+                       int(os.environ.get("MM_COSIM_MAX_MEMBERS", d.max_members)))
+        except ValueError as e:
+            raise ConfigError(f"archive limit is not an integer: {e}", element="MM_COSIM_MAX_EXTRACT_BYTES") from None
+
+
+def safe_extract(zip_path: Path, dest: Path, limits: ArchiveLimits | None = None, what: str = "SSP") -> None:
+    """Extract ``zip_path`` into ``dest``, refusing absolute paths, ``..`` escapes, and
+    archives over ``limits`` (bytes counted while extracting, whatever the headers say)."""
+    limits = limits or ArchiveLimits.from_env()
+    dest = Path(dest).resolve()
     try:
         zf = zipfile.ZipFile(zip_path)
-    except zipfile.BadZipFile as e:
-        raise ConfigError(f"not a valid SSP (zip) archive: {e}", source=str(zip_path)) from e
+    except (zipfile.BadZipFile, OSError) as e:
+        raise ConfigError(f"not a valid {what} (zip) archive: {e}", source=str(zip_path)) from None
     with zf:
-        for info in zf.infolist():
-            target = (dest / info.filename).resolve()
-            if os.path.isabs(info.filename) or not target.is_relative_to(dest):
-                raise ConfigError(f"archive member '{info.filename}' would be extracted outside "
+        infos = zf.infolist()
+        if len(infos) > limits.max_members:
+            raise ConfigError(f"archive has {len(infos)} members, more than the limit {limits.max_members} "
+                              f"(MM_COSIM_MAX_MEMBERS)", source=str(zip_path))
+        declared = sum(i.file_size for i in infos)
+        if declared > limits.max_bytes:
+            raise ConfigError(f"archive would extract to {declared} bytes, more than the limit "
+                              f"{limits.max_bytes} (MM_COSIM_MAX_EXTRACT_BYTES)", source=str(zip_path))
+        for info in infos:
+            name = info.filename
+            target = (dest / name).resolve()
+            if os.path.isabs(name) or "\\" in name or not target.is_relative_to(dest):
+                raise ConfigError(f"archive member '{name}' would be extracted outside "
                                   f"the target folder; refusing the archive", source=str(zip_path),
-                                  element=info.filename)
-        zf.extractall(dest)
+                                  element=name)
+        written = 0
+        for info in infos:
+            target = (dest / info.filename).resolve()
+            if info.is_dir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                with zf.open(info) as src, open(target, "wb") as out:
+                    while True:
+                        block = src.read(1 << 20)
+                        if not block:
+                            break
+                        written += len(block)
+                        if written > limits.max_bytes:
+                            raise ConfigError(f"archive extracts to more than the limit {limits.max_bytes} "
+                                              f"bytes (member '{info.filename}'; MM_COSIM_MAX_EXTRACT_BYTES)",
+                                              source=str(zip_path), element=info.filename)
+                        out.write(block)
+            except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, NotImplementedError, OSError) as e:
+                raise ConfigError(f"cannot extract member '{info.filename}': {e}", source=str(zip_path),
+                                  element=info.filename) from None
+            if info.external_attr >> 16 & 0o111:
+                target.chmod(0o755)
+
+
+def _inside(f: Path, root: Path, origin: Path) -> None:
+    if not f.resolve().is_relative_to(root.resolve()):
+        raise ConfigError(f"'{f.relative_to(root)}' is a symlink to {f.resolve()}, outside the SSP; refused",
+                          source=str(origin), element=str(f.relative_to(root)))
 
 
 def load_ssp(path: str | os.PathLike) -> SspPackage:
     """Load an SSP folder, ``.ssd`` file or ``.ssp`` zip into an :class:`SspPackage`."""
+    from . import tempdirs
+
     origin = Path(path)
     tmp = None
     if origin.is_dir():
@@ -501,18 +677,31 @@ def load_ssp(path: str | os.PathLike) -> SspPackage:
         if not ssd.is_file():
             raise ConfigError(f"no {SSD_NAME} in folder", source=str(origin))
         files = sorted(f for f in root.rglob("*") if f.is_file() and f.suffix in (".ssd", ".ssv", ".ssm"))
+        for f in files:
+            _inside(f, root, origin)
+            _check_size(f, "SSP file")
         sha = _digest(files, root)
     elif origin.is_file() and origin.suffix == ".ssd":
         root, ssd = origin.parent, origin
-        sha = hashlib.sha256(origin.read_bytes()).hexdigest()
+        h = hashlib.sha256()
+        _file_sha(h, origin)
+        sha = h.hexdigest()
     elif origin.is_file():
-        tmp = tempfile.TemporaryDirectory(prefix="mm_ssp_")
-        root = Path(tmp.name)
-        safe_extract(origin, root)
-        ssd = root / SSD_NAME
-        if not ssd.is_file():
-            raise ConfigError(f"archive has no {SSD_NAME} at its top level", source=str(origin))
-        sha = hashlib.sha256(origin.read_bytes()).hexdigest()
+        tmp = tempdirs.make("ssp")
+        root = tmp
+        try:
+            safe_extract(origin, root)
+            ssd = root / SSD_NAME
+            if not ssd.is_file():
+                raise ConfigError(f"archive has no {SSD_NAME} at its top level", source=str(origin))
+            h = hashlib.sha256()
+            _file_sha(h, origin)
+            sha = h.hexdigest()
+            desc = parse_ssd(ssd, root)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return SspPackage(desc, root.resolve(), origin, sha, tmp)
     else:
         raise ConfigError("no such SSP file or folder", source=str(origin))
     desc = parse_ssd(ssd, root)

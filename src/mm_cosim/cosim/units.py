@@ -50,6 +50,9 @@ class UnitError(ValueError):
 
 
 def _atom(tok: str, defs: dict) -> tuple[np.ndarray, float, float]:
+    if tok in defs:  # a defined name may contain any characters ("m/s", "N.m")
+        u = defs[tok]
+        return np.array(u.exponents, float), u.factor, u.offset
     m = re.fullmatch(r"([A-Za-zµ%]+)\^?(-?\d+)?", tok)
     if not m:
         if tok == "1":
@@ -127,17 +130,32 @@ def _parse(unit: str, defs_items: tuple) -> tuple[tuple[float, ...], float, floa
     return tuple(e), f, 0.0
 
 
-def conversion(from_unit: str | None, to_unit: str | None, defs: dict | None = None) -> tuple[float, float]:
+def check_unit(unit: str | None, defs: dict | None = None) -> None:
+    """Raise :class:`UnitError` for a unit string that is not known (``"1"``, ``""`` or
+    None are "unspecified" and fine)."""
+    if (unit or "1") in ("1", "-"):
+        return
+    parse_unit(unit, defs)
+
+
+def conversion(from_unit: str | None, to_unit: str | None, defs: dict | None = None, *,
+               from_defs: dict | None = None, to_defs: dict | None = None,
+               strict: bool = False) -> tuple[float, float]:
     """(factor, offset) with ``to_value = factor * from_value + offset``; raises
-    :class:`UnitError` when the units are not convertible."""
+    :class:`UnitError` when the units are not convertible. ``from_defs``/``to_defs``
+    (default ``defs``) are the definitions each side's unit is read with. ``strict``:
+    also refuse two specified units that differ only by factor/offset (an SSD connector
+    must declare its FMU variable's dimension and scale)."""
     if (from_unit or "1") == (to_unit or "1"):
         return 1.0, 0.0
     # "1" or no unit on either side means "not specified" (the Block default), not a
     # dimension to check: connecting it to anything passes values through unchanged
     if (from_unit or "1") in ("1", "-") or (to_unit or "1") in ("1", "-"):
         return 1.0, 0.0
-    e1, f1, o1 = parse_unit(from_unit, defs)
-    e2, f2, o2 = parse_unit(to_unit, defs)
+    e1, f1, o1 = parse_unit(from_unit, from_defs if from_defs is not None else defs)
+    e2, f2, o2 = parse_unit(to_unit, to_defs if to_defs is not None else defs)
+    if strict and (not np.allclose(e1, e2) or not np.isclose(f1, f2) or not np.isclose(o1, o2)):
+        raise UnitError(f"units {from_unit!r} and {to_unit!r} differ")
     if not np.allclose(e1, e2):
         raise UnitError(f"units {from_unit!r} and {to_unit!r} are not convertible")
     # si = f1*x + o1 = f2*y + o2

@@ -8,10 +8,9 @@ step's start time ``t`` (the forced input holds over ``[t, t+h)``), so a fault w
 
 The master calls ``before_step(n, t, overrides)``; ``overrides.set(name, value)`` forces an
 input for that step. Faults that modify the clean value (all but ``dead``) need the value
-the connections would set: ``overrides.get(name)`` when the master offers it, else it is
-computed from the master's resolved connections (``factor * source + offset`` of the route
-ending at that input, read with ``execution.value``). Condition signals are outputs
-(``execution.value``) or connected inputs.
+the connections would set: ``overrides.get(name)`` (the master's public read side:
+``factor * source + offset`` of the route ending at that input). Condition signals are
+outputs or connected inputs, read the same way.
 """
 from __future__ import annotations
 
@@ -60,21 +59,7 @@ class FaultManipulator:
 
     @staticmethod
     def _reader(overrides):
-        getter = getattr(overrides, "get", None)
-        if getter is not None:
-            return getter
-        ex = getattr(getattr(overrides, "_resolve", None), "__self__", None)
-        if ex is None or not hasattr(ex, "routes") or not hasattr(ex, "value"):
-            return None
-        routes = {f"{r.dst_unit}.{r.dst_var}": r for r in ex.routes}
-
-        def get(name: str) -> float:
-            r = routes.get(name)
-            if r is not None:
-                return r.factor * ex.value(f"{r.src_unit}.{r.src_var}") + r.offset
-            return ex.value(name)  # an output (conditions)
-
-        return get
+        return getattr(overrides, "get", None)  # the master's public Overrides.get
 
     def before_step(self, n: int, t: float, overrides) -> None:
         if not hasattr(self, "_get") or self._ov is not overrides:

@@ -38,7 +38,7 @@ import numpy as np
 from ..cosim.participant import Participant, VariableInfo
 from ..errors import ConfigError, HILError
 from .config import HILConfig, open_bus
-from .pacing import DeadlineMiss, DeadlinePolicy, TimingLog, active_pacer
+from ..cosim.pacing import DeadlineMiss, DeadlinePolicy, TimingLog, active_pacer
 from .protocols import get_protocol
 from .protocols.base import DriveState
 

@@ -251,7 +251,7 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
     if cfg.can_log not in ("asc", "blf", "none"):
         raise ConfigError(f"can_log must be asc, blf or none, got {cfg.can_log!r}", source=src,
                           element="[session] can_log")
-    from .pacing import DeadlinePolicy
+    from ..cosim.pacing import DeadlinePolicy
 
     DeadlinePolicy.parse(cfg.deadline_policy, source=src)
     serve = cfg.emulator.get("serve")

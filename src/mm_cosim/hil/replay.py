@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ConfigError
-from .pacing import TimingLog
+from ..cosim.pacing import TimingLog
 
 
 class TimingReplay:
@@ -51,20 +51,18 @@ class TimingReplay:
         return float(self.delay[n % self.delay.size]) if self.wrap else 0.0
 
     def attach(self, execution) -> None:
-        """Resolve the source signal of every delayed input (called on the first step)."""
+        """Resolve the source signal of every delayed input (the master calls this once
+        before the first step; uses only the execution's public routes and signals)."""
         self.ex = execution
-        units = {u.name: u for u in execution.units}
+        units = [u.name for u in execution.units]
         if self.component not in units:
             raise ConfigError(f"timing replay: no component '{self.component}'; components: "
                               + ", ".join(units), source=str(self.path), element="component")
-        u = units[self.component]
         targets = []
-        for i, nm in enumerate(u.in_names):
-            base = nm.split("[", 1)[0]
-            if base in self.inputs:
-                f = 1.0 if u.identity else float(u.in_factor[i])
-                o = 0.0 if u.identity else float(u.in_offset[i])
-                targets.append((f"{self.component}.{nm}", int(u.in_src[i]), f, o))
+        for r in execution.routes:
+            if r.dst_unit == self.component and r.type == "Real" and r.dst_var.split("[", 1)[0] in self.inputs:
+                targets.append((f"{self.component}.{r.dst_var}",
+                                execution.signal_index(f"{r.src_unit}.{r.src_var}"), r.factor, r.offset))
         if not targets:
             raise ConfigError(f"timing replay: '{self.component}' has no connected input among "
                               f"{self.inputs}", source=str(self.path), element="inputs")
@@ -75,11 +73,8 @@ class TimingReplay:
 
     def before_step(self, n: int, t: float, overrides) -> None:
         if self._targets is None:
-            ex = getattr(getattr(overrides, "_resolve", None), "__self__", None)
-            if ex is None:
-                raise ConfigError("timing replay needs the master's execution (call attach())",
-                                  source=str(self.path))
-            self.attach(ex)
+            raise ConfigError("timing replay needs the master's execution (call attach())",
+                              source=str(self.path))
         sig = self.ex.signals
         cur = np.array([sig[s] * f + o for _, s, f, o in self._targets])
         self._hist.appendleft(cur)

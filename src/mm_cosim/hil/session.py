@@ -95,7 +95,7 @@ def make_replacement(config_path, system_description=None, *, bus=None, out_dir=
         stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%d-%H%M%S")
         out_dir = Path("hil-logs") / f"{cfg.component}-{stamp}"
     if cfg.cpu_affinity:
-        from .pacing import pin_cpu
+        from ..cosim.pacing import pin_cpu
 
         try:
             pin_cpu(cfg.cpu_affinity)
