@@ -55,12 +55,38 @@ def _hil_replacement(config: str, pkg, out: Path):
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..cosim.interrupt import StopGuard
+    from ..results import ResultsFolder
+
+    # --out is created, checked and locked before anything is loaded
+    folder = ResultsFolder.open(args.out) if args.out else None
+    try:
+        with StopGuard():
+            return _run(args, folder)
+    finally:
+        if folder is not None:
+            folder.close()
+
+
+def _run(args: argparse.Namespace, folder) -> int:
     from rich.console import Console
 
     from ..cosim import parse_param_args, run_ssp
     from ..cosim.ssp import load_ssp
 
     pkg = load_ssp(args.ssp)
+    try:
+        return _run_pkg(args, folder, pkg)
+    finally:
+        pkg.close()
+
+
+def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
+    from rich.console import Console
+
+    from ..cosim import parse_param_args, run_ssp
+    from ..errors import Interrupted
+
     params = parse_param_args(args.param)
     real_time = args.real_time
     if args.hil and real_time is None and not args.no_real_time:
@@ -75,8 +101,12 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("HIL support not available (mm_cosim.hil.replay)", source=args.replay_timing,
                               element="--replay-timing") from e
         manipulators.append(TimingReplay(args.replay_timing))
-    out = Path(args.out) if args.out else Path("runs") / (
-        f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+    if folder is None:
+        from ..results import ResultsFolder
+
+        folder = ResultsFolder.open(Path("runs") / (
+            f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}"))
+    out = folder.path
     replace = _hil_replacement(args.hil, pkg, out) if args.hil else None
     progress = args.progress
     if progress is None:
@@ -85,12 +115,14 @@ def run(args: argparse.Namespace) -> int:
         progress = False
         if sys.stderr.isatty():
             try:
-                progress = load(pkg, step=args.step, stop_time=args.stop_time, start_time=args.start_time,
-                                replace=replace).n_steps > PROGRESS_STEPS
+                ex = load(pkg, step=args.step, stop_time=args.stop_time, start_time=args.start_time,
+                          replace=replace)
+                ex.factory.close()
+                progress = ex.n_steps > PROGRESS_STEPS
             except ConfigError:
                 progress = False
     res = run_ssp(pkg, stop_time=args.stop_time, start_time=args.start_time, step=args.step,
-                  algorithm=args.algorithm, ssv=args.ssv, params=params, out=out, replace=replace,
+                  algorithm=args.algorithm, ssv=args.ssv, params=params, out=folder, replace=replace,
                   manipulators=manipulators, real_time=real_time, progress=progress, record=args.record,
                   step_rejection=args.step_rejection, csv=args.csv, raise_on_error=False)
     con = Console(stderr=False)
@@ -122,6 +154,9 @@ def run(args: argparse.Namespace) -> int:
                             title=f"{pkg.name} ({res.status})", labels=[pkg.name])
             con.print(f"tracking figure: {png}")
     con.print(f"results: {res.out_dir}")
+    if isinstance(res.error, Interrupted):  # SIGINT 130, SIGTERM 143, results kept
+        print(f"mm-cosim: {res.error}", file=sys.stderr)
+        return res.error.exit_code
     if res.error is not None:
         raise res.error
     return 0

@@ -25,6 +25,9 @@ def check_fmu_file(path: Path) -> list[tuple[str, str]]:
     """(severity, message) problems of one FMU: FMPy's validate_fmu plus export checks."""
     from fmpy.validation import validate_fmu
 
+    from ..cosim.fmu_unit import read_description
+
+    read_description(path)  # not a zip, no modelDescription.xml, no fmiVersion: ConfigError
     probs = [("error", str(m)) for m in validate_fmu(str(path))]
     try:
         from ..export.checks import check_fmu
@@ -38,12 +41,20 @@ def check_fmu_file(path: Path) -> list[tuple[str, str]]:
 
 def validate_ssp(path: str | Path) -> list[tuple[str, str]]:
     """All problems found in an SSP, as (severity, message); structural errors stop early."""
-    from lxml import etree
-
-    from ..cosim import load
     from ..cosim.ssp import load_ssp
 
     pkg = load_ssp(path)
+    try:
+        return _validate_pkg(pkg)
+    finally:
+        pkg.close()
+
+
+def _validate_pkg(pkg) -> list[tuple[str, str]]:
+    from lxml import etree
+
+    from ..cosim import load
+
     probs: list[tuple[str, str]] = []
     try:
         from fmpy.ssp.ssd import validate_tree
@@ -72,6 +83,7 @@ def validate_ssp(path: str | Path) -> list[tuple[str, str]]:
             ex = load(pkg, stop_time=1.0, step=1.0)
         else:
             raise
+    ex.factory.close()
     ex.check_parameters(ex.collect_parameters())
     for name in ex.unconnected_inputs():
         probs.append(("warning", f"input {name} is not connected (uses its start value)"))

@@ -15,7 +15,7 @@ import numpy as np
 
 
 class Recorder:
-    CHUNK = 64  # rows per preallocated block; the wall clock is checked once per block
+    CHUNK = 256  # rows per preallocated block; the wall clock is checked every 8 rows
 
     def __init__(self, names: Sequence[str], t0: float, h: float, *,
                  sink: Callable[[dict[str, np.ndarray]], None] | None = None, flush_s: float = 2.0):
@@ -38,8 +38,8 @@ class Recorder:
             self._blocks.append(self._buf)
             self._buf = np.empty_like(self._buf)
             self._i = 0
-            if self.sink is not None and time.monotonic() - self._t_flush >= self.flush_s:
-                self.flush()
+        if self.sink is not None and not self.rows & 7 and time.monotonic() - self._t_flush >= self.flush_s:
+            self.flush()
 
     def data(self, start: int = 0) -> np.ndarray:
         """Rows ``start ..`` as one (rows, len(names)) array."""
