@@ -80,6 +80,18 @@ def _read_description(path: str, _mtime: int, _size: int):
         raise ConfigError(f"modelDescription.xml is {info.file_size} bytes, more than the limit {limit} "
                           f"(MM_COSIM_MAX_XML_BYTES)", source=str(path), element="modelDescription.xml")
     try:
+        from lxml import etree
+
+        with zipfile.ZipFile(path) as zf:
+            head = etree.fromstring(zf.read("modelDescription.xml"),
+                                    etree.XMLParser(resolve_entities=False, no_network=True))
+    except etree.XMLSyntaxError as e:
+        raise ConfigError(f"malformed modelDescription.xml: {e}", source=str(path),
+                          element="modelDescription.xml") from None
+    if not head.get("fmiVersion"):
+        raise ConfigError("modelDescription.xml has no fmiVersion attribute", source=str(path),
+                          element="fmiModelDescription")
+    try:
         md = read_model_description(str(path), validate=False)
     except FileNotFoundError as e:
         raise ConfigError("FMU file not found", source=str(path)) from e

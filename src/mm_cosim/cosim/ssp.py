@@ -624,8 +624,10 @@ def safe_extract(zip_path: Path, dest: Path, limits: ArchiveLimits | None = None
                               f"(MM_COSIM_MAX_MEMBERS)", source=str(zip_path))
         declared = sum(i.file_size for i in infos)
         if declared > limits.max_bytes:
+            big = max(infos, key=lambda i: i.file_size)
             raise ConfigError(f"archive would extract to {declared} bytes, more than the limit "
-                              f"{limits.max_bytes} (MM_COSIM_MAX_EXTRACT_BYTES)", source=str(zip_path))
+                              f"{limits.max_bytes} (MM_COSIM_MAX_EXTRACT_BYTES); largest member "
+                              f"{big.file_size} bytes", source=str(zip_path), element=big.filename)
         for info in infos:
             name = info.filename
             target = (dest / name).resolve()
