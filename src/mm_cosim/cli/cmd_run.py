@@ -34,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"progress bar (default: on for runs over {PROGRESS_STEPS} steps on a terminal)")
     p.add_argument("--step-rejection", action="store_true",
                    help="redo a step in substeps when a unit returns fmi2Discard (needs get/setFMUstate)")
+    p.add_argument("--isolate", action="store_true",
+                   help="run every FMU unit in a worker process (a crash ends the run, results kept)")
+    p.add_argument("--step-timeout", type=float, metavar="S",
+                   help="longest doStep of an isolated unit (s); implies --isolate")
     p.add_argument("--hil", metavar="CONFIG.toml", help="replace a component by the HIL adapter")
     p.add_argument("--real-time", nargs="?", const=1.0, type=float, metavar="FACTOR",
                    help="pace the run to the wall clock (FACTOR > 1 faster); default with --hil")
@@ -124,7 +128,8 @@ def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
     res = run_ssp(pkg, stop_time=args.stop_time, start_time=args.start_time, step=args.step,
                   algorithm=args.algorithm, ssv=args.ssv, params=params, out=folder, replace=replace,
                   manipulators=manipulators, real_time=real_time, progress=progress, record=args.record,
-                  step_rejection=args.step_rejection, csv=args.csv, raise_on_error=False)
+                  step_rejection=args.step_rejection, csv=args.csv, raise_on_error=False,
+                  isolate=args.isolate, step_timeout=args.step_timeout)
     con = Console(stderr=False)
     m = res.manifest
     con.print(f"[bold]{pkg.name}[/]: {res.status}, {m['steps_done']} steps of {m['step']} s "

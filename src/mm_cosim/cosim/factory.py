@@ -59,7 +59,9 @@ class FMUFactory:
     def __init__(self):
         self._unzipped: dict[Path, Path] = {}
 
-    def _unzip(self, fmu: Path):
+    def unzip_provider(self, fmu: Path):
+        """A callable returning the shared extracted folder of ``fmu`` (extracted on first call)."""
+
         def get() -> Path:
             d = self._unzipped.get(fmu)
             if d is None:
@@ -74,7 +76,7 @@ class FMUFactory:
 
         f = fmu_file(component, name, pkg)
         md = read_description(f)
-        return make_fmu_participant(name, f, model_description=md, unzip_dir=self._unzip(f)), f
+        return make_fmu_participant(name, f, model_description=md, unzip_dir=self.unzip_provider(f)), f
 
     def close(self) -> None:
         for d in self._unzipped.values():

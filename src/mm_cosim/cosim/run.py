@@ -93,7 +93,7 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
             start_time: float | None = None, record: Iterable[str] | None = None,
             step_multiples: Mapping[str, int] | None = None, step_rejection: bool = False,
             csv: bool = False, raise_on_error: bool = True, factory=None,
-            flush_s: float = 2.0) -> RunResult:
+            flush_s: float = 2.0, isolate=False, step_timeout: float | None = None) -> RunResult:
     """Run an SSP (folder, ``.ssd`` or ``.ssp``) and return a :class:`RunResult`.
 
     ``algorithm=None`` (default) takes the SSD's experiment annotation (else jacobi).
@@ -102,7 +102,10 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     loaded, and streamed to every ``flush_s`` seconds of wall time while running.
     ``real_time``: a factor (1.0 = wall clock) or a pacer with ``start()``/``wait(n)``.
     ``record``: output names or glob patterns (default all outputs). ``factory``: the
-    :class:`~.factory.ParticipantFactory` (default FMU units).
+    :class:`~.factory.ParticipantFactory` (default FMU units). ``isolate``: True (every
+    FMU unit) or component names to run in worker processes (:mod:`.isolation`; SSD
+    components with ``<mm:Isolation enabled="true"/>`` always are); ``step_timeout``
+    (s) bounds each isolated ``doStep`` (given alone, it isolates every unit).
 
     On a failure mid-run the results so far are written with status ``incomplete`` and
     the error is raised (with ``.result``) unless ``raise_on_error`` is False. SIGINT and
@@ -123,6 +126,7 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
         with StopGuard() as stop:
             tempdirs.sweep_stale()
             pkg = ssp if not own_pkg else load_ssp(ssp)
+            factory = _isolating(pkg, factory, isolate, step_timeout)
             return _run(pkg, folder, stop, t_wall, stop_time=stop_time, step=step, algorithm=algorithm,
                         ssv=ssv, params=params, replace=replace, observers=observers,
                         manipulators=manipulators, real_time=real_time, progress=progress,
@@ -227,6 +231,26 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
     return res
 
 
+def _isolating(pkg: SspPackage, factory, isolate, step_timeout):
+    from .ssp import System
+
+    def comps(system):
+        for el in system.elements:
+            yield from comps(el) if isinstance(el, System) else (el,)
+
+    if step_timeout is not None and not (step_timeout > 0):
+        raise ConfigError(f"step timeout must be > 0 s, got {step_timeout}", element="--step-timeout")
+    if not (isolate or step_timeout is not None or any(c.isolate for c in comps(pkg.ssd.system))):
+        return factory
+    if factory is not None:
+        raise ConfigError("isolation and a custom participant factory cannot be combined", element="isolate")
+    from .factory import FMUFactory
+    from .isolation import IsolatingFactory
+
+    names = True if isolate is True or (not isolate and step_timeout is not None) else set(isolate or ())
+    return IsolatingFactory(FMUFactory(), names, step_timeout)
+
+
 def _column_units(ex: Execution) -> dict[str, str]:
     units = {}
     rec = set(ex.recorded)
@@ -268,6 +292,7 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
         "terminated_by": getattr(ex, "terminated_by", None),
         "units": {u.name: {"fmu": str(u.fmu_path) if u.fmu_path else None,
                            "participant": type(u.participant).__name__} for u in ex.units},
+        "step_timeout_s": getattr(ex.factory, "step_timeout", None),
         "connections": len(ex.routes),
         "parameters_applied": ex.applied,
         "parameters": params,

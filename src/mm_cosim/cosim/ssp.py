@@ -10,7 +10,8 @@ mm_cosim extensions (all inside ``ssc:Annotation`` elements, ignored by other to
 * ``org.mm-cosim.experiment`` on ``ssd:DefaultExperiment``:
   ``<mm:Experiment step="0.001" algorithm="jacobi"/>`` (step in s).
 * ``org.mm-cosim.component`` on a component: ``<mm:Rate stepMultiple="10"/>`` (the unit
-  steps every 10 master steps, with step 10*h).
+  steps every 10 master steps, with step 10*h); ``<mm:Isolation enabled="true"/>`` runs
+  it in a worker process (see :mod:`.isolation`).
 * ``org.mm-cosim.metrics`` on the root system: tracking target and metrics (see
   ``docs/CONTRIBUTING.md``).
 
@@ -147,6 +148,7 @@ class Component:
     parameter_bindings: tuple[ParameterBinding, ...] = ()
     step_multiple: int = 1
     line: int | None = None
+    isolate: bool = False  # run the unit in a worker process (<mm:Isolation enabled="true"/>)
 
 
 @dataclass(frozen=True)
@@ -512,9 +514,16 @@ def _component(el, root: Path, src: str) -> Component:
     connectors = _unique_connectors([_connector(c, src) for c in (_children(conns, "Connector")
                                                                   if conns is not None else [])], name, src)
     mult = 1
+    isolate = False
     for a in _annotations(el):
         if a.type == "org.mm-cosim.component":
             for r in a.element.iter():
+                if _local(r.tag) == "Isolation":
+                    v = (r.get("enabled") or "true").strip().lower()
+                    if v not in ("true", "false", "1", "0"):
+                        raise ConfigError(f"Isolation enabled={r.get('enabled')!r} must be true or false "
+                                          f"(line {r.sourceline})", source=src, element=name)
+                    isolate = v in ("true", "1")
                 if _local(r.tag) == "Rate" and r.get("stepMultiple"):
                     try:
                         mult = int(r.get("stepMultiple"))
@@ -524,7 +533,7 @@ def _component(el, root: Path, src: str) -> Component:
                         raise ConfigError(f"stepMultiple={r.get('stepMultiple')!r} must be an integer >= 1",
                                           source=src, element=name)
     return Component(name, source, el.get("type", "application/x-fmu-sharedlibrary"), connectors,
-                     _bindings(el, root, src), mult, el.sourceline)
+                     _bindings(el, root, src), mult, el.sourceline, isolate)
 
 
 _SI = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")

@@ -1,0 +1,87 @@
+"""--isolate: a unit in a worker process. A segfault or abort of native code, or a doStep
+that never returns (with --step-timeout), ends the run with exit 1 naming unit, time and
+signal, and the rows up to then are kept; isolated results equal in-process ones. Real
+C FMUs (mm_cosim.cosim.testfmu), compiled with gcc here."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mm_cosim.cosim import run_ssp
+from mm_cosim.cosim.testfmu import build_c_test_fmu, ring_ssp
+from mm_cosim.errors import UnitCrashed
+from mm_cosim.results import read_results
+
+CLI = [sys.executable, "-m", "mm_cosim.cli.main"]
+
+
+@pytest.fixture(scope="module")
+def cfmu(tmp_path_factory):
+    return build_c_test_fmu(tmp_path_factory.mktemp("ctest"))
+
+
+def _cli(tmp: Path, *args, timeout=300):
+    t = tmp / "tmpdir"
+    t.mkdir(exist_ok=True)
+    r = subprocess.run([*CLI, "run", *map(str, args)], env={**os.environ, "TMPDIR": str(t)},
+                       capture_output=True, text=True, timeout=timeout)
+    return r, sorted(os.listdir(t))
+
+
+def test_isolated_ring_equals_in_process(tmp_path, cfmu):
+    d = ring_ssp(tmp_path / "r", cfmu, n=3, stop_time=0.1, step=0.01)
+    for alg in ("jacobi", "gauss-seidel"):
+        a = run_ssp(d, algorithm=alg)
+        b = run_ssp(d, algorithm=alg, isolate=True)
+        assert b.manifest["units"]["a0"]["participant"] == "IsolatedParticipant"
+        assert set(a.columns) == set(b.columns)
+        for k in a.columns:
+            np.testing.assert_array_equal(a.columns[k], b.columns[k], err_msg=k)
+
+
+@pytest.mark.parametrize("param,sig", [("crash_at", "SIGSEGV"), ("abort_at", "SIGABRT")])
+def test_native_crash_ends_the_run_with_results(tmp_path, cfmu, param, sig):
+    d = ring_ssp(tmp_path / "r", cfmu, stop_time=1.0, step=0.01, params={"a1": {param: 0.5}})
+    out = tmp_path / "out"
+    r, left = _cli(tmp_path, d, "--isolate", "--out", out)
+    assert r.returncode == 1, r.stderr
+    assert f"unit 'a1' at t=0.5 s" in r.stderr and sig in r.stderr
+    back = read_results(out)
+    assert back.status == "incomplete"
+    assert back.manifest["error"]["type"] == "UnitCrashed"
+    assert back.manifest["error"]["signal"] == sig and back.manifest["error"]["time"] == 0.5
+    assert back.columns["time"][-1] == pytest.approx(0.5) and len(back.columns["time"]) == 51
+    assert left == []  # the parent removed the extracted FMU
+
+
+def test_blocking_do_step_hits_the_step_timeout(tmp_path, cfmu):
+    d = ring_ssp(tmp_path / "r", cfmu, stop_time=1.0, step=0.01, params={"a2": {"block_at": 0.2}})
+    out = tmp_path / "out"
+    r, left = _cli(tmp_path, d, "--isolate", "--step-timeout", "2", "--out", out, timeout=120)
+    assert r.returncode == 1, r.stderr
+    assert "unit 'a2' at t=0.2 s" in r.stderr and "within 2 s" in r.stderr
+    back = read_results(out)
+    assert back.status == "incomplete" and back.manifest["step_timeout_s"] == 2.0
+    assert back.columns["time"][-1] == pytest.approx(0.2)
+    assert left == []
+
+
+def test_isolation_per_component_in_the_ssd(tmp_path, cfmu):
+    d = ring_ssp(tmp_path / "r", cfmu, n=2, stop_time=1.0, step=0.01, params={"a1": {"crash_at": 0.3}})
+    ssd = d / "SystemStructure.ssd"
+    text = ssd.read_text()
+    start = text.index('<ssd:Component name="a1"')
+    end = text.index("</ssd:Component>", start)
+    ssd.write_text(text[:end] + '<ssd:Annotations><ssc:Annotation type="org.mm-cosim.component">'
+                   '<mm:Isolation enabled="true"/></ssc:Annotation></ssd:Annotations>' + text[end:])
+    with pytest.raises(UnitCrashed, match=r"unit 'a1' at t=0.3 s: worker process killed by SIGSEGV") as e:
+        run_ssp(d)
+    res = e.value.result
+    assert res.manifest["units"]["a1"]["participant"] == "IsolatedParticipant"
+    assert res.manifest["units"]["a0"]["participant"] == "FMUParticipant"
+    assert len(res.columns["time"]) == 31
