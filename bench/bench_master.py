@@ -5,8 +5,13 @@
 2. The FMI boundary: the same blocks stepped in-process (no FMI), same routing.
 3. Scaling: master cost per step against units (2..32, ring) and connections (10 wide
    blocks, 100..1000 connections); load time of a 1000-connection SSP.
+4. Native FMUs: a ring of 4 of the project's C test FMUs (mm_cosim.cosim.testfmu; Real,
+   Integer and Boolean ports, all recorded), h = 1 ms, 2 s: our master vs libcosim (with a
+   last-value observer, so it reads every variable each step too); target <= 0.7.
+5. ``--isolate`` overhead: the same C ring with every unit in a worker process, per unit
+   and step.
 
-    python bench/bench_master.py [--quick] [--skip-fmpy] [--skip-libcosim]
+    python bench/bench_master.py [--quick] [--skip-fmpy] [--skip-libcosim] [--only-native]
 
 Wall-clock numbers depend on the machine and its load; compare the ratios.
 """
@@ -116,6 +121,63 @@ def libcosim(ssp_dir: Path, stop: float) -> float:
     return dt
 
 
+def libcosim_observed(ssp_dir: Path, stop: float) -> float:
+    """libcosim with a last-value observer (every variable read each step)."""
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    ex = CosimExecution.from_ssp_file(str(ssp_dir), step_size=int(round(H * 1e9)))
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    t = time.perf_counter()
+    ok = ex.simulate_until(int(round(stop * 1e9)))
+    dt = time.perf_counter() - t
+    if not ok:
+        raise RuntimeError("libcosim simulate_until failed")
+    return dt
+
+
+def native_ring(tmp: Path, stop: float, repeat: int, skip_libcosim: bool) -> None:
+    """Section 4 and 5 (see the module docstring)."""
+    from mm_cosim.cosim.testfmu import build_c_test_fmu, ring_ssp as c_ring
+
+    n_steps = int(round(stop / H))
+    fmu = build_c_test_fmu(tmp / "cfmu")
+    d = c_ring(tmp / "cring", fmu, n=4, stop_time=stop, step=H)
+    run_ssp(d)  # warm up
+    ours_t, lc = [], []
+    for _ in range(repeat):  # interleaved
+        ours_t.append(run_ssp(d).manifest["loop_time_s"])
+        if not skip_libcosim:
+            try:
+                lc.append(libcosim_observed(d, stop))
+            except Exception as e:  # noqa: BLE001
+                print(f"libcosim failed: {type(e).__name__}: {e}")
+                skip_libcosim = True
+    us = lambda s: s / n_steps * 1e6  # noqa: E731
+    print(f"\n## ring of 4 C FMUs (Real + Integer + Boolean, 12 routed connections, all recorded), "
+          f"{repeat} interleaved rounds")
+    print(f"mm_cosim                         best {us(min(ours_t)):8.1f} us/step  median "
+          f"{us(float(np.median(ours_t))):8.1f} us/step")
+    if lc:
+        print(f"libcosim (last-value observer)   best {us(min(lc)):8.1f} us/step  median "
+              f"{us(float(np.median(lc))):8.1f} us/step")
+        print(f"  mm_cosim / libcosim (native ring) = {min(ours_t) / min(lc):6.3f}   (target <= 0.7)")
+    # -- 5. --isolate overhead ----------------------------------------------------------------
+    steps_iso = min(n_steps, 500)
+    di = c_ring(tmp / "cring_iso", fmu, n=4, stop_time=steps_iso * H, step=H)
+    iso, plain = [], []
+    for _ in range(max(1, repeat // 2)):
+        plain.append(run_ssp(di).manifest["loop_time_s"])
+        iso.append(run_ssp(di, isolate=True).manifest["loop_time_s"])
+    over = (min(iso) - min(plain)) / steps_iso / 4 * 1e6
+    print(f"\n## --isolate (4 units in worker processes, {steps_iso} steps)")
+    print(f"  in-process {us(min(plain)) * n_steps / steps_iso:8.1f} us/step, isolated "
+          f"{min(iso) / steps_iso * 1e6:8.1f} us/step: overhead {over:.1f} us per unit and step")
+
+
 def fit_linear(x, y) -> tuple[float, float, float]:
     """slope, intercept, R^2 of a least-squares line."""
     x, y = np.asarray(x, float), np.asarray(y, float)
@@ -131,12 +193,20 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-fmpy", action="store_true")
     ap.add_argument("--skip-libcosim", action="store_true")
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--only-native", action="store_true", help="sections 4 and 5 only")
     a = ap.parse_args(argv)
     stop = 0.5 if a.quick else 2.0
     n_steps = int(round(stop / H))
     tmp = Path(tempfile.mkdtemp(prefix="mm_bench_"))
     try:
-        print(f"# master benchmark, h = {H * 1e3:g} ms, {stop:g} s ({n_steps} steps), python {sys.version.split()[0]}")
+        import os
+
+        print(f"# master benchmark, h = {H * 1e3:g} ms, {stop:g} s ({n_steps} steps), python "
+              f"{sys.version.split()[0]}, load average {os.getloadavg()[0]:.2f}")
+        if a.only_native:
+            native_ring(tmp, stop, a.repeat, a.skip_libcosim)
+            print(f"(load average at the end {os.getloadavg()[0]:.2f})")
+            return 0
         # -- 1. the ring, three masters on one SSP -------------------------------------------
         ring = ring_ssp(tmp / "ring4", 4, stop)
         ssp_file = pack(ring, tmp / "ring4.ssp")
@@ -215,6 +285,8 @@ def main(argv=None) -> int:
         t_load, ex = timed(lambda: load(d), repeat=3)
         print(f"\n## load + check of a {len(ex.routes)}-connection SSP: {t_load * 1e3:.1f} ms "
               f"(parse, resolve, unit checks, routing tables; FMUs cached)")
+        native_ring(tmp, stop, a.repeat, a.skip_libcosim)
+        print(f"(load average at the end {os.getloadavg()[0]:.2f})")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

@@ -405,6 +405,14 @@ class FMUParticipant(Participant):
                 check(fn, st, self._t)
         return write
 
+    def native_handles(self) -> tuple[int, dict[str, int]]:
+        """(component pointer, {FMI function name: address}) for the native kernel."""
+        f = self.fmu._functions
+        names = ("fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2DoStep", "fmi2GetReal",
+                 "fmi2GetInteger", "fmi2GetBoolean")
+        return (ctypes.cast(self._c, ctypes.c_void_p).value,
+                {n: ctypes.cast(f[n], ctypes.c_void_p).value for n in names})
+
     def _terminated(self) -> bool:
         """After fmi2Discard: did the FMU set fmi2Terminated (it wants the run to end)?"""
         if self._bool_status is None:

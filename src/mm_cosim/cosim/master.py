@@ -682,8 +682,14 @@ class Execution:
         obs_step = [o.on_step for o in obs if hasattr(o, "on_step")]
         overrides = Overrides(self._resolve_override, self.input_value)
         mans = [m.before_step for m in manipulators]
-        stepper = self.make_stepper(step_rejection)
         self.rejected_steps = 0
+        native = None
+        if not (mans or obs_step or pacer is not None or step_rejection):
+            native = self._native_stepper()
+        self.stepper = "native" if native is not None else "python"
+        if native is not None:
+            return self._run_native(native, rec, stop)
+        stepper = self.make_stepper(step_rejection)
         isfinite = math.isfinite
         for n in range(n_steps):
             t = t0 + n * h
@@ -713,6 +719,47 @@ class Execution:
             self.t_end = t1
             for f in obs_step:
                 f(n, t1, self)
+        return rec
+
+    def _native_stepper(self):
+        """The C kernel for the plain loop when every unit is an in-process FMI 2.0 FMU
+        with step multiple 1 (see :mod:`.native`); None otherwise."""
+        from . import native
+        from .fmu_unit import FMUParticipant
+
+        if any(type(u.participant) is not FMUParticipant or u.step_multiple != 1 for u in self.units):
+            return None
+        fn = native.kernel()
+        if fn is None:
+            return None
+        return native.NativeStepper(self, fn, self.algorithm == "gauss-seidel")
+
+    def _run_native(self, native, rec, stop):
+        import time
+
+        t0, h, n_steps = self.t0, self.h, self.n_steps
+        n, batch = 0, 8
+        while n < n_steps:
+            if stop is not None and stop.signum is not None:
+                stop.check(t0 + n * h)
+            w = time.monotonic()
+            done, code = native.run(n, min(batch, n_steps - n))
+            # batches of about 0.1-0.5 s wall time: stop requests and flushes stay timely
+            w = time.monotonic() - w
+            batch = max(1, batch // 2) if w > 0.5 else min(native.BATCH, batch * 2) if w < 0.1 else batch
+            if done:
+                rec.extend(native.rows[:done])
+            n += done
+            self.rows = rec.rows
+            self.t_end = t0 + n * h
+            if code == 1:
+                try:
+                    native.failure(n)
+                except UnitTerminated as e:
+                    self.terminated_by = {"unit": e.unit, "time": t0 + n * h, "message": str(e)}
+                    return rec
+            elif code == 2:
+                self._check_finite(t0 + (n + 1) * h)
         return rec
 
     def shutdown(self) -> list[str]:

@@ -41,6 +41,22 @@ class Recorder:
         if self.sink is not None and not self.rows & 7 and time.monotonic() - self._t_flush >= self.flush_s:
             self.flush()
 
+    def extend(self, rows: np.ndarray) -> None:
+        """Record several rows at once (copied)."""
+        k, n = 0, len(rows)
+        while k < n:
+            m = min(n - k, self.CHUNK - self._i)
+            self._buf[self._i:self._i + m] = rows[k:k + m]
+            self._i += m
+            self.rows += m
+            k += m
+            if self._i == self.CHUNK:
+                self._blocks.append(self._buf)
+                self._buf = np.empty_like(self._buf)
+                self._i = 0
+        if self.sink is not None and time.monotonic() - self._t_flush >= self.flush_s:
+            self.flush()
+
     def data(self, start: int = 0) -> np.ndarray:
         """Rows ``start ..`` as one (rows, len(names)) array."""
         first, skip = divmod(start, self.CHUNK)  # every stored block holds CHUNK rows

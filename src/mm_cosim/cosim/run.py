@@ -294,6 +294,7 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
                            "participant": type(u.participant).__name__} for u in ex.units},
         "step_timeout_s": getattr(ex.factory, "step_timeout", None),
         "connections": len(ex.routes),
+        "stepper": getattr(ex, "stepper", None),
         "parameters_applied": ex.applied,
         "parameters": params,
         "seeds": seeds,

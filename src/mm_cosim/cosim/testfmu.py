@@ -160,7 +160,9 @@ def ring_ssp(folder: str | Path, fmu: str | Path, n: int = 4, *, stop_time: floa
     shutil.copy(fmu, d / "resources" / "CTest.fmu")
     w = SsdWriter("cring", stop_time=stop_time, step=step, algorithm=algorithm)
     for k in range(n):
-        w.component(f"a{k}", "resources/CTest.fmu", params=(params or {}).get(f"a{k}"))
+        w.component(f"a{k}", "resources/CTest.fmu", params=(params or {}).get(f"a{k}"),
+                    inputs={"u": None, "ui": "Integer", "ub": "Boolean"},
+                    outputs={"y": None, "yi": "Integer", "yb": "Boolean"})
     for k in range(n):
         nxt = f"a{(k + 1) % n}"
         for o, i in (("y", "u"), ("yi", "ui"), ("yb", "ub")):

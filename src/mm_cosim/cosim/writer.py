@@ -27,9 +27,13 @@ def _q(v) -> str:
 
 
 def _connectors(inputs: dict, outputs: dict, indent: str) -> list[str]:
+    """``{name: unit}``; a unit ``"Integer"`` or ``"Boolean"`` declares that type instead."""
     out = []
     for kind, d in (("input", inputs), ("output", outputs)):
         for n, unit in (d or {}).items():
+            if unit in ("Integer", "Boolean", "String"):
+                out.append(f'{indent}<ssd:Connector name={_q(n)} kind="{kind}"><ssc:{unit}/></ssd:Connector>')
+                continue
             u = f" unit={_q(unit)}" if unit else ""
             out.append(f'{indent}<ssd:Connector name={_q(n)} kind="{kind}"><ssc:Real{u}/></ssd:Connector>')
     return out

@@ -411,17 +411,28 @@ def parse_spec(data: dict, source: str, base_dir: Path, text: str = "") -> Sweep
 
 
 def ssd_components(ssp: Path) -> set[str] | None:
-    """Component names of the SSP's top system (``None`` when it cannot be read here)."""
-    ssd = ssp / "SystemStructure.ssd" if ssp.is_dir() else ssp
-    if ssd.suffix != ".ssd" or not ssd.is_file():
-        return None
-    from lxml import etree
+    """Component names of the SSP (every level; ``None`` when it cannot be read here),
+    from the master's own SSP loader."""
+    from ..cosim.ssp import System, load_ssp
+    from ..errors import ConfigError
 
     try:
-        root = etree.parse(str(ssd)).getroot()
-    except etree.XMLSyntaxError:
+        pkg = load_ssp(ssp)
+    except ConfigError:
         return None  # the master reports broken SSDs with their line numbers
-    return {c.get("name") for c in root.iter("{*}Component")}
+    try:
+        names: set[str] = set()
+
+        def walk(system):
+            for el in system.elements:
+                if isinstance(el, System):
+                    walk(el)
+                else:
+                    names.add(el.name)
+        walk(pkg.ssd.system)
+        return names
+    finally:
+        pkg.close()
 
 
 def _check_components(src: str, ssp: Path, names: list[tuple[str, str]]) -> None:
