@@ -405,6 +405,15 @@ class FMUParticipant(Participant):
                 check(fn, st, self._t)
         return write
 
+    def raise_status(self, function: str, status: int, t: float) -> None:
+        """Raise what a failed call ``function`` (FMI status ``status``) at time ``t``
+        means: :class:`UnitTerminated` for a doStep discard with fmi2Terminated, else
+        :class:`FMUCallError` with the FMU's log (for callers of :meth:`native_handles`)."""
+        self._t = t
+        if function == "fmi2DoStep" and status == 2 and self._terminated():
+            raise UnitTerminated(self.name, t, self._detail())
+        self._check(function, status, t)
+
     def native_handles(self) -> tuple[int, dict[str, int]]:
         """(component pointer, {FMI function name: address}) for the native kernel."""
         f = self.fmu._functions

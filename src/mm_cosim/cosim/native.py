@@ -249,15 +249,6 @@ class NativeStepper:
 
     def failure(self, n: int):
         """The error of the failed call at master step ``n`` (raised by the unit's own check)."""
-        from ..errors import UnitTerminated
-
         u = self.ex.units[self._fu.value]
-        p = u.participant
-        t = self.ex.t0 + n * self.ex.h
-        p._t = t
-        fn = _FN_NAMES[self._ff.value]
-        st = self._fs.value
-        if fn == "fmi2DoStep" and st == 2 and p._terminated():
-            raise UnitTerminated(p.name, t, p._detail())
-        p._check(fn, st, t)
+        u.participant.raise_status(_FN_NAMES[self._ff.value], self._fs.value, self.ex.t0 + n * self.ex.h)
         raise AssertionError("unreachable: a failed FMI call passed its check")
