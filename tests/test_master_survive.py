@@ -235,3 +235,26 @@ def test_concurrent_runs_into_one_out(tmp_path, cfmu):
         assert sorted(res["codes"]) in ([0, 2], [0, 0]), res
         assert res["consistent"], res
     assert _temp_left(tmp_path) == []
+
+
+def test_sigterm_on_the_native_loop_with_pythonfmu_units(tmp_path):
+    """The demo (pythonfmu FMUs) runs on the native kernel; SIGTERM still ends it between
+    steps with its rows kept and exit 143."""
+    from mm_cosim.cosim import load
+
+    demo = Path(__file__).resolve().parent.parent / "ssp" / "demo_pid"
+    load(demo).factory.close()  # build the FMUs into the session cache first
+    out = tmp_path / "out"
+    p = subprocess.Popen([*CLI, "run", str(demo), "--stop-time", "2000", "--out", str(out)], env=_env(tmp_path),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = _wait_for(lambda: _flushed(out), timeout=120, what="a flush")
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == 143, err
+    m = read_results(out).manifest
+    assert m["stepper"] == "native" and m["status"] == "incomplete" and m["error"]["signal"] == "SIGTERM"
+    assert seen["steps_done"] <= m["steps_done"] < m["n_steps"]
+    assert _temp_left(tmp_path) == []
