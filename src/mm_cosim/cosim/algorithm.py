@@ -37,6 +37,8 @@ class Algorithm:
 
 
 class Jacobi(Algorithm):
+    """Units with ``start_step``/``finish_step`` (isolated units) step concurrently."""
+
     name = "jacobi"
 
     def step(self, io, t, plan, ov) -> None:
@@ -44,9 +46,19 @@ class Jacobi(Algorithm):
         for u, hu, _ in plan:
             if hu is not None:
                 write(u, ov)
+        started = None
         for u, hu, _ in plan:
             if hu is not None:
-                u.participant.do_step(t, hu)
+                start = getattr(u.participant, "start_step", None)
+                if start is None:
+                    u.participant.do_step(t, hu)
+                else:
+                    start(t, hu)
+                    started = started or []
+                    started.append(u.participant)
+        if started:
+            for p in started:
+                p.finish_step()
         for u, _, pub in plan:
             if pub:
                 read(u)

@@ -133,6 +133,7 @@ class IsolatedParticipant(Participant):
         self._values: list | None = None
         self._t: float | None = None
         self._pending: str | None = None
+        self._stepping = False
         self._state = "created"
 
     @property
@@ -290,9 +291,29 @@ class IsolatedParticipant(Participant):
         return self.typed_reader("Real", vrs)
 
     def do_step(self, t: float, h: float) -> None:
+        self.start_step(t, h)
+        self.finish_step()
+
+    def start_step(self, t: float, h: float) -> None:
+        """Send the step (with the queued writes) without waiting: Jacobi steps all
+        isolated units at once, then collects them with :meth:`finish_step`."""
         self._t = t
         self._values = None
-        self._values = self._request("step", (t, h), timeout=self.step_timeout, what="fmi2DoStep")
+        if self._proc is None or self._conn is None:
+            raise UnitCrashed(self.name, "the worker process is not running", time=t)
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            self._reply(CALL_TIMEOUT_S, pending)
+        writes, self._writes = self._writes, []
+        try:
+            self._conn.send(("step", writes, (t, h)))
+        except (BrokenPipeError, OSError):
+            self._died("fmi2DoStep")
+        self._stepping = True
+
+    def finish_step(self) -> None:
+        self._stepping = False
+        self._values = self._reply(self.step_timeout, "fmi2DoStep")
 
     def get_state(self):
         return self._call("get_state")
@@ -305,6 +326,12 @@ class IsolatedParticipant(Participant):
         self._request("state", ("free_state", state))
 
     def terminate(self) -> None:
+        if self._stepping and self._proc is not None:  # collect (or time out) a step still running
+            self._stepping = False
+            try:
+                self._reply(self.step_timeout or 10.0, "fmi2DoStep")
+            except MMCosimError:
+                pass
         if self._proc is not None and self._state in ("stepping", "initialization"):
             self._state = "terminated"
             self._call("terminate")
