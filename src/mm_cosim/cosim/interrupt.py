@@ -1,6 +1,7 @@
 """Stop requests: SIGINT and SIGTERM end a run between two steps, not inside a unit.
 
-While a :class:`StopGuard` is active (a context manager; nesting reuses the outer one)
+While a :class:`StopGuard` is active (a context manager; nesting reuses the outer one;
+the CLI installs one, ``run_ssp(handle_signals=True)`` does for library callers)
 the two signals only set :attr:`StopGuard.signum`; the master checks it between steps
 and ends the run with :class:`~mm_cosim.errors.Interrupted` (results kept, FMUs
 terminated and freed, temp folders removed). A second signal of the same kind while the
@@ -20,7 +21,11 @@ _active: "StopGuard | None" = None
 
 
 class StopGuard:
-    def __init__(self):
+    """``install=False``: reuse an outer guard if there is one, else install nothing (a
+    library caller, e.g. a pool worker, keeps its own signal handling)."""
+
+    def __init__(self, install: bool = True):
+        self.install = install
         self.signum: int | None = None
         self._old: dict[int, object] = {}
         self._outer: StopGuard | None = None
@@ -37,6 +42,8 @@ class StopGuard:
         if _active is not None:  # nested: the outer guard owns the handlers
             self._outer = _active
             return _active
+        if not self.install:
+            return self
         if threading.current_thread() is threading.main_thread():
             for s in _SIGNALS:
                 try:
@@ -48,7 +55,7 @@ class StopGuard:
 
     def __exit__(self, *exc) -> None:
         global _active
-        if self._outer is not None:
+        if self._outer is not None or not self.install:
             return
         for s, h in self._old.items():
             signal.signal(s, h)

@@ -93,7 +93,8 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
             start_time: float | None = None, record: Iterable[str] | None = None,
             step_multiples: Mapping[str, int] | None = None, step_rejection: bool = False,
             csv: bool = False, raise_on_error: bool = True, factory=None,
-            flush_s: float = 2.0, isolate=False, step_timeout: float | None = None) -> RunResult:
+            flush_s: float = 2.0, isolate=False, step_timeout: float | None = None,
+            handle_signals: bool = False) -> RunResult:
     """Run an SSP (folder, ``.ssd`` or ``.ssp``) and return a :class:`RunResult`.
 
     ``algorithm=None`` (default) takes the SSD's experiment annotation (else jacobi).
@@ -108,8 +109,9 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     (s) bounds each isolated ``doStep`` (given alone, it isolates every unit).
 
     On a failure mid-run the results so far are written with status ``incomplete`` and
-    the error is raised (with ``.result``) unless ``raise_on_error`` is False. SIGINT and
-    SIGTERM end the run between steps the same way with :class:`~mm_cosim.errors.Interrupted`.
+    the error is raised (with ``.result``) unless ``raise_on_error`` is False. With
+    ``handle_signals`` (or inside the CLI's guard) SIGINT and SIGTERM end the run between
+    steps the same way with :class:`~mm_cosim.errors.Interrupted`.
     A unit asking to terminate ends it ``complete`` with ``terminated_by`` in the
     manifest. Bad input raises :class:`ConfigError` before any step.
     """
@@ -123,7 +125,7 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     own_pkg = not isinstance(ssp, SspPackage)
     pkg = None
     try:
-        with StopGuard() as stop:
+        with StopGuard(install=handle_signals) as stop:
             tempdirs.sweep_stale()
             pkg = ssp if not own_pkg else load_ssp(ssp)
             factory = _isolating(pkg, factory, isolate, step_timeout)
