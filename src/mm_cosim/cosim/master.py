@@ -721,6 +721,13 @@ class Execution:
                 f(n, t1, self)
         return rec
 
+    def plan(self, checked=()):
+        """The loaded system as an immutable :class:`~.plan.Plan` (``checked``: the
+        result of :meth:`check_parameters`)."""
+        from .plan import make_plan
+
+        return make_plan(self, checked)
+
     def _native_stepper(self):
         """The C kernel for the plain loop when every unit is an in-process FMI 2.0 FMU
         with step multiple 1 (see :mod:`.native`); None otherwise."""

@@ -274,6 +274,7 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
     for name, d in ex.applied.items():
         params[name] = d["value"]
     seeds = {k: v for k, v in params.items() if k.lower().endswith("seed")}
+    plan = ex.plan(checked)
     m = {
         "status": status,
         "error": None if err is None else {"type": type(err).__name__, "message": str(err) or repr(err),
@@ -283,19 +284,18 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
         "ssp": str(Path(pkg.origin).resolve()),
         "ssp_sha256": pkg.sha256,
         "system": pkg.name,
-        "algorithm": ex.algorithm,
-        "order": ex.order if ex.algorithm == "gauss-seidel" else [u.name for u in ex.units],
-        "step": ex.h,
-        "start_time": ex.t0,
-        "stop_time": ex.t_end if getattr(ex, "terminated_by", None) else ex.t_stop,
-        "n_steps": ex.n_steps,
+        "algorithm": plan.experiment.algorithm,
+        "order": list(plan.order),
+        "step": plan.experiment.step,
+        "start_time": plan.experiment.start_time,
+        "stop_time": ex.t_end if getattr(ex, "terminated_by", None) else plan.experiment.stop_time,
+        "n_steps": plan.experiment.n_steps,
         "steps_done": max(0, rows - 1),
         "step_multiples": {u.name: u.step_multiple for u in ex.units if u.step_multiple != 1},
         "terminated_by": getattr(ex, "terminated_by", None),
-        "units": {u.name: {"fmu": str(u.fmu_path) if u.fmu_path else None,
-                           "participant": type(u.participant).__name__} for u in ex.units},
+        "units": {u.name: {"fmu": u.fmu, "participant": u.participant} for u in plan.units},
         "step_timeout_s": getattr(ex.factory, "step_timeout", None),
-        "connections": len(ex.routes),
+        "connections": len(plan.routes),
         "stepper": getattr(ex, "stepper", None),
         "parameters_applied": ex.applied,
         "parameters": params,
