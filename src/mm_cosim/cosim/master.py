@@ -1,20 +1,19 @@
-"""The fixed-step co-simulation master.
+"""The fixed-step co-simulation master: :class:`Execution` owns time and the units.
 
-Roles: :class:`Execution` owns time and the units; the algorithm (Jacobi or
-Gauss-Seidel) is a method of it; observers watch, manipulators override inputs
-(:mod:`.observers`). The master knows units, variables and connections, not robots.
-
-Load (once): the SSD's nested systems are flattened (component ``c`` in system ``sub``
-is unit ``sub.c``), every connection is traced through system connectors to one
-output -> input pair, checked (names, causality, type, unit) and resolved to value
-references, with the SSP linear transformation and the unit conversion folded into one
-``factor*x + offset``. Per unit the master keeps the index of each input's source in
-one flat ``signals`` vector (all Real outputs of all units) and prepared readers and
-writers (one ``fmi2GetReal``/``fmi2SetReal`` per unit and step).
+Roles (one file each): the loader (:mod:`.loader`, the load-time half of
+``Execution``: flatten, check, route, lay out, parameters; :meth:`Execution.plan` is
+its immutable result), the participant factory (:mod:`.factory`, :mod:`.isolation`),
+the stepping core (:mod:`.algorithm`: Jacobi / Gauss-Seidel, multi-rate and step
+rejection wrappers; :mod:`.native`: the plain loop in C), the recorder
+(:mod:`.recorder`), observers and manipulators (:mod:`.observers`), pacing
+(:mod:`.pacing`) and stop requests (:mod:`.interrupt`). The master knows units,
+variables and connections, not robots.
 
 Time is an integer step count: step ``n`` advances ``t = t0 + n*h`` to ``t0 + (n+1)*h``.
 A unit with step multiple ``k`` steps at ``n % k == 0`` with step ``k*h``; its outputs
 become visible to the others when its step ends (after master step ``n + k - 1``).
+All outputs live in one float64 ``signals`` vector (Real, then Integer and Boolean);
+per unit and type the master keeps the source indices of its inputs and prepared calls.
 
 Jacobi: every due unit gets its inputs from the outputs at ``t``, then all step.
 Gauss-Seidel: units step one after the other, each reading the newest outputs. The
@@ -25,24 +24,22 @@ first (``Execution.order`` lists it; the manifest records it).
 Initialization: parameters and start values are set in initialization mode; then, in
 the Gauss-Seidel order, each unit gets its inputs from the outputs known so far (start
 values, or the values at ``t0`` of units already initialised), ends initialization and
-publishes its outputs at ``t0`` (row 0 of the results).
+publishes its outputs at ``t0`` (row 0 of the results). A unit asking to terminate
+(:class:`~mm_cosim.errors.UnitTerminated`) ends the run at the time reached.
 """
 from __future__ import annotations
 
-import fnmatch
 import math
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Iterable, Mapping
 
 import numpy as np
 
 from ..errors import ConfigError, FMUCallError, SimulationError, UnitTerminated
 from .factory import FMUFactory, ParticipantFactory, ReplacingFactory
+from .loader import Route, SystemLoader, Unit, parse_param_args  # noqa: F401 - re-exported
 from .observers import Overrides, as_observer
-from .participant import Participant, VariableInfo
-from .ssp import Component, SspPackage, System, load_ssp, load_ssv
-from .units import UnitError, check_unit, conversion
+from .participant import Participant
+from .ssp import SspPackage, load_ssp
 
 ALGORITHMS = ("jacobi", "gauss-seidel")  # see .algorithm
 
@@ -67,71 +64,7 @@ def normalise_algorithm(name: str) -> str:
 
 
 # -- load-time structures (runtime objects, kept apart from the parsed description) ------
-@dataclass(eq=False)
-class Unit:
-    """A unit of the loaded system and its routing (runtime; the SSD stays in ``component``).
-
-    ``in_groups``: per type with connected inputs ``(type, vrs, src_idx, factor, offset,
-    identity)``; ``out_groups``: per type with outputs ``(type, vrs, slice)`` into the
-    signal vector; ``writers``/``readers`` are the prepared calls made from them."""
-
-    name: str  # dotted path, e.g. "plant" or "sub.plant"
-    component: Component | None
-    participant: Participant
-    step_multiple: int = 1
-    fmu_path: Path | None = None
-    in_names: list[str] = field(default_factory=list)  # Real inputs (override positions)
-    out_names: list[str] = field(default_factory=list)  # Real outputs
-    in_groups: list = field(default_factory=list)
-    out_groups: list = field(default_factory=list)
-    real_group: int | None = None  # index of the Real group in in_groups
-    writers: list = field(default_factory=list)
-    readers: list = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class Route:
-    """One resolved connection: ``dst = factor * src + offset``."""
-
-    src_unit: str
-    src_var: str
-    dst_unit: str
-    dst_var: str
-    factor: float
-    offset: float
-    via: str  # the SSD connection(s), for messages
-    type: str = "Real"  # Real | Integer | Boolean (the discrete ones pass values unchanged)
-
-
-def _param_value(raw: str, source: str = "--param", name: str = "") -> Any:
-    s = raw.strip()
-    for conv in (int, float):
-        try:
-            v = conv(s)
-        except ValueError:
-            continue
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ConfigError(f"value {raw!r} is not a finite number", source=source, element=name or raw)
-        return v
-    if s.lower() in ("true", "false"):
-        return s.lower() == "true"
-    return s
-
-
-def parse_param_args(items: Iterable[str], source: str = "--param") -> dict[str, Any]:
-    """``["comp.var=1.5", ...]`` -> ``{"comp.var": 1.5}`` (numbers, true/false, strings)."""
-    out = {}
-    for it in items or ():
-        if "=" not in it:
-            raise ConfigError(f"expected COMP.VAR=VALUE, got {it!r}", source=source, element=it)
-        k, v = it.split("=", 1)
-        if "." not in k.strip():
-            raise ConfigError(f"expected COMP.VAR=VALUE, got {it!r}", source=source, element=it)
-        out[k.strip()] = _param_value(v, source, k.strip())
-    return out
-
-
-class Execution:
+class Execution(SystemLoader):
     """A loaded, checked system ready to run (see the module docstring)."""
 
     def __init__(self, pkg: SspPackage, *, step: float | None = None, stop_time: float | None = None,
@@ -196,356 +129,6 @@ class Execution:
         self._route_to = {f"{r.dst_unit}.{r.dst_var}": r for r in self.routes}
         self._layout(record)
         self.order = self._gs_order()
-
-    # -- units ---------------------------------------------------------------------------
-    def _collect(self, system: System, prefix: str, mults: Mapping[str, int]) -> None:
-        for el in system.elements:
-            path = prefix + el.name
-            if isinstance(el, System):
-                self._collect(el, path + ".", mults)
-                continue
-            mult = int(mults.get(path, el.step_multiple))
-            if mult < 1:
-                raise ConfigError(f"step multiple {mult} of '{path}' must be >= 1", element=path)
-            participant, fmu = self.factory.create(path, el, self.pkg)
-            self.units.append(Unit(path, el, participant, mult, fmu))
-
-    # -- connections -------------------------------------------------------------------------
-    def _check_declared(self) -> None:
-        """Connectors declared in the SSD must exist in the unit with the same kind and type."""
-        src = self.pkg.ssd.path
-        for u in self.units:
-            if u.component is None:
-                continue
-            vs = self._unit_vars(u)
-            for c in u.component.connectors:
-                v = vs.get(c.name)
-                if v is None:
-                    valid = [n for n, x in vs.items() if x.causality in ("input", "output", "parameter")]
-                    raise ConfigError(f"component '{u.name}' declares connector '{c.name}' (line {c.line}) "
-                                      f"that its FMU does not have; valid: {', '.join(valid) or '(none)'}",
-                                      source=src, element=f"{u.name}.{c.name}")
-                if c.kind in ("input", "output", "parameter") and v.causality != c.kind:
-                    raise ConfigError(f"connector '{u.name}.{c.name}' (line {c.line}) is declared {c.kind} "
-                                      f"but the FMU variable is {v.causality}", source=src,
-                                      element=f"{u.name}.{c.name}")
-                if c.type != v.type:
-                    raise ConfigError(f"type mismatch: connector '{u.name}.{c.name}' (line {c.line}) is "
-                                      f"declared {c.type} but the FMU variable is {v.type}", source=src,
-                                      element=f"{u.name}.{c.name}")
-                defs = self._unit_defs(u)
-                for what, unit in (("connector", c.unit), ("FMU variable", v.unit)):
-                    try:
-                        check_unit(unit, defs)
-                    except UnitError as e:
-                        raise ConfigError(f"{what} '{u.name}.{c.name}' (line {c.line}): {e}", source=src,
-                                          element=f"{u.name}.{c.name}") from None
-                try:
-                    conversion(c.unit, v.unit, defs, strict=True)
-                except UnitError:
-                    raise ConfigError(f"unit mismatch: connector '{u.name}.{c.name}' (line {c.line}) is "
-                                      f"declared [{c.unit}] but the FMU variable is [{v.unit}]", source=src,
-                                      element=f"{u.name}.{c.name}") from None
-
-    def _unit_vars(self, unit: Unit) -> dict[str, VariableInfo]:
-        return unit.participant.variables
-
-    def _unit_defs(self, unit: Unit) -> dict:
-        """Unit definitions valid for ``unit``'s variables: its own (an FMU's
-        UnitDefinitions), overridden by the SSD's ``ssc:Unit`` definitions."""
-        return {**(getattr(unit.participant, "unit_definitions", None) or {}), **self.pkg.ssd.units}
-
-    def _resolve_connections(self, root: System, _prefix: str) -> list[Route]:
-        src = self.pkg.ssd.path
-        units_defs = self.pkg.ssd.units
-        # endpoint keys: ("c", unit_path, var) or ("s", system_path, connector)
-        drivers: dict[tuple, tuple[tuple, float, float, str]] = {}
-
-        def walk(system: System, spath: str):
-            prefix = spath + "." if spath else ""
-            sys_conns = {c.name: c for c in system.connectors}
-            for c in system.connections:
-                ends = []
-                for elname, conn, role in ((c.start_element, c.start_connector, "start"),
-                                           (c.end_element, c.end_connector, "end")):
-                    if elname is None:
-                        if conn not in sys_conns:
-                            raise ConfigError(
-                                f"connection {c.describe()} (line {c.line}): system '{system.name}' has "
-                                f"no connector '{conn}'; valid: {', '.join(sys_conns) or '(none)'}",
-                                source=src, element=conn)
-                        kind = sys_conns[conn].kind
-                        # a system input feeds its children: it is a source inside the system
-                        if role == "start" and kind == "output" or role == "end" and kind == "input":
-                            raise ConfigError(f"connection {c.describe()} (line {c.line}): system "
-                                              f"connector '{conn}' is an {kind} and cannot be the {role}",
-                                              source=src, element=conn)
-                        ends.append(("s", spath, conn))
-                        continue
-                    el = system.element(elname)
-                    if el is None:
-                        raise ConfigError(
-                            f"connection {c.describe()} (line {c.line}): no element '{elname}' in system "
-                            f"'{system.name}'; valid: {', '.join(e.name for e in system.elements)}",
-                            source=src, element=elname)
-                    if isinstance(el, System):
-                        sc = {x.name: x for x in el.connectors}
-                        if conn not in sc:
-                            raise ConfigError(
-                                f"connection {c.describe()} (line {c.line}): system '{elname}' has no "
-                                f"connector '{conn}'; valid: {', '.join(sc) or '(none)'}",
-                                source=src, element=f"{elname}.{conn}")
-                        if role == "start" and sc[conn].kind == "input" or role == "end" and sc[conn].kind == "output":
-                            raise ConfigError(f"connection {c.describe()} (line {c.line}): connector "
-                                              f"'{elname}.{conn}' is an {sc[conn].kind} and cannot be the {role}",
-                                              source=src, element=f"{elname}.{conn}")
-                        ends.append(("s", prefix + elname, conn))
-                        continue
-                    unit = self.by_name[prefix + elname]
-                    vs = self._unit_vars(unit)
-                    if conn not in vs:
-                        valid = [n for n, v in vs.items() if v.causality in ("input", "output")]
-                        raise ConfigError(
-                            f"connection {c.describe()} (line {c.line}): component '{elname}' has no "
-                            f"variable '{conn}'; valid inputs/outputs: {', '.join(valid) or '(none)'}",
-                            source=src, element=f"{elname}.{conn}")
-                    caus = vs[conn].causality
-                    want = "output" if role == "start" else "input"
-                    if caus != want:
-                        raise ConfigError(
-                            f"connection {c.describe()} (line {c.line}): '{elname}.{conn}' is {caus}, "
-                            f"the {role} of a connection must be an {want} (connections go output -> input)",
-                            source=src, element=f"{elname}.{conn}")
-                    ends.append(("c", prefix + elname, conn))
-                a, b = ends
-                f, o = (c.transformation.factor, c.transformation.offset) if c.transformation else (1.0, 0.0)
-                if b in drivers:
-                    raise ConfigError(f"connection {c.describe()} (line {c.line}): "
-                                      f"'{'.'.join(x for x in b[1:] if x)}' already has a driver "
-                                      f"({drivers[b][3]})", source=src, element=b[2])
-                drivers[b] = (a, f, o, c.describe())
-            for el in system.elements:
-                if isinstance(el, System):
-                    walk(el, prefix + el.name)
-
-        walk(root, "")
-        routes = []
-        for dst, (a, f, o, via) in drivers.items():
-            if dst[0] != "c":
-                continue
-            vias = [via]
-            seen = set()
-            while a[0] == "s":
-                if a in seen or a not in drivers:
-                    break
-                seen.add(a)
-                a2, f2, o2, via2 = drivers[a]
-                # y = f*(f2*x + o2) + o
-                f, o = f * f2, f * o2 + o
-                vias.append(via2)
-                a = a2
-            if a[0] != "c":
-                continue  # an unconnected system input: the destination keeps its start value
-            su, du = self.by_name[a[1]], self.by_name[dst[1]]
-            sv, dv = self._unit_vars(su)[a[2]], self._unit_vars(du)[dst[2]]
-            label = " via ".join(reversed(vias))
-            if sv.type != dv.type:
-                raise ConfigError(f"connection {label}: type mismatch {a[1]}.{a[2]} is {sv.type}, "
-                                  f"{dst[1]}.{dst[2]} is {dv.type}", source=src, element=f"{dst[1]}.{dst[2]}")
-            if sv.type != "Real":
-                if sv.type not in ("Integer", "Boolean"):
-                    raise ConfigError(f"connection {label}: {sv.type} connections are not routed "
-                                      f"(Real, Integer, Boolean are)", source=src, element=f"{dst[1]}.{dst[2]}")
-                if (f, o) != (1.0, 0.0):
-                    raise ConfigError(f"connection {label}: linear transformation on a {sv.type} connection",
-                                      source=src, element=f"{dst[1]}.{dst[2]}")
-                routes.append(Route(a[1], a[2], dst[1], dst[2], 1.0, 0.0, label, sv.type))
-                continue
-            su_unit = sv.unit or _declared_unit(su, a[2])
-            du_unit = dv.unit or _declared_unit(du, dst[2])
-            try:
-                check_unit(su_unit, self._unit_defs(su))
-                check_unit(du_unit, self._unit_defs(du))
-                cf, co = conversion(su_unit, du_unit, units_defs, from_defs=self._unit_defs(su),
-                                    to_defs=self._unit_defs(du))
-            except UnitError as e:
-                raise ConfigError(f"connection {label}: unit mismatch {a[1]}.{a[2]} [{su_unit}] -> "
-                                  f"{dst[1]}.{dst[2]} [{du_unit}]: {e}", source=src,
-                                  element=f"{dst[1]}.{dst[2]}") from None
-            # unit conversion first (source unit -> destination unit), then the SSP transform
-            # y = f*(cf*x + co) + o  -- the transform is written in the destination's unit
-            routes.append(Route(a[1], a[2], dst[1], dst[2], f * cf, f * co + o, label))
-        return routes
-
-    # -- layout of the signal vector ------------------------------------------------------
-    def _layout(self, record: Iterable[str] | None) -> None:
-        """One float64 signal vector: all Real outputs of all units, then the Integer and
-        Boolean ones (so routing, recording and observers treat them alike); each unit
-        reads and writes each type with one prepared call."""
-        off = 0
-        self.output_names: list[str] = []
-        for typ in ("Real", "Integer", "Boolean"):
-            for u in self.units:
-                outs = [v for v in self._unit_vars(u).values() if v.causality == "output" and v.type == typ]
-                if not outs:
-                    continue
-                u.out_groups.append((typ, [v.value_reference for v in outs], slice(off, off + len(outs))))
-                if typ == "Real":
-                    u.out_names = [v.name for v in outs]
-                self.output_names += [f"{u.name}.{v.name}" for v in outs]
-                off += len(outs)
-        self.n_signals = off
-        self._sig_index = {n: i for i, n in enumerate(self.output_names)}
-        by_dst: dict[str, list[Route]] = {}
-        for r in self.routes:
-            by_dst.setdefault(r.dst_unit, []).append(r)
-        for u in self.units:
-            vs = self._unit_vars(u)
-            allr = by_dst.get(u.name, [])
-            for typ in ("Real", "Integer", "Boolean"):
-                rs = sorted((r for r in allr if r.type == typ), key=lambda r: vs[r.dst_var].value_reference)
-                if not rs:
-                    continue
-                f = np.array([r.factor for r in rs])
-                o = np.array([r.offset for r in rs])
-                if typ == "Real":
-                    u.in_names = [r.dst_var for r in rs]
-                    u.real_group = len(u.in_groups)
-                u.in_groups.append((typ, [vs[r.dst_var].value_reference for r in rs],
-                                    np.array([self._sig_index[f"{r.src_unit}.{r.src_var}"] for r in rs],
-                                             dtype=np.intp),
-                                    f, o, bool(np.all(f == 1.0) and np.all(o == 0.0))))
-        self.select_record(record)
-
-    def select_record(self, record: Iterable[str] | None, also: Iterable[str] = ()) -> None:
-        """Record ``record`` (names or glob patterns; None: all outputs) plus the existing
-        outputs among ``also`` (base names expand to ``name[i]``), without duplicates."""
-        if record is None:
-            self.recorded = list(self.output_names)
-        else:
-            sel: list[str] = []
-            for pat in record:
-                hits = [n for n in self.output_names if fnmatch.fnmatchcase(n, pat)]
-                if not hits:
-                    raise ConfigError(f"record pattern {pat!r} matches no output; outputs: "
-                                      f"{', '.join(self.output_names[:30])}{' ...' if len(self.output_names) > 30 else ''}",
-                                      element="record")
-                sel += [h for h in hits if h not in sel]
-            for base in also:
-                sel += [n for n in self.output_names
-                        if (n == base or (n.startswith(base + "[") and n.endswith("]"))) and n not in sel]
-            self.recorded = sel
-        self._rec_idx = np.array([self._sig_index[n] for n in self.recorded], dtype=np.intp)
-
-    def signal_index(self, name: str) -> int:
-        if name not in self._sig_index:
-            raise ConfigError(f"no output '{name}'", element=name)
-        return self._sig_index[name]
-
-    def value(self, name: str) -> float:
-        return float(self.signals[self.signal_index(name)])
-
-    def unconnected_inputs(self) -> list[str]:
-        out = []
-        for u in self.units:
-            connected = {r.dst_var for r in self.routes if r.dst_unit == u.name}
-            out += [f"{u.name}.{v.name}" for v in self._unit_vars(u).values()
-                    if v.causality == "input" and v.name not in connected]
-        return out
-
-    def _gs_order(self) -> list[str]:
-        names = [u.name for u in self.units]
-        preds = {n: set() for n in names}
-        for r in self.routes:
-            if r.src_unit != r.dst_unit:
-                preds[r.dst_unit].add(r.src_unit)
-        done: list[str] = []
-        remaining = list(names)
-        while remaining:
-            ready = [n for n in remaining if preds[n] <= set(done)]
-            pick = ready[0] if ready else remaining[0]  # declaration order breaks cycles
-            done.append(pick)
-            remaining.remove(pick)
-        return done
-
-    # -- parameters -----------------------------------------------------------------------------
-    def _split(self, name: str, source: str) -> tuple[Unit, str]:
-        best = None
-        for u in self.units:
-            if name.startswith(u.name + ".") and (best is None or len(u.name) > len(best.name)):
-                best = u
-        if best is None:
-            raise ConfigError(f"parameter '{name}': no component of that name; components: "
-                              f"{', '.join(u.name for u in self.units)}", source=source, element=name)
-        return best, name[len(best.name) + 1:]
-
-    def collect_parameters(self, ssv=None, params: Mapping[str, Any] | None = None) -> list[tuple[str, Any, str]]:
-        """Every parameter value to apply, in order (later wins): component bindings,
-        system bindings (inner to outer), the ``ssv`` set, then ``params``."""
-        out: list[tuple[str, Any, str]] = []
-
-        def binding_values(b, prefix_path: str):
-            mapping = {e.source: e for e in b.mapping.entries} if b.mapping else {}
-            for p in b.values.parameters:
-                name = p.name
-                if b.prefix:
-                    if not name.startswith(b.prefix):
-                        continue
-                    name = name[len(b.prefix):]
-                val = p.value
-                if name in mapping:
-                    e = mapping[name]
-                    name = e.target
-                    if e.transformation and isinstance(val, (int, float)) and not isinstance(val, bool):
-                        val = e.transformation.factor * val + e.transformation.offset
-                yield prefix_path + name, val, b.values.source
-
-        def walk(system: System, prefix: str):
-            for el in system.elements:
-                if isinstance(el, System):
-                    walk(el, prefix + el.name + ".")
-                else:
-                    for b in el.parameter_bindings:
-                        out.extend(binding_values(b, prefix + el.name + "."))
-            for b in system.parameter_bindings:
-                out.extend(binding_values(b, prefix))
-
-        walk(self.pkg.ssd.system, "")
-        if ssv is not None:
-            ps = self._load_ssv_arg(ssv)
-            out += [(p.name, p.value, ps.source) for p in ps.parameters]
-        for k, v in (params or {}).items():
-            out.append((k, v, "--param"))
-        return out
-
-    def _load_ssv_arg(self, ssv):
-        if hasattr(ssv, "parameters"):
-            return ssv
-        s = str(ssv)
-        f = self.pkg.find_parameter_set(s)
-        if f is not None:
-            return load_ssv(f)
-        names = ", ".join(f.stem for f in self.pkg.parameter_set_files()) or "(none)"
-        raise ConfigError(f"no parameter set '{s}'; sets in the SSP: {names}", source=str(self.pkg.origin),
-                          element="ssv")
-
-    def check_parameters(self, items: list[tuple[str, Any, str]]) -> list[tuple[Unit, VariableInfo, Any, str, str]]:
-        """Resolve and type-check ``items``; ConfigError names the file and parameter."""
-        out = []
-        for name, val, source in items:
-            u, var = self._split(name, source)
-            vs = self._unit_vars(u)
-            if var not in vs:
-                valid = [n for n, v in vs.items() if v.causality in ("parameter", "input")]
-                raise ConfigError(f"parameter '{name}': component '{u.name}' has no variable '{var}'; "
-                                  f"parameters/inputs: {', '.join(valid) or '(none)'}", source=source,
-                                  element=name)
-            vi = vs[var]
-            if vi.causality not in ("parameter", "input") or vi.variability == "constant":
-                raise ConfigError(f"'{name}' is {vi.variability} {vi.causality}, not a settable parameter",
-                                  source=source, element=name)
-            out.append((u, vi, _coerce(vi, val, name, source), name, source))
-        return out
 
     # -- running -------------------------------------------------------------------------------
     def instantiate(self) -> None:
@@ -785,44 +368,6 @@ class Execution:
         except Exception as e:  # noqa: BLE001
             problems.append(f"factory: close: {e}")
         return problems
-
-
-def _declared_unit(u: Unit, var: str) -> str | None:
-    if u.component is None:
-        return None
-    for c in u.component.connectors:
-        if c.name == var:
-            return c.unit
-    return None
-
-
-def _coerce(vi: VariableInfo, val: Any, name: str, source: str) -> Any:
-    t = vi.type
-    try:
-        if t == "Real":
-            if isinstance(val, str) or isinstance(val, bool):
-                raise ValueError
-            x = float(val)
-            if not math.isfinite(x):
-                raise ConfigError(f"parameter '{name}': value {val!r} is not a finite number", source=source,
-                                  element=name)
-            return x
-        if t in ("Integer", "Enumeration"):
-            if isinstance(val, bool) or (isinstance(val, float) and not val.is_integer()) or isinstance(val, str):
-                raise ValueError
-            return int(val)
-        if t == "Boolean":
-            if isinstance(val, str):
-                if val.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError
-                return val.lower() in ("true", "1")
-            if val not in (0, 1, True, False):
-                raise ValueError
-            return bool(val)
-        return str(val)
-    except (TypeError, ValueError, OverflowError):
-        raise ConfigError(f"parameter '{name}': value {val!r} does not fit type {t}", source=source,
-                          element=name) from None
 
 
 def load(ssp, **kw) -> Execution:
