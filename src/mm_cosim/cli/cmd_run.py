@@ -134,6 +134,8 @@ def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
     m = res.manifest
     con.print(f"[bold]{pkg.name}[/]: {res.status}, {m['steps_done']} steps of {m['step']} s "
               f"({m['algorithm']}), loop {m['loop_time_s']:.3f} s")
+    if m.get("terminated_by"):
+        con.print(f"ended at t={m['terminated_by']['time']:g} s: {m['terminated_by']['message']}")
     if res.metrics:
         from rich.table import Table
 
