@@ -34,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"progress bar (default: on for runs over {PROGRESS_STEPS} steps on a terminal)")
     p.add_argument("--step-rejection", action="store_true",
                    help="redo a step in substeps when a unit returns fmi2Discard (needs get/setFMUstate)")
+    p.add_argument("--isolate", action="store_true",
+                   help="run every FMU unit in a worker process (a crash ends the run, results kept)")
+    p.add_argument("--step-timeout", type=float, metavar="S",
+                   help="longest doStep of an isolated unit (s); implies --isolate")
     p.add_argument("--hil", metavar="CONFIG.toml", help="replace a component by the HIL adapter")
     p.add_argument("--real-time", nargs="?", const=1.0, type=float, metavar="FACTOR",
                    help="pace the run to the wall clock (FACTOR > 1 faster); default with --hil")
@@ -55,12 +59,38 @@ def _hil_replacement(config: str, pkg, out: Path):
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..cosim.interrupt import StopGuard
+    from ..results import ResultsFolder
+
+    # --out is created, checked and locked before anything is loaded
+    folder = ResultsFolder.open(args.out) if args.out else None
+    try:
+        with StopGuard():
+            return _run(args, folder)
+    finally:
+        if folder is not None:
+            folder.close()
+
+
+def _run(args: argparse.Namespace, folder) -> int:
     from rich.console import Console
 
     from ..cosim import parse_param_args, run_ssp
     from ..cosim.ssp import load_ssp
 
     pkg = load_ssp(args.ssp)
+    try:
+        return _run_pkg(args, folder, pkg)
+    finally:
+        pkg.close()
+
+
+def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
+    from rich.console import Console
+
+    from ..cosim import parse_param_args, run_ssp
+    from ..errors import Interrupted
+
     params = parse_param_args(args.param)
     real_time = args.real_time
     if args.hil and real_time is None and not args.no_real_time:
@@ -75,8 +105,12 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("HIL support not available (mm_cosim.hil.replay)", source=args.replay_timing,
                               element="--replay-timing") from e
         manipulators.append(TimingReplay(args.replay_timing))
-    out = Path(args.out) if args.out else Path("runs") / (
-        f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}")
+    if folder is None:
+        from ..results import ResultsFolder
+
+        folder = ResultsFolder.open(Path("runs") / (
+            f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}"))
+    out = folder.path
     replace = _hil_replacement(args.hil, pkg, out) if args.hil else None
     progress = args.progress
     if progress is None:
@@ -85,18 +119,23 @@ def run(args: argparse.Namespace) -> int:
         progress = False
         if sys.stderr.isatty():
             try:
-                progress = load(pkg, step=args.step, stop_time=args.stop_time, start_time=args.start_time,
-                                replace=replace).n_steps > PROGRESS_STEPS
+                ex = load(pkg, step=args.step, stop_time=args.stop_time, start_time=args.start_time,
+                          replace=replace)
+                ex.factory.close()
+                progress = ex.n_steps > PROGRESS_STEPS
             except ConfigError:
                 progress = False
     res = run_ssp(pkg, stop_time=args.stop_time, start_time=args.start_time, step=args.step,
-                  algorithm=args.algorithm, ssv=args.ssv, params=params, out=out, replace=replace,
+                  algorithm=args.algorithm, ssv=args.ssv, params=params, out=folder, replace=replace,
                   manipulators=manipulators, real_time=real_time, progress=progress, record=args.record,
-                  step_rejection=args.step_rejection, csv=args.csv, raise_on_error=False)
+                  step_rejection=args.step_rejection, csv=args.csv, raise_on_error=False,
+                  isolate=args.isolate, step_timeout=args.step_timeout)
     con = Console(stderr=False)
     m = res.manifest
     con.print(f"[bold]{pkg.name}[/]: {res.status}, {m['steps_done']} steps of {m['step']} s "
               f"({m['algorithm']}), loop {m['loop_time_s']:.3f} s")
+    if m.get("terminated_by"):
+        con.print(f"ended at t={m['terminated_by']['time']:g} s: {m['terminated_by']['message']}")
     if res.metrics:
         from rich.table import Table
 
@@ -122,6 +161,9 @@ def run(args: argparse.Namespace) -> int:
                             title=f"{pkg.name} ({res.status})", labels=[pkg.name])
             con.print(f"tracking figure: {png}")
     con.print(f"results: {res.out_dir}")
+    if isinstance(res.error, Interrupted):  # SIGINT 130, SIGTERM 143, results kept
+        print(f"mm-cosim: {res.error}", file=sys.stderr)
+        return res.error.exit_code
     if res.error is not None:
         raise res.error
     return 0
