@@ -24,12 +24,29 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 from scipy.spatial.transform import Rotation
 
 from ..kinematics.frames import matrix_to_rpy, rotz, rpy_to_matrix
 
 from ..blocks import Block, Param, Port
 from ..errors import ConfigError
+
+
+_potrf, _posv, _syev, _gesv = _lapack.dpotrf, _lapack.dposv, _lapack.dsyev, _lapack.dgesv
+_EYE = {}
+
+
+def _eye(m: int, scale: float = 1.0) -> np.ndarray:
+    """``scale * I_m``, cached read-only (the damping terms of :func:`damped_solve`)."""
+    key = (m, scale)
+    E = _EYE.get(key)
+    if E is None:
+        if len(_EYE) > 64:
+            _EYE.clear()
+        E = _EYE[key] = scale * np.eye(m)
+        E.flags.writeable = False
+    return E
 
 
 # -- small SO(3)/planar helpers -----------------------------------------------------------
@@ -65,12 +82,83 @@ def wrap(a):
 
 
 def damped_pinv(J: np.ndarray, eps: float, lam_max: float) -> tuple[np.ndarray, float]:
-    """``J⁺_λ`` and the λ used (see module docstring)."""
+    """``J⁺_λ`` and the λ used (see module docstring). Reference (full SVD)."""
     U, S, Vt = np.linalg.svd(J, full_matrices=False)
     smin = S[-1]
     lam2 = lam_max ** 2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
     Sinv = S / (S ** 2 + lam2)
     return (Vt.T * Sinv) @ U.T, float(np.sqrt(lam2))
+
+
+def damped_solve(J: np.ndarray, b: np.ndarray, eps: float, lam_max: float) -> tuple[np.ndarray, float]:
+    """``J⁺_λ b`` and λ (same law as :func:`damped_pinv`) by fixed-size solves, no SVD.
+
+    ``J⁺_λ b = Jᵀ (J Jᵀ + λ² I)⁻¹ b`` holds exactly for the uniform damping used here (also
+    at λ = 0 when J has full row rank), so this is the same map, not an approximation:
+
+    * ``σ_min ≥ ε`` is certified by a Cholesky factorisation of ``J Jᵀ - ε² I`` (it exists
+      iff every σ² > ε²): then λ = 0 and ``x`` solves ``J Jᵀ x = b`` (Cholesky, LAPACK posv);
+    * otherwise σ_min² is the smallest eigenvalue of ``J Jᵀ`` (LAPACK syev, values only)
+      and the damped system is solved the same way.
+
+    Where it is not bit-for-bit the SVD: rounding. The normal equations square the
+    condition number, bounded here by ``(σ_max / min(ε, λ_max))²`` (~1e4 for the S3 arms),
+    so the two agree to ~1e-12 relative; exactly at ``σ_min = ε`` the certificate may fall
+    either side, where both branches give λ = 0 up to rounding. If the system is still
+    singular (ε = 0 or λ_max = 0 at a singularity) this falls back to :func:`damped_pinv`.
+    LAPACK is called directly: numpy.linalg costs ~10x more per call at this size.
+    """
+    A = J @ J.T
+    m = A.shape[0]
+    _, info = _potrf(A - _eye(m, eps * eps))
+    lam2 = 0.0
+    if info != 0:
+        w, _, info_e = _syev(A, compute_v=0)
+        smin = math.sqrt(max(float(w[0]), 0.0)) if info_e == 0 else 0.0
+        lam2 = lam_max ** 2 * (1.0 - (smin / eps) ** 2) if smin < eps else 0.0
+        if lam2 > 0.0:
+            A = A + lam2 * _eye(m)
+    _, x, info = _posv(A, b)
+    if info != 0:
+        Jp, lam = damped_pinv(J, eps, lam_max)
+        return Jp @ b, lam
+    return np.dot(x, J), math.sqrt(lam2)
+
+
+def so3_error_scalar(Rd, R) -> tuple[float, float, float]:
+    """:func:`so3_error` of two rotations given as nested 3x3 lists (scalar math)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = Rd
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = R
+    # E = Rd Rᵀ: E_ij = Σ_k a_ik b_jk
+    e00 = a00 * b00 + a01 * b01 + a02 * b02
+    e11 = a10 * b10 + a11 * b11 + a12 * b12
+    e22 = a20 * b20 + a21 * b21 + a22 * b22
+    e21 = a20 * b10 + a21 * b11 + a22 * b12
+    e12 = a10 * b20 + a11 * b21 + a12 * b22
+    e02 = a00 * b20 + a01 * b21 + a02 * b22
+    e20 = a20 * b00 + a21 * b01 + a22 * b02
+    e10 = a10 * b00 + a11 * b01 + a12 * b02
+    e01 = a00 * b10 + a01 * b11 + a02 * b12
+    c = 0.5 * (e00 + e11 + e22 - 1.0)
+    vx, vy, vz = 0.5 * (e21 - e12), 0.5 * (e02 - e20), 0.5 * (e10 - e01)
+    if c > 1.0 - 1e-8:
+        f = 1.0 + (1.0 - c) / 3.0
+    elif c > -0.99:
+        th = math.acos(max(-1.0, min(1.0, c)))
+        f = th / math.sin(th)
+    else:
+        return tuple(so3_error(np.array(Rd), np.array(R)).tolist())
+    return vx * f, vy * f, vz * f
+
+
+def rpy_matrix_scalar(roll: float, pitch: float, yaw: float) -> list[list[float]]:
+    """R = Rz(yaw) Ry(pitch) Rx(roll) as a nested list (scalar math)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr]]
 
 
 # -- whole-body kinematics ------------------------------------------------------------------
@@ -89,6 +177,17 @@ class WholeBodyKinematics:
         self.arm = arm
         self.L_v, self.d_1, self.d_v, self.mount_yaw = float(L_v), float(d_1), float(d_v), float(mount_yaw)
         self.n = 3 + arm.n
+        self._pk = None
+
+    def compiled(self):
+        """The same body as a :class:`~mm_cosim.kinematics.fast.PinKinematics` (Pinocchio,
+        built once; its velocity coordinates are ξ). Needs ``arm.rk`` (a RobotKinematics)."""
+        if self._pk is None:
+            from ..kinematics.fast import PinKinematics
+
+            self._pk = PinKinematics(self.arm.rk.desc, L_v=self.L_v, d_1=self.d_1, d_v=self.d_v,
+                                     mount_yaw=self.mount_yaw)
+        return self._pk
 
     def arm_base(self, eta) -> tuple[np.ndarray, np.ndarray]:
         x, y, psi = eta[0], eta[1], eta[2]
@@ -144,19 +243,46 @@ class WholeBodyKinematics:
 
 # -- the J+ law ---------------------------------------------------------------------------------
 class JPlusLaw:
-    """ξ = J⁺_λ(ρ̇_d + K ρ̃) (see module docstring). Plain numpy, no FMI."""
+    """ξ = J⁺_λ(ρ̇_d + K ρ̃) (see module docstring). No FMI.
 
-    def __init__(self, kin: WholeBodyKinematics, k: float = 5.0, eps: float = 0.04, lam_max: float = 0.04):
+    ``fast=True`` (default): FK and J from the compiled model
+    (:meth:`WholeBodyKinematics.compiled`), pose error in scalar math, ``J⁺_λ b`` by
+    :func:`damped_solve`. ``fast=False``: the plain numpy reference (:meth:`reference`,
+    WholeBodyKinematics + SVD); the two agree to 1e-9 (tests/test_fastpath_s3.py).
+    """
+
+    def __init__(self, kin: WholeBodyKinematics, k: float = 5.0, eps: float = 0.04, lam_max: float = 0.04,
+                 fast: bool = True):
         if not k > 0:
             raise ConfigError(f"gain k must be > 0, got {k}", element="k")
         self.kin, self.k, self.eps, self.lam_max = kin, float(k), float(eps), float(lam_max)
         self.last_lambda = 0.0
+        self.fast = bool(fast)
+        if self.fast:
+            self._pk = kin.compiled()
+            self._b = np.empty(6)
 
     def error(self, pose_d, eta) -> np.ndarray:
         p, R = self.kin.fk(eta)
         return np.concatenate([np.asarray(pose_d[:3]) - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
 
     def __call__(self, pose_d, vel_d, eta) -> np.ndarray:
+        if not self.fast:
+            return self.reference(pose_d, vel_d, eta)
+        p, R, J = self._pk.fk_jacobian(eta)
+        self.p_ee = p
+        xd, yd, zd, ro, pi, ya = np.asarray(pose_d, dtype=float).tolist()[:6]
+        px, py, pz = p.tolist()
+        wx, wy, wz = so3_error_scalar(rpy_matrix_scalar(ro, pi, ya), R.tolist())
+        v0, v1, v2, v3, v4, v5 = np.asarray(vel_d, dtype=float).tolist()[:6]
+        k = self.k
+        b = self._b
+        b[:] = (v0 + k * (xd - px), v1 + k * (yd - py), v2 + k * (zd - pz), v3 + k * wx, v4 + k * wy, v5 + k * wz)
+        xi, self.last_lambda = damped_solve(J, b, self.eps, self.lam_max)
+        return xi
+
+    def reference(self, pose_d, vel_d, eta) -> np.ndarray:
+        """The plain numpy law (WholeBodyKinematics, full-SVD damped pseudo-inverse)."""
         p, R, J = self.kin.fk_jacobian(eta)
         self.p_ee = p
         e = np.concatenate([np.asarray(pose_d[:3]) - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
@@ -189,6 +315,49 @@ class ArmKinematics:
         self.lower, self.upper = rk.desc.arm.lower, rk.desc.arm.upper
         self.max_branch_step = float(max_branch_step)
         self.switch_refused = 0
+        self._pk = None
+        self._lo, self._hi = np.asarray(self.lower, float).tolist(), np.asarray(self.upper, float).tolist()
+
+    def compiled(self):
+        """The arm alone (base frame = world) as a :class:`~mm_cosim.kinematics.fast.PinKinematics`."""
+        if self._pk is None:
+            from ..kinematics.fast import PinKinematics
+
+            self._pk = PinKinematics(self.rk.desc, base=False)
+        return self._pk
+
+    def ik_warm_fast(self, Rt, pt, q_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``ik(T, q_ref, warm=True)`` with the Newton steps on the compiled arm (same steps,
+        same tests). ``Rt`` nested 3x3 list, ``pt`` 3 floats (arm base frame). Returns ``q``
+        and the arm Jacobian at ``q`` when the Newton steps converged (else None)."""
+        pk = self.compiled()
+        q = q_ref.copy()
+        ee = math.inf
+        for _ in range(4):
+            p, R, J = pk.fk_jacobian(q)
+            px, py, pz = p.tolist()
+            e = (pt[0] - px, pt[1] - py, pt[2] - pz) + so3_error_scalar(Rt, R.tolist())
+            ee = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + e[3] * e[3] + e[4] * e[4] + e[5] * e[5]
+            if ee < 1e-20:
+                break
+            _, _, x, info = _gesv(J, e)
+            if info != 0:  # singular: the closed form decides (as np.linalg.solve raising)
+                break
+            q = q + x
+        if ee < 1e-20:
+            ql, step, inside = q.tolist(), self.max_branch_step, True
+            for a, b, lo, hi in zip(ql, q_ref.tolist(), self._lo, self._hi):
+                if abs(a - b) > step:
+                    break
+                inside = inside and lo <= a <= hi
+            else:
+                if not inside:
+                    self.switch_refused += 1  # outside the limits: the closed form would wrap
+                return q, J
+        T = np.eye(4)
+        T[:3, :3] = Rt
+        T[:3, 3] = pt
+        return self.closed_form_step(T, q_ref, True), None
 
     def frames(self, q):
         return self.rk.arm_frames(np.asarray(q, dtype=float))[1:-1]
@@ -218,8 +387,6 @@ class ArmKinematics:
         closed form would return without a branch switch, at a quarter of its cost. When
         they do not converge to 1e-10, or leave the joint limits (where the closed form
         would wrap a joint by 2π), the closed form decides as below."""
-        from ..kinematics.ik import UnreachableError
-
         q_ref = np.asarray(q_ref, dtype=float)
         if warm:
             q = q_ref.copy()
@@ -237,6 +404,13 @@ class ArmKinematics:
                     return q
                 self.switch_refused += 1  # outside the limits: the closed form would wrap
                 return q
+        return self.closed_form_step(T_target, q_ref, warm)
+
+    def closed_form_step(self, T_target: np.ndarray, q_ref: np.ndarray, warm: bool) -> np.ndarray:
+        """The closed-form branch nearest ``q_ref``; with ``warm``, a branch farther than
+        ``max_branch_step`` (or no branch) gives the damped-Newton refinement instead."""
+        from ..kinematics.ik import UnreachableError
+
         try:
             q = self.solver.solve(T_target, q_ref)
             if np.max(np.abs(q - q_ref)) <= self.max_branch_step or not warm:
@@ -301,8 +475,8 @@ class KinematicControllerBase(Block):
         self.y["wheel_cmd"][:] = self.B @ xi[:3]
         self.y["joint_cmd"][:] = xi[3:]
         if p is None:
-            p, _ = self.kin.fk(eta)
-        self.y["ee_vehicle_dist"][0] = float(np.hypot(p[0] - eta[0], p[1] - eta[1]))
+            p, _ = self.kin.compiled().fk(eta) if self.law.fast else self.kin.fk(eta)
+        self.y["ee_vehicle_dist"][0] = math.hypot(float(p[0]) - float(eta[0]), float(p[1]) - float(eta[1]))
 
 
 class JPlusController(KinematicControllerBase):

@@ -42,12 +42,14 @@ R_min ≈ 0.70 m.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..blocks import Param, Port
 from ..errors import ConfigError
-from .jplus import (KinematicControllerBase, WholeBodyKinematics, cross, damped_pinv, jr2_kinematics, rotz,
-                    rpy_matrix, wrap)
+from .jplus import (KinematicControllerBase, WholeBodyKinematics, cross, damped_pinv, damped_solve,
+                    jr2_kinematics, rotz, rpy_matrix, rpy_matrix_scalar, wrap)
 
 
 def dexterous_r_min(robot, kin: WholeBodyKinematics) -> float:
@@ -67,39 +69,175 @@ def dexterous_r_min(robot, kin: WholeBodyKinematics) -> float:
     return float(max(kin.L_v + r_arm, 0.5 * robot.base.length + rho_t))
 
 
+HEADINGS = {0: "tractrix", 1: "line_of_sight"}
+#: below this horizontal EE target speed (m/s) the line-of-sight heading is held
+V_REST = 1e-3
+
+
 class ResolvedMotionLaw:
-    """Stateful resolved-motion law; ``__call__(pose_d, vel_d, eta, h) -> ξ`` (9,)."""
+    """Stateful resolved-motion law; ``__call__(pose_d, vel_d, eta, h) -> ξ`` (9,).
+
+    ``heading`` (Integer, so that every tool can set it): ``0`` = tractrix (the module
+    docstring; default, the shipped results), ``1`` = line of sight (thesis 4.42)::
+
+        θ_vd = atan2(ẏ_d, ẋ_d),  p_vd = p_d - R_min [cos θ_vd, sin θ_vd]
+
+    with ``θ_vd`` unwrapped (continuous) and two cases the thesis leaves open:
+
+    * **at rest** (``|ṗ_d,xy| < V_REST`` = 1 mm/s: before the start, at the end, at the turning
+      point of an out-and-back path) the heading is held (``θ̇_vd = 0``); before the first
+      motion it is the measured vehicle heading;
+    * **reversal** (the path tangent turns by more than π/2 from the held heading: an
+      out-and-back path, a cusp): the heading follows the *reversed* tangent and the vehicle
+      keeps its side of the EE (drives backwards) instead of swinging around it by π, which
+      would make ``η_d`` jump by ``2 R_min``. The first motion from rest takes the tangent as is.
+
+    ``θ̇_vd`` is the backward difference of the unwrapped heading over ``h`` (the controller
+    has no acceleration input; 0 on the first moving step), ``ṗ_vd = ṗ_d + R_min θ̇_vd
+    [sin θ_vd, -cos θ_vd]``.
+
+    ``fast=True`` (default): scalar math for the vehicle target and frames, the IK Newton
+    steps and the arm Jacobian on the compiled arm (:meth:`ArmKinematics.compiled`),
+    ``J⁺_λ v`` by :func:`~mm_cosim.control.jplus.damped_solve`. ``fast=False``: the plain numpy
+    reference (:meth:`desired_reference`); the two agree to 1e-9 (tests/test_fastpath_s3.py).
+    """
 
     def __init__(self, kin: WholeBodyKinematics, lam: float = 3.0, R_min: float = 0.7,
-                 max_branch_step: float = 0.2, eps: float = 0.02, lam_max: float = 0.02):
+                 max_branch_step: float = 0.2, eps: float = 0.02, lam_max: float = 0.02,
+                 heading: int = 0, fast: bool = True):
         if not lam > 0:
             raise ConfigError(f"gain Lambda must be > 0, got {lam}", element="lam")
         if not R_min > kin.L_v:
             raise ConfigError(f"R_min = {R_min} m must exceed L_v = {kin.L_v} m", element="R_min")
+        if heading not in HEADINGS or isinstance(heading, bool):
+            raise ConfigError(f"heading must be 0 (tractrix) or 1 (line_of_sight), got {heading!r}",
+                              element="heading")
         self.kin, self.lam, self.R_min = kin, float(lam), float(R_min)
         kin.arm.max_branch_step = float(max_branch_step)
         self.eps, self.lam_max = float(eps), float(lam_max)
+        self.heading = int(heading)
+        self.fast = bool(fast)
+        if self.fast:
+            self._pk = kin.compiled()
+            kin.arm.compiled()
+            self._v = np.empty(6)
         self.started = False
 
     def reset(self) -> None:
         self.started = False
 
+    def _start(self, eta) -> None:
+        self.pv, self.th = np.array(eta[:2], dtype=float), float(eta[2])
+        self.qd, self.qd_dot = np.array(eta[3:], dtype=float), np.zeros(self.kin.n - 3)
+        self.moved = False
+
+    # ------------------------------------------------------------------ vehicle target
+    def _line_of_sight(self, pdx, pdy, vdx, vdy, h) -> tuple[float, float, float, float, float, float]:
+        """(x_vd, y_vd, θ_vd, ẋ_vd, ẏ_vd, θ̇_vd) by 4.42 (class docstring); advances the state."""
+        th0 = self.th
+        th = th0
+        th_dot = 0.0
+        if math.hypot(vdx, vdy) >= V_REST:
+            cand = math.atan2(vdy, vdx)
+            dth = (cand - th0 + math.pi) % (2 * math.pi) - math.pi
+            if self.moved and abs(dth) > 0.5 * math.pi:  # reversal: keep the side, drive backwards
+                dth = (dth + 2 * math.pi) % (2 * math.pi) - math.pi
+            th = th0 + dth
+            th_dot = dth / h if (self.moved and h > 0) else 0.0
+            self.moved = True
+        c, s = math.cos(th), math.sin(th)
+        R = self.R_min
+        self.th = th
+        return pdx - R * c, pdy - R * s, th, vdx + R * th_dot * s, vdy - R * th_dot * c, th_dot
+
+    def _tractrix(self, pdx, pdy, vdx, vdy) -> tuple[float, float, float, float, float, float]:
+        """The tractrix target (module docstring) in scalar math; advances the state."""
+        lx, ly = pdx - float(self.pv[0]), pdy - float(self.pv[1])
+        dist = math.sqrt(lx * lx + ly * ly)
+        if dist > 1e-9:
+            ux, uy = lx / dist, ly / dist
+        else:
+            ux, uy = math.cos(self.th), math.sin(self.th)
+        R = self.R_min
+        th = self.th + ((math.atan2(uy, ux) - self.th + math.pi) % (2 * math.pi) - math.pi)
+        self.th = th
+        a = vdx * ux + vdy * uy
+        return pdx - R * ux, pdy - R * uy, th, a * ux, a * uy, (-vdx * uy + vdy * ux) / R
+
+    # ------------------------------------------------------------------ desired configuration
     def desired(self, pose_d, vel_d, eta, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """(η_d, η̇_d) for the current target; advances the internal tractrix/IK state."""
+        """(η_d, η̇_d) for the current target; advances the internal heading/IK state."""
+        if not self.fast:
+            return self.desired_reference(pose_d, vel_d, eta, h)
+        kin = self.kin
+        if not self.started:
+            self._start(eta)
+        pdx, pdy, pdz, ro, pi, ya = np.asarray(pose_d, dtype=float).tolist()[:6]
+        vdx, vdy, vdz, wdx, wdy, wdz = np.asarray(vel_d, dtype=float).tolist()[:6]
+        if self.heading == 0:
+            pvx, pvy, th, pvdx, pvdy, th_dot = self._tractrix(pdx, pdy, vdx, vdy)
+        else:
+            pvx, pvy, th, pvdx, pvdy, th_dot = self._line_of_sight(pdx, pdy, vdx, vdy, h)
+        self.pv[0], self.pv[1] = pvx, pvy
+        # arm base (desired) and the EE target relative to it
+        cv, sv = math.cos(th), math.sin(th)
+        L, d1 = kin.L_v, kin.d_1
+        abx, aby, abz = pvx + cv * L, pvy + sv * L, kin.d_v + d1   # p_ab = p_v + Rz(θ)[L_v, 0, d_1]
+        ca, sa = math.cos(th + kin.mount_yaw), math.sin(th + kin.mount_yaw)
+        Rd = rpy_matrix_scalar(ro, pi, ya)
+        # R_abᵀ R_d and R_abᵀ (p_d - p_ab), R_ab = Rz(θ + mount_yaw)
+        Rt = [[ca * Rd[0][j] + sa * Rd[1][j] for j in range(3)],
+              [-sa * Rd[0][j] + ca * Rd[1][j] for j in range(3)],
+              list(Rd[2])]
+        dx, dy, dz = pdx - abx, pdy - aby, pdz - abz
+        pt = (ca * dx + sa * dy, -sa * dx + ca * dy, dz)
+        arm = kin.arm
+        if self.started:
+            self.qd, J = arm.ik_warm_fast(Rt, pt, self.qd)
+        else:
+            T_rel = np.eye(4)
+            T_rel[:3, :3] = Rt
+            T_rel[:3, 3] = pt
+            self.qd, J = arm.ik(T_rel, self.qd, warm=False), None
+        if J is None:
+            J = arm.compiled().jacobian(self.qd)
+        # EE twist relative to the moving arm base: pab_dot = ṗ_v + ω_v × (p_ab - p_v)
+        rx, ry = abx - pvx, aby - pvy
+        pabx, paby = pvdx - th_dot * ry, pvdy + th_dot * rx
+        # v_rel = R_abᵀ (v_d - pab_dot - ω_v × (p_d - p_ab)),  ω_v × d = θ̇ (-d_y, d_x, 0)
+        ax, ay = vdx - pabx + th_dot * dy, vdy - paby - th_dot * dx
+        v = self._v
+        v[:] = (ca * ax + sa * ay, -sa * ax + ca * ay, vdz,
+                ca * wdx + sa * wdy, -sa * wdx + ca * wdy, wdz - th_dot)
+        self.qd_dot, _ = damped_solve(J, v, self.eps, self.lam_max)
+        self.started = True
+        eta_d = np.empty(kin.n)
+        eta_d[0], eta_d[1], eta_d[2] = pvx, pvy, th
+        eta_d[3:] = self.qd
+        eta_d_dot = np.empty(kin.n)
+        eta_d_dot[0], eta_d_dot[1], eta_d_dot[2] = pvdx, pvdy, th_dot
+        eta_d_dot[3:] = self.qd_dot
+        return eta_d, eta_d_dot
+
+    def desired_reference(self, pose_d, vel_d, eta, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """The plain numpy :meth:`desired` (WholeBodyKinematics/RobotKinematics, SVD)."""
         kin = self.kin
         pose_d, vel_d, eta = (np.asarray(x, dtype=float) for x in (pose_d, vel_d, eta))
         pd, vd, wd = pose_d[:3], vel_d[:3], vel_d[3:]
         if not self.started:
-            self.pv, self.th = eta[:2].copy(), float(eta[2])
-            self.qd, self.qd_dot = eta[3:].copy(), np.zeros(kin.n - 3)
-        los = pd[:2] - self.pv
-        dist = np.linalg.norm(los)
-        u = los / dist if dist > 1e-9 else np.array([np.cos(self.th), np.sin(self.th)])
-        self.pv = pd[:2] - self.R_min * u
-        self.th = self.th + float(wrap(np.arctan2(u[1], u[0]) - self.th))
-        uperp = np.array([-u[1], u[0]])
-        pv_dot = (vd[:2] @ u) * u
-        th_dot = float(vd[:2] @ uperp) / self.R_min
+            self._start(eta)
+        if self.heading == 0:
+            los = pd[:2] - self.pv
+            dist = np.linalg.norm(los)
+            u = los / dist if dist > 1e-9 else np.array([np.cos(self.th), np.sin(self.th)])
+            self.pv = pd[:2] - self.R_min * u
+            self.th = self.th + float(wrap(np.arctan2(u[1], u[0]) - self.th))
+            uperp = np.array([-u[1], u[0]])
+            pv_dot = (vd[:2] @ u) * u
+            th_dot = float(vd[:2] @ uperp) / self.R_min
+        else:
+            pvx, pvy, _, pvdx, pvdy, th_dot = self._line_of_sight(pd[0], pd[1], vd[0], vd[1], h)
+            self.pv, pv_dot = np.array([pvx, pvy]), np.array([pvdx, pvdy])
         # arm base (desired) and the EE target relative to it
         Rv = rotz(self.th)
         pv3 = np.array([self.pv[0], self.pv[1], kin.d_v])
@@ -123,10 +261,20 @@ class ResolvedMotionLaw:
     def __call__(self, pose_d, vel_d, eta, h: float) -> np.ndarray:
         eta = np.asarray(eta, dtype=float)
         eta_d, eta_d_dot = self.desired(pose_d, vel_d, eta, h)
-        e = eta_d - eta
-        e[2] = wrap(e[2])
         self.eta_d = eta_d
-        return self.kin.J1_inv(eta) @ (eta_d_dot + self.lam * e)
+        if not self.fast:
+            e = eta_d - eta
+            e[2] = wrap(e[2])
+            return self.kin.J1_inv(eta) @ (eta_d_dot + self.lam * e)
+        lam = self.lam
+        x, y, psi = eta[:3].tolist()
+        ex, ey = float(eta_d[0]) - x, float(eta_d[1]) - y
+        epsi = (float(eta_d[2]) - psi + math.pi) % (2 * math.pi) - math.pi
+        bx, by = float(eta_d_dot[0]) + lam * ex, float(eta_d_dot[1]) + lam * ey
+        c, s = math.cos(psi), math.sin(psi)
+        xi = eta_d_dot + lam * (eta_d - eta)
+        xi[0], xi[1], xi[2] = c * bx + s * by, -s * bx + c * by, float(eta_d_dot[2]) + lam * epsi
+        return xi
 
 
 class ResolvedMotionController(KinematicControllerBase):
@@ -134,7 +282,8 @@ class ResolvedMotionController(KinematicControllerBase):
 
     Ports: see :class:`~mm_cosim.control.jplus.KinematicControllerBase`, plus ``eta_d`` (9)
     the resolved configuration [x_vd, y_vd (m), θ_vd (rad, unwrapped), θ_dm (rad)].
-    ``R_min`` = 0 selects :func:`dexterous_r_min`.
+    ``R_min`` = 0 selects :func:`dexterous_r_min`. ``heading`` (Integer): 0 = tractrix
+    (default), 1 = line of sight (thesis 4.42, see :class:`ResolvedMotionLaw`).
     """
 
     OUTPUTS = KinematicControllerBase.OUTPUTS + (
@@ -142,12 +291,14 @@ class ResolvedMotionController(KinematicControllerBase):
     PARAMETERS = (Param("lam", 3.0, "1/s", "configuration-space gain Lambda = lam I"),
                   Param("R_min", 0.0, "m", "minimum safe vehicle-EE radius (0 = from the dexterous workspace)"),
                   Param("max_branch_step", 0.2, "rad", "largest IK change per step before holding the branch"),
-                  Param("robot", "jr2", description="robot description name"))
+                  Param("robot", "jr2", description="robot description name"),
+                  Param("heading", 0, "1", "vehicle heading: 0 = tractrix, 1 = line_of_sight (thesis 4.42)"))
 
     def _build(self) -> None:
         self._setup_kin()
         r = self.p["R_min"] or dexterous_r_min(self.robot, self.kin)
-        self.law = ResolvedMotionLaw(self.kin, self.p["lam"], r, self.p["max_branch_step"])
+        self.law = ResolvedMotionLaw(self.kin, self.p["lam"], r, self.p["max_branch_step"],
+                                     heading=int(self.p["heading"]))
 
     def initialize(self, t0: float) -> None:
         self._build()
@@ -164,7 +315,8 @@ class ResolvedMotionController(KinematicControllerBase):
         st = super().get_state()
         L = self.law
         st["_law"] = {"started": L.started, **({"pv": L.pv.tolist(), "th": L.th, "qd": L.qd.tolist(),
-                                                "qd_dot": L.qd_dot.tolist()} if L.started else {})}
+                                                "qd_dot": L.qd_dot.tolist(), "moved": L.moved}
+                                               if L.started else {})}
         return st
 
     def set_state(self, state) -> None:
@@ -176,3 +328,4 @@ class ResolvedMotionController(KinematicControllerBase):
         if law["started"]:
             self.law.pv, self.law.th = np.array(law["pv"]), law["th"]
             self.law.qd, self.law.qd_dot = np.array(law["qd"]), np.array(law["qd_dot"])
+            self.law.moved = bool(law.get("moved", False))
