@@ -32,8 +32,14 @@ cubic      home -> home + [a, b, c] in the first half, back in the second half,
 =========  ====================================================================
 
 Orientation offset: ``o = rot_amp * sin φ`` (closed shapes), ``rot_amp * cubic(σ)`` (cubic).
+
+Evaluation: :meth:`ShapePath.sample` (numpy, the reference) and :meth:`ShapePath.sample_into`
+(the same formulas in scalar ``math``, written into caller-owned arrays: no allocation per
+step; what :class:`ShapeTrajectory` uses). They agree to 1e-12 (tests/test_fastpath_s3.py).
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -125,6 +131,32 @@ class _RoundedSquare:
         self.length = s0
         if self.length <= 0:
             raise ConfigError("square side must be > 0", element="size")
+        # scalar copy for eval_scalar: (end arc length, kind is arc, L, px, py, cos h, sin h, s0)
+        self._ssegs = [(float(s0_ + L_), kind == "arc", float(L_), float(p_[0]), float(p_[1]),
+                        math.cos(h_), math.sin(h_), float(s0_)) for kind, L_, p_, h_, s0_ in self.segs]
+
+    def eval_scalar(self, sig: float) -> tuple[float, ...]:
+        """:meth:`eval` in scalar math: (x, y, x', y', x'', y'') (z parts are 0)."""
+        s = min(max(float(sig), 0.0), 1.0) * self.length
+        seg = self._ssegs[-1]
+        for g in self._ssegs:
+            if s <= g[0]:
+                seg = g
+                break
+        _, arc, _, px, py, tx, ty, s0 = seg
+        s -= s0
+        nx, ny = -ty, tx
+        Ln = self.length
+        if not arc:
+            return px + s * tx, py + s * ty, tx * Ln, ty * Ln, 0.0, 0.0
+        r = self.r
+        ang = s / r
+        ca, sa = math.cos(ang), math.sin(ang)
+        x = px + r * (sa * tx + (1 - ca) * nx)
+        y = py + r * (sa * ty + (1 - ca) * ny)
+        t1x, t1y = ca * tx + sa * nx, ca * ty + sa * ny
+        k = 1.0 / r * Ln * Ln
+        return x, y, t1x * Ln, t1y * Ln, -t1y * k, t1x * k
 
     def eval(self, sig: float):
         """(d, d', d'') with respect to σ (arc length = σ·L)."""
@@ -165,6 +197,9 @@ class ShapePath:
         self.rot_amp = np.asarray(rot_amp, dtype=float).reshape(3)
         self.home = np.asarray(home, dtype=float).reshape(6)
         self._sq = _RoundedSquare(self.size[0], corner_radius) if shape == "square" else None
+        self._size_s = tuple(self.size.tolist())
+        self._rot_s = tuple(self.rot_amp.tolist())
+        self._home_s = tuple(self.home.tolist())
 
     # σ(t) and its derivatives
     def _sigma(self, t: float) -> tuple[float, float, float]:
@@ -205,6 +240,70 @@ class ShapePath:
         rpy_dd = self.rot_amp * (g[2] * sd * sd + g[1] * sdd)
         w, wd = euler_zyx_rates_to_omega(rpy, rpy_d, rpy_dd)
         return np.concatenate([pos, rpy]), np.concatenate([vel, w]), np.concatenate([acc, wd])
+
+
+    # ------------------------------------------------------------------ scalar fast path
+    def _path_scalar(self, sig: float):
+        """(d, d', d'') as 9 floats and the orientation profile g (3 floats), scalar math."""
+        a, b, c = self._size_s
+        shape = self.shape
+        if shape == "cubic":
+            g0, g1, g2 = _cubic_half(sig)
+            return (a * g0, b * g0, c * g0, a * g1, b * g1, c * g1, a * g2, b * g2, c * g2), (g0, g1, g2)
+        tp = TWO_PI
+        ph = tp * sig
+        sn, co = math.sin(ph), math.cos(ph)
+        g = (sn, tp * co, -tp * tp * sn)
+        if shape == "square":
+            x, y, x1, y1, x2, y2 = self._sq.eval_scalar(sig)
+            return (x, y, c * g[0], x1, y1, c * g[1], x2, y2, c * g[2]), g
+        t2 = tp * tp
+        if shape == "circle":
+            return (a * sn, a * (1 - co), c * sn, a * co * tp, a * sn * tp, c * co * tp,
+                    -a * sn * t2, a * co * t2, -c * sn * t2), g
+        s2, c2 = math.sin(2 * ph), math.cos(2 * ph)
+        if shape == "eight":
+            return (0.5 * a * s2, b * sn, c * sn, a * c2 * tp, b * co * tp, c * co * tp,
+                    -2 * a * s2 * t2, -b * sn * t2, -c * sn * t2), g
+        # infinity: quotients by q = 1 + cos²φ (as _trig_path)
+        q = 1 + co * co
+        dq, ddq = -2 * co * sn, -2 * c2
+        f0 = sn / q
+        f1 = (co - f0 * dq) / q
+        f2 = (-sn - 2 * f1 * dq - f0 * ddq) / q
+        h0 = 0.5 * s2 / q
+        h1 = (c2 - h0 * dq) / q
+        h2 = (-2 * s2 - 2 * h1 * dq - h0 * ddq) / q
+        return (a * f0, b * h0, c * s2, a * f1 * tp, b * h1 * tp, 2 * c * c2 * tp,
+                a * f2 * t2, b * h2 * t2, -4 * c * s2 * t2), g
+
+    def sample_into(self, t: float, pose: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> None:
+        """:meth:`sample` written into ``pose``, ``vel``, ``acc`` (each (6,)), scalar math."""
+        sig, sd, sdd = self._sigma(t)
+        (dx, dy, dz, d1x, d1y, d1z, d2x, d2y, d2z), (g0, g1, g2) = self._path_scalar(sig)
+        hx, hy, hz, hr, hp, hw = self._home_s
+        ar, ap, aw = self._rot_s
+        sd2 = sd * sd
+        ph, th, ps = hr + ar * g0, hp + ap * g0, hw + aw * g0
+        gd, gdd = g1 * sd, g2 * sd2 + g1 * sdd
+        phd, thd, psd = ar * gd, ap * gd, aw * gd
+        phdd, thdd, psdd = ar * gdd, ap * gdd, aw * gdd
+        # euler_zyx_rates_to_omega in scalars: ω = ψ̇ ẑ + θ̇ a_y + φ̇ a_x
+        sps, cps, sth, cth = math.sin(ps), math.cos(ps), math.sin(th), math.cos(th)
+        ayx, ayy = -sps, cps
+        axx, axy, axz = cps * cth, sps * cth, -sth
+        # ȧ_y = ψ̇ ẑ × a_y; ȧ_x = (ψ̇ ẑ + θ̇ a_y) × a_x
+        aydx, aydy = -psd * ayy, psd * ayx
+        wx, wy, wz = thd * ayx, thd * ayy, psd          # ψ̇ ẑ + θ̇ a_y
+        axdx = wy * axz - wz * axy
+        axdy = wz * axx - wx * axz
+        axdz = wx * axy - wy * axx
+        pose[:] = (hx + dx, hy + dy, hz + dz, ph, th, ps)
+        vel[:] = (d1x * sd, d1y * sd, d1z * sd, wx + phd * axx, wy + phd * axy, wz + phd * axz)
+        acc[:] = (d2x * sd2 + d1x * sdd, d2y * sd2 + d1y * sdd, d2z * sd2 + d1z * sdd,
+                  thdd * ayx + thd * aydx + phdd * axx + phd * axdx,
+                  thdd * ayy + thd * aydy + phdd * axy + phd * axdy,
+                  psdd + phdd * axz + phd * axdz)
 
 
 def _cross(a, b) -> np.ndarray:
@@ -260,10 +359,8 @@ class ShapeTrajectory(Block):
         self._write(t0)
 
     def _write(self, t: float) -> None:
-        pose, vel, acc = self.path.sample(t)
-        self.y["pose_d"][:] = pose
-        self.y["vel_d"][:] = vel
-        self.y["acc_d"][:] = acc
+        y = self.y
+        self.path.sample_into(t, y["pose_d"], y["vel_d"], y["acc_d"])
 
     def do_step(self, t: float, h: float) -> None:
         self._write(t + h)
