@@ -77,9 +77,11 @@ def allocate_pi(B: np.ndarray, xi: np.ndarray, failed: np.ndarray) -> np.ndarray
     return w
 
 
-def allocate_wpi(B: np.ndarray, xi: np.ndarray, health: np.ndarray) -> np.ndarray:
-    """Weighted pseudo-inverse ``H Bthᵀ (Bth H Bthᵀ)⁻¹ xi`` with ``Bth = B⁺`` (see module doc)."""
-    Bth = np.linalg.pinv(B)
+def allocate_wpi(B: np.ndarray, xi: np.ndarray, health: np.ndarray, Bth: np.ndarray | None = None) -> np.ndarray:
+    """Weighted pseudo-inverse ``H Bthᵀ (Bth H Bthᵀ)⁻¹ xi`` with ``Bth = B⁺`` (see module doc).
+    ``Bth``: ``B⁺`` if the caller has it (the controller computes it once), else computed here."""
+    if Bth is None:
+        Bth = np.linalg.pinv(B)
     H = np.diag(np.clip(health, 0.0, 1.0))
     M = Bth @ H @ Bth.T
     if np.linalg.cond(M) > 1e12:
@@ -202,7 +204,7 @@ class FTCController(Block):
             if p["allocation"] == "pi":
                 w = allocate_pi(self.B, xi, failed)
             else:
-                w = allocate_wpi(self.B, xi, self.h_f)
+                w = allocate_wpi(self.B, xi, self.h_f, self.Bth)
         elif nf == 2:
             live = tuple(int(i) for i in np.nonzero(~failed)[0])
             w = self._los(live, eta, eta_d, eta_d_dot)
