@@ -15,6 +15,10 @@ Two steps resolve the redundant 9-dof pose task (6 equations, 9 unknowns):
 
        ṗ_vd = (ṗ_d·u) u,   θ̇_vd = (ṗ_d·u⊥)/R_min,   u⊥ = ẑ × u.
 
+   That is ``heading = 0`` (tractrix, the default and the shipped results); ``heading = 1``
+   is (4.42) as printed, the heading along the path tangent, with the at-rest and reversal
+   cases handled as documented in :class:`ResolvedMotionLaw`.
+
 2. **Arm joints from the remaining pose (4.43-4.44)**: in the arm base frame the EE target is
    ``μ = [R_min - L_v, 0, z_d - d_v - d_1]`` (the thesis writes ``z_d - d_v`` with its base
    height folded in) with orientation ``R_abᵀ R_d``; ``η_dm`` = the IK of ``μ`` seeded at the
