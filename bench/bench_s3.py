@@ -13,9 +13,9 @@ Prints, from one run of this script:
 
 Every figure is the best (minimum) of ``--repeat`` alternating repetitions, which filters
 out the other jobs on a shared machine. Each is given as wall clock and as CPU time of this
-process (``thread_time`` around each block; the co-simulation's CPU time less that of a
-2-step run, i.e. without load/instantiate): on an oversubscribed machine the wall figures
-measure the other jobs, the CPU figures what this code costs.
+process (``thread_time`` around each block; the co-simulation's stepping loop by an
+observer's on_start/on_end, the FMUs run in this process): on an oversubscribed machine
+the wall figures measure the other jobs, the CPU figures what this code costs.
 
 Usage: python bench/bench_s3.py [--stop 5] [--step 0.001] [--repeat 3] [--law resolved|both]
 """
@@ -79,15 +79,27 @@ def in_process(stop: float, h: float, law: str = "resolved") -> dict:
     return {"wall": clk() - w0, "cpu": time.process_time() - c0, **t, "n": n, "ee": plant.y["ee_pose"].copy()}
 
 
+class _LoopCPU:
+    """Observer: process CPU time between the master's on_start and on_end (the stepping
+    loop; the FMUs run in this process). No on_step, so it adds nothing per step."""
+
+    def on_start(self, ex) -> None:
+        self.c0 = time.process_time()
+
+    def on_end(self, ex, status) -> None:
+        self.cpu = time.process_time() - self.c0
+
+
 def cosim(stop: float, h: float) -> dict:
     from mm_cosim.cosim import run_ssp
 
+    obs = _LoopCPU()
     w0, c0 = time.perf_counter(), time.process_time()
-    r = run_ssp("ssp/s3_resolved", ssv="eight", step=h, stop_time=stop)
+    r = run_ssp("ssp/s3_resolved", ssv="eight", step=h, stop_time=stop, observers=[obs])
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     loop = float(r.manifest.get("loop_time_s", wall))  # stepping loop only (no load/instantiate)
     ee = np.array([r.columns[f"plant.ee_pose[{i}]"][-1] for i in range(1, 7)])
-    return {"wall": wall, "cpu": cpu, "loop": loop, "ee": ee}
+    return {"wall": wall, "cpu": cpu, "loop": loop, "loop_cpu": obs.cpu, "ee": ee}
 
 
 def main() -> None:
@@ -104,7 +116,6 @@ def main() -> None:
     for b in ("shape_trajectory", "resolved_motion_controller", "jr2_plant"):
         build_fmu(b)  # build outside the timed region
     co, ip, jp = [], [], []
-    setup = cosim(2 * a.step, a.step)  # load + instantiate + teardown only: subtracted from the CPU time
     for _ in range(max(1, a.repeat)):
         co.append(cosim(a.stop, a.step))
         ip.append(in_process(a.stop, a.step))
@@ -121,7 +132,7 @@ def main() -> None:
     t_ctrl, t_plant, t_traj = best(ip, "ctrl"), best(ip, "plant"), best(ip, "traj")
     master = w_loop - (t_ctrl + t_plant + t_traj)
     c_ctrl, c_plant, c_traj = best(ip, "ctrl_cpu"), best(ip, "plant_cpu"), best(ip, "traj_cpu")
-    c_loop = best(co, "cpu") - setup["cpu"]
+    c_loop = best(co, "loop_cpu")
     c_master = c_loop - (c_ctrl + c_plant + c_traj)
     print(f"S3 resolved eight, JR2 9 dof, h = {a.step * 1e3:g} ms, {a.stop:g} s simulated ({n} steps), "
           f"best of {max(1, a.repeat)}")
@@ -136,7 +147,7 @@ def main() -> None:
           f"(co-sim loop {w_loop * us:.1f} minus the three blocks)")
     print(f"  per step, CPU (us):  controller {c_ctrl * us:.1f}, plant {c_plant * us:.1f}, "
           f"trajectory {c_traj * us:.1f}, master + FMI {c_master * us:.1f} "
-          f"(co-sim CPU {c_loop * us:.1f} less setup, minus the three blocks); "
+          f"(co-sim loop CPU {c_loop * us:.1f} minus the three blocks); "
           f"co-sim sim/CPU {a.stop / c_loop:.2f}")
     if jp:
         print(f"  J+ controller in-process (same eight): wall {best(jp, 'ctrl') * us:.1f}, "
