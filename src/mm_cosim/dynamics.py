@@ -22,8 +22,16 @@ Model error: ``param_error = e`` scales every body's inertial parameters (mass, 
 second moments) by ``1 + e``; with ``seed`` each body gets its own factor drawn uniformly
 from ``[1 - |e|, 1 + |e|]`` (``self.factors`` records them). ``payload_mass`` (kg) is a point
 mass at the tool frame.
+
+Hot path: :meth:`NominalModel.fast` returns a :class:`FastTerms` that computes everything a
+dynamic control law needs at one sample (J, J̇ in ξ coordinates, M, n + g, EE pose, M⁻¹x)
+in one Pinocchio pass on preallocated buffers; the per-quantity methods above stay as the
+plain reference the tests compare it with.
 """
 from __future__ import annotations
+
+import math
+import weakref
 
 import numpy as np
 import pinocchio as pin
@@ -68,6 +76,7 @@ class NominalModel:
             self._tool_in_last = self.model.frames[fid].placement.translation.copy()
         self._ee_frame = self.model.getFrameId("tool0" if self.desc.arm is not None else "base_link")
         self.payload_mass = 0.0
+        self._fast: weakref.WeakSet = weakref.WeakSet()
         self.set_payload(payload_mass)
         self.data = self.model.createData()
 
@@ -82,6 +91,14 @@ class NominalModel:
             Y = Y + pin.Inertia(float(mass), self._tool_in_last, np.zeros((3, 3)))
         self.model.inertias[self._last] = Y
         self.data = self.model.createData()
+        for f in self._fast:
+            f.rebuild()
+
+    def fast(self, rows: str = "position") -> "FastTerms":
+        """A :class:`FastTerms` on this model (its own Pinocchio data; follows payload changes)."""
+        f = FastTerms(self, rows)
+        self._fast.add(f)
+        return f
 
     # ------------------------------------------------------------------ inertial coordinates
     def _qv(self, q):
@@ -159,3 +176,100 @@ class NominalModel:
         A[:3, :4] = B.T
         A[3:, 4:] = np.eye(self.desc.n_arm)
         return A
+
+
+def planar_base_model(model: pin.Model, ee_frame: int) -> tuple[pin.Model, int]:
+    """The model of :func:`robot_urdf` (base joints ``base_x``, ``base_y``, ``base_yaw``)
+    with the three base joints replaced by one Pinocchio planar joint, and the id of
+    ``ee_frame`` in it.
+
+    Pinocchio's planar joint has ``q = [x, y, cos θ, sin θ]`` and velocity ``[u, v, r]`` in
+    the *body* frame, i.e. ξ itself: its CRBA, RNEA and Jacobians are directly ``M``,
+    ``n + g`` and ``J`` in ξ coordinates (no ``J1`` products). The lumped wheel-spin mass of
+    ``base_y`` is a point mass on the yaw axis, so merging it into the yawing body is exact.
+    """
+    names = list(model.names)
+    ix, iy, iw = (names.index(n) for n in ("base_x", "base_y", "base_yaw"))
+    if (ix, iy, iw) != (1, 2, 3) or any(not model.jointPlacements[i].isIdentity() for i in (iy, iw)):
+        raise RuntimeError("planar_base_model: unexpected base joints (expected robot_urdf's tree)")
+    pm = pin.Model()
+    pm.name = model.name
+    pm.gravity = model.gravity
+    jb = pm.addJoint(0, pin.JointModelPlanar(), model.jointPlacements[ix], "base")
+    Yb = model.inertias[ix] + model.inertias[iy] + model.inertias[iw]
+    pm.appendBodyToJoint(jb, Yb, pin.SE3.Identity())
+    jmap = {0: 0, ix: jb, iy: jb, iw: jb}
+    for i in range(iw + 1, model.njoints):
+        j = pm.addJoint(jmap[model.parents[i]], model.joints[i], model.jointPlacements[i], names[i])
+        pm.appendBodyToJoint(j, model.inertias[i], pin.SE3.Identity())
+        jmap[i] = j
+    fr = model.frames[ee_frame]
+    if fr.parentJoint in (ix, iy):
+        raise RuntimeError(f"planar_base_model: frame {fr.name} is not on a yawing body")
+    fid = pm.addFrame(pin.Frame(fr.name, jmap[fr.parentJoint], 0, fr.placement, pin.FrameType.OP_FRAME))
+    return pm, fid
+
+
+class FastTerms:
+    """One-pass per-sample terms of a :class:`NominalModel` for the control laws' hot path.
+
+    ``rows``: ``"position"`` (3 task rows, EE linear velocity, m/s) or ``"twist"`` (6 rows
+    ``[v; ω]``, world frame, geometric: the EE twist). After :meth:`update` ``(q, qd)``
+    (``q = η``, ``qd = ξ``, as :class:`NominalModel`):
+
+    * ``J`` (m x dof, ``μ̇ = J ξ``), ``Jd`` (``J̇`` along ξ: ``μ̈ = J ξ̇ + J̇ ξ``);
+    * ``M`` (dof x dof, ξ coordinates), ``h = n + g`` (dof; N, N m);
+    * with ``pose=True``: ``p`` (3, m), ``R`` (3x3): EE (tool0) position and rotation;
+    * :meth:`solve_M` ``(x)`` = ``M⁻¹ x`` (Pinocchio's Cholesky of this sample's ``M``).
+
+    The same numbers as :meth:`NominalModel.J`/``Jdot``/``M``/``n``/``g`` (tests: 1e-9),
+    from one Jacobian-time-variation pass, one CRBA and one RNEA on the planar-base model
+    of :func:`planar_base_model` (velocity = ξ). Buffers are allocated once; per step only
+    the arrays Pinocchio returns are new.
+    """
+
+    def __init__(self, nm: NominalModel, rows: str = "position"):
+        if rows not in ("position", "twist"):
+            raise ValueError(f"rows must be 'position' or 'twist', got {rows!r}")
+        self.nm, self.rows = nm, rows
+        self.dof = nm.dof
+        self.m = 3 if rows == "position" else 6
+        self.qp = np.zeros(nm.dof + 1)   # planar configuration [x, y, cos θ, sin θ, θ_1..]
+        self.zero = np.zeros(nm.dof)
+        self._lwa = pin.LOCAL_WORLD_ALIGNED
+        self.rebuild()
+
+    def rebuild(self) -> None:
+        """Re-read the inertial parameters of the nominal model (after a payload change)."""
+        self.model, self.fid = planar_base_model(self.nm.model, self.nm._ee_frame)
+        self.data = self.model.createData()
+        self._chol = False
+
+    def update(self, q: np.ndarray, qd: np.ndarray, pose: bool = False) -> None:
+        """Evaluate the terms at ``(q, qd)`` (float arrays of dof elements)."""
+        model, data, fid, qp = self.model, self.data, self.fid, self.qp
+        x = q.tolist()
+        th = x[2]
+        qp[:4] = (x[0], x[1], math.cos(th), math.sin(th))
+        qp[4:] = q[3:]
+        pin.computeJointJacobiansTimeVariation(model, data, qp, qd)
+        m = self.m
+        if m == 6:
+            self.J = pin.getFrameJacobian(model, data, fid, self._lwa)
+            self.Jd = pin.getFrameJacobianTimeVariation(model, data, fid, self._lwa)
+        else:
+            self.J = pin.getFrameJacobian(model, data, fid, self._lwa)[:3]
+            self.Jd = pin.getFrameJacobianTimeVariation(model, data, fid, self._lwa)[:3]
+        if pose:
+            oMf = pin.updateFramePlacement(model, data, fid)
+            self.p, self.R = oMf.translation, oMf.rotation
+        self.M = pin.crba(model, data, qp)
+        self.h = pin.rnea(model, data, qp, qd, self.zero)
+        self._chol = False
+
+    def solve_M(self, x: np.ndarray) -> np.ndarray:
+        """``M⁻¹ x`` at the last :meth:`update`."""
+        if not self._chol:  # data.M still holds this sample's CRBA (RNEA leaves it alone)
+            pin.cholesky.decompose(self.model, self.data)
+            self._chol = True
+        return pin.cholesky.solve(self.model, self.data, x)

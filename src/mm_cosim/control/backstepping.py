@@ -21,12 +21,98 @@ from __future__ import annotations
 import numpy as np
 
 from ..blocks import Param
-from .disturbance_observer import NonlinearDisturbanceObserver
-from .dynctrl import COMMON_PARAMS, DynamicControllerBlock, TaskSpaceLaw, pinv_dot
+from .disturbance_observer import FastDisturbanceObserver, NonlinearDisturbanceObserver
+from .dynctrl import COMMON_PARAMS, DynamicControllerBlock, TaskSpaceLaw, inv3, pinv_dot
 
 
 class BacksteppingLaw(TaskSpaceLaw):
-    """Conventional backstepping; ``K3 > 0`` adds the observer (adaptive law)."""
+    """Conventional backstepping; ``K3 > 0`` adds the observer (adaptive law).
+
+    Fast form of the law above (``J^+ = J^T A^-1``, ``A = J J^T``,
+    ``A_dot = J̇ J^T + J J̇^T``, ``y = A^-1 w``)::
+
+        e2     = J^T y - qd
+        sigma  = M_hat (J^T z + J̇^T y - K2 qd) + eta_hat - tau_hat,
+        z      = A^-1 (x1d_dd + K1 e1_dot - A_dot y) + K2 y + e1
+
+    (the same expression as ``x2_vc_dot + K2 e2 + J^T e1`` expanded), with the 3-vectors in
+    scalar math and the dynamics from one Pinocchio pass; :class:`ReferenceBacksteppingLaw`
+    is the plain matrix form.
+    """
+
+    def __init__(self, model, K1=3.0, K2=3.0, K3=0.0):
+        super().__init__(model)
+        self.K1, self.K2 = float(K1), float(K2)
+        self.observer = FastDisturbanceObserver(K3) if K3 > 0 else None
+        self._pending = None
+
+    def reset(self) -> None:
+        if self.observer is not None:
+            self.observer.reset()
+        self._pending = None
+
+    def state(self) -> dict:
+        o = self.observer
+        if o is None or o.x3 is None:
+            return {}
+        return {"x3": list(o.x3), "M_prev": o.M_prev.tolist()}
+
+    def set_state(self, state: dict) -> None:
+        if self.observer is not None:
+            self.observer.reset()
+            if state:
+                self.observer.x3 = [float(x) for x in state["x3"]]
+                self.observer.M_prev = np.array(state["M_prev"], dtype=float)
+        self._pending = None
+
+    def sigma_list(self, x_d, v_d, a_d, q, qd, mu, h) -> list:
+        K1, K2 = self.K1, self.K2
+        G, P = self.stacked(q, qd)
+        p0, p1, p2, p3, p4, p5 = P[0], P[1], P[2], P[3], P[4], P[5]
+        i00, i01, i02, i10, i11, i12, i20, i21, i22 = inv3(P)
+        e10, e11, e12 = x_d[0] - mu[0], x_d[1] - mu[1], x_d[2] - mu[2]
+        w0, w1, w2 = v_d[0] + K1 * e10, v_d[1] + K1 * e11, v_d[2] + K1 * e12
+        y0 = i00 * w0 + i01 * w1 + i02 * w2
+        y1 = i10 * w0 + i11 * w1 + i12 * w2
+        y2 = i20 * w0 + i21 * w1 + i22 * w2
+        # b = x1d_dd + K1 e1_dot - A_dot y,  A_dot[i][j] = Jd_i.J_j + J_i.Jd_j
+        b0 = a_d[0] + K1 * (v_d[0] - p0[6]) - ((p3[0] + p0[3]) * y0 + (p3[1] + p0[4]) * y1 + (p3[2] + p0[5]) * y2)
+        b1 = a_d[1] + K1 * (v_d[1] - p1[6]) - ((p4[0] + p1[3]) * y0 + (p4[1] + p1[4]) * y1 + (p4[2] + p1[5]) * y2)
+        b2 = a_d[2] + K1 * (v_d[2] - p2[6]) - ((p5[0] + p2[3]) * y0 + (p5[1] + p2[4]) * y1 + (p5[2] + p2[5]) * y2)
+        z0 = i00 * b0 + i01 * b1 + i02 * b2 + K2 * y0 + e10
+        z1 = i10 * b0 + i11 * b1 + i12 * b2 + K2 * y1 + e11
+        z2 = i20 * b0 + i21 * b1 + i22 * b2 + K2 * y2 + e12
+        T = self.terms
+        M = T.M
+        obs = self.observer
+        if obs is None:
+            s_in = [z0, z1, z2, y0, y1, y2, -K2] @ G
+            return (M @ s_in + T.h).tolist()
+        # rows: s_in, e2, qd
+        X = [[z0, z1, z2, y0, y1, y2, -K2], [y0, y1, y2, 0.0, 0.0, 0.0, -1.0],
+             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]] @ G
+        Ms, _, Mqd = (X @ M).tolist()
+        Mprev_qd = Mqd if obs.M_prev is None else (obs.M_prev @ qd).tolist()
+        tau_hat = obs.estimate_list(Mqd, M)
+        eta_hat = T.h.tolist()
+        self._pending = (eta_hat, tau_hat, X[1], Mqd, Mprev_qd, M, h)
+        return [a + e - t for a, e, t in zip(Ms, eta_hat, tau_hat)]
+
+    def applied_list(self, sigma_applied) -> None:
+        """Advance the observer with the force really applied over the step (list)."""
+        if self.observer is not None and self._pending is not None:
+            eta_hat, tau_hat, e2, Mqd, Mprev_qd, M, h = self._pending
+            Me2 = self.terms.solve_M(e2).tolist() if self.observer.use_e2 else None
+            self.observer.update_list(sigma_applied, eta_hat, tau_hat, Me2, Mqd, Mprev_qd, M, h)
+            self._pending = None
+
+    def applied(self, sigma_applied) -> None:
+        """:meth:`applied_list` for an array."""
+        self.applied_list(np.asarray(sigma_applied, dtype=float).tolist())
+
+
+class ReferenceBacksteppingLaw(TaskSpaceLaw):
+    """:class:`BacksteppingLaw` in plain matrix form (the tests' reference)."""
 
     def __init__(self, model, K1=3.0, K2=3.0, K3=0.0):
         super().__init__(model)

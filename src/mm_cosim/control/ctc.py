@@ -11,10 +11,26 @@ from __future__ import annotations
 import numpy as np
 
 from ..blocks import Param
-from .dynctrl import COMMON_PARAMS, ComputedTorqueBase, DynamicControllerBlock
+from .dynctrl import (COMMON_PARAMS, ComputedTorqueBase, DynamicControllerBlock,
+                      ReferenceComputedTorqueBase)
 
 
 class CTCLaw(ComputedTorqueBase):
+    """Task-space CTC (fast path: scalar 3-vectors, one Pinocchio pass per sample)."""
+
+    def __init__(self, model, Gamma=3.0, k_null=5.0):
+        super().__init__(model, k_null)
+        self.Gamma = float(Gamma)
+
+    def accel_list(self, x_d, v_d, a_d, mu, Jqd, h) -> list:
+        G = self.Gamma
+        G_2, G2 = 2 * G, G ** 2
+        return [a_d[i] + G_2 * (v_d[i] - Jqd[i]) + G2 * (x_d[i] - mu[i]) for i in range(3)]
+
+
+class ReferenceCTCLaw(ReferenceComputedTorqueBase):
+    """:class:`CTCLaw` in plain matrix form (the tests' reference)."""
+
     def __init__(self, model, Gamma=3.0, k_null=5.0):
         super().__init__(model, k_null)
         self.Gamma = float(Gamma)

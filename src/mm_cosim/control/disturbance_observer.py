@@ -49,3 +49,43 @@ class NonlinearDisturbanceObserver:
         dM = M - self.M_prev
         self.x3 = self.x3 - h * self.K3 * r - self.K3 * (dM @ qd)
         self.M_prev = M.copy()
+
+
+class FastDisturbanceObserver:
+    """The observer above on lists of floats (the fast backstepping law's per-step path).
+
+    Same state as :class:`NonlinearDisturbanceObserver`: ``x3`` (list, or None before the
+    first sample) and ``M_prev`` (the last sample's ``M_hat``). ``Mqd = M_hat qd`` and
+    ``M_prev qd`` are passed in (the law has them from its products), ``M_hat^-1 e2`` too.
+    """
+
+    def __init__(self, K3: float = 3.0, use_e2: bool = True):
+        self.K3 = float(K3)
+        self.use_e2 = use_e2
+        self.x3 = None
+        self.M_prev = None
+
+    def reset(self) -> None:
+        self.x3 = None
+        self.M_prev = None
+
+    def estimate_list(self, Mqd: list, M: np.ndarray) -> list:
+        """``tau_hat`` (list) at the current sample; ``Mqd = M qd``."""
+        K3 = self.K3
+        if self.x3 is None:
+            self.x3 = [-K3 * x for x in Mqd]
+            self.M_prev = M
+        return [x + K3 * m for x, m in zip(self.x3, Mqd)]
+
+    def update_list(self, sigma, eta_hat, tau_hat, Minv_e2, Mqd, Mprev_qd, M, h: float) -> None:
+        """Advance ``x3`` over ``h``: ``(M - M_prev) qd = Mqd - Mprev_qd``; ``Minv_e2`` is
+        ignored when ``use_e2`` is False."""
+        K3 = self.K3
+        hK3 = h * K3
+        if self.use_e2:
+            self.x3 = [x - hK3 * (s - e + t + w) - K3 * (a - b) for x, s, e, t, w, a, b in
+                       zip(self.x3, sigma, eta_hat, tau_hat, Minv_e2, Mqd, Mprev_qd)]
+        else:
+            self.x3 = [x - hK3 * (s - e + t) - K3 * (a - b) for x, s, e, t, a, b in
+                       zip(self.x3, sigma, eta_hat, tau_hat, Mqd, Mprev_qd)]
+        self.M_prev = M

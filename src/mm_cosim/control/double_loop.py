@@ -49,8 +49,12 @@ from .dynctrl import MecanumAllocation, nominal_model, pinv_dot
 from .jplus import jr2_kinematics, rpy_matrix, so3_error
 
 
-class DoubleLoopLaw:
-    """σ (9) from the desired EE motion and the measured (η, ξ); see the module docstring."""
+class ReferenceDoubleLoopLaw:
+    """σ (9) from the desired EE motion and the measured (η, ξ); see the module docstring.
+
+    Plain form on ``kin`` (FK, Jacobian, central-difference ``J̇``) and the model's
+    per-quantity methods: the reference :class:`DoubleLoopLaw` is tested against.
+    """
 
     def __init__(self, kin, model, K1: float = 3.0, K2: float = 10.0, K3: float = 10.0,
                  inertia_floor: float = 0.0):
@@ -72,21 +76,24 @@ class DoubleLoopLaw:
         ed = self.kin.J1(eta) @ xi
         return (self.kin.jacobian(eta + eps * ed) - self.kin.jacobian(eta - eps * ed)) / (2 * eps)
 
-    def sigma(self, pose_d, vel_d, acc_d, eta, xi) -> np.ndarray:
+    def terms(self, eta, xi):
+        """(p, R, J, J̇, M̂, n̂ + ĝ) at (η, ξ)."""
         kin, m = self.kin, self.model
-        eta, xi = np.asarray(eta, dtype=float), np.asarray(xi, dtype=float)
         p, R = kin.fk(eta)
-        e1 = np.concatenate([pose_d[:3] - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
         J = kin.jacobian(eta)
-        Jp, Jpd = pinv_dot(J, self.jacobian_dot(eta, xi))
+        return p, R, J, self.jacobian_dot(eta, xi), m.M(eta), m.n(eta, xi) + m.g(eta)
+
+    def sigma(self, pose_d, vel_d, acc_d, eta, xi) -> np.ndarray:
+        eta, xi = np.asarray(eta, dtype=float), np.asarray(xi, dtype=float)
+        p, R, J, Jd, M, ng = self.terms(eta, xi)
+        e1 = np.concatenate([pose_d[:3] - p, so3_error(rpy_matrix(pose_d[3:6]), R)])
+        Jp, Jpd = pinv_dot(J, Jd)
         r1 = vel_d + self.K1 * e1
         xi_vc = Jp @ r1
         e1_dot = vel_d - J @ xi
         xi_vc_dot = Jp @ (acc_d + self.K1 * e1_dot) + Jpd @ r1
         e2 = xi_vc - xi
-        M = m.M(eta)
         M[3:, 3:] += np.diag(np.maximum(self.inertia_floor - np.diag(M)[3:], 0.0))
-        ng = m.n(eta, xi) + m.g(eta)
         # observer state: d̂ = z + K3 M̂ ξ (z starts so that d̂(0) = 0)
         if self.z is None:
             self.z = -self.K3 * M @ xi
@@ -100,6 +107,53 @@ class DoubleLoopLaw:
     def observe(self, sigma_applied: np.ndarray, h: float) -> None:
         """Advance the observer over the step with the σ really applied."""
         self.z += h * self.K3 * (self._ng - sigma_applied - self.d_hat)
+
+
+class DoubleLoopLaw(ReferenceDoubleLoopLaw):
+    """The double-loop law on the nominal model's one-pass terms
+    (:meth:`mm_cosim.dynamics.NominalModel.fast`, EE twist rows): FK, ``J`` and the exact
+    ``J̇`` (Pinocchio's Jacobian time variation along ``η̇ = J1 ξ``) instead of three
+    Jacobians and a central difference; ``J⁺`` and ``d/dt J⁺`` applied as products with
+    ``(J Jᵀ)⁻¹`` (one 6x6 inverse). Same law as :class:`ReferenceDoubleLoopLaw`; a model
+    without ``fast()`` falls back to it.
+    """
+
+    def __init__(self, kin, model, K1: float = 3.0, K2: float = 10.0, K3: float = 10.0,
+                 inertia_floor: float = 0.0):
+        super().__init__(kin, model, K1, K2, K3, inertia_floor)
+        fast = getattr(model, "fast", None)
+        self._T = fast("twist") if fast is not None else None
+        self._jidx = np.arange(3, kin.n)
+
+    def sigma(self, pose_d, vel_d, acc_d, eta, xi) -> np.ndarray:
+        T = self._T
+        if T is None:
+            return super().sigma(pose_d, vel_d, acc_d, eta, xi)
+        eta, xi = np.asarray(eta, dtype=float), np.asarray(xi, dtype=float)
+        T.update(eta, xi, pose=True)
+        J, Jd, M, ng = T.J, T.Jd, T.M, T.h
+        K1, K2, K3 = self.K1, self.K2, self.K3
+        e1 = np.concatenate([pose_d[:3] - T.p, so3_error(rpy_matrix(pose_d[3:6]), T.R)])
+        Ai = np.linalg.inv(J @ J.T)
+        r1 = vel_d + K1 * e1
+        y = Ai @ r1
+        JTy = J.T @ y
+        JdTy = Jd.T @ y
+        # d/dt J⁺ r1 = J̇ᵀ y - Jᵀ A⁻¹ (J̇ Jᵀ y + J J̇ᵀ y)
+        b = acc_d + K1 * (vel_d - J @ xi) - (Jd @ JTy + J @ JdTy)
+        xi_vc_dot = J.T @ (Ai @ b) + JdTy
+        e2 = JTy - xi
+        i = self._jidx
+        M[i, i] += np.maximum(self.inertia_floor - M[i, i], 0.0)
+        if self.z is None:
+            self.z = -K3 * M @ xi
+        else:
+            self.z -= K3 * (M - self.M_prev) @ self.xi_prev
+        self.d_hat = self.z + K3 * M @ xi
+        self.M_prev, self._ng = M, ng
+        self.xi_prev = xi.copy()
+        self.e1, self.e2 = e1, e2
+        return M @ (xi_vc_dot + K2 * e2 + J.T @ e1) + ng - self.d_hat
 
 
 class DoubleLoopController(Block):

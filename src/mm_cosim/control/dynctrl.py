@@ -72,11 +72,54 @@ def pinv_dot(J: np.ndarray, Jd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Jp, Jpd
 
 
+def inv3(P, i0: int = 0):
+    """Inverse of the 3x3 block ``P[i0:i0+3][i0:i0+3]`` of a nested list, as 9 floats
+    (row-major), by the adjugate: the laws' ``(J J^T)^-1`` in scalar math."""
+    r0, r1, r2 = P[i0], P[i0 + 1], P[i0 + 2]
+    a, b, c = r0[i0], r0[i0 + 1], r0[i0 + 2]
+    d, e, f = r1[i0], r1[i0 + 1], r1[i0 + 2]
+    g, h, k = r2[i0], r2[i0 + 1], r2[i0 + 2]
+    A, B, C = e * k - f * h, f * g - d * k, d * h - e * g
+    det = a * A + b * B + c * C
+    if det == 0.0:
+        raise np.linalg.LinAlgError("J J^T is singular")
+    q = 1.0 / det
+    return (A * q, (c * h - b * k) * q, (b * f - c * e) * q,
+            B * q, (a * k - c * g) * q, (c * d - a * f) * q,
+            C * q, (b * g - a * h) * q, (a * e - b * d) * q)
+
+
+class ReferenceTerms:
+    """The :class:`mm_cosim.dynamics.FastTerms` interface (position rows) on any
+    :class:`NominalModelLike`, from its per-quantity methods: the laws' fallback for models
+    without a ``fast()`` (e.g. the test toys)."""
+
+    def __init__(self, model: NominalModelLike):
+        self.model = model
+
+    def update(self, q, qd, pose: bool = False) -> None:
+        m = self.model
+        self.J, self.Jd = m.J(q)[:3], m.Jdot(q, qd)[:3]
+        self.M = m.M(q)
+        self.h = m.n(q, qd) + m.g(q)
+
+    def solve_M(self, x):
+        return np.linalg.solve(self.M, x)
+
+
+def terms_of(model: NominalModelLike, rows: str = "position"):
+    """``model.fast(rows)`` (:class:`mm_cosim.dynamics.FastTerms`) or a :class:`ReferenceTerms`."""
+    fast = getattr(model, "fast", None)
+    return fast(rows) if fast is not None else ReferenceTerms(model)
+
+
 class MecanumAllocation:
     """Generalized force ``sigma`` -> actuator torques (see module docstring), saturated.
 
     ``health`` (4,) weights the wheels (1 healthy, 0 failed): ``tau_w = (B^T H)^+ sigma_v``
     is the minimum-norm allocation over the live wheels (the thesis' weighted A_w^+).
+    ``wheel_joint``/``applied`` take and return arrays; ``*_list`` are the same maps on
+    lists of floats (the blocks' per-step path).
     """
 
     def __init__(self, B: np.ndarray, tau_wheel_max: float, tau_joint_max: np.ndarray,
@@ -86,6 +129,8 @@ class MecanumAllocation:
         if np.linalg.matrix_rank(BtH, tol=1e-9) < 3:
             raise np.linalg.LinAlgError("the live wheels cannot produce a planar force (rank < 3)")
         self.Bt_pinv = np.linalg.pinv(BtH)
+        self._Btp_rows = [tuple(r) for r in self.Bt_pinv.tolist()]
+        self._Bt_rows = [tuple(r) for r in self.B.T.tolist()]
         self.tau_wheel_max = float(tau_wheel_max)
         self.tau_joint_max = np.asarray(tau_joint_max, dtype=float)
 
@@ -100,17 +145,33 @@ class MecanumAllocation:
         """The generalized force the saturated torques really produce."""
         return np.concatenate([self.B.T @ tw, tj])
 
+    def wheel_joint_list(self, sigma) -> tuple[list, list]:
+        """:meth:`wheel_joint` on a list ``sigma`` (3 + n floats)."""
+        lw = self.tau_wheel_max
+        s0, s1, s2 = sigma[0], sigma[1], sigma[2]
+        tw = [min(max(a * s0 + b * s1 + c * s2, -lw), lw) for a, b, c in self._Btp_rows]
+        tj = [min(max(x, -lj), lj) for x, lj in zip(sigma[3:], self.tau_joint_max.tolist())]
+        return tw, tj
+
+    def applied_list(self, tw, tj) -> list:
+        """:meth:`applied` on lists."""
+        w0, w1, w2, w3 = tw
+        return [a * w0 + b * w1 + c * w2 + d * w3 for a, b, c, d in self._Bt_rows] + list(tj)
+
 
 class TaskSpaceLaw:
     """Base of the S1/S2 laws: holds the nominal model and a null-space damping gain.
 
     Subclasses implement ``reset()`` and ``sigma(x_d, v_d, a_d, q, qd, mu, h)``
     (generalized force to apply over the next ``h`` seconds; internal integrators
-    advance by ``h``).
+    advance by ``h``). The fast laws compute it as ``sigma_list`` (lists in and out for the
+    3-vectors, arrays ``q``, ``qd``) on :attr:`terms` (one Pinocchio pass per sample).
     """
 
     def __init__(self, model: NominalModelLike):
         self.model = model
+        self.terms = terms_of(model) if model is not None else None
+        self._G = None
 
     def reset(self) -> None:
         pass
@@ -126,6 +187,24 @@ class TaskSpaceLaw:
         """Position rows of J and J-dot."""
         return self.model.J(q)[:3], self.model.Jdot(q, qd)[:3]
 
+    def sigma(self, x_d, v_d, a_d, q, qd, mu, h) -> np.ndarray:
+        q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+        return np.array(self.sigma_list(np.asarray(x_d, float).tolist(), np.asarray(v_d, float).tolist(),
+                                        np.asarray(a_d, float).tolist(), q, qd,
+                                        np.asarray(mu, float).tolist(), h))
+
+    def stacked(self, q, qd):
+        """Update :attr:`terms` at ``(q, qd)``; return ``G = [J; J̇; qdᵀ]`` (7 x dof, a
+        buffer) and ``(G Gᵀ)`` as a nested list: ``J Jᵀ``, ``J J̇ᵀ``, ``J qd``, ``J̇ qd`` in one
+        product."""
+        T = self.terms
+        T.update(q, qd)
+        G = self._G
+        if G is None or G.shape[1] != qd.shape[0]:
+            G = self._G = np.empty((7, qd.shape[0]))
+        np.concatenate((T.J, T.Jd, qd[None, :]), out=G)
+        return G, (G @ G.T).tolist()
+
 
 class ComputedTorqueBase(TaskSpaceLaw):
     """Inverse-dynamics mapping of a task acceleration ``a`` (m/s^2) to ``sigma``::
@@ -136,10 +215,39 @@ class ComputedTorqueBase(TaskSpaceLaw):
     The null-space term damps the 3 redundant (self-motion) velocities; the thesis'
     ``A_w^+`` does not act on them, so nothing but friction would stop a self-motion
     (e.g. the base turning while the arm compensates).
+
+    Fast form (``J^+ = J^T (J J^T)^-1``): ``qd_dot* = J^T (J J^T)^-1 (a - J̇ qd + k_null J qd)
+    - k_null qd``. Subclasses give ``accel_list(x_d, v_d, a_d, mu, J qd, h)`` (3 floats).
     """
 
     def __init__(self, model: NominalModelLike, k_null: float = 5.0):
         super().__init__(model)
+        self.k_null = float(k_null)
+
+    def sigma_list(self, x_d, v_d, a_d, q, qd, mu, h) -> list:
+        G, P = self.stacked(q, qd)
+        Jqd = [P[0][6], P[1][6], P[2][6]]
+        a = self.accel_list(x_d, v_d, a_d, mu, Jqd, h)
+        k = self.k_null
+        r0 = a[0] - P[3][6] + k * Jqd[0]
+        r1 = a[1] - P[4][6] + k * Jqd[1]
+        r2 = a[2] - P[5][6] + k * Jqd[2]
+        i00, i01, i02, i10, i11, i12, i20, i21, i22 = inv3(P)
+        y = [i00 * r0 + i01 * r1 + i02 * r2, i10 * r0 + i11 * r1 + i12 * r2,
+             i20 * r0 + i21 * r1 + i22 * r2, 0.0, 0.0, 0.0, -k]
+        T = self.terms
+        return (T.M @ (y @ G) + T.h).tolist()
+
+    def accel_list(self, x_d, v_d, a_d, mu, Jqd, h) -> list:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class ReferenceComputedTorqueBase(TaskSpaceLaw):
+    """:class:`ComputedTorqueBase` in plain matrix form on the model's per-quantity methods
+    (the reference the fast laws are tested against)."""
+
+    def __init__(self, model: NominalModelLike, k_null: float = 5.0):
+        TaskSpaceLaw.__init__(self, model)
         self.k_null = float(k_null)
 
     def torque_for(self, a: np.ndarray, q: np.ndarray, qd: np.ndarray,
@@ -259,13 +367,13 @@ class DynamicControllerBlock(Block):
             self.law.set_state(law_state)
 
     def do_step(self, t: float, h: float) -> None:
-        u = self.u
-        sigma = self.law.sigma(u["pose_d"][:3], u["vel_d"][:3], u["acc_d"][:3],
-                               u["eta"], u["xi"], u["ee_pose"][:3], h)
-        tw, tj = self.alloc.wheel_joint(sigma)
+        u, law, alloc = self.u, self.law, self.alloc
+        sigma = law.sigma_list(u["pose_d"].tolist(), u["vel_d"].tolist(), u["acc_d"].tolist(),
+                               u["eta"], u["xi"], u["ee_pose"].tolist(), h)
+        tw, tj = alloc.wheel_joint_list(sigma)
         # laws with an observer need the force the saturated actuators really apply
-        note = getattr(self.law, "applied", None)
+        note = getattr(law, "applied_list", None)
         if note is not None:
-            note(self.alloc.applied(tw, tj))
+            note(alloc.applied_list(tw, tj))
         self.y["wheel_cmd"][:] = tw
         self.y["joint_cmd"][:] = tj

@@ -14,11 +14,18 @@ integral inside ``chi``; a ramp-like ``delta`` along a path leaves a tracking er
 from __future__ import annotations
 
 from .dynctrl import COMMON_PARAMS
-from .npid import S1_GAINS, NPIDLaw, _S1Block
+from .npid import S1_GAINS, NPIDLaw, ReferenceNPIDLaw, _S1Block
 
 
 class LPIDLaw(NPIDLaw):
     """Linear PID: :class:`NPIDLaw` with gamma = 1 and Ko = 0."""
+
+    def __init__(self, model, Gamma=3.0, Kc=20.0, k_null=5.0):
+        super().__init__(model, Gamma, Kc, 1.0, 0.0, k_null)
+
+
+class ReferenceLPIDLaw(ReferenceNPIDLaw):
+    """:class:`LPIDLaw` in plain matrix form (the tests' reference)."""
 
     def __init__(self, model, Gamma=3.0, Kc=20.0, k_null=5.0):
         super().__init__(model, Gamma, Kc, 1.0, 0.0, k_null)

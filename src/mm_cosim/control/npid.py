@@ -22,11 +22,53 @@ from __future__ import annotations
 import numpy as np
 
 from ..blocks import Param
-from .dynctrl import COMMON_PARAMS, ComputedTorqueBase, DynamicControllerBlock, sig_pow
+from .dynctrl import (COMMON_PARAMS, ComputedTorqueBase, DynamicControllerBlock,
+                      ReferenceComputedTorqueBase, sig_pow)
 
 
 class NPIDLaw(ComputedTorqueBase):
-    """NPID (+ estimator when ``Ko > 0``). Gains are scalars (``K = k I``)."""
+    """NPID (+ estimator when ``Ko > 0``). Gains are scalars (``K = k I``).
+
+    Fast path: scalar math on the 3-vectors, dynamics from one Pinocchio pass
+    (:class:`~mm_cosim.control.dynctrl.ComputedTorqueBase`); :class:`ReferenceNPIDLaw` is
+    the same law in plain matrix form.
+    """
+
+    def __init__(self, model, Gamma=3.0, Kc=20.0, gamma=1.2, Ko=20.0, k_null=5.0):
+        super().__init__(model, k_null)
+        self.Gamma, self.Kc, self.gamma, self.Ko = float(Gamma), float(Kc), float(gamma), float(Ko)
+        self.reset()
+
+    def reset(self) -> None:
+        self.int_e = [0.0, 0.0, 0.0]     # int mu_tilde dt (m s)
+        self.int_chi = [0.0, 0.0, 0.0]   # int chi dt (m)
+
+    def state(self) -> dict:
+        return {"int_e": list(self.int_e), "int_chi": list(self.int_chi)}
+
+    def set_state(self, state: dict) -> None:
+        self.int_e = [float(x) for x in state["int_e"]]
+        self.int_chi = [float(x) for x in state["int_chi"]]
+
+    def accel_list(self, x_d, v_d, a_d, mu, Jqd, h) -> list:
+        G = self.Gamma
+        G2, G_2 = G * G, 2 * G
+        Kc, gam, Ko = self.Kc, self.gamma, self.Ko
+        ie, ic = self.int_e, self.int_chi
+        a = [0.0, 0.0, 0.0]
+        for i in range(3):
+            e = x_d[i] - mu[i]
+            ed = v_d[i] - Jqd[i]
+            chi = ed + G_2 * e + G2 * ie[i]
+            sp = abs(chi) ** gam * (1.0 if chi > 0 else -1.0 if chi < 0 else 0.0)
+            a[i] = a_d[i] + G_2 * ed + G2 * e + Kc * sp + Ko * ic[i]
+            ie[i] += e * h
+            ic[i] += chi * h
+        return a
+
+
+class ReferenceNPIDLaw(ReferenceComputedTorqueBase):
+    """:class:`NPIDLaw` in plain matrix form (the tests' reference)."""
 
     def __init__(self, model, Gamma=3.0, Kc=20.0, gamma=1.2, Ko=20.0, k_null=5.0):
         super().__init__(model, k_null)
@@ -36,13 +78,6 @@ class NPIDLaw(ComputedTorqueBase):
     def reset(self) -> None:
         self.int_e = np.zeros(3)     # int mu_tilde dt (m s)
         self.int_chi = np.zeros(3)   # int chi dt (m)
-
-    def state(self) -> dict:
-        return {"int_e": self.int_e.tolist(), "int_chi": self.int_chi.tolist()}
-
-    def set_state(self, state: dict) -> None:
-        self.int_e = np.array(state["int_e"], dtype=float)
-        self.int_chi = np.array(state["int_chi"], dtype=float)
 
     def accel(self, x_d, v_d, a_d, mu, mu_dot, h):
         e, ed = x_d - mu, v_d - mu_dot
