@@ -35,6 +35,9 @@ connected to the plant's ``payload_mass`` and ``wrench`` inputs.
 """
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
+
 import numpy as np
 
 from ..blocks import Block, Param, Port
@@ -58,18 +61,41 @@ def _quintic_int(u: float) -> float:
     return u ** 4 * (2.5 - 3 * u + u * u)
 
 
-class Line:
+def _arrays(k):
+    """9 floats (p, v, a) -> three (3,) arrays."""
+    return np.array(k[0:3]), np.array(k[3:6]), np.array(k[6:9])
+
+
+class Segment:
+    """A piece of path of duration ``T``: :meth:`sample9` ``(t)`` gives position, velocity
+    and acceleration as 9 floats (scalar math, the per-step path), :meth:`sample` as
+    three arrays."""
+
+    T: float
+
+    def sample9(self, t: float) -> tuple:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def sample(self, t: float):
+        return _arrays(self.sample9(t))
+
+
+class Line(Segment):
     """Quintic straight segment ``p0 -> p1`` in ``T`` seconds (rest to rest)."""
 
     def __init__(self, p0, p1, T: float):
         self.p0, self.d, self.T = np.asarray(p0, float), np.asarray(p1, float) - np.asarray(p0, float), float(T)
+        self._p0, self._d = tuple(self.p0.tolist()), tuple(self.d.tolist())
 
     def end(self):
         return self.p0 + self.d
 
-    def sample(self, t: float):
+    def sample9(self, t: float) -> tuple:
         s, sd, sdd = quintic(t / self.T)
-        return self.p0 + self.d * s, self.d * sd / self.T, self.d * sdd / self.T ** 2
+        T, T2 = self.T, self.T ** 2
+        (x0, y0, z0), (dx, dy, dz) = self._p0, self._d
+        return (x0 + dx * s, y0 + dy * s, z0 + dz * s, dx * sd / T, dy * sd / T, dz * sd / T,
+                dx * sdd / T2, dy * sdd / T2, dz * sdd / T2)
 
 
 class Hold(Line):
@@ -77,9 +103,9 @@ class Hold(Line):
         super().__init__(p, p, T)
 
 
-class PhaseCurve:
+class PhaseCurve(Segment):
     """``p = f(φ)`` with a phase that ramps ``φ̇`` 0 -> ω -> 0 (smoothstep, ``ramp`` s each)
-    and covers ``total`` rad. ``f(φ) -> (p, p', p'')`` with respect to φ."""
+    and covers ``total`` rad. ``f(φ)`` -> 9 floats ``(p, p', p'')`` with respect to φ."""
 
     def __init__(self, f, omega: float, total: float, ramp: float):
         if not omega > 0 or not ramp > 0:
@@ -90,7 +116,7 @@ class PhaseCurve:
         self.total = float(total)
 
     def end(self):
-        return self.f(self.total)[0]
+        return np.array(self.f(self.total)[0:3])
 
     def phase(self, t: float) -> tuple[float, float, float]:
         w, Tr, T = self.w, self.Tr, self.T
@@ -104,10 +130,11 @@ class PhaseCurve:
             return self.total - w * Tr * _quintic_int(u), w * s, -w * sd / Tr
         return w * (0.5 * Tr + (t - Tr)), w, 0.0
 
-    def sample(self, t: float):
+    def sample9(self, t: float) -> tuple:
         ph, phd, phdd = self.phase(t)
-        p, p1, p2 = self.f(ph)
-        return p, p1 * phd, p2 * phd * phd + p1 * phdd
+        x, y, z, x1, y1, z1, x2, y2, z2 = self.f(ph)
+        return (x, y, z, x1 * phd, y1 * phd, z1 * phd,
+                x2 * phd * phd + x1 * phdd, y2 * phd * phd + y1 * phdd, z2 * phd * phd + z1 * phdd)
 
 
 class Piecewise:
@@ -123,14 +150,18 @@ class Piecewise:
     def t_end(self) -> float:
         return self.t0[-1]
 
-    def sample(self, t: float):
-        if t <= self.t0[0]:
-            return self.segs[0].sample(0.0)
-        for seg, ts, te in zip(self.segs, self.t0, self.t0[1:]):
-            if t < te:
-                return seg.sample(t - ts)
+    def sample9(self, t: float) -> tuple:
+        t0 = self.t0
+        if t <= t0[0]:
+            return self.segs[0].sample9(0.0)
+        i = bisect_right(t0, t) - 1   # t0[i] <= t < t0[i + 1]
+        if i < len(self.segs):
+            return self.segs[i].sample9(t - t0[i])
         last = self.segs[-1]
-        return last.sample(last.T)
+        return last.sample9(last.T)
+
+    def sample(self, t: float):
+        return _arrays(self.sample9(t))
 
 
 class Eight:
@@ -143,17 +174,23 @@ class Eight:
         self.a, self.b, self.c = (float(x) for x in size)
         self.T, self.t0 = float(T), float(t_start)
         self.t_end = self.t0 + self.T
+        self._h = tuple(self.h.tolist())
+
+    def sample9(self, t: float) -> tuple:
+        T = self.T
+        s, sd, sdd = quintic((t - self.t0) / T)
+        w = 2 * math.pi
+        ph, phd, phdd = w * s, w * sd / T, w * sdd / T ** 2
+        s1, c1, s2, c2 = math.sin(ph), math.cos(ph), math.sin(2 * ph), math.cos(2 * ph)
+        a, b, c = self.a, self.b, self.c
+        hx, hy, hz = self._h
+        d1x, d1y, d1z = a * c2, b * c1, c * c1
+        p2 = phd * phd
+        return (hx + 0.5 * a * s2, hy + b * s1, hz + c * s1, d1x * phd, d1y * phd, d1z * phd,
+                -2 * a * s2 * p2 + d1x * phdd, -b * s1 * p2 + d1y * phdd, -c * s1 * p2 + d1z * phdd)
 
     def sample(self, t: float):
-        s, sd, sdd = quintic((t - self.t0) / self.T)
-        w = 2 * np.pi
-        ph, phd, phdd = w * s, w * sd / self.T, w * sdd / self.T ** 2
-        s1, c1, s2, c2 = np.sin(ph), np.cos(ph), np.sin(2 * ph), np.cos(2 * ph)
-        a, b, c = self.a, self.b, self.c
-        d0 = np.array([0.5 * a * s2, b * s1, c * s1])
-        d1 = np.array([a * c2, b * c1, c * c1])
-        d2 = np.array([-2 * a * s2, -b * s1, -c * s1])
-        return self.h + d0, d1 * phd, d2 * phd * phd + d1 * phdd
+        return _arrays(self.sample9(t))
 
 
 def pickplace_path(home, time_scale: float = 1.0, t_start: float = 0.0):
@@ -166,12 +203,12 @@ def pickplace_path(home, time_scale: float = 1.0, t_start: float = 0.0):
     p2 = h + [0.15, 0.15, -0.25]
     c = p2 + [0.1, 0.0, 0.0]
     r, zc = 0.1, 0.05
+    cx, cy, cz = c.tolist()
 
     def circ(ph):
         # starts at p2 (φ = 0: c - [r, 0, 0]), counter-clockwise, z swings ±zc
-        s, co = np.sin(ph), np.cos(ph)
-        return (c + [-r * co, -r * s, zc * s], np.array([r * s, -r * co, zc * co]),
-                np.array([r * co, r * s, -zc * s]))
+        s, co = math.sin(ph), math.cos(ph)
+        return (cx + -r * co, cy + -r * s, cz + zc * s, r * s, -r * co, zc * co, r * co, r * s, -zc * s)
 
     circle = PhaseCurve(circ, 2 * np.pi / (6.0 * k), 2 * np.pi, 1.0 * k)
     p3 = h + [0.3, 0.35, 0.0]
@@ -185,15 +222,15 @@ def pickplace_path(home, time_scale: float = 1.0, t_start: float = 0.0):
 def circle_path(home, center=(0.6, 0.3, 0.95), radius=0.3, omega=0.5, laps=1.0,
                 ramp_time=2.0, approach_time=3.0, t_start: float = 0.0):
     """S1 task B, thesis eq. 5.1 (see module docstring)."""
-    c = np.asarray(center, float)
+    cx, cy, cz = np.asarray(center, float).tolist()
     r = float(radius)
 
     def f(ph):
-        s, co = np.sin(ph), np.cos(ph)
-        return c + r * np.array([s, -co, s]), r * np.array([co, s, co]), r * np.array([-s, co, -s])
+        s, co = math.sin(ph), math.cos(ph)
+        return (cx + r * s, cy + r * -co, cz + r * s, r * co, r * s, r * co, r * -s, r * co, r * -s)
 
     h = np.asarray(home, float)[:3]
-    start = f(0.0)[0]
+    start = np.array(f(0.0)[0:3])
     curve = PhaseCurve(f, omega, 2 * np.pi * laps, ramp_time)
     end = curve.end()
     return Piecewise([Line(h, start, approach_time), curve, Line(end, h, approach_time)], t_start)
@@ -251,10 +288,11 @@ class S1S2Trajectory(Block):
         if self.t_off < 0:
             self.t_off = np.inf
         self.home = home
+        self._home_rpy = tuple(home[3:].tolist())
 
     def sample(self, t: float):
         """(pose (6,), vel (6,), acc (6,)) at ``t``."""
-        p, v, a = self.path.sample(t)
+        p, v, a = _arrays(self.path.sample9(t))
         z = np.zeros(3)
         return np.concatenate([p, self.home[3:]]), np.concatenate([v, z]), np.concatenate([a, z])
 
@@ -263,18 +301,20 @@ class S1S2Trajectory(Block):
         self._write(t0)
 
     def _write(self, t: float) -> None:
-        pos, vel, acc = self.path.sample(t)
-        self.y["pose_d"][:3] = pos
-        self.y["pose_d"][3:] = self.home[3:]
-        self.y["vel_d"][:3] = vel
-        self.y["acc_d"][:3] = acc
-        self.y["vel_d"][3:] = 0.0
-        self.y["acc_d"][3:] = 0.0
+        # scalar evaluation, one slice assignment per output (no per-step arrays)
+        px, py, pz, vx, vy, vz, ax, ay, az = self.path.sample9(t)
+        y, p = self.y, self.p
+        y["pose_d"][:] = (px, py, pz) + self._home_rpy
+        y["vel_d"][:] = (vx, vy, vz, 0.0, 0.0, 0.0)
+        y["acc_d"][:] = (ax, ay, az, 0.0, 0.0, 0.0)
         on = self.t_on >= 0 and self.t_on <= t < self.t_off
-        self.y["payload"][0] = self.p["payload_mass"] if on else 0.0
-        A, wd = self.p["dist_amp"], self.p["dist_omega"]
-        self.y["wrench"][:3] = A * np.array([np.cos(wd * t), np.sin(wd * t), np.cos(wd * t)])
-        self.y["wrench"][3:] = 0.0
+        y["payload"][0] = p["payload_mass"] if on else 0.0
+        A, wd = p["dist_amp"], p["dist_omega"]
+        if A == 0.0:
+            y["wrench"][:] = 0.0
+        else:
+            c = A * math.cos(wd * t)
+            y["wrench"][:] = (c, A * math.sin(wd * t), c, 0.0, 0.0, 0.0)
 
     def do_step(self, t: float, h: float) -> None:
         self._write(t + h)
