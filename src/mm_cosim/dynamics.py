@@ -250,8 +250,8 @@ class FastTerms:
         model, data, fid, qp = self.model, self.data, self.fid, self.qp
         x = q.tolist()
         th = x[2]
-        qp[:4] = (x[0], x[1], math.cos(th), math.sin(th))
-        qp[4:] = q[3:]
+        x[2:3] = (math.cos(th), math.sin(th))
+        qp[:] = x
         pin.computeJointJacobiansTimeVariation(model, data, qp, qd)
         m = self.m
         if m == 6:

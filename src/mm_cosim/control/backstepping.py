@@ -45,6 +45,9 @@ class BacksteppingLaw(TaskSpaceLaw):
         self.K1, self.K2 = float(K1), float(K2)
         self.observer = FastDisturbanceObserver(K3) if K3 > 0 else None
         self._pending = None
+        self._Z = np.zeros((3, 7))
+        self._Z[2, 6] = 1.0
+        self._Zf = self._Z.reshape(-1)  # flat view
 
     def reset(self) -> None:
         if self.observer is not None:
@@ -86,11 +89,10 @@ class BacksteppingLaw(TaskSpaceLaw):
         M = T.M
         obs = self.observer
         if obs is None:
-            s_in = [z0, z1, z2, y0, y1, y2, -K2] @ G
-            return (M @ s_in + T.h).tolist()
-        # rows: s_in, e2, qd
-        X = [[z0, z1, z2, y0, y1, y2, -K2], [y0, y1, y2, 0.0, 0.0, 0.0, -1.0],
-             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]] @ G
+            return (M @ ([z0, z1, z2, y0, y1, y2, -K2] @ G) + T.h).tolist()
+        # Z G: rows s_in = Jᵀ z + J̇ᵀ y - K2 qd, e2 = Jᵀ y - qd, qd; then (Z G) M (M symmetric)
+        self._Zf[:14] = (z0, z1, z2, y0, y1, y2, -K2, y0, y1, y2, 0.0, 0.0, 0.0, -1.0)
+        X = self._Z @ G
         Ms, _, Mqd = (X @ M).tolist()
         Mprev_qd = Mqd if obs.M_prev is None else (obs.M_prev @ qd).tolist()
         tau_hat = obs.estimate_list(Mqd, M)

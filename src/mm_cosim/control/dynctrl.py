@@ -148,15 +148,21 @@ class MecanumAllocation:
     def wheel_joint_list(self, sigma) -> tuple[list, list]:
         """:meth:`wheel_joint` on a list ``sigma`` (3 + n floats)."""
         lw = self.tau_wheel_max
+        nlw = -lw
         s0, s1, s2 = sigma[0], sigma[1], sigma[2]
-        tw = [min(max(a * s0 + b * s1 + c * s2, -lw), lw) for a, b, c in self._Btp_rows]
-        tj = [min(max(x, -lj), lj) for x, lj in zip(sigma[3:], self.tau_joint_max.tolist())]
+        tw = []
+        for a, b, c in self._Btp_rows:
+            x = a * s0 + b * s1 + c * s2
+            tw.append(lw if x > lw else nlw if x < nlw else x)
+        tj = [lj if x > lj else -lj if x < -lj else x for x, lj in zip(sigma[3:], self.tau_joint_max.tolist())]
         return tw, tj
 
     def applied_list(self, tw, tj) -> list:
         """:meth:`applied` on lists."""
         w0, w1, w2, w3 = tw
-        return [a * w0 + b * w1 + c * w2 + d * w3 for a, b, c, d in self._Bt_rows] + list(tj)
+        out = [a * w0 + b * w1 + c * w2 + d * w3 for a, b, c, d in self._Bt_rows]
+        out.extend(tj)
+        return out
 
 
 class TaskSpaceLaw:
