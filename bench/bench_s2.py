@@ -1,64 +1,41 @@
-"""Benchmark: S2 uncertain run (JR2-3R, adaptive backstepping, h = 1 ms) through the master.
+"""Benchmark: S2 uncertain run (JR2-3R, adaptive backstepping, h = 1 ms), co-simulation and
+in-process, with the per-block split, from one run of this script.
 
-Prints, all measured in this run:
-* sim time / wall time and sim time / CPU time of the full co-simulation (3 pythonfmu
-  FMUs through FMPy, Jacobi), FMUs built beforehand;
-* the split per communication step: plant, controller and trajectory blocks stepped
-  in-process (no FMI) on the inputs recorded in the full run (CPU time), and the rest
-  (master + FMI boundary) = full-run CPU per step - the three blocks.
+Prints:
+* co-simulation through the master (3 pythonfmu FMUs via FMPy, Jacobi), FMUs built
+  beforehand: sim time / wall time of the whole run and of the stepping loop;
+* the same three blocks stepped in-process without FMI (same Jacobi data flow, same
+  parameters as the co-simulation applied): sim time / wall time, and the final EE pose
+  difference to the co-simulation (a check that both ran the same system);
+* the split in us per communication step: controller, plant and trajectory (each block's
+  ``do_step`` timed in the in-process loop, wall and thread CPU time) and master + FMI
+  (co-simulation loop wall per step - in-process loop wall per step);
+* with ``--reference``: the controller block with the plain reference law
+  (:class:`~mm_cosim.control.backstepping.ReferenceBacksteppingLaw`) on the same loop.
 
-CPU time (``time.process_time``) is reported next to wall time because the machine is
-shared; the ratio that matters for real-time use is sim / wall on an idle machine.
+The load average (``os.getloadavg``) is printed before and after: the machine may be
+shared, the numbers that matter are those of an idle machine. ``--repeat`` runs both
+loops alternately and keeps the best (minimum) wall time of each.
 
-    python bench/bench_s2.py [--stop 32] [--ssv uncertain]
+    python bench/bench_s2.py [--stop 32] [--ssv uncertain] [--repeat 1] [--reference]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
 
 
-def _replay(block, inputs: dict, steps: int, h: float) -> float:
-    """CPU seconds to step ``block`` ``steps`` times with recorded ``inputs``."""
-    block.initialize(0.0)
-    t0 = time.process_time()
-    for n in range(steps):
-        for name, arr in inputs.items():
-            block.u[name][:] = arr[n]
-        block.do_step(n * h, h)
-    return time.process_time() - t0
+def _load() -> str:
+    return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--stop", type=float, default=32.0)
-    ap.add_argument("--ssv", default="uncertain")
-    ap.add_argument("--system", default="ssp/s2_adaptive_backstepping")
-    args = ap.parse_args()
-
-    from mm_cosim.control.backstepping import AdaptiveBacksteppingController
-    from mm_cosim.cosim import run_ssp
-    from mm_cosim.fmi.build import build_fmu
-    from mm_cosim.metrics import signal_matrix
+def _blocks(applied: dict, reference: bool = False):
+    from mm_cosim.control.backstepping import AdaptiveBacksteppingController, ReferenceBacksteppingLaw
     from mm_cosim.trajectories.s1s2 import S2Trajectory
     from plant_models.jr2_3r import JR23RPlant
-
-    for b in ("s2_trajectory", "adaptive_backstepping_controller", "jr2_3r_plant"):
-        build_fmu(b)
-    h = 0.001
-    w0, c0 = time.perf_counter(), time.process_time()
-    res = run_ssp(args.system, ssv=args.ssv, step=h, stop_time=args.stop)
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    steps = int(round(args.stop / h))
-    col = res.columns
-
-    def sig(name):
-        return signal_matrix(col, name)
-
-    # block parameters as the run applied them (name -> value, without the component prefix)
-    applied = {k: v["value"] for k, v in res.manifest["parameters_applied"].items()}
 
     def params(comp, cls):
         names = {p.name for p in cls.PARAMETERS}
@@ -69,27 +46,125 @@ def main() -> None:
                 out[var] = v
         return out
 
-    plant = JR23RPlant(**params("plant", JR23RPlant))
-    ctrl = AdaptiveBacksteppingController(**params("ctrl", AdaptiveBacksteppingController))
-    traj = S2Trajectory(**params("traj", S2Trajectory))
-    # inputs at step n are the outputs recorded at sample n (Jacobi)
-    t_plant = _replay(plant, {"wheel_cmd": sig("ctrl.wheel_cmd"), "joint_cmd": sig("ctrl.joint_cmd"),
-                              "payload_mass": sig("traj.payload"), "wrench": sig("traj.wrench")}, steps, h)
-    t_ctrl = _replay(ctrl, {"pose_d": sig("traj.pose_d"), "vel_d": sig("traj.vel_d"), "acc_d": sig("traj.acc_d"),
-                            "eta": sig("plant.eta_meas"), "xi": sig("plant.xi_meas"),
-                            "ee_pose": sig("plant.ee_pose_meas")}, steps, h)
-    t_traj = _replay(traj, {}, steps, h)
+    class ReferenceController(AdaptiveBacksteppingController):
+        def make_law(self, model):
+            return ReferenceBacksteppingLaw(model, self.p["K1"], self.p["K2"], self.p["K3"])
+
+        def do_step(self, t, h):
+            u = self.u
+            sigma = self.law.sigma(u["pose_d"][:3], u["vel_d"][:3], u["acc_d"][:3],
+                                   u["eta"], u["xi"], u["ee_pose"][:3], h)
+            tw, tj = self.alloc.wheel_joint(sigma)
+            self.law.applied(self.alloc.applied(tw, tj))
+            self.y["wheel_cmd"][:] = tw
+            self.y["joint_cmd"][:] = tj
+
+    ccls = ReferenceController if reference else AdaptiveBacksteppingController
+    return (S2Trajectory(**params("traj", S2Trajectory)), ccls(**params("ctrl", ccls)),
+            JR23RPlant(**params("plant", JR23RPlant)))
+
+
+def in_process(applied: dict, steps: int, h: float, reference: bool = False):
+    """(loop wall s, per-block wall s (traj, ctrl, plant), final EE pose): Jacobi, every
+    block reads the others' outputs at t, then all step to t + h."""
+    traj, ctrl, plant = _blocks(applied, reference)
+    for b in (traj, ctrl, plant):
+        b.initialize(0.0)
+    tu, cu, pu = traj.u, ctrl.u, plant.u
+    ty, cy, py = traj.y, ctrl.y, plant.y
+    clock, cpu = time.perf_counter, time.thread_time
+    t_tr = t_ct = t_pl = 0.0
+    c_tr = c_ct = c_pl = 0.0
+    w0, cpu0 = clock(), cpu()
+    for k in range(steps):
+        t = k * h
+        cu["pose_d"][:] = ty["pose_d"]
+        cu["vel_d"][:] = ty["vel_d"]
+        cu["acc_d"][:] = ty["acc_d"]
+        cu["eta"][:] = py["eta_meas"]
+        cu["xi"][:] = py["xi_meas"]
+        cu["ee_pose"][:] = py["ee_pose_meas"]
+        pu["wheel_cmd"][:] = cy["wheel_cmd"]
+        pu["joint_cmd"][:] = cy["joint_cmd"]
+        pu["payload_mass"][:] = ty["payload"]
+        pu["wrench"][:] = ty["wrench"]
+        a, ca = clock(), cpu()
+        traj.do_step(t, h)
+        b, cb = clock(), cpu()
+        ctrl.do_step(t, h)
+        c, cc = clock(), cpu()
+        plant.do_step(t, h)
+        d, cd = clock(), cpu()
+        t_tr += b - a
+        t_ct += c - b
+        t_pl += d - c
+        c_tr += cb - ca
+        c_ct += cc - cb
+        c_pl += cd - cc
+    wall, cpu_all = clock() - w0, cpu() - cpu0
+    return wall, (t_tr, t_ct, t_pl), py["ee_pose"].copy(), cpu_all, (c_tr, c_ct, c_pl)
+
+
+def cosim(system: str, ssv: str, stop: float, h: float):
+    from mm_cosim.cosim import run_ssp
+
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = run_ssp(system, ssv=ssv, step=h, stop_time=stop)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    loop = float(res.manifest.get("loop_time_s", wall))
+    ee = np.array([res.columns[f"plant.ee_pose[{i}]"][-1] for i in range(1, 7)])
+    applied = {k: v["value"] for k, v in res.manifest["parameters_applied"].items()}
+    return wall, cpu, loop, ee, applied, res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--stop", type=float, default=32.0)
+    ap.add_argument("--ssv", default="uncertain")
+    ap.add_argument("--system", default="ssp/s2_adaptive_backstepping")
+    ap.add_argument("--repeat", type=int, default=1, help="alternate runs, keep the best wall time")
+    ap.add_argument("--reference", action="store_true", help="also time the plain reference controller law")
+    args = ap.parse_args()
+
+    from mm_cosim.fmi.build import build_fmu
+
+    for b in ("s2_trajectory", "adaptive_backstepping_controller", "jr2_3r_plant"):
+        build_fmu(b)
+    h = 0.001
+    steps = int(round(args.stop / h))
+    print(f"S2 {args.ssv} ({args.system}), h = {h * 1e3:g} ms, {steps} steps, sim {args.stop:g} s; "
+          f"{_load()} (before)")
+    best_co = best_ip = None
+    for _ in range(max(1, args.repeat)):
+        co = cosim(args.system, args.ssv, args.stop, h)
+        if best_co is None or co[2] < best_co[2]:
+            best_co = co
+        ip = in_process(co[4], steps, h)
+        if best_ip is None or ip[0] < best_ip[0]:
+            best_ip = ip
+    wall, cpu, loop, ee_co, applied, res = best_co
+    ip_wall, (t_tr, t_ct, t_pl), ee_ip, ip_cpu, (c_tr, c_ct, c_pl) = best_ip
     us = 1e6 / steps
-    rest = cpu - (t_plant + t_ctrl + t_traj)
-    print(f"S2 {args.ssv} ({args.system}), h = {h * 1e3:g} ms, {steps} steps, sim {args.stop:g} s")
-    print(f"  full run: wall {wall:.1f} s, CPU {cpu:.1f} s -> sim/wall {args.stop / wall:.2f}, "
-          f"sim/CPU {args.stop / cpu:.2f}")
-    print(f"  per step (CPU): plant {t_plant * us:.0f} us, controller {t_ctrl * us:.0f} us, "
-          f"trajectory {t_traj * us:.0f} us, master + FMI {rest * us:.0f} us, total {cpu * us:.0f} us")
-    print(f"  shares: plant {t_plant / cpu:.0%}, controller {t_ctrl / cpu:.0%}, trajectory {t_traj / cpu:.0%}, "
-          f"master + FMI {rest / cpu:.0%}")
+    fmi = loop - ip_wall
+    print(f"  co-simulation: wall {wall:.2f} s (loop {loop:.2f} s), CPU {cpu:.2f} s -> sim/wall "
+          f"{args.stop / wall:.2f} (loop {args.stop / loop:.2f})")
+    print(f"  in-process:    wall {ip_wall:.2f} s -> sim/wall {args.stop / ip_wall:.2f}; "
+          f"co-simulation loop / in-process {loop / ip_wall:.2f}")
+    print(f"  per step: controller {t_ct * us:.1f} us, plant {t_pl * us:.1f} us, trajectory {t_tr * us:.1f} us, "
+          f"master + FMI {fmi * us:.1f} us (co-simulation loop {loop * us:.1f} us)")
+    print(f"  per step (CPU time): controller {c_ct * us:.1f} us, plant {c_pl * us:.1f} us, "
+          f"trajectory {c_tr * us:.1f} us; in-process loop {ip_cpu * us:.1f} us, co-simulation run "
+          f"{cpu * us:.1f} us")
+    print(f"  shares of the co-simulation loop: controller {t_ct / loop:.0%}, plant {t_pl / loop:.0%}, "
+          f"trajectory {t_tr / loop:.0%}, master + FMI {fmi / loop:.0%}")
+    print(f"  final EE pose, in-process - co-simulation: max |diff| {np.abs(ee_ip - ee_co).max():.2e}")
+    if args.reference:
+        r = in_process(applied, steps, h, reference=True)
+        t_ref, c_ref = r[1][1], r[4][1]
+        print(f"  reference controller law: {t_ref * us:.1f} us per step wall, {c_ref * us:.1f} us CPU "
+              f"(fast / reference: wall {t_ct / t_ref:.3f}, CPU {c_ct / c_ref:.3f})")
     itae = np.round(res.metrics["tracking"]["position"]["itae"], 3).tolist()
-    print(f"  ITAE x/y/z {itae} (status {res.status})")
+    print(f"  ITAE x/y/z {itae} (status {res.status}); {_load()} (after)")
 
 
 if __name__ == "__main__":

@@ -79,6 +79,13 @@ class ReferenceNPIDLaw(ReferenceComputedTorqueBase):
         self.int_e = np.zeros(3)     # int mu_tilde dt (m s)
         self.int_chi = np.zeros(3)   # int chi dt (m)
 
+    def state(self) -> dict:
+        return {"int_e": self.int_e.tolist(), "int_chi": self.int_chi.tolist()}
+
+    def set_state(self, state: dict) -> None:
+        self.int_e = np.array(state["int_e"], dtype=float)
+        self.int_chi = np.array(state["int_chi"], dtype=float)
+
     def accel(self, x_d, v_d, a_d, mu, mu_dot, h):
         e, ed = x_d - mu, v_d - mu_dot
         G = self.Gamma

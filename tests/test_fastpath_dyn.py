@@ -1,0 +1,190 @@
+"""Fast paths of the dynamic (torque-level) laws against their plain reference forms.
+
+Correctness only (no timing): at 1000 random states each, the one-pass Pinocchio terms
+(:class:`mm_cosim.dynamics.FastTerms`) equal the per-quantity :class:`NominalModel`
+methods, and every fast law (S1 NPID with/without estimator, LPID, CTC; S2 backstepping,
+adaptive backstepping + observer; S4 double loop) gives the reference law's generalized
+force to 1e-9 (relative to max(1, |σ|)) over a sequence of calls, with the integrator /
+observer states carried along and equal at the end.
+"""
+import numpy as np
+import pytest
+
+from mm_cosim.control.backstepping import BacksteppingLaw, ReferenceBacksteppingLaw
+from mm_cosim.control.ctc import CTCLaw, ReferenceCTCLaw
+from mm_cosim.control.double_loop import DoubleLoopLaw, ReferenceDoubleLoopLaw
+from mm_cosim.control.dynctrl import MecanumAllocation, ReferenceTerms, terms_of
+from mm_cosim.control.jplus import jr2_kinematics
+from mm_cosim.control.lpid import LPIDLaw, ReferenceLPIDLaw
+from mm_cosim.control.npid import NPIDLaw, ReferenceNPIDLaw
+from mm_cosim.dynamics import FastTerms, NominalModel
+from mm_cosim.kinematics.robot import RobotKinematics
+
+N = 1000
+TOL = 1e-9
+
+
+def _close(a, b, what):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    scale = max(1.0, float(np.abs(b).max()))
+    err = float(np.abs(a - b).max())
+    assert err <= TOL * scale, f"{what}: |fast - reference| = {err:.3g} (scale {scale:.3g})"
+
+
+def _state(rng, desc):
+    """Random (η, ξ) around the arm's home (±1 rad), base anywhere, any heading."""
+    n = desc.n_arm
+    home = np.asarray(desc.arm.home, float)[:n]
+    eta = np.r_[rng.uniform(-2, 2, 2), rng.uniform(-np.pi, np.pi), home + rng.uniform(-1, 1, n)]
+    xi = np.r_[rng.uniform(-1, 1, 3), rng.uniform(-1.5, 1.5, n)]
+    return eta, xi
+
+
+@pytest.fixture(scope="module")
+def nm3():
+    return NominalModel("jr2_3r", param_error=0.1)
+
+
+@pytest.mark.parametrize("robot,rows", [("jr2_3r", "position"), ("jr2", "twist")])
+def test_fast_terms_equal_the_nominal_model_methods(robot, rows):
+    nm = NominalModel(robot, param_error=0.1, seed=3)   # per-body factors: the merged base body too
+    kin = RobotKinematics(nm.desc)
+    wb = jr2_kinematics(robot)[0]
+    f = nm.fast(rows)
+    rng = np.random.default_rng(1)
+    for _ in range(N):
+        eta, xi = _state(rng, nm.desc)
+        f.update(eta, xi, pose=True)
+        M = nm.M(eta)
+        _close(f.M, M, "M")
+        _close(f.h, nm.n(eta, xi) + nm.g(eta), "n + g")
+        if rows == "position":
+            _close(f.J, nm.J(eta)[:3], "J")
+            _close(f.Jd, nm.Jdot(eta, xi)[:3], "J-dot")
+        else:
+            _close(f.J, wb.jacobian(eta), "J (EE twist)")
+            # J-dot: the geometric rows along ξ, from our own chain (RobotKinematics)
+            ed = kin.J1(eta) @ xi
+            Jgd = kin.geometric_jacobian_dot(eta, ed) @ kin.J1(eta) + kin.geometric_jacobian(eta) @ kin.J1dot(eta, xi)
+            _close(f.Jd, Jgd, "J-dot (EE twist)")
+        T = kin.ee_transform(eta)
+        _close(f.p, T[:3, 3], "EE position")
+        _close(f.R, T[:3, :3], "EE rotation")
+        x = rng.normal(size=nm.dof)
+        _close(f.solve_M(x), np.linalg.solve(M, x), "M^-1 x")
+
+
+def test_fast_terms_follow_a_payload_change():
+    nm = NominalModel("jr2_3r")
+    f = nm.fast()
+    eta, xi = _state(np.random.default_rng(2), nm.desc)
+    f.update(eta, xi)
+    M0 = f.M.copy()
+    nm.set_payload(2.0)
+    f.update(eta, xi)
+    assert np.abs(f.M - M0).max() > 1e-3
+    _close(f.M, nm.M(eta), "M with payload")
+    _close(f.h, nm.n(eta, xi) + nm.g(eta), "n + g with payload")
+
+
+def test_models_without_fast_terms_use_the_reference_terms(nm3):
+    class Plain:  # only the NominalModelLike protocol
+        M, n, g, J, Jdot = nm3.M, nm3.n, nm3.g, nm3.J, nm3.Jdot
+
+    assert isinstance(terms_of(nm3), FastTerms)
+    assert isinstance(terms_of(Plain()), ReferenceTerms)
+    _compare(BacksteppingLaw(Plain(), 3.0, 3.0, 3.0), ReferenceBacksteppingLaw(nm3, 3.0, 3.0, 3.0),
+             nm3, n=100, observer=True)
+
+
+def _compare(fast, ref, nm, n=N, observer=False, seed=0):
+    """σ of both laws over ``n`` random calls; integrators/observers advance in both."""
+    rng = np.random.default_rng(seed)
+    fast.reset()
+    ref.reset()
+    kin = RobotKinematics(nm.desc)
+    moved = 0.0
+    for k in range(n):
+        eta, xi = _state(rng, nm.desc)
+        mu = kin.mu(eta)
+        x_d = mu + rng.uniform(-0.05, 0.05, 3)
+        v_d, a_d = rng.uniform(-0.3, 0.3, 3), rng.uniform(-1, 1, 3)
+        h = 1e-3
+        s_ref = ref.sigma(x_d, v_d, a_d, eta, xi, mu, h)
+        s_fast = fast.sigma(x_d, v_d, a_d, eta, xi, mu, h)
+        _close(s_fast, s_ref, f"sigma at call {k}")
+        if observer:
+            applied = s_ref + rng.normal(0.0, 5.0, s_ref.shape)   # saturation, say
+            ref.applied(applied)
+            fast.applied(applied)
+        moved = max(moved, float(np.abs(s_ref).max()))
+    assert moved > 1.0  # the laws really produced forces
+    st_f, st_r = fast.state(), ref.state()
+    assert st_f.keys() == st_r.keys()
+    for key in st_r:
+        _close(st_f[key], st_r[key], f"state {key}")
+    return st_r
+
+
+LAWS = {
+    "npid_estimator": (NPIDLaw, ReferenceNPIDLaw, dict(Gamma=3.0, Kc=20.0, gamma=1.2, Ko=20.0)),
+    "npid": (NPIDLaw, ReferenceNPIDLaw, dict(Gamma=3.0, Kc=20.0, gamma=1.2, Ko=0.0)),
+    "lpid": (LPIDLaw, ReferenceLPIDLaw, dict(Gamma=3.0, Kc=20.0)),
+    "ctc": (CTCLaw, ReferenceCTCLaw, dict(Gamma=3.0)),
+}
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_s1_fast_laws_equal_the_reference(nm3, name):
+    fast_cls, ref_cls, kw = LAWS[name]
+    st = _compare(fast_cls(nm3, **kw), ref_cls(nm3, **kw), nm3)
+    if name != "ctc":
+        assert np.abs(st["int_chi"]).max() > 0  # the integrators were exercised
+
+
+@pytest.mark.parametrize("K3", [0.0, 3.0])
+def test_s2_fast_backstepping_equals_the_reference(nm3, K3):
+    st = _compare(BacksteppingLaw(nm3, 3.0, 3.0, K3), ReferenceBacksteppingLaw(nm3, 3.0, 3.0, K3), nm3,
+                  observer=K3 > 0)
+    if K3:
+        assert np.abs(st["x3"]).max() > 0
+
+
+def test_s4_fast_double_loop_equals_the_reference():
+    """Fast J-dot is exact (Pinocchio); the reference's central difference agrees to ~1e-10."""
+    kin, _, rd = jr2_kinematics("jr2")
+    nm = NominalModel("jr2", param_error=0.1)
+    fast = DoubleLoopLaw(kin, nm, 3.0, 10.0, 10.0, inertia_floor=2e-3)
+    ref = ReferenceDoubleLoopLaw(kin, nm, 3.0, 10.0, 10.0, inertia_floor=2e-3)
+    assert fast._T is not None
+    rng = np.random.default_rng(5)
+    for k in range(N):
+        eta, xi = _state(rng, rd)
+        pose = kin.pose(eta)
+        pose_d = pose + np.r_[rng.uniform(-0.05, 0.05, 3), rng.uniform(-0.1, 0.1, 3)]
+        vel_d, acc_d = rng.uniform(-0.3, 0.3, 6), rng.uniform(-1, 1, 6)
+        s_ref = ref.sigma(pose_d, vel_d, acc_d, eta, xi)
+        s_fast = fast.sigma(pose_d, vel_d, acc_d, eta, xi)
+        _close(s_fast, s_ref, f"sigma at call {k}")
+        _close(fast.d_hat, ref.d_hat, "d_hat")
+        _close(fast.e2, ref.e2, "e2")
+        applied = s_ref + rng.normal(0.0, 5.0, 9)
+        ref.observe(applied, 0.01)
+        fast.observe(applied, 0.01)
+    _close(fast.z, ref.z, "observer z")
+
+
+def test_list_allocation_equals_the_array_allocation():
+    from mm_cosim.kinematics.mecanum import allocation_matrix
+
+    al = MecanumAllocation(allocation_matrix(0.127, 0.2225, 0.2045), 10.0, np.array([50.0, 40.0, 5.0]),
+                           health=(1.0, 0.0, 1.0, 1.0))
+    rng = np.random.default_rng(7)
+    for _ in range(N):
+        s = rng.normal(0.0, 30.0, 6)
+        tw, tj = al.wheel_joint(s)
+        tw_l, tj_l = al.wheel_joint_list(s.tolist())
+        _close(tw_l, tw, "wheel torques")
+        _close(tj_l, tj, "joint torques")
+        _close(al.applied_list(tw_l, tj_l), al.applied(tw, tj), "applied sigma")
+    assert max(abs(x) for x in tw_l) <= 10.0
