@@ -188,3 +188,28 @@ def test_list_allocation_equals_the_array_allocation():
         _close(tj_l, tj, "joint torques")
         _close(al.applied_list(tw_l, tj_l), al.applied(tw, tj), "applied sigma")
     assert max(abs(x) for x in tw_l) <= 10.0
+
+
+def test_demo_pid_scalar_clamp_equals_the_numpy_form():
+    """The demo PID (scalar clamp) against the same law written with np.clip."""
+    from mm_cosim.control.pid import PID
+
+    rng = np.random.default_rng(11)
+    pid = PID(kp=40.0, ki=20.0, kd=8.0, u_max=30.0)
+    pid.u["y"][0] = 0.1
+    pid.initialize(0.0)
+    integral, y_prev, h = 0.0, 0.1, 1e-3
+    saturated = 0
+    for _ in range(N):
+        r, y = rng.uniform(-2, 2), rng.uniform(-2, 2)
+        pid.u["r"][0], pid.u["y"][0] = r, y
+        pid.do_step(0.0, h)
+        e = r - y
+        u = 40.0 * e + 20.0 * (integral + e * h) - 8.0 * (y - y_prev) / h
+        y_prev = y
+        if abs(u) < 30.0:
+            integral += e * h
+        want = float(np.clip(u, -30.0, 30.0))
+        saturated += abs(want) == 30.0
+        _close(pid.y["u"][0], want, "PID output")
+    assert 0 < saturated < N

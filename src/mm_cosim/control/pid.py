@@ -1,8 +1,6 @@
 """Discrete PID on a scalar error, the demo controller."""
 from __future__ import annotations
 
-import numpy as np
-
 from ..blocks import Block, Param, Port
 
 
@@ -34,6 +32,8 @@ class PID(Block):
         dy = (y - self.y_prev) / h
         self.y_prev = y
         u = p["kp"] * e + p["ki"] * (self.integral + e * h) - p["kd"] * dy
-        if abs(u) < p["u_max"]:
+        u_max = p["u_max"]
+        if abs(u) < u_max:
             self.integral += e * h
-        self.y["u"][0] = float(np.clip(u, -p["u_max"], p["u_max"]))
+        # scalar clamp (np.clip costs ~10 us on a float)
+        self.y["u"][0] = u_max if u > u_max else -u_max if u < -u_max else u
