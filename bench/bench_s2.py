@@ -10,8 +10,12 @@ Prints:
 * the split in us per communication step: controller, plant and trajectory (each block's
   ``do_step`` timed in the in-process loop, wall and thread CPU time) and master + FMI
   (co-simulation loop wall per step - in-process loop wall per step);
+* each block alone: the controller on the inputs recorded in the in-process loop and the
+  trajectory, the steps in order in batches of 20 (reference law: 3, also about 1 ms),
+  best batch (what a block costs when the
+  machine's other jobs do not interrupt it);
 * with ``--reference``: the controller block with the plain reference law
-  (:class:`~mm_cosim.control.backstepping.ReferenceBacksteppingLaw`) on the same loop.
+  (:class:`~mm_cosim.control.backstepping.ReferenceBacksteppingLaw`), alone and on the loop.
 
 The load average (``os.getloadavg``) is printed before and after: the machine may be
 shared, the numbers that matter are those of an idle machine. ``--repeat`` runs both
@@ -64,9 +68,10 @@ def _blocks(applied: dict, reference: bool = False):
             JR23RPlant(**params("plant", JR23RPlant)))
 
 
-def in_process(applied: dict, steps: int, h: float, reference: bool = False):
-    """(loop wall s, per-block wall s (traj, ctrl, plant), final EE pose): Jacobi, every
-    block reads the others' outputs at t, then all step to t + h."""
+def in_process(applied: dict, steps: int, h: float, reference: bool = False, record: list | None = None):
+    """(loop wall s, per-block wall s (traj, ctrl, plant), final EE pose, loop CPU s,
+    per-block CPU s): Jacobi, every block reads the others' outputs at t, then all step to
+    t + h. ``record``: a list that receives the controller's inputs of every step."""
     traj, ctrl, plant = _blocks(applied, reference)
     for b in (traj, ctrl, plant):
         b.initialize(0.0)
@@ -84,6 +89,8 @@ def in_process(applied: dict, steps: int, h: float, reference: bool = False):
         cu["eta"][:] = py["eta_meas"]
         cu["xi"][:] = py["xi_meas"]
         cu["ee_pose"][:] = py["ee_pose_meas"]
+        if record is not None:
+            record.append(np.concatenate([cu[n] for n in CTRL_INPUTS]))
         pu["wheel_cmd"][:] = cy["wheel_cmd"]
         pu["joint_cmd"][:] = cy["joint_cmd"]
         pu["payload_mass"][:] = ty["payload"]
@@ -103,6 +110,37 @@ def in_process(applied: dict, steps: int, h: float, reference: bool = False):
         c_pl += cd - cc
     wall, cpu_all = clock() - w0, cpu() - cpu0
     return wall, (t_tr, t_ct, t_pl), py["ee_pose"].copy(), cpu_all, (c_tr, c_ct, c_pl)
+
+
+CTRL_INPUTS = ("pose_d", "vel_d", "acc_d", "eta", "xi", "ee_pose")
+
+
+def alone(block, inputs: list | None, steps: int, h: float, batch: int = 20) -> float:
+    """us per step of ``block.do_step`` alone: the steps in order (inputs replayed from
+    ``inputs``), timed in batches of ``batch`` steps, best batch (filters the other jobs of
+    a shared machine; the port copies are outside the timed batches)."""
+    block.initialize(0.0)
+    clock = time.perf_counter
+    best = float("inf")
+    names = [(n, len(block.u[n])) for n in CTRL_INPUTS] if inputs is not None else []
+    for k0 in range(0, steps - batch + 1, batch):
+        rows = []
+        for k in range(k0, k0 + batch):
+            if inputs is not None:
+                row, i = inputs[k], 0
+                vals = []
+                for n, size in names:
+                    vals.append((n, row[i:i + size]))
+                    i += size
+                rows.append(vals)
+        t0 = clock()
+        for j, k in enumerate(range(k0, k0 + batch)):
+            if rows:
+                for n, v in rows[j]:
+                    block.u[n][:] = v
+            block.do_step(k * h, h)
+        best = min(best, clock() - t0)
+    return best / batch * 1e6
 
 
 def cosim(system: str, ssv: str, stop: float, h: float):
@@ -139,7 +177,8 @@ def main() -> None:
         co = cosim(args.system, args.ssv, args.stop, h)
         if best_co is None or co[2] < best_co[2]:
             best_co = co
-        ip = in_process(co[4], steps, h)
+        rec: list = []
+        ip = in_process(co[4], steps, h, record=rec)
         if best_ip is None or ip[0] < best_ip[0]:
             best_ip = ip
     wall, cpu, loop, ee_co, applied, res = best_co
@@ -158,6 +197,13 @@ def main() -> None:
     print(f"  shares of the co-simulation loop: controller {t_ct / loop:.0%}, plant {t_pl / loop:.0%}, "
           f"trajectory {t_tr / loop:.0%}, master + FMI {fmi / loop:.0%}")
     print(f"  final EE pose, in-process - co-simulation: max |diff| {np.abs(ee_ip - ee_co).max():.2e}")
+    traj, ctrl, _ = _blocks(applied)
+    a_ctrl, a_traj = alone(ctrl, rec, steps, h), alone(traj, None, steps, h)
+    line = f"  alone (best batch of 20 steps (reference: 3), inputs replayed): controller {a_ctrl:.1f} us, trajectory {a_traj:.1f} us"
+    if args.reference:
+        a_ref = alone(_blocks(applied, reference=True)[1], rec, steps, h, batch=3)  # ~1 ms batches too
+        line += f", reference controller law {a_ref:.1f} us (fast / reference {a_ctrl / a_ref:.3f})"
+    print(line)
     if args.reference:
         r = in_process(applied, steps, h, reference=True)
         t_ref, c_ref = r[1][1], r[4][1]
