@@ -8,7 +8,6 @@ constant ``delta`` leaves the steady error ``delta / Gamma^2``.
 """
 from __future__ import annotations
 
-import numpy as np
 
 from ..blocks import Param
 from .dynctrl import (COMMON_PARAMS, ComputedTorqueBase, DynamicControllerBlock,
