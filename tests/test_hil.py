@@ -371,7 +371,8 @@ def test_estop_command_and_signal_path(session):
     res = estop(CFG, bus=s.xbus)  # what `mm-cosim hil CONFIG --estop` does, from a third party
     assert set(res.values()) == {"quick stop"}
     assert all(st == CiA402State.QUICK_STOP_ACTIVE for st in s.emu.states())
-    with pytest.raises(HILError, match="drive left operation.*QUICK_STOP"):
+    # the master sees the third party's SDO requests to its drives (bus supervision)
+    with pytest.raises(HILError, match=r"foreign frame on owned id 0x601 \(SDO request to node 1"):
         s.step()
     # the SIGINT/SIGTERM handler's action
     s2 = session()

@@ -1,8 +1,12 @@
 """``mm-cosim emulate-drives CONFIG.toml``: run the drive emulator of a HIL config.
 
-Serves the config's drives (CiA 402 or ODrive nodes driving the ``[emulator] plant``) on
-a python-can-remote bus on 127.0.0.1 (``[emulator] serve``) until SIGINT/SIGTERM or
-``--duration``. A master in another process connects with ``[bus] interface = "remote"``.
+Serves the config's drives (CiA 402 or ODrive nodes driving the ``[emulator] plant``)
+until SIGINT/SIGTERM or ``--duration``, on the bus the config's master uses:
+
+* ``[bus] interface = "uds"`` (shipped configs): the private Unix-socket bus named by
+  ``[bus] channel`` (mode 0600, same user only; :mod:`mm_cosim.hil.udsbus`);
+* ``[bus] interface = "remote"``: python-can-remote on ``[emulator] serve``
+  (127.0.0.1:PORT; any local user can join it).
 """
 from __future__ import annotations
 
@@ -23,7 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="plant parameter (repeatable; wins over [emulator.params])")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    p.add_argument("--serve", metavar="127.0.0.1:PORT", help="override [emulator] serve")
+    p.add_argument("--serve", metavar="127.0.0.1:PORT",
+                   help="override [emulator] serve (interface remote only)")
     p.set_defaults(func=run)
 
 
@@ -35,14 +40,25 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.serve:
         cfg.emulator["serve"] = args.serve
+    iface = cfg.bus.get("interface")
     serve = cfg.emulator.get("serve")
-    if not serve:
-        raise ConfigError("no [emulator] serve address: a separate emulator process needs an "
-                          "inter-process bus (e.g. serve = \"127.0.0.1:54701\")", source=cfg.source,
-                          element="[emulator] serve")
-    if str(serve).rpartition(":")[0] not in ("127.0.0.1", "localhost", "::1"):
+    if args.serve and str(serve).rpartition(":")[0] not in ("127.0.0.1", "localhost", "::1"):
         raise ConfigError(f"serve on the loopback address only, got {serve!r}", source=cfg.source,
                           element="--serve")
+    if iface == "uds":
+        from ..hil.udsbus import socket_path
+
+        where = f"uds {socket_path(cfg.bus.get('channel'))} (mode 0600)"
+    elif iface == "remote":
+        if not serve:
+            raise ConfigError("[bus] interface = \"remote\" needs an [emulator] serve address "
+                              "(e.g. serve = \"127.0.0.1:54701\")", source=cfg.source,
+                              element="[emulator] serve")
+        where = f"ws://{serve}/ (virtual channel {cfg.emulator.get('virtual_channel', 'mm_cosim_hil')})"
+    else:
+        raise ConfigError(f"a separate emulator process needs an inter-process bus: [bus] interface "
+                          f"\"uds\" (private Unix socket) or \"remote\", got {iface!r}",
+                          source=cfg.source, element="[bus] interface")
     params = {}
     for k, v in parse_assignments(args.param).items():
         try:
@@ -62,8 +78,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         emu.start()
         print(f"emulating {len(emu.nodes)} {cfg.protocol_name} drives ({cfg.mode} mode), plant "
-              f"{emu.plant_spec}, on ws://{serve}/ (virtual channel "
-              f"{cfg.emulator.get('virtual_channel', 'mm_cosim_hil')})", flush=True)
+              f"{emu.plant_spec}, on {where}", flush=True)
         stop.wait(args.duration)
     finally:
         emu.stop()

@@ -221,6 +221,13 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
     }
     if step_rejection:
         m["rejected_steps"] = getattr(ex, "rejected_steps", 0)
+    for u in ex.units:  # units that report their own status (the HIL adapter: real time, drives)
+        info = getattr(u.participant, "manifest_info", None)
+        if callable(info):
+            try:
+                m.setdefault("hil", {})[u.name] = info()
+            except Exception:  # noqa: BLE001 - informative only
+                pass
     if pacer is not None and hasattr(pacer, "log"):
         try:  # the HIL pacer's own summary (lateness/compute percentiles, misses)
             log = pacer.log

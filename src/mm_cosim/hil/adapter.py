@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -93,6 +95,7 @@ class HILParticipant(Participant):
         self._build_variables()
         self.proto = None
         self.timing = TimingLog(period_s or float("nan"))
+        self.paced = False
         self.saturation_counts = np.zeros(len(cfg.drives), dtype=np.int64)
         self.misses = 0
         self._consecutive = 0
@@ -103,6 +106,8 @@ class HILParticipant(Participant):
         self._old_handlers: dict[int, Any] = {}
         self.error: str | None = None
         self.estop_reason: str | None = None
+        #: name of the signal asking to stop (set by the handler, acted on by do_step)
+        self.stop_requested: str | None = None
 
     # -- description -----------------------------------------------------------------
     def _robot_limits(self) -> dict[str, Any]:
@@ -119,37 +124,35 @@ class HILParticipant(Participant):
         self._vars: dict[str, VariableInfo] = {}
         vr = 0
 
-        def add(name, size, causality, unit="1", desc="", type_="Real", start=None, variability="continuous"):
+        def add(port, causality, start=None):
             nonlocal vr
-            names = [name] if size == 1 else [f"{name}[{i}]" for i in range(1, size + 1)]
             first = vr
-            for nm in names:
-                self._vars[nm] = VariableInfo(nm, vr, type_, causality, variability, unit, start, desc)
+            for nm, unit in zip(port.names(), port.element_units()):
+                self._vars[nm] = VariableInfo(nm, vr, "Real", causality, "continuous", unit, start,
+                                              port.description)
                 vr += 1
             return slice(first, vr)
 
+        from plant_models.mobile_manipulator import plant_ports
+
+        from ..blocks import Port
+
+        # the plant's own port table (same names, sizes and units as the plant FMU),
+        # then the adapter's extras
+        ins, outs = plant_ports(nj)
+        ins = ins + (Port("pose_ext", 3, description="external base pose x, y (m), psi (rad); used with "
+                          "[session] external_pose", units=("m", "m", "rad")),)
+        outs = outs + (Port("drive_state", nd, "1", "DriveState code per drive (config order)"),
+                       Port("hil_bus_s", 1, "s", "bus round trip of the step"),
+                       Port("hil_lateness_s", 1, "s", "step start lateness (paced runs)"),
+                       Port("hil_saturated", 1, "1", "number of drives clamped this step"))
         self._in = {}
-        for nm, size, unit, desc in (("wheel_cmd", 4, "1", "wheel command: rad/s or N m"),
-                                     ("joint_cmd", nj, "1", "joint command: rad/s or N m"),
-                                     ("payload_mass", 1, "kg", "payload (unused on hardware)"),
-                                     ("wrench", 6, "1", "external wrench (unused on hardware)"),
-                                     ("pose_ext", 3, "1", "external base pose x, y, psi")):
-            self._in[nm] = add(nm, size, "input", unit, desc, start=0.0)
+        for port in ins:
+            self._in[port.name] = add(port, "input", start=0.0)
         self._n_in = vr
         self._out = {}
-        for nm, size, unit, desc in (("eta", m, "1", "x, y, psi, joint angles"),
-                                     ("xi", m, "1", "u, v, r, joint rates"),
-                                     ("wheel_angle", 4, "rad", "wheel angles since arm"),
-                                     ("wheel_speed", 4, "rad/s", "wheel speeds"),
-                                     ("ee_pose", 6, "1", "end-effector pose (FK of eta)"),
-                                     ("eta_meas", m, "1", "= eta (encoders)"),
-                                     ("xi_meas", m, "1", "= xi (encoders)"),
-                                     ("ee_pose_meas", 6, "1", "= ee_pose"),
-                                     ("drive_state", nd, "1", "DriveState per drive"),
-                                     ("hil_bus_s", 1, "s", "bus round trip of the step"),
-                                     ("hil_lateness_s", 1, "s", "step start lateness (paced runs)"),
-                                     ("hil_saturated", 1, "1", "drives clamped this step")):
-            self._out[nm] = add(nm, size, "output", unit, desc)
+        for port in outs:
+            self._out[port.name] = add(port, "output")
         self._params: dict[str, Any] = {}
         self._param_vr: dict[int, tuple[str, type]] = {}
         if self.plant_class is not None:
@@ -216,7 +219,11 @@ class HILParticipant(Participant):
         can_log = None
         if self.log_dir is not None and self.cfg.can_log != "none":
             can_log = self.log_dir / f"can_traffic.{self.cfg.can_log}"
-        self.proto = cls(self.cfg, self.bus, period_s=self.period_s or 1e-3, limits=self.limits,
+        if not self.period_s:
+            raise ConfigError(f"{self.name}: the step size is unknown at arm time; pass period_s "
+                              "(make_replacement takes it from --step or the SSD's default experiment)",
+                              source=self.cfg.source, element="step")
+        self.proto = cls(self.cfg, self.bus, period_s=self.period_s, limits=self.limits,
                          can_log=can_log, master_heartbeat=self.master_heartbeat)
         self.proto.open()
 
@@ -285,11 +292,28 @@ class HILParticipant(Participant):
         self._old_handlers.clear()
 
     def _on_signal(self, signum, frame) -> None:
+        """Only sets a flag: the control loop runs the stop sequence at its next check
+        (start and end of every step), owning no bus lock. A second signal pushes the
+        drives' stop frames out through the lock-free path and interrupts the process.
+        Nothing here logs or takes a lock (the interrupted code may hold it)."""
         name = signal.Signals(signum).name
-        self.emergency_stop(f"e-stop ({name})")
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        raise HILError(f"e-stop ({name}): drives quick-stopped and disabled")
+        if self.stop_requested is None:
+            self.stop_requested = name
+            return
+        n = self.proto.force_stop() if self.proto is not None else 0
+        try:
+            os.write(2, f"\n{name} again: {n} stop frames sent to the drives (lock-free); "
+                        "interrupting\n".encode())
+        except OSError:
+            pass
+        raise KeyboardInterrupt
+
+    def _check_stop(self) -> None:
+        name = self.stop_requested
+        if name is not None and self.estop_reason is None:
+            self.emergency_stop(f"e-stop ({name})")
+            self.error = f"e-stop ({name}): drives quick-stopped and disabled"
+            raise HILError(f"{self.name}: {self.error}")
 
     def emergency_stop(self, reason: str = "e-stop") -> None:
         """Quick stop then disable every drive now (signal handlers, CLI)."""
@@ -322,10 +346,13 @@ class HILParticipant(Participant):
         n = self._n
         if self.proto is None or not self._armed:
             raise HILError(f"{self.name}: do_step before arming")
-        if self.period_s is None or abs(h - self.period_s) > 1e-12:
-            self.period_s = h
-            self.timing.period_s = h
-            self.proto.set_period(h)
+        self._check_stop()
+        if abs(h - self.period_s) > 1e-12 * max(1.0, h):
+            # the drives were armed with the run's step (0x1006); no SDO inside the loop
+            self._fail_safe()
+            self.error = (f"step size {h:g} s differs from the {self.period_s:g} s the drives were "
+                          "armed with")
+            raise HILError(f"{self.name}: {self.error}")
         pacer = active_pacer()
         late = float("nan")
         missed = False
@@ -334,6 +361,7 @@ class HILParticipant(Participant):
                 t_call - pacer.last_wake < max(0.5, 10 * h):
             late = pacer.log.lateness[-1]
             missed = pacer.log.miss[-1]
+            self.paced = True
             self.timing.factor = pacer.factor
             self.timing.deadline_s = pacer.deadline_s
         if missed:
@@ -383,6 +411,7 @@ class HILParticipant(Participant):
             pacer.mark_compute(t_end - t_call - fb.bus_s)
         self._fb_prev = fb
         self._n += 1
+        self._check_stop()
 
     def _update_outputs(self, fb, h: float, first: bool = False) -> None:
         theta = fb.position[self._widx] - self._wheel0
@@ -424,6 +453,45 @@ class HILParticipant(Participant):
         if self.proto is not None:
             self.proto.shutdown()
         self._write_logs()
+        if self._armed:
+            print(f"HIL {self.name}: {self.summary_line()}", file=sys.stderr, flush=True)
+
+    def status(self) -> dict[str, Any]:
+        """The session's honest status (manifest ``hil.<name>``, ``hil_session.json``):
+        ``real_time`` True only for a paced run without a deadline miss (None: unpaced),
+        misses, lateness p50/p99, how the drives ended, foreign frames, the error."""
+        tsum = self.timing.summary()
+        proto = self.proto
+        drives = "not armed"
+        if self._armed and proto is not None:
+            drives = {True: "disabled", False: "not confirmed disabled",
+                      None: "disabled"}[proto.disabled_confirmed]
+        return {"real_time": (self.misses == 0) if self.paced else None,
+                "deadline_policy": self.policy.value, "deadline_misses": self.misses,
+                "steps": self._n, "lateness_p50_s": tsum.get("lateness_s_p50"),
+                "lateness_p99_s": tsum.get("lateness_s_p99"), "lateness_max_s": tsum.get("lateness_s_max"),
+                "compute_p50_s": tsum.get("compute_s_p50"), "compute_p99_s": tsum.get("compute_s_p99"),
+                "bus_p50_s": tsum.get("bus_s_p50"), "bus_p99_s": tsum.get("bus_s_p99"),
+                "drives": drives, "stop": self.estop_reason,
+                "foreign_frames": list(proto.foreign_frames[:20]) if proto is not None else [],
+                "error": self.error}
+
+    #: the master's manifest takes this (``hil`` section) from every unit that has it
+    manifest_info = status
+
+    def summary_line(self) -> str:
+        st = self.status()
+        ms = lambda v: "-" if v is None else f"{v * 1e3:.3f} ms"  # noqa: E731
+        end = f"drives {st['drives']}" + (f" after {st['stop']}" if st["stop"] else "")
+        if st["real_time"] is None:
+            rt = "not paced"
+        elif st["real_time"]:
+            rt = f"real time held (0 deadline misses in {st['steps']} steps"
+            rt += f", lateness p50 {ms(st['lateness_p50_s'])}, p99 {ms(st['lateness_p99_s'])})"
+        else:
+            rt = (f"REAL TIME LOST: {st['deadline_misses']} of {st['steps']} deadlines missed, lateness "
+                  f"p50 {ms(st['lateness_p50_s'])}, p99 {ms(st['lateness_p99_s'])} (policy {st['deadline_policy']})")
+        return f"{end}; {rt}"
 
     def _write_logs(self) -> None:
         if self.log_dir is None:
@@ -442,7 +510,7 @@ class HILParticipant(Participant):
                 "emcy": [{"node_id": n, "code": f"0x{c:04X}", "text": t}
                          for n, c, t in (self.proto.emcy_log if self.proto else [])],
                 "fault": self.proto.fault if self.proto else None, "error": self.error,
-                "estop": self.estop_reason, "timing": self.timing.summary()}
+                "estop": self.estop_reason, "timing": self.timing.summary(), "status": self.status()}
         (self.log_dir / "hil_session.json").write_text(json.dumps(info, indent=2, default=str))
 
     def free(self) -> None:

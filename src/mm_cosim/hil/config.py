@@ -3,9 +3,9 @@
 A config file has these tables (see ``hil/jr2_cia402_emulated.toml`` for a full example)::
 
     [session]   component, robot, deadline_policy, max_misses, cpu_affinity, can_log,
-                feedback_timeout_ms, real_time
+                feedback_timeout_ms, real_time, external_pose, speed_margin
     [bus]       python-can's own keys, passed to ``can.Bus(**bus)``: interface, channel,
-                bitrate, ... (socketcan, pcan, kvaser, virtual, remote, ...)
+                bitrate, ... (socketcan, pcan, kvaser, virtual, uds, remote, ...)
     [protocol]  name ("cia402" | "odrive" | an entry point of ``mm_cosim.drive_protocols``),
                 mode ("velocity" | "torque"), protocol-specific keys (eds, dbc, heartbeat ...)
     [limits]    command saturation overriding the robot description: wheel_speed,
@@ -14,8 +14,9 @@ A config file has these tables (see ``hil/jr2_cia402_emulated.toml`` for a full 
     [geometry]  wheel_radius, lx, ly (m; half wheelbase / half track) for odometry
     [[drives]]  name, node_id, axis ("wheel" | "joint"), index (1-based),
                 counts_per_rev, rated_torque (N m), sign (+1/-1)
-    [emulator]  plant (block name), serve ("127.0.0.1:PORT" for a separate process),
-                virtual_channel, [emulator.params] plant parameters
+    [emulator]  plant (block name), serve ("127.0.0.1:PORT", only for [bus] interface
+                "remote"; with "uds" the emulator serves the [bus] channel), virtual_channel,
+                step_ms, heartbeat_ms, [emulator.params] plant parameters
 
 Relative file names (EDS, DBC) are resolved against the config file's folder.
 Every error is a :class:`ConfigError` naming the file and the key.
@@ -77,6 +78,8 @@ class HILConfig:
     real_time: float | None = 1.0
     emulator: dict[str, Any] = field(default_factory=dict)
     external_pose: bool = False
+    #: measured speed above the limit by more than this fraction -> safe stop
+    speed_margin: float = 0.10
 
     @property
     def protocol_name(self) -> str:
@@ -166,7 +169,7 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
                               source=src, element=k)
     ses = raw.get("session", {})
     session_keys = ("component", "robot", "deadline_policy", "max_misses", "cpu_affinity", "can_log",
-                    "feedback_timeout_ms", "real_time", "external_pose")
+                    "feedback_timeout_ms", "real_time", "external_pose", "speed_margin")
     for k in ses:
         if k not in session_keys:
             raise ConfigError(f"unknown key; valid: {', '.join(session_keys)}", source=src,
@@ -178,8 +181,8 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
         raise ConfigError("missing 'interface' (python-can interface name, e.g. virtual, "
                           "socketcan, pcan, kvaser)", source=src, element="[bus]")
     if bus["interface"] == "udp_multicast":
-        raise ConfigError("udp_multicast is not allowed (it leaves the host); use 'remote' "
-                          "on 127.0.0.1 for a separate emulator process", source=src,
+        raise ConfigError("udp_multicast is not allowed (it leaves the host); use 'uds' "
+                          "(private Unix socket) for a separate emulator process", source=src,
                           element="[bus] interface")
     prot = dict(raw.get("protocol", {}))
     mode = str(prot.get("mode", "velocity"))
@@ -247,7 +250,11 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
         real_time=None if rt is None else float(rt),
         emulator=dict(raw.get("emulator", {})),
         external_pose=_get(ses, "external_pose", bool, False, src, "session"),
+        speed_margin=_get(ses, "speed_margin", float, 0.10, src, "session"),
     )
+    if not 0 <= cfg.speed_margin < 10:
+        raise ConfigError(f"speed_margin is a fraction (0.1 = 10 %), got {cfg.speed_margin}",
+                          source=src, element="[session] speed_margin")
     if cfg.can_log not in ("asc", "blf", "none"):
         raise ConfigError(f"can_log must be asc, blf or none, got {cfg.can_log!r}", source=src,
                           element="[session] can_log")
@@ -276,6 +283,6 @@ def open_bus(cfg: HILConfig):
         raise ConfigError(f"cannot use bus {kw}: {e}", source=cfg.source, element="[bus]") from e
     except (can.CanError, OSError) as e:
         hint = ""
-        if kw.get("interface") == "remote":
+        if kw.get("interface") in ("remote", "uds"):
             hint = f" (is `mm-cosim emulate-drives {cfg.source}` running?)"
         raise HILError(f"{cfg.source}: cannot open CAN bus {kw}: {e}{hint}") from e

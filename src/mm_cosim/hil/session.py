@@ -50,6 +50,18 @@ def _out_from_argv(argv: list[str]) -> Path | None:
     return None
 
 
+def _step_from_argv(argv: list[str]) -> float | None:
+    for i, a in enumerate(argv):
+        v = argv[i + 1] if a == "--step" and i + 1 < len(argv) else (
+            a.split("=", 1)[1] if a.startswith("--step=") else None)
+        if v is not None:
+            try:
+                return float(v)
+            except ValueError:
+                return None
+    return None
+
+
 def _plant_class(comp, cfg: HILConfig):
     src = str(getattr(comp, "source", ""))
     stem = Path(src).name
@@ -64,7 +76,7 @@ def _plant_class(comp, cfg: HILConfig):
 
 
 def make_replacement(config_path, system_description=None, *, bus=None, out_dir=None,
-                     master_heartbeat: bool = True, signals: bool = True
+                     master_heartbeat: bool = True, signals: bool = True, step: float | None = None
                      ) -> tuple[str, HILParticipant]:
     """``(component_name, participant)`` for the master's ``replace=``.
 
@@ -73,7 +85,8 @@ def make_replacement(config_path, system_description=None, *, bus=None, out_dir=
     connector of the replaced component exists on the adapter and to pick up the
     plant's parameters; ``bus``: a caller-owned ``can.BusABC`` (library use);
     ``out_dir``: where the CAN and timing logs go (default: ``--out`` of the command
-    line, else ``hil-logs/...``).
+    line, else ``hil-logs/...``); ``step``: the run's step size, written to the drives
+    once at arm (default: ``--step`` of the command line, else the SSD's default experiment).
     """
     cfg = config_path if isinstance(config_path, HILConfig) else load_config(config_path)
     system = getattr(system_description, "system", system_description)
@@ -85,9 +98,9 @@ def make_replacement(config_path, system_description=None, *, bus=None, out_dir=
                               + ", ".join(_component_names(system)), source=cfg.source,
                               element="[session] component")
     plant_class = _plant_class(comp, cfg) if comp is not None else None
-    period = None
+    period = step if step is not None else _step_from_argv(sys.argv)
     de = getattr(system_description, "default_experiment", None)
-    if de is not None and getattr(de, "step", None):
+    if period is None and de is not None and getattr(de, "step", None):
         period = float(de.step)
     if out_dir is None:
         out_dir = _out_from_argv(sys.argv)
@@ -120,19 +133,9 @@ def estop(config_path, *, bus=None) -> dict[int, str]:
     own = bus is None
     bus = bus or open_bus(cfg)
     try:
-        if cfg.protocol_name == "cia402":
-            from .protocols.cia402 import DEFAULT_EDS
-            from .protocols.cia402 import estop as _estop
-
-            eds = cfg.path("eds") if "eds" in cfg.protocol else DEFAULT_EDS
-            return _estop(bus, [d.node_id for d in cfg.drives], eds)
         from .protocols import get_protocol
 
-        cls = get_protocol(cfg.protocol_name, cfg.source)
-        if not hasattr(cls, "estop"):
-            raise ConfigError(f"protocol {cfg.protocol_name} has no e-stop command", source=cfg.source,
-                              element="[protocol] name")
-        return cls.estop(cfg, bus)
+        return get_protocol(cfg.protocol_name, cfg.source).estop(cfg, bus)
     finally:
         if own:
             bus.shutdown()

@@ -9,9 +9,14 @@ deterministic; the step size comes from the master (CiA 402: object 0x1006) or f
 ``[emulator] step_ms``.
 
 Transport: in-process on the ``virtual`` bus (pass ``bus=``, or ``[emulator]
-virtual_channel``), or for a separate process ``[emulator] serve = "127.0.0.1:PORT"``:
-a python-can-remote server on the loopback address backed by a virtual channel that the
-emulator itself joins (no multicast, never 0.0.0.0).
+virtual_channel``); for a separate process, with ``[bus] interface = "uds"`` (the
+default of the shipped configs) the emulator serves the private Unix-socket bus
+(:mod:`mm_cosim.hil.udsbus`) named by ``[bus] channel``; with ``interface = "remote"``
+it serves python-can-remote on ``[emulator] serve = "127.0.0.1:PORT"`` (loopback only;
+kept for users who want it: any local user can join it).
+
+Time: the emulated drives supervise on ``time.monotonic()``; a frame's time stamp is
+converted to it (:meth:`DriveEmulator.frame_time`).
 
 Fault injection (tests, demos): :meth:`inject_emcy`, :meth:`inject_bus_error`,
 :meth:`go_silent`.
@@ -86,6 +91,7 @@ class DriveEmulator:
         self._server = None
         self._server_thread = None
         self._stop = threading.Event()
+        self._mono_stamps = False
         self._tick_thread: threading.Thread | None = None
         self.silent = False
         self.stall_end = 0.0
@@ -112,11 +118,21 @@ class DriveEmulator:
     def start(self) -> "DriveEmulator":
         emu = self.cfg.emulator
         if self.bus is None:
-            channel = str(emu.get("virtual_channel", "mm_cosim_hil"))
-            serve = emu.get("serve")
-            if serve:
-                self._start_server(str(serve), channel)
-            self.bus = can.Bus(interface="virtual", channel=channel)
+            if self.cfg.bus.get("interface") == "uds":
+                from ..udsbus import UnixSocketBus
+
+                try:
+                    self.bus = UnixSocketBus(channel=self.cfg.bus.get("channel"), serve=True)
+                except (can.CanError, OSError) as e:
+                    raise ConfigError(f"cannot serve the uds bus: {e}", source=self.cfg.source,
+                                      element="[bus] channel") from e
+            else:
+                channel = str(emu.get("virtual_channel", "mm_cosim_hil"))
+                serve = emu.get("serve")
+                if serve:
+                    self._start_server(str(serve), channel)
+                self.bus = can.Bus(interface="virtual", channel=channel)
+        self._mono_stamps = bool(getattr(self.bus, "MONOTONIC_TIMESTAMPS", False))
         # build the plant now: a plant initialized later (GIL-bound) would stall the bus
         # threads while heartbeats are supervised
         self.ensure_initialized()
@@ -148,10 +164,19 @@ class DriveEmulator:
     #: after a stall, time for the bus threads to deliver what queued up meanwhile
     STALL_GRACE_S = 0.02
 
+    def frame_time(self, timestamp: float | None) -> float:
+        """A received frame's time stamp on ``time.monotonic()`` (the uds bus stamps with
+        it; virtual/remote stamp with ``time.time()``); now if missing or implausible."""
+        now = time.monotonic()
+        if not timestamp:
+            return now
+        t = timestamp if self._mono_stamps else timestamp - (time.time() - now)
+        return t if -1.0 < now - t < 5.0 else now
+
     def _ticker(self) -> None:
-        prev = time.time()
+        prev = time.monotonic()
         while not self._stop.wait(self.tick_s):
-            now = time.time()  # wall clock, like the frames' time stamps
+            now = time.monotonic()  # the clock of frame_time
             if now - prev > self.STALL_S:
                 # a real drive's firmware does not stall; the emulator's supervision clock
                 # restarts after its own stall instead of blaming the master for it

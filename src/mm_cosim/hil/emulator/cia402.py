@@ -176,15 +176,15 @@ class CiA402DriveNode:
     def _on_master_hb(self, can_id, data, timestamp) -> None:
         master, _ = self.consumer()
         if can_id == 0x700 + master:
-            # the frame's own time stamp (wall clock): a busy emulator that handles the
-            # frame late must not see a heartbeat gap that was not on the bus
-            self.last_master_hb = timestamp if timestamp else time.time()
+            # the frame's own time stamp: a busy emulator that handles the frame late must
+            # not see a heartbeat gap that was not on the bus
+            self.last_master_hb = self.host.frame_time(timestamp)
 
     def heartbeat_alive(self, now: float | None = None) -> bool:
         master, ms = self.consumer()
         if not master or not ms or self.last_master_hb is None:
             return False
-        now = time.time() if now is None else now
+        now = time.monotonic() if now is None else now
         return (now - self.last_master_hb) <= ms / 1e3
 
     def tick(self, now: float) -> None:

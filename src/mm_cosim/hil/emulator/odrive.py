@@ -89,7 +89,7 @@ class ODriveAxisNode:
                 self._fault(0x1, "closed loop refused: command watchdog not configured")
                 return
             self.state = CLOSED_LOOP
-            self.last_feed = time.time()
+            self.last_feed = time.monotonic()
         elif req == IDLE:
             self.state = IDLE
 
@@ -97,7 +97,7 @@ class ODriveAxisNode:
         self.control_mode = int(self._decode("Set_Controller_Mode", msg)["Control_Mode"])
 
     def _feed(self, msg) -> None:
-        self.last_feed = msg.timestamp or time.time()
+        self.last_feed = self.host.frame_time(msg.timestamp)
 
     def _on_vel(self, msg) -> None:
         self.target = float(self._decode("Set_Input_Vel", msg)["Input_Vel"]) * TWO_PI

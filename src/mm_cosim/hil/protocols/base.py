@@ -36,6 +36,7 @@ import can
 import numpy as np
 
 from ...errors import HILError, HILTimeoutError
+from ..canlog import CanLog, SessionClock
 from ..config import HILConfig
 
 log = logging.getLogger(__name__)
@@ -64,48 +65,75 @@ class Feedback:
 
 
 class TappedBus(can.BusABC):
-    """A ``BusABC`` wrapping the caller's bus: logs sent and received frames, counts
-    frames whose id is not expected (``is_known(arbitration_id)`` false), reports error
-    frames through ``on_error(msg)``. The wrapped bus is not shut down here (the caller
-    owns it)."""
+    """A ``BusABC`` wrapping the caller's bus (which it does not shut down).
 
-    def __init__(self, inner: can.BusABC, *, writer=None, is_known=None, on_error=None):
+    * every frame sent and received is stamped with the session clock
+      (:class:`~..canlog.SessionClock`) and queued to the CAN log without a lock;
+    * every received frame goes through ``screen(msg) -> bool`` first (bus supervision:
+      the protocol latches a fault for a foreign frame on an owned id or a wrong DLC and
+      returns False); frames whose id is not expected (``is_known`` false) are counted
+      and dropped; error frames go to ``on_error(msg)``;
+    * sends take a lock only for an inner bus that is not thread-safe (python-can-remote's
+      websocket); :meth:`force_send` never takes one (second Ctrl-C path).
+    """
+
+    def __init__(self, inner: can.BusABC, *, canlog: CanLog | None = None, clock: SessionClock | None = None,
+                 is_known=None, on_error=None, screen=None):
         self.inner = inner
-        self.writer = writer
-        self._wlock = threading.Lock()
-        self._slock = threading.Lock()
+        self.canlog = canlog
+        self.clock = clock or (canlog.clock if canlog is not None else SessionClock())
+        self._mono_stamps = bool(getattr(inner, "MONOTONIC_TIMESTAMPS", False))
+        threadsafe = getattr(inner, "THREAD_SAFE_SEND", False) or \
+            type(inner).__name__ in ("VirtualBus", "SocketcanBus")
+        self._slock = None if threadsafe else threading.Lock()
         self.is_known = is_known or (lambda _id: True)
         self.on_error = on_error
+        self.screen = screen
         self.unknown_frames = 0
         self.unknown_ids: dict[int, int] = {}
+        self.sent = 0
         self.channel_info = f"tap({getattr(inner, 'channel_info', '?')})"
         super().__init__(channel=getattr(inner, "channel", None))
 
-    def _log(self, msg: can.Message) -> None:
-        if self.writer is not None:
-            with self._wlock:
-                try:
-                    self.writer.on_message_received(msg)
-                except Exception:  # a log failure must never stop the drives
-                    log.exception("CAN log write failed")
-
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        # one sender at a time: the heartbeat thread and the control loop share the bus,
-        # and some interfaces (python-can-remote's websocket) are not thread-safe
-        with self._slock:
+        ts = self.clock.now()  # before the frame leaves: a reply is never stamped earlier
+        if self._slock is None:
             self.inner.send(msg, timeout)
-        self._log(can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
-                              is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                              dlc=msg.dlc, data=msg.data, is_rx=False, channel=msg.channel))
+        else:
+            with self._slock:
+                self.inner.send(msg, timeout)
+        self.sent += 1
+        if self.canlog is not None:
+            self.canlog.record(msg, ts, False)
+
+    def force_send(self, msgs) -> int:
+        """Send frames bypassing every lock (signal handler, second Ctrl-C); never raises.
+        Returns the number of frames handed to the bus."""
+        n = 0
+        for m in msgs:
+            ts = self.clock.now()
+            try:
+                self.inner.send(m, 0.01)
+            except Exception:  # noqa: BLE001 - best effort, the drives' own timeouts follow
+                continue
+            n += 1
+            if self.canlog is not None:
+                self.canlog.record(m, ts, False)
+        return n
 
     def _recv_internal(self, timeout):
         msg = self.inner.recv(timeout)
         if msg is None:
             return None, False
-        self._log(msg)
+        ts = self.clock.from_monotonic(msg.timestamp) if self._mono_stamps and msg.timestamp \
+            else self.clock.now()
+        if self.canlog is not None:
+            self.canlog.record(msg, ts, True)
         if msg.is_error_frame:
             if self.on_error is not None:
                 self.on_error(msg)
+            return None, False
+        if self.screen is not None and not self.screen(msg):
             return None, False
         if not self.is_known(msg.arbitration_id):
             self.unknown_frames += 1
@@ -114,16 +142,18 @@ class TappedBus(can.BusABC):
         return msg, False
 
     def close_log(self) -> None:
-        with self._wlock:
-            if self.writer is not None:
-                try:
-                    self.writer.stop()
-                finally:
-                    self.writer = None
+        if self.canlog is not None:
+            self.canlog.close()
 
     def shutdown(self) -> None:  # the caller owns ``inner``
         self.close_log()
         super().shutdown()
+
+
+def describe_frame(msg: can.Message) -> str:
+    """``0x181 [6] 27 02 00 00 00 00`` (id, DLC, data; ``RTR`` for a remote frame)."""
+    body = "RTR" if msg.is_remote_frame else bytes(msg.data).hex(" ")
+    return f"0x{msg.arbitration_id:03X} [{msg.dlc}] {body}".rstrip()
 
 
 def describe_error_frame(msg: can.Message) -> str:
@@ -195,6 +225,17 @@ class DriveProtocol(ABC):
         self._arming = False
         self._cycles = 0
         self.emcy_log: list[tuple[int, int, str]] = []  # (node_id, code, text)
+        #: bus supervision: ids this master sends on (id -> what), expected DLC of the
+        #: frames it receives (id -> DLC); filled by the protocol's __init__
+        self.owned: dict[int, str] = {}
+        self.expected_dlc: dict[int, int] = {}
+        self.foreign_frames: list[str] = []
+        self.speed_margin = float(getattr(cfg, "speed_margin", 0.10))
+        self.limits = None
+        self.clock = SessionClock()
+        self.canlog: CanLog | None = None
+        self._force_frames: list[can.Message] = []
+        self.disabled_confirmed: bool | None = None
         for k in cfg.protocol:
             if k not in ("name", "mode") + self.KEYS:
                 from ...errors import ConfigError
@@ -226,19 +267,59 @@ class DriveProtocol(ABC):
 
     # -- life cycle --------------------------------------------------------------
     def open(self) -> None:
-        writer = None
         if self.can_log_path is not None:
-            self.can_log_path.parent.mkdir(parents=True, exist_ok=True)
-            writer = can.Logger(str(self.can_log_path))
-        self.bus = TappedBus(self.user_bus, writer=writer, is_known=self.is_known_id,
-                             on_error=self._on_error_frame)
+            self.canlog = CanLog(self.can_log_path, self.clock)
+        self.bus = TappedBus(self.user_bus, canlog=self.canlog, clock=self.clock,
+                             is_known=self.is_known_id, on_error=self._on_error_frame,
+                             screen=self._screen)
         self._open()
+
+    # -- bus supervision (receive threads) -------------------------------------------
+    def owned_kind(self, msg: can.Message) -> str | None:
+        """What this master sends on ``msg``'s id (None: not an owned id); a protocol
+        whose drives answer on an owned id (ODrive RTR) overrides this."""
+        return self.owned.get(msg.arbitration_id)
+
+    def _screen(self, msg: can.Message) -> bool:
+        """False (and a latched fault) for a frame the master must not accept."""
+        what = self.owned_kind(msg)
+        if what is not None:
+            text = (f"foreign frame on owned id 0x{msg.arbitration_id:03X} ({what}): "
+                    f"{describe_frame(msg)} -- another node or process sends on an id of this master")
+            self.foreign_frames.append(text)
+            self.latch_fault(text)
+            return False
+        dlc = self.expected_dlc.get(msg.arbitration_id)
+        if dlc is not None and msg.dlc != dlc and not msg.is_remote_frame:
+            text = (f"wrong DLC on 0x{msg.arbitration_id:03X} ({self.frame_name(msg.arbitration_id)}): "
+                    f"{describe_frame(msg)}, expected DLC {dlc}")
+            self.foreign_frames.append(text)
+            self.latch_fault(text)
+            return False
+        return True
+
+    def frame_name(self, arbitration_id: int) -> str:
+        """Human name of a received frame id (for error messages)."""
+        return f"id 0x{arbitration_id:03X}"
+
+    def stop_frames(self) -> list[can.Message]:
+        """Frames that quick-stop then disable every drive without any exchange (sent by
+        :meth:`force_stop`); built at arm time. Default: none."""
+        return []
+
+    def force_stop(self) -> int:
+        """Second Ctrl-C: push the stop frames out now, lock-free; never raises."""
+        if self.bus is None or not self._force_frames:
+            return 0
+        return self.bus.force_send(self._force_frames)
 
     def arm(self) -> None:
         """Configure, start the heartbeat, enable; raise HILError if a drive refuses."""
         self._arming = True
         try:
             self._configure()
+            self._verify()
+            self._force_frames = self.stop_frames()
             if self.master_heartbeat and self.heartbeat_period_s() > 0:
                 msg = self._heartbeat_message()
                 if msg is not None:
@@ -335,27 +416,39 @@ class DriveProtocol(ABC):
                for nid, s in zip(self.node_ids, fb.state) if int(s) != DriveState.ENABLED]
         if bad:
             self.latch_fault("drive left operation: " + "; ".join(bad))
+        lim = self.limits
+        if lim is not None:
+            over = np.flatnonzero(np.abs(fb.velocity) > lim.speed * (1 + self.speed_margin))
+            if over.size:
+                i = int(over[0])
+                self.latch_fault(
+                    f"{self.drive_label(self.node_ids[i])}: measured speed {abs(fb.velocity[i]):.3f} rad/s "
+                    f"above its limit {lim.speed[i]:.3f} rad/s by more than {self.speed_margin:.0%}")
         self._check_heartbeats()
 
-    def safe_stop(self, reason: str | None = None) -> None:
-        """Quick stop to all drives, then disable. Idempotent; never raises."""
+    def safe_stop(self, reason: str | None = None, *, normal: bool = False) -> None:
+        """Quick stop to all drives, then disable. Idempotent; never raises.
+        ``normal``: the end of a run (logged as "drives disabled", not as a safe stop)."""
         if self._stopped or self.bus is None:
             return
         self._stopped = True
         self.armed = False
-        log.warning("HIL safe stop: %s", reason)
+        if not normal:
+            log.warning("HIL safe stop: %s", reason)
         for step in (self._quick_stop, self._disable):
             try:
                 step()
             except Exception as e:  # the bus may be gone: keep going, drives time out
                 log.error("safe stop step %s failed: %s", step.__name__, e)
+        if normal and self.disabled_confirmed is not False:
+            log.info("HIL: drives disabled")
 
     def shutdown(self) -> None:
         """Idempotent: safe stop (if not done), stop heartbeat, close hooks and the log."""
         if self._closed:
             return
         self._closed = True
-        self.safe_stop("shutdown")
+        self.safe_stop("end of run", normal=True)
         if self._heartbeat is not None:
             self._heartbeat.stop()
         try:
@@ -368,6 +461,12 @@ class DriveProtocol(ABC):
     def __enter__(self):
         self.open()
         return self
+
+    @classmethod
+    def estop(cls, cfg, bus) -> dict[int, str]:
+        """Quick-stop every drive of ``cfg`` now, from any process (no session needed);
+        node id -> outcome ("quick stop" when confirmed or sent). ``mm-cosim hil --estop``."""
+        raise HILError(f"protocol {cls.name} has no e-stop command")
 
     def __exit__(self, *exc):
         self.shutdown()
@@ -388,6 +487,9 @@ class DriveProtocol(ABC):
 
     @abstractmethod
     def _configure(self) -> None: ...
+
+    def _verify(self) -> None:
+        """Read back what ``_configure`` wrote (limits, mode); HILError on a difference."""
 
     @abstractmethod
     def _enable(self) -> None: ...

@@ -35,14 +35,47 @@ import canopen
 import numpy as np
 
 from ...errors import ConfigError, HILError
+from . import ids
 from .base import DriveProtocol, DriveState, Feedback
 
 log = logging.getLogger(__name__)
 
 DEFAULT_EDS = Path(__file__).resolve().parents[4] / "hil" / "cia402_drive.eds"
-SYNC_ID = 0x080
-MODE_PROFILE_VELOCITY = 3
-MODE_CYCLIC_SYNC_TORQUE = 10
+SYNC_ID = ids.SYNC
+MODE_PROFILE_VELOCITY = ids.MODE_PROFILE_VELOCITY
+MODE_CYCLIC_SYNC_TORQUE = ids.MODE_CYCLIC_SYNC_TORQUE
+
+
+class PdoLayout:
+    """Byte layout of one PDO: object-dictionary variables in mapping order.
+
+    The master builds it from the objects it maps (``ids.RPDO1_*``, ``ids.TPDO1/2``), the
+    emulated drive from the mapping parameters the master wrote (0x1600/0x1A00): both
+    encode and decode with the same class and the EDS's data types."""
+
+    def __init__(self, variables):
+        self.vars = list(variables)
+        self.index = [v.index for v in self.vars]
+        self._spans = []
+        off = 0
+        for v in self.vars:
+            nb = len(v) // 8
+            self._spans.append((off, off + nb))
+            off += nb
+        self.size = off
+
+    @classmethod
+    def from_od(cls, od, indexes) -> "PdoLayout":
+        return cls(od[i] for i in indexes)
+
+    def decode(self, data) -> list[int]:
+        data = bytes(data)
+        if len(data) < self.size:
+            raise ValueError(f"PDO of {len(data)} bytes, mapping needs {self.size}")
+        return [v.decode_raw(data[a:b]) for v, (a, b) in zip(self.vars, self._spans)]
+
+    def encode(self, values) -> bytes:
+        return b"".join(v.encode_raw(int(x)) for v, x in zip(self.vars, values))
 
 
 class CiA402State(enum.Enum):
@@ -166,7 +199,17 @@ class CiA402Protocol(DriveProtocol):
         self._index = {nid: i for i, nid in enumerate(self.node_ids)}
         self._known: set[int] = set()
         for k in self.node_ids:
-            self._known |= {0x180 + k, 0x280 + k, 0x580 + k, 0x700 + k, 0x080 + k}
+            self._known |= {ids.tpdo(1, k), ids.tpdo(2, k), ids.sdo_tx(k), ids.heartbeat(k), ids.emcy(k)}
+        # bus supervision: what this master sends, what its drives' frames must look like
+        self.owned = {ids.NMT: "NMT", ids.SYNC: "SYNC",
+                      ids.heartbeat(self.master_id): f"heartbeat of master node {self.master_id}"}
+        for k in self.node_ids:
+            for n in range(1, 5):
+                self.owned[ids.rpdo(n, k)] = f"RPDO{n} of {self.drive_label(k)}"
+            self.owned[ids.sdo_rx(k)] = f"SDO request to {self.drive_label(k)}"
+            self.expected_dlc[ids.emcy(k)] = 8
+            self.expected_dlc[ids.heartbeat(k)] = 1
+            # TPDO lengths from the mapping (set once the EDS is read, see _open)
         self._cw = int(Controlword.SHUTDOWN)
         self._cond = threading.Condition()
         self._rx = np.zeros((self.n, 2), dtype=bool)
@@ -188,9 +231,16 @@ class CiA402Protocol(DriveProtocol):
         return self.hb_period
 
     def _heartbeat_message(self) -> can.Message:
-        return can.Message(arbitration_id=0x700 + self.master_id, data=[0x05], is_extended_id=False)
+        return can.Message(arbitration_id=ids.heartbeat(self.master_id), data=[ids.HEARTBEAT_OPERATIONAL],
+                           is_extended_id=False)
 
     # -- hooks ---------------------------------------------------------------
+    def frame_name(self, arbitration_id: int) -> str:
+        k = ids.node_of(arbitration_id)
+        kind = {ids.emcy(k): "EMCY", ids.tpdo(1, k): "TPDO1", ids.tpdo(2, k): "TPDO2",
+                ids.heartbeat(k): "heartbeat", ids.sdo_tx(k): "SDO response"}.get(arbitration_id, "frame")
+        return f"{kind} of {self.drive_label(k)}"
+
     def _open(self) -> None:
         self.network = canopen.Network(self.bus)
         self.network.NOTIFIER_CYCLE = 0.1
@@ -205,15 +255,18 @@ class CiA402Protocol(DriveProtocol):
             node.sdo.MAX_RETRIES = 0
             self.network.add_node(node)
             node.emcy.add_callback(self._make_emcy_cb(d.node_id))
-            self.network.subscribe(0x700 + d.node_id, self._on_heartbeat)
-            self.network.subscribe(0x180 + d.node_id, self._on_tpdo1)
-            self.network.subscribe(0x280 + d.node_id, self._on_tpdo2)
+            self.network.subscribe(ids.heartbeat(d.node_id), self._on_heartbeat)
+            self.network.subscribe(ids.tpdo(1, d.node_id), self._on_tpdo1)
+            self.network.subscribe(ids.tpdo(2, d.node_id), self._on_tpdo2)
             self.nodes.append(node)
         del od_cache
         od = self.nodes[0].object_dictionary
-        self._od_sw, self._od_pos = od[0x6041], od[0x6064]
-        self._od_vel, self._od_trq = od[0x606C], od[0x6077]
-        self._od_cw, self._od_tv, self._od_tt = od[0x6040], od[0x60FF], od[0x6071]
+        self._rpdo = PdoLayout.from_od(od, ids.RPDO1_VELOCITY if self.velocity_mode else ids.RPDO1_TORQUE)
+        self._tpdo1 = PdoLayout.from_od(od, ids.TPDO1)
+        self._tpdo2 = PdoLayout.from_od(od, ids.TPDO2)
+        for k in self.node_ids:
+            self.expected_dlc[ids.tpdo(1, k)] = self._tpdo1.size
+            self.expected_dlc[ids.tpdo(2, k)] = self._tpdo2.size
 
     def _make_emcy_cb(self, node_id: int):
         def cb(err):
@@ -226,23 +279,21 @@ class CiA402Protocol(DriveProtocol):
         return cb
 
     def _on_heartbeat(self, can_id, data, timestamp) -> None:
-        i = self._index.get(can_id - 0x700)
-        if i is not None and data and data[0] == 0x00:  # boot-up message
+        i = self._index.get(ids.node_of(can_id))
+        if i is not None and data and data[0] == ids.HEARTBEAT_BOOTUP:  # boot-up message
             self._booted[i] = True
         elif i is not None and data:
             self._hb_seen[i] = time.perf_counter()
             self._hb_state[i] = data[0]
 
     def _on_tpdo1(self, can_id, data, timestamp) -> None:
-        i = self._index[can_id - 0x180]
-        self._sw[i] = self._od_sw.decode_raw(bytes(data[0:2]))
-        self._pos[i] = self._od_pos.decode_raw(bytes(data[2:6]))
+        i = self._index[ids.node_of(can_id)]
+        self._sw[i], self._pos[i] = self._tpdo1.decode(data)
         self._mark(i, 0)
 
     def _on_tpdo2(self, can_id, data, timestamp) -> None:
-        i = self._index[can_id - 0x280]
-        self._vel[i] = self._od_vel.decode_raw(bytes(data[0:4]))
-        self._trq[i] = self._od_trq.decode_raw(bytes(data[4:6]))
+        i = self._index[ids.node_of(can_id)]
+        self._vel[i], self._trq[i] = self._tpdo2.decode(data)
         self._mark(i, 1)
 
     def _mark(self, i: int, k: int) -> None:
@@ -266,7 +317,7 @@ class CiA402Protocol(DriveProtocol):
         lim = self.limits
         # reset node: drives restart from their EDS defaults and boot up pre-operational
         self._booted = np.zeros(self.n, dtype=bool)
-        self.network.nmt.send_command(0x81)
+        self.network.nmt.send_command(ids.NMT_RESET_NODE)
         t_end = time.perf_counter() + self.boot_timeout
         while not self._booted.all() and time.perf_counter() < t_end:
             time.sleep(0.002)
@@ -274,30 +325,19 @@ class CiA402Protocol(DriveProtocol):
             raise HILError("no boot-up after NMT reset within "
                            f"{self.boot_timeout:.1f} s from " + ", ".join(
                                self.drive_label(k) for k, b in zip(self.node_ids, self._booted) if not b))
+        self._written = []
         for i, (d, node) in enumerate(zip(self.drives, self.nodes)):
-            self._sdo_write(node, 0x6040, None, int(Controlword.DISABLE_VOLTAGE))
-            self._sdo_write(node, 0x6060, None,
-                            MODE_PROFILE_VELOCITY if self.velocity_mode else MODE_CYCLIC_SYNC_TORQUE)
-            self._sdo_write(node, 0x1006, None, int(round(self.period_s * 1e6)))
-            self._sdo_write(node, 0x608F, 1, int(d.counts_per_rev))
-            self._sdo_write(node, 0x6076, None, int(round(d.rated_torque * 1e3)))
-            if lim is not None and np.isfinite(lim.speed[i]):
-                self._sdo_write(node, 0x607F, None, int(lim.speed[i] * d.counts_per_rev / (2 * np.pi)))
-            if lim is not None and np.isfinite(lim.torque[i]):
-                self._sdo_write(node, 0x6072, None,
-                                int(min(65535, round(lim.torque[i] / d.rated_torque * 1e3))))
-            # consumer heartbeat: master node id in bits 16-23, time (ms) in bits 0-15
-            self._sdo_write(node, 0x1016, 1, (self.master_id << 16) | self.consumer_ms)
-            self._sdo_write(node, 0x1017, None, self.drive_hb_ms)
+            for index, sub, value in self.settings(i):
+                self._sdo_write(node, index, sub, value)
             rp = node.rpdo[1]
             rp.clear()
             rp.cob_id = rp.predefined_cob_id
-            rp.add_variable(0x6040)
-            rp.add_variable(0x60FF if self.velocity_mode else 0x6071)
+            for o in self._rpdo.index:
+                rp.add_variable(o)
             rp.trans_type = 1
             rp.enabled = True
             tp1, tp2 = node.tpdo[1], node.tpdo[2]
-            for tp, objs in ((tp1, (0x6041, 0x6064)), (tp2, (0x606C, 0x6077))):
+            for tp, objs in ((tp1, ids.TPDO1), (tp2, ids.TPDO2)):
                 tp.clear()
                 tp.cob_id = tp.predefined_cob_id
                 for o in objs:
@@ -318,19 +358,77 @@ class CiA402Protocol(DriveProtocol):
         if missing:
             raise HILError("no heartbeat from " + ", ".join(missing))
 
+    def settings(self, i: int) -> list[tuple[int, int | None, int]]:
+        """(index, subindex, value) written to drive ``i`` at arm (and read back)."""
+        d, lim = self.drives[i], self.limits
+        out = [(ids.CONTROLWORD, None, int(Controlword.DISABLE_VOLTAGE)),
+               (ids.MODES_OF_OPERATION, None,
+                MODE_PROFILE_VELOCITY if self.velocity_mode else MODE_CYCLIC_SYNC_TORQUE),
+               (ids.COMM_CYCLE_PERIOD, None, int(round(self.period_s * 1e6))),
+               (ids.POSITION_ENCODER_RESOLUTION, 1, int(d.counts_per_rev)),
+               (ids.RATED_TORQUE, None, int(round(d.rated_torque * 1e3)))]
+        if lim is not None and np.isfinite(lim.speed[i]):
+            out.append((ids.MAX_PROFILE_VELOCITY, None, int(lim.speed[i] * d.counts_per_rev / (2 * np.pi))))
+        if lim is not None and np.isfinite(lim.torque[i]):
+            out.append((ids.MAX_TORQUE, None, int(min(65535, round(lim.torque[i] / d.rated_torque * 1e3)))))
+        # consumer heartbeat: master node id in bits 16-23, time (ms) in bits 0-15
+        out.append((ids.CONSUMER_HEARTBEAT, 1, (self.master_id << 16) | self.consumer_ms))
+        out.append((ids.PRODUCER_HEARTBEAT, None, self.drive_hb_ms))
+        return out
+
+    #: objects whose read-back must equal what was written (the controlword is not a setting)
+    VERIFIED = (ids.MODES_OF_OPERATION, ids.COMM_CYCLE_PERIOD, ids.POSITION_ENCODER_RESOLUTION,
+                ids.RATED_TORQUE, ids.MAX_PROFILE_VELOCITY, ids.MAX_TORQUE, ids.CONSUMER_HEARTBEAT,
+                ids.PRODUCER_HEARTBEAT)
+
+    def read_back(self) -> list[str]:
+        """Read every verified setting back by SDO (mode through 0x6061 modes display);
+        returns the differences, each naming drive, object, written and read value."""
+        bad = []
+        for i, node in enumerate(self.nodes):
+            for index, sub, value in self.settings(i):
+                if index not in self.VERIFIED:
+                    continue
+                rd = ids.MODES_DISPLAY if index == ids.MODES_OF_OPERATION else index
+                try:
+                    var = node.sdo[rd] if sub is None else node.sdo[rd][sub]
+                    got = var.raw
+                except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
+                    bad.append(f"{self.drive_label(node.id)}: read 0x{rd:04X} failed: {e}")
+                    continue
+                if got != value:
+                    bad.append(f"{self.drive_label(node.id)}: 0x{rd:04X}{'' if sub is None else f':{sub}'} "
+                               f"reads {got}, wrote {value}")
+        return bad
+
+    def _verify(self) -> None:
+        bad = self.read_back()
+        if bad:
+            raise HILError("drive settings differ from what was written: " + "; ".join(bad))
+
+    def stop_frames(self) -> list[can.Message]:
+        out = []
+        zero = [0] * (len(self._rpdo.index) - 1)
+        for cw in (Controlword.QUICK_STOP, Controlword.DISABLE_VOLTAGE):
+            for k in self.node_ids:
+                out.append(can.Message(arbitration_id=ids.rpdo(1, k), is_extended_id=False,
+                                       data=self._rpdo.encode([int(cw)] + zero)))
+            out.append(can.Message(arbitration_id=ids.SYNC, data=b"", is_extended_id=False))
+        return out
+
     def _enable(self) -> None:
         self.network.nmt.state = "OPERATIONAL"  # broadcast NMT start
         self._nmt_started = True
         for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION):
             for node in self.nodes:
-                self._sdo_write(node, 0x6040, None, int(cw))
+                self._sdo_write(node, ids.CONTROLWORD, None, int(cw))
         self._cw = int(Controlword.ENABLE_OPERATION)
 
     def _poll_states(self) -> list[DriveState]:
         out = []
         for node in self.nodes:
             try:
-                sw = node.sdo[0x6041].raw
+                sw = node.sdo[ids.STATUSWORD].raw
                 out.append(CiA402State.from_statusword(sw).neutral)
             except (canopen.SdoCommunicationError, canopen.SdoAbortedError):
                 out.append(DriveState.UNKNOWN)
@@ -338,15 +436,15 @@ class CiA402Protocol(DriveProtocol):
 
     def _set_period(self, period_s: float) -> None:
         for node in self.nodes:
-            self._sdo_write(node, 0x1006, None, int(round(period_s * 1e6)))
+            self._sdo_write(node, ids.COMM_CYCLE_PERIOD, None, int(round(period_s * 1e6)))
 
     def _read_feedback(self) -> Feedback:
         sw, pos, vel = [], [], []
         for node in self.nodes:
             try:
-                sw.append(node.sdo[0x6041].raw)
-                pos.append(node.sdo[0x6064].raw)
-                vel.append(node.sdo[0x606C].raw)
+                sw.append(node.sdo[ids.STATUSWORD].raw)
+                pos.append(node.sdo[ids.POSITION_ACTUAL].raw)
+                vel.append(node.sdo[ids.VELOCITY_ACTUAL].raw)
             except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
                 raise HILError(f"{self.drive_label(node.id)}: encoder read failed: {e}") from e
         states = np.array([CiA402State.from_statusword(s).neutral for s in sw], dtype=float)
@@ -355,24 +453,21 @@ class CiA402Protocol(DriveProtocol):
                         torque=np.zeros(self.n), state=states)
 
     def _write(self, targets: np.ndarray) -> None:
-        cw = self._od_cw.encode_raw(self._cw)
         if self.velocity_mode:
             counts = np.rint(targets * self._cpr / (2 * np.pi))
-            enc = self._od_tv.encode_raw
             lo, hi = -(2 ** 31), 2 ** 31 - 1
         else:
             counts = np.rint(targets / self._rated * 1e3)
-            enc = self._od_tt.encode_raw
             lo, hi = -(2 ** 15), 2 ** 15 - 1
         counts = np.clip(counts, lo, hi)
         with self._cond:
             self._rx[:] = False
-        send = self.bus.send
+        send, enc, cw = self.bus.send, self._rpdo.encode, self._cw
         for k, c in zip(self.node_ids, counts):
-            send(can.Message(arbitration_id=0x200 + k, data=cw + enc(int(c)), is_extended_id=False))
+            send(can.Message(arbitration_id=ids.rpdo(1, k), data=enc((cw, c)), is_extended_id=False))
 
     def _trigger_and_wait(self, timeout: float) -> list[int]:
-        self.bus.send(can.Message(arbitration_id=SYNC_ID, data=b"", is_extended_id=False))
+        self.bus.send(can.Message(arbitration_id=ids.SYNC, data=b"", is_extended_id=False))
         with self._cond:
             if not self._cond.wait_for(lambda: self._rx.all(), timeout):
                 return [k for k, r in zip(self.node_ids, self._rx.all(axis=1)) if not r]
@@ -419,10 +514,22 @@ class CiA402Protocol(DriveProtocol):
                 break
         else:
             log.error("drives not confirmed disabled: %s", ", ".join(bad))
+            self.disabled_confirmed = False
+        if self.disabled_confirmed is None:
+            self.disabled_confirmed = True
         try:
-            self.network.nmt.state = "PRE-OPERATIONAL"
+            # reset communication: the drives forget this session's consumer heartbeat and
+            # PDO mapping, so a process spoofing the master's heartbeat later cannot
+            # enable them without the full arming sequence
+            self.network.nmt.send_command(ids.NMT_RESET_COMMUNICATION)
         except Exception:
             pass
+
+    @classmethod
+    def estop(cls, cfg, bus) -> dict[int, str]:
+        """Quick stop (controlword by SDO) to every drive (``mm-cosim hil CONFIG --estop``)."""
+        eds = cfg.path("eds") if "eds" in cfg.protocol else DEFAULT_EDS
+        return estop(bus, [d.node_id for d in cfg.drives], eds)
 
     def _close(self) -> None:
         if self.network is not None:
@@ -448,7 +555,7 @@ def estop(bus: can.BusABC, node_ids, eds: Path | str = DEFAULT_EDS, timeout_s: f
             node.sdo.MAX_RETRIES = 0
             net.add_node(node)
             try:
-                node.sdo[0x6040].raw = int(Controlword.QUICK_STOP)
+                node.sdo[ids.CONTROLWORD].raw = int(Controlword.QUICK_STOP)
                 out[k] = "quick stop"
             except Exception as e:
                 out[k] = f"no answer ({e})"

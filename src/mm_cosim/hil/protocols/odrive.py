@@ -89,6 +89,16 @@ class ODriveProtocol(DriveProtocol):
         self._known = {(k << 5) | self.msg[m].frame_id for k in self.node_ids
                        for m in ("Heartbeat", "Get_Encoder_Estimates", "TxSdo", "Get_Torques")
                        if m in self.msg}
+        # bus supervision: the command ids this master sends; the drives' frame lengths
+        sent = ("Set_Axis_State", "Set_Input_Vel", "Set_Input_Torque", "Set_Controller_Mode",
+                "Clear_Errors", "RxSdo", "Set_Limits", "Estop", "Reboot")
+        for k in self.node_ids:
+            for m in sent:
+                if m in self.msg:
+                    self.owned[(k << 5) | self.msg[m].frame_id] = f"{m} to {self.drive_label(k)}"
+            for m in ("Heartbeat", "Get_Encoder_Estimates"):
+                self.expected_dlc[(k << 5) | self.msg[m].frame_id] = self.msg[m].length
+        self._enc_ids = {(k << 5) | self.msg["Get_Encoder_Estimates"].frame_id for k in self.node_ids}
         self._cond = threading.Condition()
         self._rx = np.zeros(self.n, dtype=bool)
         self._pos = np.zeros(self.n)
@@ -102,6 +112,24 @@ class ODriveProtocol(DriveProtocol):
 
     def is_known_id(self, arbitration_id: int) -> bool:
         return arbitration_id in self._known
+
+    def owned_kind(self, msg: can.Message) -> str | None:
+        # the encoder request (RTR) is the master's, the answer on the same id the drive's
+        if msg.arbitration_id in self._enc_ids and msg.is_remote_frame:
+            return f"Get_Encoder_Estimates request to {self.drive_label(msg.arbitration_id >> 5)}"
+        return self.owned.get(msg.arbitration_id)
+
+    def frame_name(self, arbitration_id: int) -> str:
+        cmd = arbitration_id & 0x1F
+        names = {m.frame_id: m.name for m in self.db.messages}
+        return f"{names.get(cmd, 'frame')} of {self.drive_label(arbitration_id >> 5)}"
+
+    def stop_frames(self) -> list[can.Message]:
+        zero = [self._frame("Set_Input_Vel" if self.velocity_mode else "Set_Input_Torque", k,
+                            {"Input_Vel": 0.0, "Input_Torque_FF": 0.0} if self.velocity_mode
+                            else {"Input_Torque": 0.0}) for k in self.node_ids]
+        idle = [self._frame("Set_Axis_State", k, {"Axis_Requested_State": IDLE}) for k in self.node_ids]
+        return zero + idle
 
     def _frame(self, name: str, node: int, signals: dict | None = None, remote=False) -> can.Message:
         m = self.msg[name]

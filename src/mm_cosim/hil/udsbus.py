@@ -1,0 +1,290 @@
+"""python-can interface ``uds``: a private CAN bus over a Unix domain socket.
+
+The emulator link of ``mm-cosim emulate-drives`` (registered for python-can through the
+``can.interface`` entry point, so ``can.Bus(interface="uds", channel=NAME)`` works
+anywhere python-can is used). One process serves the bus (``serve=True``: the drive
+emulator), any number of processes of the same user join it as clients; a frame sent
+by one member reaches every other member (not its sender), like a CAN bus.
+
+* Transport: ``SOCK_SEQPACKET`` (connection-oriented, one CAN frame per datagram,
+  message boundaries kept by the kernel); no TCP port, no HTTP, nothing but frames.
+* Access: the socket file is created with mode 0600 in a directory of mode 0700 owned
+  by the user (``$XDG_RUNTIME_DIR/mm-cosim/`` or ``/tmp/mm-cosim-<uid>/``); the server
+  also checks every client's kernel-verified credentials (``SO_PEERCRED``) and closes
+  connections from another uid. A datagram that is not a frame closes its connection.
+* Time: ``Message.timestamp`` is the sender's ``time.monotonic()`` (CLOCK_MONOTONIC,
+  one clock for every process of the machine), set once when the frame is sent: a reply
+  can never be stamped before its request.
+* ``channel``: a socket name (``"mm-cosim-cia402"`` -> ``<dir>/mm-cosim-cia402.sock``)
+  or an absolute path.
+
+Sending is lock-free (one ``send`` system call per frame, atomic for a datagram): it
+may be called from any thread, and from a signal handler.
+"""
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import select
+import socket
+import stat
+import struct
+import time
+from pathlib import Path
+
+import can
+
+log = logging.getLogger(__name__)
+
+#: timestamp (f64, CLOCK_MONOTONIC s), arbitration id (u32), flags (u8), dlc (u8), then data
+HEADER = struct.Struct("<dIBB")
+F_EXT, F_RTR, F_ERR, F_FD, F_BRS, F_ESI = 1, 2, 4, 8, 16, 32
+MAX_PACKET = HEADER.size + 64
+_PEERCRED = struct.Struct("3i")  # pid, uid, gid
+
+
+def socket_dir() -> Path:
+    """The user's private folder for bus sockets (created 0700; refused if not private)."""
+    rt = os.environ.get("XDG_RUNTIME_DIR")
+    d = Path(rt) / "mm-cosim" if rt and Path(rt).is_dir() else Path(f"/tmp/mm-cosim-{os.geteuid()}")
+    try:
+        d.mkdir(mode=0o700, parents=False, exist_ok=True)
+    except FileNotFoundError:
+        d.mkdir(mode=0o700, parents=True, exist_ok=True)
+    st = d.lstat()
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.geteuid() or st.st_mode & 0o077:
+        raise can.CanInitializationError(
+            f"socket folder {d} is not a private folder of uid {os.geteuid()} "
+            f"(owner {st.st_uid}, mode {stat.S_IMODE(st.st_mode):o}); remove it")
+    return d
+
+
+def socket_path(channel) -> Path:
+    """Socket file of ``channel`` (a name in :func:`socket_dir` or an absolute path)."""
+    ch = str(channel or "mm-cosim")
+    if "/" in ch:
+        return Path(ch)
+    return socket_dir() / (ch if ch.endswith(".sock") else ch + ".sock")
+
+
+def pack(msg: can.Message, timestamp: float) -> bytes:
+    flags = ((F_EXT if msg.is_extended_id else 0) | (F_RTR if msg.is_remote_frame else 0)
+             | (F_ERR if msg.is_error_frame else 0) | (F_FD if msg.is_fd else 0)
+             | (F_BRS if msg.bitrate_switch else 0) | (F_ESI if msg.error_state_indicator else 0))
+    data = b"" if msg.is_remote_frame else bytes(msg.data)
+    return HEADER.pack(timestamp, msg.arbitration_id, flags, msg.dlc) + data
+
+
+def unpack(packet: bytes, channel=None) -> can.Message:
+    """A frame from a datagram; ValueError if the datagram is not one frame."""
+    if len(packet) < HEADER.size or len(packet) > MAX_PACKET:
+        raise ValueError(f"datagram of {len(packet)} bytes is not a frame")
+    ts, arb, flags, dlc = HEADER.unpack_from(packet)
+    data = packet[HEADER.size:]
+    rtr = bool(flags & F_RTR)
+    fd = bool(flags & F_FD)
+    if flags & ~0x3F or (not rtr and len(data) != dlc) or (not fd and dlc > 8) or \
+            arb > (0x1FFFFFFF if flags & F_EXT else 0x7FF) and not flags & F_ERR:
+        raise ValueError(f"malformed frame datagram {packet[:24].hex()}")
+    return can.Message(timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & F_EXT),
+                       is_remote_frame=rtr, is_error_frame=bool(flags & F_ERR), is_fd=fd,
+                       bitrate_switch=bool(flags & F_BRS), error_state_indicator=bool(flags & F_ESI),
+                       dlc=dlc, data=data, channel=channel, check=False)
+
+
+def peer_uid(conn: socket.socket) -> int:
+    """Kernel-verified uid of a connected Unix socket's peer (SO_PEERCRED)."""
+    _, uid, _ = _PEERCRED.unpack(conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                 _PEERCRED.size))
+    return uid
+
+
+class UnixSocketBus(can.BusABC):
+    """See the module docstring. ``serve=True``: own the socket (the emulator side)."""
+
+    #: sends need no lock (TappedBus skips its send lock)
+    THREAD_SAFE_SEND = True
+    #: ``Message.timestamp`` is ``time.monotonic()``
+    MONOTONIC_TIMESTAMPS = True
+
+    def __init__(self, channel=None, *, serve: bool = False, connect_timeout: float = 2.0,
+                 **kwargs):
+        self.path = socket_path(channel)
+        self.serve = bool(serve)
+        self.channel_info = f"uds {'server' if serve else 'client'} {self.path}"
+        self.refused = 0          # server: connections closed for another uid / bad datagrams
+        self.dropped = 0          # server: frames dropped for a client that does not read
+        self._clients: tuple[socket.socket, ...] = ()
+        self._listen: socket.socket | None = None
+        self._sock: socket.socket | None = None
+        self._poll = select.poll()
+        self._fds: dict[int, socket.socket] = {}
+        if self.serve:
+            self._start_server()
+        else:
+            self._connect(connect_timeout)
+        super().__init__(channel=str(self.path), **{k: v for k, v in kwargs.items()
+                                                    if k in ("can_filters",)})
+
+    # -- set-up ------------------------------------------------------------------------
+    def _start_server(self) -> None:
+        p = self.path
+        p.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if p.exists() or p.is_symlink():
+            probe = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            try:
+                probe.connect(str(p))
+            except OSError:
+                p.unlink()  # stale socket of a dead server
+            else:
+                raise can.CanInitializationError(f"{p} is already served by another process")
+            finally:
+                probe.close()
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        old = os.umask(0o177)  # the socket file is born 0600: no window for another user
+        try:
+            s.bind(str(p))
+        finally:
+            os.umask(old)
+        os.chmod(p, 0o600)
+        s.listen(16)
+        s.setblocking(False)
+        self._listen = s
+        self._register(s)
+
+    def _connect(self, timeout: float) -> None:
+        p = self.path
+        t_end = time.monotonic() + timeout
+        while True:
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            try:
+                s.connect(str(p))
+                break
+            except (FileNotFoundError, ConnectionRefusedError) as e:
+                s.close()
+                if time.monotonic() > t_end:
+                    raise can.CanInitializationError(
+                        f"no CAN bus served at {p} ({e.strerror}); start "
+                        "`mm-cosim emulate-drives CONFIG` first") from e
+                time.sleep(0.02)
+            except PermissionError as e:
+                s.close()
+                raise can.CanInitializationError(f"not allowed to join {p}: {e.strerror} "
+                                                 "(the bus belongs to another user)") from e
+        self._sock = s
+        self._register(s)
+
+    def _register(self, s: socket.socket) -> None:
+        self._fds[s.fileno()] = s
+        self._poll.register(s.fileno(), select.POLLIN)
+
+    def _unregister(self, s: socket.socket) -> None:
+        fd = s.fileno()
+        if fd >= 0:
+            try:
+                self._poll.unregister(fd)
+            except KeyError:
+                pass
+            self._fds.pop(fd, None)
+        self._clients = tuple(c for c in self._clients if c is not s)
+        try:
+            s.close()
+        except OSError:
+            pass
+
+    def _accept(self) -> None:
+        try:
+            conn, _ = self._listen.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        uid = peer_uid(conn)
+        if uid != os.geteuid():
+            self.refused += 1
+            log.warning("uds bus %s: refused a connection from uid %d", self.path, uid)
+            conn.close()
+            return
+        conn.setblocking(True)
+        self._register(conn)
+        self._clients = self._clients + (conn,)
+
+    # -- frames -------------------------------------------------------------------------
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pkt = pack(msg, time.monotonic())
+        if self.serve:
+            self._fanout(pkt, None)
+            return
+        try:
+            self._sock.send(pkt)
+        except OSError as e:
+            raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
+
+    def _fanout(self, pkt: bytes, origin) -> None:
+        for c in self._clients:
+            if c is origin:
+                continue
+            try:
+                c.send(pkt, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                self.dropped += 1  # the client does not read: its receive queue overran
+            except OSError as e:
+                if e.errno not in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
+                    log.warning("uds bus %s: client send failed: %s", self.path, e)
+
+    def _recv_internal(self, timeout):
+        t_end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = -1 if t_end is None else max(0, int((t_end - time.monotonic()) * 1000 + 0.999))
+            try:
+                events = self._poll.poll(wait)
+            except InterruptedError:
+                events = []
+            for fd, ev in events:
+                s = self._fds.get(fd)
+                if s is None:
+                    continue
+                if s is self._listen:
+                    self._accept()
+                    continue
+                try:
+                    pkt = s.recv(MAX_PACKET + 1)
+                except OSError:
+                    pkt = b""
+                if not pkt:
+                    if s is self._sock:
+                        raise can.CanOperationError(f"uds bus {self.path}: the server closed the bus")
+                    self._unregister(s)
+                    continue
+                try:
+                    msg = unpack(pkt, channel=str(self.path))
+                except ValueError as e:
+                    self.refused += 1
+                    log.warning("uds bus %s: %s; connection closed", self.path, e)
+                    if s is self._sock:
+                        raise can.CanOperationError(str(e)) from None
+                    self._unregister(s)
+                    continue
+                if self.serve:
+                    self._fanout(pkt, s)
+                return msg, False
+            if t_end is not None and time.monotonic() >= t_end:
+                return None, False
+
+    @property
+    def n_clients(self) -> int:
+        return len(self._clients)
+
+    def shutdown(self) -> None:
+        for s in list(self._fds.values()):
+            try:
+                s.close()
+            except OSError:
+                pass
+        self._fds.clear()
+        self._clients = ()
+        if self.serve and self._listen is not None:
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
+        super().shutdown()
