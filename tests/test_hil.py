@@ -1,7 +1,7 @@
 """HIL over CAN against the drive emulator (issue 7 tests 1-7, e-stop, shutdown).
 
-Real parts only: python-can ``virtual`` bus (in-process) or python-can-remote on
-127.0.0.1 (separate master process), canopen CiA 402 nodes from ``hil/cia402_drive.eds``,
+Real parts only: python-can ``virtual`` bus (in-process) or the private ``uds`` bus
+(separate master process), canopen CiA 402 nodes from ``hil/cia402_drive.eds``,
 the real master (``run_ssp``) and, for test (1), the Exudyn ``jr2_plant``. Tests (2)-(7)
 drive the small kinematic plant (``mm_cosim.hil.devplant``) to keep the suite fast.
 """
@@ -177,7 +177,7 @@ MASTER = textwrap.dedent("""
     import sys, time, can
     from mm_cosim.hil.config import load_config
     from mm_cosim.hil.adapter import HILParticipant
-    cfg = load_config(sys.argv[1], bus_override={"interface": "remote", "channel": sys.argv[2]})
+    cfg = load_config(sys.argv[1], bus_override={"interface": "uds", "channel": sys.argv[2]})
     # consumer 80 ms with a 5 ms heartbeat: the drives must trip within 100 ms of the kill
     cfg.protocol.update(consumer_timeout_ms=80, heartbeat_period_ms=5)
     p = HILParticipant(cfg, period_s=0.01, signals=sys.argv[3] == "signals")
@@ -194,7 +194,7 @@ MASTER = textwrap.dedent("""
 
 
 def _remote_session(tmp_path, signals: bool, attempts: int = 3):
-    """Emulator served on 127.0.0.1 + a master process stepping, all drives enabled.
+    """Emulator serving the uds bus + a master process stepping, all drives enabled.
 
     On a machine shared by many test sessions a process is sometimes not scheduled for
     longer than the 80 ms consumer time, and the drives (rightly) trip before the test
@@ -209,14 +209,18 @@ def _remote_session(tmp_path, signals: bool, attempts: int = 3):
     pytest.fail(f"drives did not stay enabled before the test acted ({attempts} attempts)")
 
 
+def _uds_channel() -> str:
+    return f"test-hil-{os.getpid()}-{next(_chan)}"
+
+
 def _remote_session_once(tmp_path, signals: bool):
     cfg = _config(tmp_path)
-    port = _free_port()
-    cfg.emulator.update(serve=f"127.0.0.1:{port}", virtual_channel=f"hil_proc_{os.getpid()}_{port}")
-    emu = DriveEmulator(cfg).start()
+    ch = _uds_channel()
+    cfg.bus.update(interface="uds", channel=ch)
+    emu = DriveEmulator(cfg).start()  # serves the uds bus
     script = tmp_path / "master.py"
     script.write_text(MASTER)
-    proc = subprocess.Popen([sys.executable, str(script), str(CFG), f"127.0.0.1:{port}",
+    proc = subprocess.Popen([sys.executable, str(script), str(CFG), ch,
                              "signals" if signals else "none"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = proc.stdout.readline()
@@ -236,8 +240,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-# the killed client's socket makes python-can-remote's server thread raise BrokenPipe
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_2_sigkill_master_quick_stops_drives_within_heartbeat_timeout(tmp_path):
     emu, proc = _remote_session(tmp_path, signals=False)
     try:
@@ -259,7 +261,6 @@ def test_2_sigkill_master_quick_stops_drives_within_heartbeat_timeout(tmp_path):
         emu.stop()
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
 def test_sigterm_master_quick_stops_then_disables(tmp_path):
     emu, proc = _remote_session(tmp_path, signals=True)
     try:
@@ -500,9 +501,8 @@ def test_cli_emulate_drives_then_run_with_hil(tmp_path):
     """The shipped two-command flow (separate emulator process), on a free port."""
     if not (ROOT / "ssp" / "s3_resolved" / "SystemStructure.ssd").exists():
         pytest.skip("ssp/s3_resolved not present")
-    port = _free_port()
     cfg = tmp_path / "cia402.toml"
-    cfg.write_text(CFG.read_text().replace("54701", str(port)).replace(
+    cfg.write_text(CFG.read_text().replace('"mm-cosim-jr2-cia402"', f'"{_uds_channel()}"').replace(
         'eds = "cia402_drive.eds"', f'eds = "{ROOT / "hil" / "cia402_drive.eds"}"'))
     emu = subprocess.Popen([sys.executable, "-m", "mm_cosim.cli.main", "emulate-drives", str(cfg),
                             "--duration", "120"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -531,9 +531,8 @@ def test_cli_emulate_drives_then_run_with_hil(tmp_path):
 def test_cli_hil_alias_and_estop_errors(tmp_path, capsys):
     from mm_cosim.cli.main import main
 
-    port = _free_port()  # nothing listens there
-    cfg = tmp_path / "c.toml"
-    cfg.write_text(CFG.read_text().replace("54701", str(port)).replace(
+    cfg = tmp_path / "c.toml"  # nobody serves this uds channel
+    cfg.write_text(CFG.read_text().replace('"mm-cosim-jr2-cia402"', f'"{_uds_channel()}"').replace(
         'eds = "cia402_drive.eds"', f'eds = "{ROOT / "hil" / "cia402_drive.eds"}"'))
     assert main(["hil", str(cfg)]) == 2
     assert "name the SSP" in capsys.readouterr().err
