@@ -115,12 +115,119 @@ def hil_loop(period: float, n: int):
     return pacer, np.diff(starts) - period
 
 
+def storm_config(workdir: Path, channel: str) -> Path:
+    """The shipped CiA 402 config on a private uds channel, file names made absolute."""
+    text = (ROOT / "hil" / "jr2_cia402_emulated.toml").read_text()
+    text = text.replace('"mm-cosim-jr2-cia402"', f'"{channel}"').replace(
+        'eds = "cia402_drive.eds"', f'eds = "{ROOT / "hil" / "cia402_drive.eds"}"')
+    path = Path(workdir) / "storm.toml"
+    path.write_text(text)
+    return path
+
+
+def storm_run(workdir, sig: int, delay_s: float, *, stop_time: float = 30.0,
+              exit_limit_s: float = 2.0) -> dict:
+    """One signal-storm run: the emulator (kinematic plant) serves a uds bus in this
+    process, ``mm-cosim run ssp/s3_resolved --hil`` runs in a child process; ``delay_s``
+    after the first plant step the child gets ``sig``. Returns what happened: exit time
+    after the signal (s), return code, drive states, manifest status, logs readable."""
+    import json
+    import signal as _signal
+    import subprocess
+
+    import can
+
+    from mm_cosim.hil.config import load_config
+    from mm_cosim.hil.emulator import DriveEmulator
+
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    channel = f"storm-{os.getpid()}-{workdir.name}"
+    cfg_path = storm_config(workdir, channel)
+    cfg = load_config(cfg_path)
+    cfg.emulator.update(plant="mm_cosim.hil.devplant:KinematicPlant", params={"actuator_mode": "velocity"})
+    out = workdir / "run"
+    emu = DriveEmulator(cfg).start()
+    res: dict = {"signal": _signal.Signals(sig).name, "delay_s": delay_s}
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "mm_cosim.cli.main", "run", "ssp/s3_resolved",
+                                 "--ssv", "eight", "--stop-time", str(stop_time), "--hil", str(cfg_path),
+                                 "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        t_end = time.monotonic() + 120
+        while emu.n_steps < 1 and proc.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.005)
+        time.sleep(delay_s)
+        t_sig = time.monotonic()
+        if proc.poll() is None:
+            proc.send_signal(sig)
+        try:
+            stdout, stderr = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
+            res["hung"] = True
+        res["exit_s"] = time.monotonic() - t_sig
+        res["returncode"] = proc.returncode
+        res["steps_before_signal"] = emu.n_steps
+        time.sleep(0.05)
+        res["states"] = sorted({st.name for st in emu.states()})
+        res["stderr_tail"] = stderr[-600:]
+        man = out / "manifest.json"
+        res["status"] = json.loads(man.read_text())["status"] if man.exists() else None
+        res["results"] = (out / "timeseries.parquet").exists()
+        asc = out / "can_traffic.asc"
+        try:
+            ts = [m.timestamp for m in can.LogReader(str(asc))]
+            res["log_frames"] = len(ts)
+            res["log_monotonic"] = bool(np.all(np.diff(ts) >= 0))
+        except Exception as e:  # noqa: BLE001 - reported
+            res["log_frames"], res["log_error"] = 0, f"{type(e).__name__}: {e}"
+        res["ok"] = (res["exit_s"] <= exit_limit_s and not res.get("hung")
+                     and res["states"] == ["SWITCH_ON_DISABLED"] and res["status"] in ("incomplete", "failed")
+                     and res["results"] and res.get("log_frames", 0) > 0 and res.get("log_monotonic", False))
+    finally:
+        emu.stop()
+    return res
+
+
+def signal_storm(n: int, seed: int = 1, workdir: Path | None = None) -> int:
+    import random
+    import signal as _signal
+    import tempfile
+
+    import logging
+
+    logging.getLogger("mm_cosim.hil.emulator").setLevel(logging.ERROR)
+    rng = random.Random(seed)
+    base = Path(workdir or tempfile.mkdtemp(prefix="mm-cosim-storm-"))
+    print(f"# signal storm: {n} runs, seed {seed}, load average {os.getloadavg()[0]:.2f}")
+    fails = 0
+    exits = []
+    for i in range(n):
+        sig = rng.choice([_signal.SIGINT, _signal.SIGTERM])
+        r = storm_run(base / f"r{i:02d}", sig, rng.uniform(0.0, 1.5))
+        exits.append(r["exit_s"])
+        fails += not r["ok"]
+        print(f"run {i:2d}: {r['signal']:7s} after {r['delay_s']:.2f} s: exit {r['exit_s']:.2f} s, "
+              f"rc {r['returncode']}, drives {','.join(r['states'])}, status {r['status']}, "
+              f"log {r.get('log_frames')} frames monotonic={r.get('log_monotonic')} "
+              f"{'ok' if r['ok'] else 'FAILED ' + r['stderr_tail'][-300:]}", flush=True)
+    print(f"# {n - fails} of {n} ok; exit after signal p50 {np.percentile(exits, 50):.2f} s, "
+          f"max {max(exits):.2f} s; load average {os.getloadavg()[0]:.2f}")
+    return 1 if fails else 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--duration", type=float, default=3.0, help="seconds per variant (default 3)")
     ap.add_argument("--rate", type=float, default=500.0, help="loop rate in Hz (default 500)")
     ap.add_argument("--pin", type=int, action="append", help="pin to CPU (repeatable)")
+    ap.add_argument("--storm", type=int, metavar="N",
+                    help="signal storm: N HIL runs, SIGINT/SIGTERM at a random time (issue 15)")
     a = ap.parse_args(argv)
+    if a.storm:
+        return signal_storm(a.storm)
     if a.pin:
         from mm_cosim.hil.pacing import pin_cpu
 

@@ -214,6 +214,9 @@ class HILParticipant(Participant):
 
     # -- life cycle ------------------------------------------------------------------------
     def instantiate(self) -> None:
+        # the stop flag is armed before anything touches the bus: a signal during arming
+        # stops right after it (see exit_initialization)
+        self._install_signals()
         self.bus = self._bus_in if self._bus_in is not None else open_bus(self.cfg)
         cls = get_protocol(self.cfg.protocol_name, self.cfg.source)
         can_log = None
@@ -249,7 +252,7 @@ class HILParticipant(Participant):
         try:
             self.proto.arm()
             self._armed = True
-            self._install_signals()
+            self._check_stop()
             fb = self.proto.read_feedback()
         except BaseException:
             self._fail_safe()
