@@ -126,10 +126,11 @@ def storm_config(workdir: Path, channel: str) -> Path:
 
 
 def storm_run(workdir, sig: int, delay_s: float, *, stop_time: float = 30.0,
-              exit_limit_s: float = 2.0) -> dict:
+              exit_limit_s: float = 2.0, double: bool = False) -> dict:
     """One signal-storm run: the emulator (kinematic plant) serves a uds bus in this
     process, ``mm-cosim run ssp/s3_resolved --hil`` runs in a child process; ``delay_s``
-    after the first plant step the child gets ``sig``. Returns what happened: exit time
+    after the first plant step the child gets ``sig`` (``double``: twice, 2 ms apart, the
+    second Ctrl-C path). Returns what happened: exit time
     after the signal (s), return code, drive states, manifest status, logs readable."""
     import json
     import signal as _signal
@@ -161,6 +162,9 @@ def storm_run(workdir, sig: int, delay_s: float, *, stop_time: float = 30.0,
         t_sig = time.monotonic()
         if proc.poll() is None:
             proc.send_signal(sig)
+            if double:
+                time.sleep(0.002)
+                proc.send_signal(sig)
         try:
             stdout, stderr = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:

@@ -1,0 +1,60 @@
+"""Stop without deadlock (issue 15): SIGINT/SIGTERM during a HIL run of the real CLI.
+
+The emulator (kinematic plant) serves a private uds bus in the test process; the master
+is ``mm-cosim run ssp/s3_resolved --hil`` in a child process. A signal only sets a flag;
+the control loop runs quick stop -> disable -> logs -> results. Checked per run: the
+child exits (pytest-timeout is the hang guard: no wall-clock assertion here, the 2 s
+figure comes from ``bench/bench_hil.py --storm 30``), every drive ends SWITCH_ON_DISABLED
+(not only quick-stopped), the results folder has a manifest (status incomplete) and
+the CAN log reads back with monotonic time stamps.
+"""
+from __future__ import annotations
+
+import importlib.util
+import signal
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+if not (ROOT / "ssp" / "s3_resolved" / "SystemStructure.ssd").exists():
+    pytest.skip("ssp/s3_resolved not present", allow_module_level=True)
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_hil", ROOT / "bench" / "bench_hil.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+bench = _bench()
+
+
+def _check(r):
+    assert not r.get("hung"), r
+    assert r["states"] == ["SWITCH_ON_DISABLED"], r
+    assert r["status"] == "incomplete" and r["results"], r
+    assert r["returncode"] not in (0, None) and "e-stop" in r["stderr_tail"] or r.get("double"), r
+    assert r["log_frames"] > 0 and r["log_monotonic"], r
+
+
+# a handful of runs in the suite (seeded times); the full 30 are bench/bench_hil.py --storm 30
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig,delay", [(signal.SIGINT, 0.0), (signal.SIGTERM, 0.37),
+                                       (signal.SIGINT, 0.81), (signal.SIGTERM, 1.23)])
+def test_signal_stops_disables_and_writes(tmp_path, sig, delay):
+    r = bench.storm_run(tmp_path, sig, delay, exit_limit_s=float("inf"))
+    _check(r)
+    assert "drives disabled" in r["stderr_tail"] and f"e-stop ({signal.Signals(sig).name})" in r["stderr_tail"]
+
+
+@pytest.mark.timeout(120)
+def test_second_sigint_forces_stop_frames(tmp_path):
+    """Two Ctrl-C 2 ms apart: the second pushes quick stop + disable out lock-free."""
+    r = bench.storm_run(tmp_path, signal.SIGINT, 0.3, exit_limit_s=float("inf"), double=True)
+    r["double"] = True
+    assert not r.get("hung"), r
+    assert r["states"] == ["SWITCH_ON_DISABLED"], r
+    assert r["results"] and r["status"] == "incomplete", r
+    assert r["log_frames"] > 0 and r["log_monotonic"], r
