@@ -274,6 +274,11 @@ class DriveEmulator:
         """Drive ``node_id`` faults with EMCY ``code`` (default over-current)."""
         self.node(node_id).fault(code)
 
+    def inject_report(self, node_id: int, index: int, value: int, subindex: int = 0) -> None:
+        """Drive ``node_id`` answers SDO reads of ``index:subindex`` with ``value`` (a
+        firmware that clamps or ignores a setting; CiA 402 only)."""
+        self.node(node_id).report_override[(index, subindex)] = int(value)
+
     def inject_bus_error(self, error_class: int = 0x40) -> None:
         """Put an error frame (SocketCAN error class bits, default bus-off) on the bus."""
         self.bus.send(can.Message(is_error_frame=True, arbitration_id=error_class, dlc=8,

@@ -84,6 +84,8 @@ class CiA402DriveNode:
         self._rpdo_map = None
         self._tpdo_maps = None
         self._prev_nmt = "INITIALISING"
+        #: (index, subindex) -> value an SDO read reports instead of the stored one
+        self.report_override: dict[tuple[int, int], int] = {}
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
 
@@ -151,6 +153,9 @@ class CiA402DriveNode:
 
     # -- SDO callbacks -----------------------------------------------------------
     def _on_read(self, index, subindex, od):
+        fake = self.report_override.get((index, subindex))
+        if fake is not None:  # fault injection: firmware reports something else
+            return fake
         if index == 0x6041:
             return self.state.statusword
         if index == 0x6061:
