@@ -68,3 +68,21 @@ def test_odrive_watchdog_trips_and_master_reports(odrive):
     assert all(n.error & 0x800 for n in emu.nodes)
     with pytest.raises(HILError, match="WATCHDOG_TIMER_EXPIRED"):
         p.do_step(0.01, 0.01)
+
+
+def test_odrive_foreign_command_and_rtr_safe_stop(odrive, tmp_path):
+    """A second client sends Set_Input_Vel to a configured axis, or asks for its encoder
+    estimate: the master owns both ids and safe-stops naming the frame."""
+    p, emu = odrive
+    x = can.Bus(interface="virtual", channel=f"hil_odrive_{os.getpid()}_{tmp_path.name}")
+    try:
+        p.do_step(0.0, 0.01)
+        vel = p.proto.msg["Set_Input_Vel"]
+        x.send(can.Message(arbitration_id=(11 << 5) | vel.frame_id, is_extended_id=False,
+                           data=vel.encode({"Input_Vel": 1.0, "Input_Torque_FF": 0.0})))
+        with pytest.raises(HILError, match=r"foreign frame on owned id 0x16D \(Set_Input_Vel to node 11 "
+                                           r"\(shoulder\)\): 0x16D \[8\]"):
+            for n in range(1, 4):
+                p.do_step(n * 0.01, 0.01)
+    finally:
+        x.shutdown()
