@@ -41,6 +41,7 @@ log = logging.getLogger(__name__)
 HEADER = struct.Struct("<dIBB")
 F_EXT, F_RTR, F_ERR, F_FD, F_BRS, F_ESI = 1, 2, 4, 8, 16, 32
 MAX_PACKET = HEADER.size + 64
+_FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 _PEERCRED = struct.Struct("3i")  # pid, uid, gid
 
 
@@ -84,8 +85,10 @@ def unpack(packet: bytes, channel=None) -> can.Message:
     data = packet[HEADER.size:]
     rtr = bool(flags & F_RTR)
     fd = bool(flags & F_FD)
-    if flags & ~0x3F or (not rtr and len(data) != dlc) or (not fd and dlc > 8) or \
-            arb > (0x1FFFFFFF if flags & F_EXT else 0x7FF) and not flags & F_ERR:
+    bad = (flags & ~0x3F or (rtr and (data or fd)) or (not rtr and len(data) != dlc)
+           or dlc > 64 or (fd and dlc not in _FD_LENGTHS) or (not fd and dlc > 8)
+           or (not flags & F_ERR and arb > (0x1FFFFFFF if flags & F_EXT else 0x7FF)))
+    if bad:
         raise ValueError(f"malformed frame datagram {packet[:24].hex()}")
     return can.Message(timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & F_EXT),
                        is_remote_frame=rtr, is_error_frame=bool(flags & F_ERR), is_fd=fd,
