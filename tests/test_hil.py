@@ -170,6 +170,9 @@ def test_1b_logs_next_to_results(s3_runs):
     assert tl.n == list(range(steps)) and np.all(np.asarray(tl.bus) > 0)
     info = json.loads((logs / "hil_session.json").read_text())
     assert info["steps"] == steps and info["fault"] is None
+    # the run's manifest carries the adapter's status (unpaced here: no real-time claim)
+    st = hil.manifest["hil"]["plant"]
+    assert st["drives"] == "disabled" and st["real_time"] is None and st["steps"] == steps
 
 
 # -- (2) SIGKILL of the master process -> quick stop within the heartbeat timeout ----------
