@@ -145,7 +145,7 @@ def test_spoofed_heartbeat_and_enable_without_master_keeps_drives_disabled(tmp_p
             for d in cfg.drives:
                 node = canopen.RemoteNode(d.node_id, str(DEFAULT_EDS))
                 node.sdo.RESPONSE_TIMEOUT = 0.1
-                node.sdo.MAX_RETRIES = 0
+                node.sdo.MAX_RETRIES = 1  # canopen counts attempts: 0 would retry forever
                 net.add_node(node)
                 for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION):
                     try:

@@ -65,8 +65,12 @@ class ODriveAxisNode:
                          ("Set_Input_Vel", self._on_vel), ("Set_Input_Torque", self._on_torque),
                          ("Set_Limits", self._on_limits), ("RxSdo", self._on_sdo),
                          ("Clear_Errors", self._on_clear), ("Estop", self._on_estop),
-                         ("Get_Encoder_Estimates", self._on_request), ("Reboot", self._on_reboot)):
-            h.subscribe(self._id(name), fn)
+                         ("Get_Encoder_Estimates", self._on_request), ("Reboot", self._on_reboot),
+                         ("Get_Version", self._on_version)):
+            try:
+                h.subscribe(self._id(name), fn)
+            except KeyError:
+                pass  # a DBC without this message
 
     def detach(self) -> None:
         self.hb_period = float("inf")
@@ -130,6 +134,15 @@ class ODriveAxisNode:
             h._odrive_requested.clear()
             h.request_reset()
         self._heartbeat()
+
+    #: what Get_Version reports (emulated firmware 0.6.9, hardware 3.6-56V)
+    VERSION = {"Protocol_Version": 2, "Hw_Version_Major": 3, "Hw_Version_Minor": 6,
+               "Hw_Version_Variant": 56, "Fw_Version_Major": 0, "Fw_Version_Minor": 6,
+               "Fw_Version_Revision": 9, "Fw_Version_Unreleased": 0}
+
+    def _on_version(self, msg) -> None:
+        if msg.is_remote_frame:
+            self._send("Get_Version", self.VERSION)
 
     def _on_clear(self, msg) -> None:
         self.error = 0

@@ -252,7 +252,7 @@ class CiA402Protocol(DriveProtocol):
             except Exception as e:
                 raise ConfigError(f"cannot read EDS: {e}", source=str(self.eds)) from e
             node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
-            node.sdo.MAX_RETRIES = 0
+            node.sdo.MAX_RETRIES = 1  # canopen counts attempts: 0 would retry forever
             self.network.add_node(node)
             node.emcy.add_callback(self._make_emcy_cb(d.node_id))
             self.network.subscribe(ids.heartbeat(d.node_id), self._on_heartbeat)
@@ -552,7 +552,7 @@ def estop(bus: can.BusABC, node_ids, eds: Path | str = DEFAULT_EDS, timeout_s: f
         for k in node_ids:
             node = canopen.RemoteNode(int(k), str(eds))
             node.sdo.RESPONSE_TIMEOUT = timeout_s
-            node.sdo.MAX_RETRIES = 0
+            node.sdo.MAX_RETRIES = 1  # canopen counts attempts: 0 would retry forever
             net.add_node(node)
             try:
                 node.sdo[ids.CONTROLWORD].raw = int(Controlword.QUICK_STOP)

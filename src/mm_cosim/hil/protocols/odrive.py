@@ -87,7 +87,7 @@ class ODriveProtocol(DriveProtocol):
         self.velocity_mode = cfg.mode == "velocity"
         self._index = {k: i for i, k in enumerate(self.node_ids)}
         self._known = {(k << 5) | self.msg[m].frame_id for k in self.node_ids
-                       for m in ("Heartbeat", "Get_Encoder_Estimates", "TxSdo", "Get_Torques")
+                       for m in ("Heartbeat", "Get_Encoder_Estimates", "TxSdo", "Get_Torques", "Get_Version")
                        if m in self.msg}
         # bus supervision: the command ids this master sends; the drives' frame lengths
         sent = ("Set_Axis_State", "Set_Input_Vel", "Set_Input_Torque", "Set_Controller_Mode",
@@ -106,6 +106,8 @@ class ODriveProtocol(DriveProtocol):
         self._state = np.zeros(self.n, dtype=np.int64)
         self._err = np.zeros(self.n, dtype=np.int64)
         self._hb_seen = np.full(self.n, np.nan)
+        self.versions: dict[int, dict] = {}      # node -> Get_Version signals (bring-up)
+        self.sdo_replies: dict[tuple[int, int], float] = {}  # (node, endpoint) -> TxSdo value
         self._notifier: can.Notifier | None = None
         self._closed_loop = False
         self._last_feed = 0.0
@@ -162,6 +164,11 @@ class ODriveProtocol(DriveProtocol):
                 self.latch_fault(f"ODrive {self.drive_label(node)}: axis error 0x{err:X} "
                                  f"({describe_axis_error(err)})")
             self._err[i] = err
+        elif "Get_Version" in self.msg and cmd == self.msg["Get_Version"].frame_id:
+            self.versions[node] = self.msg["Get_Version"].decode(msg.data, decode_choices=False)
+        elif "TxSdo" in self.msg and cmd == self.msg["TxSdo"].frame_id:
+            d = self.msg["TxSdo"].decode(msg.data, decode_choices=False)
+            self.sdo_replies[(node, int(d["Endpoint_ID"]))] = float(d["Value"])
         elif cmd == self.msg["Get_Encoder_Estimates"].frame_id:
             d = self.msg["Get_Encoder_Estimates"].decode(msg.data, decode_choices=False)
             self._pos[i] = d["Pos_Estimate"] * TWO_PI
