@@ -3,6 +3,8 @@
     python bench/bench_hil.py                 # 3 s per variant (default, quick)
     python bench/bench_hil.py --duration 60   # the issue's 60 s run
     python bench/bench_hil.py --pin 1         # pin the process to CPU 1
+    python bench/bench_hil.py --s3 --duration 60   # S3 eight over the uds link (issue 15)
+    python bench/bench_hil.py --storm 30      # signal storm: 30 runs, SIGINT/SIGTERM
 
 Prints, measured in the same run:
 * pacing alone (no bus): step start error p50/p99/max for plain ``sleep`` and for the
@@ -222,6 +224,182 @@ def signal_storm(n: int, seed: int = 1, workdir: Path | None = None) -> int:
     return 1 if fails else 0
 
 
+ECHO = """
+import sys, can
+bus = can.Bus(interface="uds", channel=sys.argv[1], serve=True)
+print("READY", flush=True)
+while True:
+    m = bus.recv(1.0)
+    if m is not None:
+        if m.arbitration_id == 0x7FF:
+            break
+        bus.send(m)
+bus.shutdown()
+"""
+
+
+def link_round_trip(n: int = 2000) -> np.ndarray:
+    """Per-frame round trip (s) of the uds link: this process -> echo server process -> back."""
+    import subprocess
+
+    import can
+
+    ch = f"bench-echo-{os.getpid()}"
+    proc = subprocess.Popen([sys.executable, "-c", ECHO, ch], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "READY"
+        bus = can.Bus(interface="uds", channel=ch)
+        m = can.Message(arbitration_id=0x181, data=bytes(6), is_extended_id=False)
+        rt = np.empty(n)
+        for k in range(n + 100):
+            t0 = time.perf_counter()
+            bus.send(m)
+            bus.recv(1.0)
+            if k >= 100:  # warm-up
+                rt[k - 100] = time.perf_counter() - t0
+        bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
+        bus.shutdown()
+        proc.wait(5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return rt
+
+
+def _bench_config(workdir: Path, channel: str, wheels_only: bool = False, plant: str = "jr2") -> Path:
+    text = storm_config(workdir, channel).read_text()
+    text = text.replace('deadline_policy = "warn"', 'deadline_policy = "warn"').replace(
+        "feedback_timeout_ms = 500", "feedback_timeout_ms = 200")
+    if plant == "dev":
+        text = text.replace('plant = "jr2_plant"', 'plant = "mm_cosim.hil.devplant:KinematicPlant"')
+        text = text.replace("joint_kp = [-1.0, -1.0, -1.0, -1.0, 0.15, 0.15]\n", "").replace(
+            "joint_ki = [-1.0, -1.0, -1.0, -1.0, 4.0, 4.0]\n", "")
+    if wheels_only:
+        head, _, _ = text.partition('[[drives]]\nname = "shoulder"')
+        text = head
+    path = Path(workdir) / f"bench-{'wheels' if wheels_only else 'all'}-{plant}.toml"
+    path.write_text(text)
+    return path
+
+
+def _emulator(cfg_path: Path):
+    import subprocess
+
+    proc = subprocess.Popen([sys.executable, "-m", "mm_cosim.cli.main", "emulate-drives", str(cfg_path)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    line = proc.stdout.readline()
+    if "emulating" not in line:
+        proc.kill()
+        raise RuntimeError(f"emulator did not start: {line!r}")
+    return proc
+
+
+def s3_variant(workdir: Path, rate: float, duration: float, plant: str) -> dict:
+    """S3 eight through the CLI (``mm-cosim run ... --hil``), emulator in its own process."""
+    import json
+    import signal as _signal
+    import subprocess
+
+    h = 1.0 / rate
+    ch = f"bench-s3-{os.getpid()}-{int(rate)}"
+    cfg = _bench_config(workdir, ch, plant=plant)
+    emu = _emulator(cfg)
+    out: dict = {"rate_hz": rate, "drives": 10}
+    try:
+        for paced in (True, False):
+            od = workdir / f"s3-{int(rate)}-{'paced' if paced else 'unpaced'}"
+            cmd = [sys.executable, "-m", "mm_cosim.cli.main", "run", "ssp/s3_resolved", "--ssv", "eight",
+                   "--stop-time", str(duration if paced else min(duration, 3.0)), "--step", repr(h),
+                   "--hil", str(cfg), "--out", str(od)]
+            if not paced:
+                cmd.append("--no-real-time")
+            r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+            man = json.loads((od / "manifest.json").read_text())
+            st = man.get("hil", {}).get("plant", {})
+            if paced:
+                out.update(status=man["status"], steps=st.get("steps"), misses=st.get("deadline_misses"),
+                           late_p50=st.get("lateness_p50_s"), late_p99=st.get("lateness_p99_s"),
+                           bus_p50=st.get("bus_p50_s"), bus_p99=st.get("bus_p99_s"),
+                           real_time=st.get("real_time"), rc=r.returncode)
+            else:
+                per = man["loop_time_s"] / max(1, man["steps_done"])
+                out.update(cycle_unpaced=per, compute_master=per - (st.get("bus_p50_s") or 0.0))
+    finally:
+        emu.send_signal(_signal.SIGTERM)
+        emu.wait(10)
+    return out
+
+
+def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0) -> dict:
+    """500 Hz, the 4 wheel drives only: the protocol and pacer directly (the S3 adapter
+    needs the 6 joint drives too), commands = the S3 eight's wheel speeds shape (sines)."""
+    import signal as _signal
+
+    from mm_cosim.hil.config import load_config
+    from mm_cosim.hil.config import open_bus
+    from mm_cosim.hil.pacing import Pacer
+    from mm_cosim.hil.protocols import get_protocol
+
+    h = 1.0 / rate
+    ch = f"bench-w-{os.getpid()}"
+    cfg_path = _bench_config(workdir, ch, wheels_only=True, plant=plant)
+    emu = _emulator(cfg_path)
+    cfg = load_config(cfg_path)
+    bus = open_bus(cfg)
+    proto = get_protocol("cia402")(cfg, bus, period_s=h, limits=None)
+    n = int(duration * rate)
+    comp = np.empty(n)
+    busrt = np.empty(n)
+    try:
+        proto.open()
+        proto.arm()
+        pacer = Pacer(h)
+        pacer.start()
+        for k in range(n):
+            pacer.wait(k)
+            t0 = time.perf_counter()
+            t = k * h
+            u = 3.0 * np.sin(2 * np.pi * 0.1 * t + np.array([0, 0.5, 1.0, 1.5]))
+            fb = proto.cycle(u)
+            busrt[k] = fb.bus_s
+            comp[k] = time.perf_counter() - t0 - fb.bus_s
+    finally:
+        proto.shutdown()
+        bus.shutdown()
+        emu.send_signal(_signal.SIGTERM)
+        emu.wait(10)
+    lat = np.asarray(pacer.log.lateness)
+    return {"rate_hz": rate, "drives": 4, "steps": n, "misses": int(np.sum(lat > h)),
+            "late_p50": float(np.percentile(lat, 50)), "late_p99": float(np.percentile(lat, 99)),
+            "bus_p50": float(np.percentile(busrt, 50)), "bus_p99": float(np.percentile(busrt, 99)),
+            "compute_master": float(np.percentile(comp, 50))}
+
+
+def _us(v) -> str:
+    return "-" if v is None else f"{v * 1e6:.0f} us"
+
+
+def s3_bench(duration: float, plant: str) -> int:
+    import tempfile
+
+    work = Path(tempfile.mkdtemp(prefix="mm-cosim-bench-hil-"))
+    print(f"# HIL S3 bench: CiA 402, emulator (plant {plant}) in a separate process over the uds link; "
+          f"{duration:.0f} s per rate; {os.cpu_count()} CPUs, load average {os.getloadavg()}")
+    rt = link_round_trip()
+    print(f"uds link, one frame there and back (2 processes): p50 {np.percentile(rt, 50) * 1e6:.0f} us, "
+          f"p99 {np.percentile(rt, 99) * 1e6:.0f} us, max {rt.max() * 1e6:.0f} us")
+    rows = [s3_variant(work, 100.0, duration, plant), s3_variant(work, 250.0, duration, plant),
+            wheels_500(work, duration, plant)]
+    print("| rate | drives | steps | misses | lateness p50 | lateness p99 | bus p50 | bus p99 | master compute/cycle |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['rate_hz']:.0f} Hz | {r['drives']} | {r.get('steps')} | {r.get('misses')} | "
+              f"{_us(r.get('late_p50'))} | {_us(r.get('late_p99'))} | {_us(r.get('bus_p50'))} | "
+              f"{_us(r.get('bus_p99'))} | {_us(r.get('compute_master'))} |")
+    print(f"# load average after: {os.getloadavg()}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--duration", type=float, default=3.0, help="seconds per variant (default 3)")
@@ -229,9 +407,16 @@ def main(argv=None) -> int:
     ap.add_argument("--pin", type=int, action="append", help="pin to CPU (repeatable)")
     ap.add_argument("--storm", type=int, metavar="N",
                     help="signal storm: N HIL runs, SIGINT/SIGTERM at a random time (issue 15)")
+    ap.add_argument("--s3", action="store_true",
+                    help="S3 eight at 100 Hz and 250 Hz (10 drives) and 500 Hz (4 wheel drives), "
+                         "emulator in a separate process over the uds link; per-frame link round trip")
+    ap.add_argument("--plant", choices=["jr2", "dev"], default="jr2",
+                    help="--s3: emulator plant (jr2: Exudyn JR2; dev: kinematic dev plant)")
     a = ap.parse_args(argv)
     if a.storm:
         return signal_storm(a.storm)
+    if a.s3:
+        return s3_bench(a.duration, a.plant)
     if a.pin:
         from mm_cosim.hil.pacing import pin_cpu
 
