@@ -29,8 +29,9 @@ import numpy as np
 from canopen.network import MessageListener
 from canopen.objectdictionary import ODVariable
 
+from ..protocols import ids
 from ..protocols.cia402 import (DEFAULT_EDS, MODE_CYCLIC_SYNC_TORQUE, CiA402State,
-                                Controlword)
+                                Controlword, PdoLayout)
 
 log = logging.getLogger(__name__)
 
@@ -94,17 +95,18 @@ class CiA402DriveNode:
         net = self.host.network
         net.add_node(self.node)
         self.node.nmt.state = "PRE-OPERATIONAL"  # boot-up message, heartbeat (0x1017) starts
-        net.subscribe(0x200 + self.drive.node_id, self._on_rpdo)
-        net.subscribe(0x080, self._on_sync_node)
-        net.subscribe(0x000, self._on_nmt)
+        net.subscribe(ids.rpdo(1, self.drive.node_id), self._on_rpdo)
+        net.subscribe(ids.SYNC, self._on_sync_node)
+        net.subscribe(ids.NMT, self._on_nmt)
         self._sub_master_hb()
 
     def _on_nmt(self, can_id, data, timestamp) -> None:
         """NMT reset node (0x81) / reset communication (0x82) for this node or all."""
-        if len(data) < 2 or data[0] not in (0x81, 0x82) or data[1] not in (0, self.drive.node_id):
+        if len(data) < 2 or data[0] not in (ids.NMT_RESET_NODE, ids.NMT_RESET_COMMUNICATION) or \
+                data[1] not in (0, self.drive.node_id):
             return
         with self.host.lock:
-            if data[0] == 0x81:
+            if data[0] == ids.NMT_RESET_NODE:
                 self.node.data_store.clear()  # application parameters back to the EDS defaults
                 self.state = S.SWITCH_ON_DISABLED
                 self.host.request_reset()
@@ -131,11 +133,11 @@ class CiA402DriveNode:
     def _sub_master_hb(self) -> None:
         master, ms = self.consumer()
         if master:
-            self.host.network.subscribe(0x700 + master, self._on_master_hb)
+            self.host.network.subscribe(ids.heartbeat(master), self._on_master_hb)
 
     def consumer(self) -> tuple[int, int]:
         """(master node id, consumer time ms) from 0x1016:1 (0, 0 if not configured)."""
-        v = self._u32(0x1016, 1)
+        v = self._u32(ids.CONSUMER_HEARTBEAT, 1)
         return (v >> 16) & 0x7F, v & 0xFFFF
 
     def _var(self, index: int, sub: int = 0):
@@ -156,31 +158,31 @@ class CiA402DriveNode:
         fake = self.report_override.get((index, subindex))
         if fake is not None:  # fault injection: firmware reports something else
             return fake
-        if index == 0x6041:
+        if index == ids.STATUSWORD:
             return self.state.statusword
-        if index == 0x6061:
+        if index == ids.MODES_DISPLAY:
             return self._mode()
-        if index in (0x6064, 0x606C, 0x6077):
+        if index in (ids.POSITION_ACTUAL, ids.VELOCITY_ACTUAL, ids.TORQUE_ACTUAL):
             self.host.ensure_initialized()
             pos, vel = self.host.axis_state(self.drive)
             return self._encode_feedback(pos, vel)[index]
         return None
 
     def _on_write(self, index, subindex, od, data):
-        if index == 0x6040:
+        if index == ids.CONTROLWORD:
             self._controlword(int(od.decode_raw(data)))
-        elif index == 0x1016:
+        elif index == ids.CONSUMER_HEARTBEAT:
             value = int(od.decode_raw(data))
             master = (value >> 16) & 0x7F
             if master:
-                self.host.network.subscribe(0x700 + master, self._on_master_hb)
-        elif 0x1400 <= index <= 0x1BFF:
+                self.host.network.subscribe(ids.heartbeat(master), self._on_master_hb)
+        elif ids.RPDO_COMM <= index <= ids.TPDO_MAP + 0x1FF:
             self._rpdo_map = self._tpdo_maps = None  # remap on next use
 
     # -- heartbeat ---------------------------------------------------------------
     def _on_master_hb(self, can_id, data, timestamp) -> None:
         master, _ = self.consumer()
-        if can_id == 0x700 + master:
+        if can_id == ids.heartbeat(master):
             # the frame's own time stamp: a busy emulator that handles the frame late must
             # not see a heartbeat gap that was not on the bus
             self.last_master_hb = self.host.frame_time(timestamp)
@@ -231,7 +233,7 @@ class CiA402DriveNode:
             self.state = S.FAULT
             self.trip_time = time.time()
             self.trip_reason = f"fault 0x{code:04X}"
-            self.node.data_store.setdefault(0x603F, {})[0] = self.od[0x603F].encode_raw(code)
+            self.node.data_store.setdefault(ids.ERROR_CODE, {})[0] = self.od[ids.ERROR_CODE].encode_raw(code)
         self._emcy(code)
 
     # -- state machine -------------------------------------------------------------
@@ -278,17 +280,18 @@ class CiA402DriveNode:
                     self._emcy(0x8130)
 
     # -- PDOs --------------------------------------------------------------------------
-    def _mapping(self, map_index: int) -> list:
+    def _mapping(self, map_index: int) -> PdoLayout:
+        """The PDO layout the master wrote to mapping object ``map_index``."""
         out = []
         for sub in range(1, self._u32(map_index, 0) + 1):
             e = self._u32(map_index, sub)
             out.append(self._var(e >> 16, (e >> 8) & 0xFF))
-        return out
+        return PdoLayout(out)
 
     def _on_rpdo(self, can_id, data, timestamp) -> None:
         if self.node.nmt.state != "OPERATIONAL":
             return
-        cob = self._u32(0x1400, 1)
+        cob = self._u32(ids.RPDO_COMM, 1)
         if cob & 0x80000000 or (cob & 0x7FF) != can_id:
             return
         self._pending = bytes(data)  # synchronous RPDO: applied at the next SYNC
@@ -298,46 +301,46 @@ class CiA402DriveNode:
         if data is None:
             return
         if self._rpdo_map is None:
-            self._rpdo_map = self._mapping(0x1600)
-        off = 0
-        for var in self._rpdo_map:
-            nb = len(var) // 8
-            val = var.decode_raw(data[off:off + nb])
-            off += nb
-            if var.index == 0x6040:
+            self._rpdo_map = self._mapping(ids.RPDO_MAP)
+        try:
+            values = self._rpdo_map.decode(data)
+        except ValueError:
+            return  # a short RPDO is ignored (CiA 301: length error)
+        for index, val in zip(self._rpdo_map.index, values):
+            if index == ids.CONTROLWORD:
                 if val != self.cw:
                     self._controlword(int(val))
-            elif var.index == 0x60FF:
+            elif index == ids.TARGET_VELOCITY:
                 self.target = val * 2 * np.pi / self.drive.counts_per_rev
-            elif var.index == 0x6071:
-                self.target = val / 1e3 * self._param(0x6076) / 1e3
+            elif index == ids.TARGET_TORQUE:
+                self.target = val / 1e3 * self._param(ids.RATED_TORQUE) / 1e3
 
     def _on_sync_node(self, can_id, data, timestamp) -> None:
         self._apply_rpdo()
         # the last node's SYNC handler runs the plant step (one step per SYNC for all)
         if self is self.host.nodes[-1] and self.host.network is not None:
-            period_us = self._u32(0x1006, 0)
+            period_us = self._u32(ids.COMM_CYCLE_PERIOD, 0)
             self.host.cycle(period_us / 1e6 if period_us else None)
 
     def _mode(self) -> int:
-        return int(self.od[0x6060].decode_raw(self.node.get_data(0x6060, 0)))
+        return int(self.od[ids.MODES_OF_OPERATION].decode_raw(self.node.get_data(ids.MODES_OF_OPERATION, 0)))
 
     def plant_command(self, pos: float, vel: float, h: float) -> float:
         """SI command for the plant this step (drive frame)."""
         cpr = self.drive.counts_per_rev
         torque_mode = self._mode() == MODE_CYCLIC_SYNC_TORQUE
-        vmax = self._param(0x607F) * 2 * np.pi / cpr
-        tmax = self._param(0x6072) / 1e3 * self._param(0x6076) / 1e3
+        vmax = self._param(ids.MAX_PROFILE_VELOCITY) * 2 * np.pi / cpr
+        tmax = self._param(ids.MAX_TORQUE) / 1e3 * self._param(ids.RATED_TORQUE) / 1e3
         st = self.state
         if torque_mode:
             if st == S.OPERATION_ENABLED:
                 return float(np.clip(self.target, -tmax, tmax))
             return float(np.clip(-BRAKE_GAIN * vel, -tmax, tmax))
         if st == S.OPERATION_ENABLED:
-            acc = self._param(0x6083) * 2 * np.pi / cpr
+            acc = self._param(ids.PROFILE_ACCELERATION) * 2 * np.pi / cpr
             goal = float(np.clip(self.target, -vmax, vmax))
         elif st == S.QUICK_STOP_ACTIVE:
-            acc = self._param(0x6085) * 2 * np.pi / cpr
+            acc = self._param(ids.QUICK_STOP_DECELERATION) * 2 * np.pi / cpr
             goal = 0.0
         else:
             self.v_cmd = 0.0
@@ -350,21 +353,21 @@ class CiA402DriveNode:
         p = int(np.rint(pos * cpr / (2 * np.pi)))
         p = (p + 2 ** 31) % 2 ** 32 - 2 ** 31  # INTEGER32 wraps like a real encoder counter
         v = int(np.clip(np.rint(vel * cpr / (2 * np.pi)), -(2 ** 31), 2 ** 31 - 1))
-        return {0x6064: p, 0x606C: v, 0x6077: 0}
+        return {ids.POSITION_ACTUAL: p, ids.VELOCITY_ACTUAL: v, ids.TORQUE_ACTUAL: 0}
 
     def publish(self, pos: float, vel: float) -> None:
         """Send TPDO1/TPDO2 per the mapping (after the plant step of this SYNC)."""
         if self.node.nmt.state != "OPERATIONAL":
             return
         if self._tpdo_maps is None:
-            self._tpdo_maps = [(0x1800 + k, self._mapping(0x1A00 + k)) for k in range(2)]
+            self._tpdo_maps = [(ids.TPDO_COMM + k, self._mapping(ids.TPDO_MAP + k)) for k in range(2)]
         fb = self._encode_feedback(pos, vel)
-        fb[0x6041] = self.state.statusword
-        fb[0x6061] = self._mode()
+        fb[ids.STATUSWORD] = self.state.statusword
+        fb[ids.MODES_DISPLAY] = self._mode()
         for com, mapping in self._tpdo_maps:
             cob = self._u32(com, 1)
-            if cob & 0x80000000 or not mapping:
+            if cob & 0x80000000 or not mapping.vars:
                 continue
-            payload = b"".join(var.encode_raw(fb.get(var.index, 0)) for var in mapping)
+            payload = mapping.encode([fb.get(i, 0) for i in mapping.index])
             self.host.send(can.Message(arbitration_id=cob & 0x7FF, data=payload,
                                        is_extended_id=False))
