@@ -17,7 +17,8 @@ contact/friction states updated ``contact_iterations`` times per step. One Newto
 ``jacobian_steps`` steps (Exudyn would recompute it at every ``SolveSteps`` call, i.e.
 every step): ~0.2 ms of CPU
 per 1 ms step for JR2 instead of ~1.2 ms (bench/bench_plants.py, docs/plants.md). The
-reuse needs a Python host (FMPy, in-process); it switches itself off in a C host.
+reuse needs a Python host stepping the plant from its main thread (FMPy, in-process); it
+switches itself off in a C host and when stepped from another thread (libcosim).
 
 Outputs follow the reduced plant's port scheme, with ``eta = [x, y, yaw, q_arm]``,
 ``xi = [u, v, r, qd_arm]`` (u, v: chassis-origin velocity in the yaw-rotated frame,
@@ -26,6 +27,7 @@ r = yaw rate) and the true wheel angles/speeds (with slip, not ``B xi``).
 from __future__ import annotations
 
 import math
+import threading
 from typing import ClassVar
 
 import numpy as np
@@ -58,6 +60,15 @@ def _python_host() -> bool:
 
     argv = getattr(sys, "argv", None)
     return bool(argv and argv[0])
+
+
+def _main_thread() -> bool:
+    """True in the interpreter's main thread. A host that steps FMUs from its own threads
+    (libcosim's worker pool, measured with libcosimpy) deadlocks on an Exudyn Python user
+    function called from such a thread, as a C host does."""
+    import threading
+
+    return threading.get_ident() == threading.main_thread().ident
 
 
 class HifiTreeModel(TreeModel):
@@ -189,6 +200,9 @@ class HifiTreeModel(TreeModel):
         self._it = self.solver.it
         self._sd = mbs.systemData
         self._bind()
+        self._main_ident = threading.main_thread().ident
+        if self.jacobian_reuse and not _main_thread():
+            self.jacobian_reuse = False
         if self.jacobian_reuse:
             # SolveSteps requests a new Jacobian at every call (CSolverBase::SolveSteps:
             # "jacobianUpdateRequested = true"), i.e. at every communication step: ~75 % of
@@ -231,7 +245,14 @@ class HifiTreeModel(TreeModel):
     def step(self, dt: float) -> None:
         if dt != self._dt:
             self._jac_stale = True  # the Jacobian's integration factors depend on the step
+        if self.jacobian_reuse and threading.get_ident() != self._main_ident:
+            self._stop_reuse()
         super().step(dt)
+
+    def _stop_reuse(self) -> None:
+        """Back to Exudyn's default (a Jacobian per step): no Python user function."""
+        self.mbs.SetPreStepUserFunction(0)
+        self.jacobian_reuse = False
 
     def set_wheel_drive(self, kp: float | None = None, v_offset=None) -> None:
         """Wheel velocity-loop P gain (N m s/rad) and its target speeds (rad/s)."""

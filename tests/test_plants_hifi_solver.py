@@ -84,3 +84,30 @@ def test_bad_solver_settings_are_refused_by_name(name, value):
     with pytest.raises(ConfigError) as e:
         b.initialize(0.0)
     assert e.value.element == name
+
+
+def test_stepped_from_another_thread_it_drops_the_user_function():
+    """libcosim steps FMUs from its worker threads, where an Exudyn Python user function
+    deadlocks (measured with libcosimpy on ssp/s3_resolved_hifi): the plant goes back to a
+    Jacobian per step before the first such step."""
+    import threading
+
+    from plant_models.jr2_hifi import JR2HifiPlant
+
+    b = JR2HifiPlant(actuator_mode="velocity")
+    b.initialize(0.0)
+    assert b.model.jacobian_reuse
+    b.u["wheel_cmd"][:] = 1.0
+    done = []
+
+    def work():
+        for k in range(20):
+            b.do_step(k * H, H)
+        done.append(True)
+
+    th = threading.Thread(target=work)
+    th.start()
+    th.join(timeout=120)  # hang guard
+    assert done and not b.model.jacobian_reuse
+    assert b.model.solver.it.newtonJacobiCount >= 20
+    assert np.isfinite(b.y["xi"]).all() and b.y["xi"][0] > 0
