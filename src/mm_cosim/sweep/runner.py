@@ -200,13 +200,16 @@ def _note_reuse(out_dir: Path, units: dict[str, ReusedFMU]) -> None:
     """Name the FMU files and the reuse count in the run's manifest.json (the master only
     knows the replacement participants)."""
     f = out_dir / "manifest.json"
-    if not f.is_file():
+    try:
+        man = json.loads(f.read_text(encoding="utf-8"))
+    except (OSError, ValueError):  # no results written (bad input): nothing to annotate
         return
-    man = json.loads(f.read_text(encoding="utf-8"))
     for name, u in units.items():
         man.setdefault("units", {})[name] = {"fmu": str(u.fmu_path), "participant": type(u.inner).__name__,
                                              "reused": u.runs - 1}
-    f.write_text(json.dumps(man, indent=1, default=str), encoding="utf-8")
+    tmp = f.with_suffix(".tmp")
+    tmp.write_text(json.dumps(man, indent=1, default=str), encoding="utf-8")
+    os.replace(tmp, f)
 
 
 def resolve(path: str) -> Callable:
