@@ -6,14 +6,21 @@ drives' mode and ``eta0`` must match the robot's encoders at arm time).
 
 Ports
 -----
+The plant's own table (``plant_models.mobile_manipulator.plant_ports(n)``: names, sizes,
+units) plus the adapter's extras.
 inputs   ``wheel_cmd[4]`` (rad/s or N m), ``joint_cmd[n]``, ``payload_mass`` (kg, unused:
-         a real payload is on the robot), ``wrench[6]`` (unused), ``pose_ext[3]`` (x, y, psi
-         of an external pose source; used when ``[session] external_pose = true``).
+         a real payload is on the robot), ``wrench[6]`` (unused), ``pose_ext[3]`` (x, y m,
+         psi rad of an external pose source; used when ``[session] external_pose = true``).
 outputs  ``eta[3+n]``, ``xi[3+n]``, ``wheel_angle[4]``, ``wheel_speed[4]``, ``ee_pose[6]``
          and the ``*_meas`` copies (the encoders are the measurement), plus
          ``drive_state[N]`` (:class:`DriveState` codes, config order), ``hil_bus_s`` (bus
          round trip of the step, s), ``hil_lateness_s`` (start lateness from the master's
          pacer, 0 unpaced), ``hil_saturated`` (drives clamped this step).
+
+Stop: SIGINT/SIGTERM only set :attr:`HILParticipant.stop_requested`; ``do_step`` runs
+the stop sequence at its start and end (a second signal sends the stop frames
+lock-free). :meth:`HILParticipant.status` (also the manifest's ``hil`` section) says
+whether real time held.
 
 Each step: saturate the commands (speed, torque, acceleration limits from the robot
 description, overridable in ``[limits]``), write them to the drives, trigger, read
@@ -319,7 +326,8 @@ class HILParticipant(Participant):
             raise HILError(f"{self.name}: {self.error}")
 
     def emergency_stop(self, reason: str = "e-stop") -> None:
-        """Quick stop then disable every drive now (signal handlers, CLI)."""
+        """Quick stop then disable every drive now, from the control thread (a signal
+        handler only sets :attr:`stop_requested`; :meth:`do_step` then calls this)."""
         self.estop_reason = reason
         if self.proto is not None:
             self.proto.safe_stop(reason)

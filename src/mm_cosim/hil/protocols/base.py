@@ -3,11 +3,14 @@
 Like python-can's ``BusABC`` (public methods in the base, a private hook per driver),
 :class:`DriveProtocol` implements the life cycle and every safety rule once:
 
-* ``open()``: attach a :class:`TappedBus` (logs every frame sent and received, counts
-  frames from node ids not in the config, turns error frames into a fault), then
-  ``_open()``.
+* ``open()``: attach a :class:`TappedBus` (logs every frame sent and received on the
+  session clock, screens every received frame -- bus supervision: a frame on an id the
+  master owns (``owned``) or with a wrong DLC (``expected_dlc``) latches a fault naming
+  id, node and frame --, counts frames from node ids not in the config, turns error
+  frames into a fault), then ``_open()``.
 * ``arm()``: ``_configure()`` (e.g. SDO: mode, consumer heartbeat time, PDO mapping),
-  start the master heartbeat, ``_enable()``; then every drive must report
+  ``_verify()`` (read back what was written), prepare :meth:`stop_frames`, start the
+  master heartbeat, ``_enable()``; then every drive must report
   :attr:`DriveState.ENABLED` within ``arm_timeout_s`` or the arm fails (drives are
   disabled again and the error names the drive and its state).
 * ``cycle(targets) -> Feedback``: one communication step. Checks the fault latch first,
@@ -15,6 +18,9 @@ Like python-can's ``BusABC`` (public methods in the base, a private hook per dri
   every drive's feedback (timeout = ``feedback_timeout_s``). Any fault -> ``safe_stop``
   then :class:`HILError` naming the drive and the reason.
 * ``safe_stop(reason)``: quick stop to every drive, then disable. Never raises.
+  ``force_stop()``: the prepared stop frames, lock-free (second Ctrl-C).
+* supervision per cycle: drive states, heartbeats, measured speed above the limit by
+  more than ``[session] speed_margin`` (default 10 %).
 * ``shutdown()``: idempotent; always leaves the drives disabled (if the bus still works),
   stops the heartbeat and closes the log.
 
@@ -286,14 +292,16 @@ class DriveProtocol(ABC):
         if what is not None:
             text = (f"foreign frame on owned id 0x{msg.arbitration_id:03X} ({what}): "
                     f"{describe_frame(msg)} -- another node or process sends on an id of this master")
-            self.foreign_frames.append(text)
+            if len(self.foreign_frames) < 100:  # a flood must not grow memory
+                self.foreign_frames.append(text)
             self.latch_fault(text)
             return False
         dlc = self.expected_dlc.get(msg.arbitration_id)
         if dlc is not None and msg.dlc != dlc and not msg.is_remote_frame:
             text = (f"wrong DLC on 0x{msg.arbitration_id:03X} ({self.frame_name(msg.arbitration_id)}): "
                     f"{describe_frame(msg)}, expected DLC {dlc}")
-            self.foreign_frames.append(text)
+            if len(self.foreign_frames) < 100:
+                self.foreign_frames.append(text)
             self.latch_fault(text)
             return False
         return True
