@@ -58,3 +58,49 @@ def test_second_sigint_forces_stop_frames(tmp_path):
     assert r["states"] == ["SWITCH_ON_DISABLED"], r
     assert r["results"] and r["status"] == "incomplete", r
     assert r["log_frames"] > 0 and r["log_monotonic"], r
+
+
+@pytest.mark.timeout(60)
+def test_blocked_control_loop_stopper_thread_disables(tmp_path):
+    """The loop does not come back (another unit blocks it): the stopper thread, which
+    owns no bus lock, runs the stop sequence; the loop raises when it returns."""
+    import itertools
+    import os
+    import time
+
+    import can
+
+    from mm_cosim.errors import HILError
+    from mm_cosim.hil.adapter import HILParticipant
+    from mm_cosim.hil.emulator import DriveEmulator
+    from mm_cosim.hil.protocols.cia402 import CiA402State
+
+    from test_hil import _config
+
+    cfg = _config(tmp_path)
+    ch = f"hil_stopper_{os.getpid()}"
+    ebus, mbus = (can.Bus(interface="virtual", channel=ch) for _ in itertools.repeat(None, 2))
+    emu = DriveEmulator(cfg, ebus).start()
+    p = HILParticipant(cfg, bus=mbus, log_dir=tmp_path / "logs", period_s=0.01, signals=True)
+    old = signal.getsignal(signal.SIGINT)
+    try:
+        p.instantiate()
+        p.setup(0.0, None)
+        p.exit_initialization()
+        p.do_step(0.0, 0.01)
+        os.kill(os.getpid(), signal.SIGINT)  # the handler only sets the flag
+        assert p.stop_requested == "SIGINT"
+        t_end = time.monotonic() + 20
+        while not all(st == CiA402State.SWITCH_ON_DISABLED for st in emu.states()) and \
+                time.monotonic() < t_end:
+            time.sleep(0.02)  # the "blocked" loop: no do_step
+        assert all(st == CiA402State.SWITCH_ON_DISABLED for st in emu.states()), emu.states()
+        assert "control loop blocked" in p.estop_reason
+        with pytest.raises(HILError, match=r"e-stop \(SIGINT\)"):
+            p.do_step(0.01, 0.01)
+    finally:
+        p.free()
+        emu.stop()
+        ebus.shutdown()
+        mbus.shutdown()
+    assert signal.getsignal(signal.SIGINT) is old  # handlers restored

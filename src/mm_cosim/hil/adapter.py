@@ -115,6 +115,8 @@ class HILParticipant(Participant):
         self.estop_reason: str | None = None
         #: name of the signal asking to stop (set by the handler, acted on by do_step)
         self.stop_requested: str | None = None
+        self._stop_t = 0.0
+        self._stop_raised = False
 
     # -- description -----------------------------------------------------------------
     def _robot_limits(self) -> dict[str, Any]:
@@ -292,6 +294,8 @@ class HILParticipant(Participant):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
             except (ValueError, OSError):
                 pass
+        if self._old_handlers:
+            threading.Thread(target=self._stopper, daemon=True, name="mm-cosim-hil-stopper").start()
 
     def _restore_signals(self) -> None:
         for sig, h in self._old_handlers.items():
@@ -308,6 +312,7 @@ class HILParticipant(Participant):
         Nothing here logs or takes a lock (the interrupted code may hold it)."""
         name = signal.Signals(signum).name
         if self.stop_requested is None:
+            self._stop_t = time.monotonic()
             self.stop_requested = name
             return
         n = self.proto.force_stop() if self.proto is not None else 0
@@ -320,10 +325,23 @@ class HILParticipant(Participant):
 
     def _check_stop(self) -> None:
         name = self.stop_requested
-        if name is not None and self.estop_reason is None:
-            self.emergency_stop(f"e-stop ({name})")
+        if name is not None and not self._stop_raised:
+            self._stop_raised = True
+            if self.estop_reason is None:
+                self.emergency_stop(f"e-stop ({name})")
             self.error = f"e-stop ({name}): drives quick-stopped and disabled"
             raise HILError(f"{self.name}: {self.error}")
+
+    def _stopper(self) -> None:
+        """Fallback if the control loop does not reach its next check (blocked in another
+        unit, say): after ``grace`` s this thread, which owns no bus lock, runs the stop
+        sequence itself; the loop still raises when it gets back."""
+        while not self._freed:
+            time.sleep(0.05)
+            t = self._stop_t
+            if self.stop_requested is not None and self.estop_reason is None and \
+                    time.monotonic() - t > max(0.3, 5 * (self.period_s or 0.0)):
+                self.emergency_stop(f"e-stop ({self.stop_requested}; control loop blocked)")
 
     def emergency_stop(self, reason: str = "e-stop") -> None:
         """Quick stop then disable every drive now, from the control thread (a signal

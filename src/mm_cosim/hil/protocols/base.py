@@ -223,6 +223,7 @@ class DriveProtocol(ABC):
         self.armed = False
         self.fault: str | None = None
         self._fault_lock = threading.Lock()
+        self._stop_lock = threading.Lock()
         self._heartbeat: _Heartbeat | None = None
         self._last_cycle = time.perf_counter()
         self.stall_timeout_s = max(0.25, 10 * self.period_s)
@@ -437,7 +438,10 @@ class DriveProtocol(ABC):
     def safe_stop(self, reason: str | None = None, *, normal: bool = False) -> None:
         """Quick stop to all drives, then disable. Idempotent; never raises.
         ``normal``: the end of a run (logged as "drives disabled", not as a safe stop)."""
-        if self._stopped or self.bus is None:
+        if self._stopped or self.bus is None or not self._stop_lock.acquire(blocking=False):
+            return  # done, or another thread is running the stop sequence right now
+        if self._stopped:
+            self._stop_lock.release()
             return
         self._stopped = True
         self.armed = False
@@ -450,6 +454,7 @@ class DriveProtocol(ABC):
                 log.error("safe stop step %s failed: %s", step.__name__, e)
         if normal and self.disabled_confirmed is not False:
             log.info("HIL: drives disabled")
+        self._stop_lock.release()
 
     def shutdown(self) -> None:
         """Idempotent: safe stop (if not done), stop heartbeat, close hooks and the log."""
