@@ -162,6 +162,7 @@ def storm_run(workdir, sig: int, delay_s: float, *, stop_time: float = 30.0,
             time.sleep(0.005)
         time.sleep(delay_s)
         t_sig = time.monotonic()
+        res["signalled"] = proc.poll() is None  # False: the run ended (or failed) before
         if proc.poll() is None:
             proc.send_signal(sig)
             if double:
@@ -218,7 +219,8 @@ def signal_storm(n: int, seed: int = 1, workdir: Path | None = None) -> int:
         print(f"run {i:2d}: {r['signal']:7s} after {r['delay_s']:.2f} s: exit {r['exit_s']:.2f} s, "
               f"rc {r['returncode']}, drives {','.join(r['states'])}, status {r['status']}, "
               f"log {r.get('log_frames')} frames monotonic={r.get('log_monotonic')} "
-              f"{'ok' if r['ok'] else 'FAILED ' + r['stderr_tail'][-300:]}", flush=True)
+              f"{'ok' if r['ok'] else 'FAILED ' + ('(ended before the signal) ' if not r['signalled'] else '') + r['stderr_tail'][-300:]}",
+              flush=True)
     print(f"# {n - fails} of {n} ok; exit after signal p50 {np.percentile(exits, 50):.2f} s, "
           f"max {max(exits):.2f} s; load average {os.getloadavg()[0]:.2f}")
     return 1 if fails else 0
