@@ -6,14 +6,21 @@ drives' mode and ``eta0`` must match the robot's encoders at arm time).
 
 Ports
 -----
+The plant's own table (``plant_models.mobile_manipulator.plant_ports(n)``: names, sizes,
+units) plus the adapter's extras.
 inputs   ``wheel_cmd[4]`` (rad/s or N m), ``joint_cmd[n]``, ``payload_mass`` (kg, unused:
-         a real payload is on the robot), ``wrench[6]`` (unused), ``pose_ext[3]`` (x, y, psi
-         of an external pose source; used when ``[session] external_pose = true``).
+         a real payload is on the robot), ``wrench[6]`` (unused), ``pose_ext[3]`` (x, y m,
+         psi rad of an external pose source; used when ``[session] external_pose = true``).
 outputs  ``eta[3+n]``, ``xi[3+n]``, ``wheel_angle[4]``, ``wheel_speed[4]``, ``ee_pose[6]``
          and the ``*_meas`` copies (the encoders are the measurement), plus
          ``drive_state[N]`` (:class:`DriveState` codes, config order), ``hil_bus_s`` (bus
          round trip of the step, s), ``hil_lateness_s`` (start lateness from the master's
          pacer, 0 unpaced), ``hil_saturated`` (drives clamped this step).
+
+Stop: SIGINT/SIGTERM only set :attr:`HILParticipant.stop_requested`; ``do_step`` runs
+the stop sequence at its start and end (a second signal sends the stop frames
+lock-free). :meth:`HILParticipant.status` (also the manifest's ``hil`` section) says
+whether real time held.
 
 Each step: saturate the commands (speed, torque, acceleration limits from the robot
 description, overridable in ``[limits]``), write them to the drives, trigger, read
@@ -108,6 +115,8 @@ class HILParticipant(Participant):
         self.estop_reason: str | None = None
         #: name of the signal asking to stop (set by the handler, acted on by do_step)
         self.stop_requested: str | None = None
+        self._stop_t = 0.0
+        self._stop_raised = False
 
     # -- description -----------------------------------------------------------------
     def _robot_limits(self) -> dict[str, Any]:
@@ -285,6 +294,8 @@ class HILParticipant(Participant):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
             except (ValueError, OSError):
                 pass
+        if self._old_handlers:
+            threading.Thread(target=self._stopper, daemon=True, name="mm-cosim-hil-stopper").start()
 
     def _restore_signals(self) -> None:
         for sig, h in self._old_handlers.items():
@@ -301,6 +312,7 @@ class HILParticipant(Participant):
         Nothing here logs or takes a lock (the interrupted code may hold it)."""
         name = signal.Signals(signum).name
         if self.stop_requested is None:
+            self._stop_t = time.monotonic()
             self.stop_requested = name
             return
         n = self.proto.force_stop() if self.proto is not None else 0
@@ -313,13 +325,27 @@ class HILParticipant(Participant):
 
     def _check_stop(self) -> None:
         name = self.stop_requested
-        if name is not None and self.estop_reason is None:
-            self.emergency_stop(f"e-stop ({name})")
+        if name is not None and not self._stop_raised:
+            self._stop_raised = True
+            if self.estop_reason is None:
+                self.emergency_stop(f"e-stop ({name})")
             self.error = f"e-stop ({name}): drives quick-stopped and disabled"
             raise HILError(f"{self.name}: {self.error}")
 
+    def _stopper(self) -> None:
+        """Fallback if the control loop does not reach its next check (blocked in another
+        unit, say): after ``grace`` s this thread, which owns no bus lock, runs the stop
+        sequence itself; the loop still raises when it gets back."""
+        while not self._freed:
+            time.sleep(0.05)
+            t = self._stop_t
+            if self.stop_requested is not None and self.estop_reason is None and \
+                    time.monotonic() - t > max(0.3, 5 * (self.period_s or 0.0)):
+                self.emergency_stop(f"e-stop ({self.stop_requested}; control loop blocked)")
+
     def emergency_stop(self, reason: str = "e-stop") -> None:
-        """Quick stop then disable every drive now (signal handlers, CLI)."""
+        """Quick stop then disable every drive now, from the control thread (a signal
+        handler only sets :attr:`stop_requested`; :meth:`do_step` then calls this)."""
         self.estop_reason = reason
         if self.proto is not None:
             self.proto.safe_stop(reason)
