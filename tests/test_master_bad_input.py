@@ -218,7 +218,9 @@ def test_connected_integer_and_boolean_inputs_are_not_reported(tmp_path, cfmu, c
     from mm_cosim.cosim.testfmu import ring_ssp
 
     d = ring_ssp(tmp_path / "ring", cfmu, n=3, stop_time=0.1, step=0.01)
-    warnings = [m for s, m in validate_ssp(d) if "not connected" in m]
+    probs = validate_ssp(d)
+    assert [m for s, m in probs if s == "error"] == []
+    warnings = [m for s, m in probs if "not connected" in m]
     assert not [w for w in warnings if ".ui " in w or ".ub " in w or ".u " in w], warnings
     # an input really left open is still reported
     ssd = d / "SystemStructure.ssd"

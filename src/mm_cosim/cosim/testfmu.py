@@ -109,19 +109,18 @@ MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
   <CoSimulation modelIdentifier="CTest" canHandleVariableCommunicationStepSize="true" canGetAndSetFMUstate="true"/>
   <UnitDefinitions><Unit name="s"><BaseUnit s="1"/></Unit></UnitDefinitions>
   <ModelVariables>
-    <ScalarVariable name="u" valueReference="0" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
-    <ScalarVariable name="y" valueReference="1" causality="output" variability="continuous" initial="exact"><Real start="1"/></ScalarVariable>
+    <ScalarVariable name="u" description="Real input" valueReference="0" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
+    <ScalarVariable name="y" description="0.5*u + 1" valueReference="1" causality="output" variability="continuous" initial="exact"><Real start="1"/></ScalarVariable>
     <ScalarVariable name="crash_at" valueReference="2" causality="parameter" variability="fixed" initial="exact" description="SIGSEGV in doStep from this time"><Real unit="s" start="-1"/></ScalarVariable>
     <ScalarVariable name="abort_at" valueReference="3" causality="parameter" variability="fixed" initial="exact" description="abort() in doStep from this time"><Real unit="s" start="-1"/></ScalarVariable>
     <ScalarVariable name="block_at" valueReference="4" causality="parameter" variability="fixed" initial="exact" description="doStep never returns from this time"><Real unit="s" start="-1"/></ScalarVariable>
     <ScalarVariable name="term_at" valueReference="5" causality="parameter" variability="fixed" initial="exact" description="fmi2Discard + fmi2Terminated from this time"><Real unit="s" start="-1"/></ScalarVariable>
-    <ScalarVariable name="ui" valueReference="0" causality="input" variability="discrete"><Integer start="0"/></ScalarVariable>
-    <ScalarVariable name="yi" valueReference="1" causality="output" variability="discrete" initial="exact"><Integer start="1"/></ScalarVariable>
-    <ScalarVariable name="ub" valueReference="0" causality="input" variability="discrete"><Boolean start="false"/></ScalarVariable>
-    <ScalarVariable name="yb" valueReference="1" causality="output" variability="discrete" initial="exact"><Boolean start="true"/></ScalarVariable>
+    <ScalarVariable name="ui" description="Integer input" valueReference="0" causality="input" variability="discrete"><Integer start="0"/></ScalarVariable>
+    <ScalarVariable name="yi" description="ui + 1" valueReference="1" causality="output" variability="discrete" initial="exact"><Integer start="1"/></ScalarVariable>
+    <ScalarVariable name="ub" description="Boolean input" valueReference="0" causality="input" variability="discrete"><Boolean start="false"/></ScalarVariable>
+    <ScalarVariable name="yb" description="not ub" valueReference="1" causality="output" variability="discrete" initial="exact"><Boolean start="true"/></ScalarVariable>
   </ModelVariables>
-  <ModelStructure><Outputs><Unknown index="2"/><Unknown index="8"/><Unknown index="10"/></Outputs>
-    <InitialUnknowns><Unknown index="2"/><Unknown index="8"/><Unknown index="10"/></InitialUnknowns></ModelStructure>
+  <ModelStructure><Outputs><Unknown index="2"/><Unknown index="8"/><Unknown index="10"/></Outputs></ModelStructure>
 </fmiModelDescription>
 """
 
