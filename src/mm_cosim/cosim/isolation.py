@@ -60,8 +60,8 @@ def _worker(conn, name: str, fmu_path: str, unzip_dir: str) -> None:  # pragma: 
     readers: list = []
     states: dict[int, object] = {}
 
-    def values():
-        return [np.array(r(), dtype=float) for r in readers]
+    def values():  # plain lists pickle several times faster than small arrays
+        return [r().tolist() for r in readers]
 
     while True:
         try:
@@ -242,15 +242,15 @@ class IsolatedParticipant(Participant):
         self._state = "stepping"
 
     def set_real(self, vrs, values) -> None:
-        self._writes.append(("Real", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).copy()))
+        self._writes.append(("Real", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).tolist()))
         self._values = None
 
     def set_integer(self, vrs, values) -> None:
-        self._writes.append(("Integer", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).copy()))
+        self._writes.append(("Integer", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).tolist()))
         self._values = None
 
     def set_boolean(self, vrs, values) -> None:
-        self._writes.append(("Boolean", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).copy()))
+        self._writes.append(("Boolean", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).tolist()))
         self._values = None
 
     def set_string(self, vrs, values) -> None:
@@ -269,7 +269,7 @@ class IsolatedParticipant(Participant):
         key = tuple(int(v) for v in vrs)
 
         def write(values) -> None:
-            self._writes.append((typ, key, np.array(values, dtype=float)))
+            self._writes.append((typ, key, np.asarray(values, dtype=float).tolist()))
             self._values = None
         return write
 
