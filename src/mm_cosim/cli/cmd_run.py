@@ -73,15 +73,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, folder) -> int:
-    from rich.console import Console
-
-    from ..cosim import parse_param_args, run_ssp
     from ..cosim.ssp import load_ssp
+    from ..results import ResultsFolder
 
     pkg = load_ssp(args.ssp)
+    own = None
     try:
+        if folder is None:  # the default folder is named after the system
+            own = folder = ResultsFolder.open(Path("runs") / (
+                f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}"))
         return _run_pkg(args, folder, pkg)
     finally:
+        if own is not None:
+            own.close()
         pkg.close()
 
 
@@ -105,11 +109,6 @@ def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
             raise ConfigError("HIL support not available (mm_cosim.hil.replay)", source=args.replay_timing,
                               element="--replay-timing") from e
         manipulators.append(TimingReplay(args.replay_timing))
-    if folder is None:
-        from ..results import ResultsFolder
-
-        folder = ResultsFolder.open(Path("runs") / (
-            f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}"))
     out = folder.path
     replace = _hil_replacement(args.hil, pkg, out) if args.hil else None
     progress = args.progress
