@@ -85,3 +85,36 @@ def test_isolation_per_component_in_the_ssd(tmp_path, cfmu):
     assert res.manifest["units"]["a1"]["participant"] == "IsolatedParticipant"
     assert res.manifest["units"]["a0"]["participant"] == "FMUParticipant"
     assert len(res.columns["time"]) == 31
+
+
+def test_sigterm_while_an_isolated_unit_blocks(tmp_path, cfmu):
+    """No --step-timeout: the blocked worker is killed on SIGTERM, the run ends with 143."""
+    import json
+    import signal
+    import time
+
+    d = ring_ssp(tmp_path / "r", cfmu, stop_time=1.0, step=0.01, params={"a2": {"block_at": 0.2}})
+    out = tmp_path / "out"
+    t = tmp_path / "tmpdir"
+    t.mkdir()
+    p = subprocess.Popen([*CLI, "run", str(d), "--isolate", "--out", str(out)], env={**os.environ, "TMPDIR": str(t)},
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t_end = time.monotonic() + 120  # hang guard
+        while time.monotonic() < t_end:
+            try:
+                if json.loads((out / "manifest.json").read_text()).get("status") == "running":
+                    break
+            except (OSError, ValueError):
+                pass
+            time.sleep(0.2)
+        time.sleep(4)  # the 20 steps to the blocking one take a fraction of that
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        p.kill()
+    assert p.returncode == 143, err
+    back = read_results(out)
+    assert back.manifest["error"]["signal"] == "SIGTERM" and back.status == "incomplete"
+    assert 0.0 < back.columns["time"][-1] <= 0.2 + 1e-9
+    assert os.listdir(t) == []

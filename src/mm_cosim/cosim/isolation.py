@@ -10,8 +10,9 @@ Values go through a pipe, batched to one round trip per step: writes are queued 
 parent and sent with the ``doStep`` request; the reply carries the values of every
 prepared reader, which the readers then return. The parent extracts the FMU (the
 factory's shared, cleaned-up folder), the worker only loads it. A step that takes
-longer than ``step_timeout`` seconds kills the worker. The worker ignores SIGINT (the
-parent decides when to stop) and exits when the parent's end of the pipe closes.
+longer than ``step_timeout`` seconds kills the worker; so does a stop request (SIGINT,
+SIGTERM) while the parent waits for it. The worker ignores SIGINT (the parent decides
+when to stop) and exits when the parent's end of the pipe closes.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import ConfigError, MMCosimError, UnitCrashed
+from .interrupt import active as active_guard
 from .participant import Participant, VariableInfo
 
 #: longest wait for anything but doStep (load, initialization, terminate)
@@ -176,6 +178,10 @@ class IsolatedParticipant(Participant):
                 return res
             if not self._proc.is_alive():
                 self._died(what)
+            guard = active_guard()
+            if guard is not None and guard.signum is not None:  # SIGINT/SIGTERM while waiting
+                self._kill()
+                guard.check(self._t)
             if t_end is not None and time.monotonic() >= t_end:
                 self._kill()
                 raise UnitCrashed(self.name, f"{what} did not return within {timeout:g} s "
