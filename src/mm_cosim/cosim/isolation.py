@@ -10,8 +10,9 @@ Values go through a pipe, batched to one round trip per step: writes are queued 
 parent and sent with the ``doStep`` request; the reply carries the values of every
 prepared reader, which the readers then return. The parent extracts the FMU (the
 factory's shared, cleaned-up folder), the worker only loads it. A step that takes
-longer than ``step_timeout`` seconds kills the worker. The worker ignores SIGINT (the
-parent decides when to stop) and exits when the parent's end of the pipe closes.
+longer than ``step_timeout`` seconds kills the worker; so does a stop request (SIGINT,
+SIGTERM) while the parent waits for it. The worker ignores SIGINT (the parent decides
+when to stop) and exits when the parent's end of the pipe closes.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import ConfigError, MMCosimError, UnitCrashed
+from .interrupt import active as active_guard
 from .participant import Participant, VariableInfo
 
 #: longest wait for anything but doStep (load, initialization, terminate)
@@ -60,8 +62,8 @@ def _worker(conn, name: str, fmu_path: str, unzip_dir: str) -> None:  # pragma: 
     readers: list = []
     states: dict[int, object] = {}
 
-    def values():
-        return [np.array(r(), dtype=float) for r in readers]
+    def values():  # plain lists pickle several times faster than small arrays
+        return [r().tolist() for r in readers]
 
     while True:
         try:
@@ -176,6 +178,10 @@ class IsolatedParticipant(Participant):
                 return res
             if not self._proc.is_alive():
                 self._died(what)
+            guard = active_guard()
+            if guard is not None and guard.signum is not None:  # SIGINT/SIGTERM while waiting
+                self._kill()
+                guard.check(self._t)
             if t_end is not None and time.monotonic() >= t_end:
                 self._kill()
                 raise UnitCrashed(self.name, f"{what} did not return within {timeout:g} s "
@@ -242,15 +248,15 @@ class IsolatedParticipant(Participant):
         self._state = "stepping"
 
     def set_real(self, vrs, values) -> None:
-        self._writes.append(("Real", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).copy()))
+        self._writes.append(("Real", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).tolist()))
         self._values = None
 
     def set_integer(self, vrs, values) -> None:
-        self._writes.append(("Integer", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).copy()))
+        self._writes.append(("Integer", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).tolist()))
         self._values = None
 
     def set_boolean(self, vrs, values) -> None:
-        self._writes.append(("Boolean", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).copy()))
+        self._writes.append(("Boolean", tuple(int(v) for v in vrs), np.asarray(values, dtype=float).tolist()))
         self._values = None
 
     def set_string(self, vrs, values) -> None:
@@ -269,7 +275,7 @@ class IsolatedParticipant(Participant):
         key = tuple(int(v) for v in vrs)
 
         def write(values) -> None:
-            self._writes.append((typ, key, np.array(values, dtype=float)))
+            self._writes.append((typ, key, np.asarray(values, dtype=float).tolist()))
             self._values = None
         return write
 
