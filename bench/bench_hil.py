@@ -339,7 +339,7 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0) 
 
     from mm_cosim.hil.config import load_config
     from mm_cosim.hil.config import open_bus
-    from mm_cosim.hil.pacing import Pacer
+    from mm_cosim.cosim.pacing import Pacer
     from mm_cosim.hil.protocols import get_protocol
 
     h = 1.0 / rate

@@ -20,7 +20,7 @@ import can
 import numpy as np
 import pytest
 
-from mm_cosim.hil.pacing import Pacer
+from mm_cosim.cosim.pacing import Pacer
 from mm_cosim.hil.udsbus import UnixSocketBus
 
 from test_hil import CFG, Session, _config, _uds_channel
@@ -97,7 +97,7 @@ KILLED = textwrap.dedent("""
     import sys, time
     from mm_cosim.hil.config import load_config
     from mm_cosim.hil.adapter import HILParticipant
-    from mm_cosim.hil.pacing import Pacer
+    from mm_cosim.cosim.pacing import Pacer
     cfg = load_config(sys.argv[1], bus_override={"interface": "uds", "channel": sys.argv[2]})
     cfg.can_log = "blf"
     p = HILParticipant(cfg, period_s=0.01, log_dir=sys.argv[3], signals=False)

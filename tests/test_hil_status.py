@@ -5,7 +5,7 @@ import logging
 
 import pytest
 
-from mm_cosim.hil.pacing import DeadlineMiss, DeadlinePolicy, Pacer
+from mm_cosim.cosim.pacing import DeadlineMiss, DeadlinePolicy, Pacer
 
 from test_hil import session  # noqa: F401 - pytest fixture
 
