@@ -357,7 +357,7 @@ class ArmKinematics:
         T = np.eye(4)
         T[:3, :3] = Rt
         T[:3, 3] = pt
-        return self.closed_form_step(T, q_ref, True), None
+        return self.closed_form_step(T, q_ref, True, fast=True), None
 
     def frames(self, q):
         return self.rk.arm_frames(np.asarray(q, dtype=float))[1:-1]
@@ -406,13 +406,14 @@ class ArmKinematics:
                 return q
         return self.closed_form_step(T_target, q_ref, warm)
 
-    def closed_form_step(self, T_target: np.ndarray, q_ref: np.ndarray, warm: bool) -> np.ndarray:
+    def closed_form_step(self, T_target: np.ndarray, q_ref: np.ndarray, warm: bool, fast: bool = False) -> np.ndarray:
         """The closed-form branch nearest ``q_ref``; with ``warm``, a branch farther than
-        ``max_branch_step`` (or no branch) gives the damped-Newton refinement instead."""
+        ``max_branch_step`` (or no branch) gives the damped-Newton refinement instead.
+        ``fast``: the scalar-math closed form (:meth:`~mm_cosim.kinematics.ik.ArmIK.solve_fast`)."""
         from ..kinematics.ik import UnreachableError
 
         try:
-            q = self.solver.solve(T_target, q_ref)
+            q = self.solver.solve_fast(T_target, q_ref) if fast else self.solver.solve(T_target, q_ref)
             if np.max(np.abs(q - q_ref)) <= self.max_branch_step or not warm:
                 return q
         except UnreachableError:
@@ -475,7 +476,7 @@ class KinematicControllerBase(Block):
         self.y["wheel_cmd"][:] = self.B @ xi[:3]
         self.y["joint_cmd"][:] = xi[3:]
         if p is None:
-            p, _ = self.kin.compiled().fk(eta) if self.law.fast else self.kin.fk(eta)
+            p, _ = self.kin.compiled().fk(eta) if getattr(self.law, "fast", False) else self.kin.fk(eta)
         self.y["ee_vehicle_dist"][0] = math.hypot(float(p[0]) - float(eta[0]), float(p[1]) - float(eta[1]))
 
 

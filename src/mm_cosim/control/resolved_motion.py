@@ -202,7 +202,7 @@ class ResolvedMotionLaw:
             T_rel = np.eye(4)
             T_rel[:3, :3] = Rt
             T_rel[:3, 3] = pt
-            self.qd, J = arm.ik(T_rel, self.qd, warm=False), None
+            self.qd, J = arm.closed_form_step(T_rel, self.qd, False, fast=True), None
         if J is None:
             J = arm.compiled().jacobian(self.qd)
         # EE twist relative to the moving arm base: pab_dot = ṗ_v + ω_v × (p_ab - p_v)
