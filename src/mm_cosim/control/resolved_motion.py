@@ -215,6 +215,7 @@ class ResolvedMotionLaw:
                 ca * wdx + sa * wdy, -sa * wdx + ca * wdy, wdz - th_dot)
         self.qd_dot, _ = damped_solve(J, v, self.eps, self.lam_max)
         self.started = True
+        self._last = (pvx, pvy, th, pvdx, pvdy, th_dot)
         eta_d = np.empty(kin.n)
         eta_d[0], eta_d[1], eta_d[2] = pvx, pvy, th
         eta_d[3:] = self.qd
@@ -270,15 +271,16 @@ class ResolvedMotionLaw:
             e = eta_d - eta
             e[2] = wrap(e[2])
             return self.kin.J1_inv(eta) @ (eta_d_dot + self.lam * e)
+        # ξ = J1⁻¹ (η̇_d + Λ η̃) in scalars (J1⁻¹ turns the base rows, the joints pass)
         lam = self.lam
-        x, y, psi = eta[:3].tolist()
-        ex, ey = float(eta_d[0]) - x, float(eta_d[1]) - y
-        epsi = (float(eta_d[2]) - psi + math.pi) % (2 * math.pi) - math.pi
-        bx, by = float(eta_d_dot[0]) + lam * ex, float(eta_d_dot[1]) + lam * ey
+        pvx, pvy, th, pvdx, pvdy, th_dot = self._last
+        el = eta.tolist()
+        psi = el[2]
+        bx, by = pvdx + lam * (pvx - el[0]), pvdy + lam * (pvy - el[1])
+        epsi = (th - psi + math.pi) % (2 * math.pi) - math.pi
         c, s = math.cos(psi), math.sin(psi)
-        xi = eta_d_dot + lam * (eta_d - eta)
-        xi[0], xi[1], xi[2] = c * bx + s * by, -s * bx + c * by, float(eta_d_dot[2]) + lam * epsi
-        return xi
+        return np.array([c * bx + s * by, -s * bx + c * by, th_dot + lam * epsi]
+                        + [v + lam * (q - e) for v, q, e in zip(self.qd_dot.tolist(), self.qd.tolist(), el[3:])])
 
 
 class ResolvedMotionController(KinematicControllerBase):
