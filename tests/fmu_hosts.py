@@ -54,8 +54,9 @@ def unzip(fmu: Path, folder: Path) -> Path:
     return Path(extract(str(fmu), unzipdir=str(folder)))
 
 
-def run_c_host(exe: Path, fmu: Path, folder: Path, n: int, h: float, timeout: float = 300):
-    """-> (CompletedProcess, outputs (n, nout) or None)."""
+def run_c_host(exe: Path, fmu: Path, folder: Path, n: int, h: float, timeout: float = 300,
+               env: dict | None = None):
+    """-> (CompletedProcess, outputs (n, nout) or None); ``env`` is added to the clean one."""
     md, ins, outs, t0 = describe(fmu)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -70,7 +71,7 @@ def run_c_host(exe: Path, fmu: Path, folder: Path, n: int, h: float, timeout: fl
     args = [str(exe), str(d), md.coSimulation.modelIdentifier, md.guid, repr(t0), repr(h), str(n),
             str(inp), str(outp), str(len(ins)), str(len(outs))]
     args += [str(v.valueReference) for v in ins] + [str(v.valueReference) for v in outs]
-    r = subprocess.run(args, capture_output=True, text=True, env=CLEAN_ENV, timeout=timeout)
+    r = subprocess.run(args, capture_output=True, text=True, env={**CLEAN_ENV, **(env or {})}, timeout=timeout)
     y = np.fromfile(outp, dtype="<f8").reshape(n, len(outs)) if r.returncode == 0 and outp.exists() else None
     return r, y
 

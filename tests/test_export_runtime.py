@@ -93,6 +93,9 @@ def test_missing_python_fails_instantiate_naming_the_path(host, tmp_path):
     r, _ = fh.run_c_host(host, fmu, tmp_path / "c", 10, H)
     assert r.returncode == 5  # fmi2Instantiate returned NULL
     assert "/nonexistent/lib/libpython3.11.so.1.0" in r.stderr and "missing" in r.stderr
+    # the environment override wins over the recorded path
+    r, y = fh.run_c_host(host, fmu, tmp_path / "c", 10, H, env={"MM_COSIM_LIBPYTHON": _recorded(fmu, "libpython")})
+    assert r.returncode == 0 and y is not None, r.stderr
     _edit_runtime_file(d, "libpython", _recorded(fmu, "libpython"))
     _edit_runtime_file(d, "home", "/nonexistent/python-home")
     r, _ = fh.run_c_host(host, fmu, tmp_path / "c", 10, H)
