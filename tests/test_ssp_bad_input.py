@@ -172,9 +172,10 @@ def faulty_system(tmp_path, **params):
 def test_failing_do_step_stops_with_unit_and_time_and_keeps_results(tmp_path):
     d = faulty_system(tmp_path / "ssp", fail_at=0.5)
     out = tmp_path / "out"
-    # a pythonfmu do_step returning False is fmi2Discard (the C FMU test covers fmi2Error);
-    # the FMU's log message (the exception) is part of the error
-    with pytest.raises(FMUCallError, match=r"unit 'src': fmi2DoStep returned discard at t=0.5 s.*injected failure") as e:
+    # an exception in a block's do_step is fmi2Error from the project's FMU runtime, with
+    # its message (type, text, place) in the FMU's log, which is part of the error
+    with pytest.raises(FMUCallError, match=r"unit 'src': fmi2DoStep returned error at t=0.5 s.*"
+                                           r"RuntimeError: injected failure") as e:
         run_ssp(d, out=out)
     res = e.value.result
     assert res.status == "incomplete"
