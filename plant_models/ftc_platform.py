@@ -59,7 +59,7 @@ _COMMON = (Param("config", 1, "1", "roller configuration 1..4 (docs/ftc.md)"),
            Param("x0", 0.0, "m", "initial x"), Param("y0", 0.0, "m", "initial y"),
            Param("psi0", 0.0, "rad", "initial yaw"),
            Param("w_limit", _W.max_speed, "rad/s", "wheel speed limit"),
-           Param("actuator_mode", "velocity", "1", "velocity | torque"),
+           Param("actuator_mode", "velocity", "1", "drive mode", choices=("velocity", "torque")),
            Param("noise_sigma", 0.0, "1", "std of the measurement noise (SI units of each signal)"),
            Param("noise_seed", 0, "1", "seed of the measurement noise"),
            Param("substeps", 1, "1", "integration substeps per communication step"))

@@ -98,7 +98,8 @@ def plant_params(spec: MobileManipulatorSpec) -> tuple[Param, ...]:
     jc = np.round(0.02 * spec.joint_effort, 4).tolist()
     jb = np.round(0.02 * spec.joint_effort / spec.joint_velocity, 4).tolist()
     return (
-        Param("actuator_mode", "torque", description="torque | velocity (inner drive PI loop)"),
+        Param("actuator_mode", "torque", description="drive mode (velocity: inner drive PI loop)",
+              choices=("velocity", "torque")),
         Param("wheel_kp", -1.0, "N.m.s/rad",
               "wheel drive PI proportional gain; negative: drive_bandwidth * apparent wheel inertia"),
         Param("wheel_ki", -1.0, "N.m/rad", "wheel drive PI integral gain; negative: kp * drive_bandwidth / 4"),

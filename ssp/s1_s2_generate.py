@@ -106,10 +106,17 @@ def ssd(name, comment, traj_block, ctrl_block, sets, stop, t_from):
 </ssd:SystemStructureDescription>
 '''
 
+#: enumeration parameters of the blocks (mm_cosim.blocks.Param choices): FMI Integers
+ENUMS = {"path": ("pickplace", "circle", "eight"), "actuator_mode": ("velocity", "torque")}
+
+
 def ssv(name, comment, params):
     lines = []
     for k, v in params:
-        if isinstance(v, str):
+        if isinstance(v, str) and k.split(".")[-1] in ENUMS:  # enumerations: Integer, 1-based
+            code = ENUMS[k.split(".")[-1]].index(v) + 1
+            lines.append(f'    <ssv:Parameter name="{k}"><ssv:Integer value="{code}"/></ssv:Parameter><!-- {v} -->')
+        elif isinstance(v, str):
             lines.append(f'    <ssv:Parameter name="{k}"><ssv:String value="{v}"/></ssv:Parameter>')
         elif isinstance(v, bool):
             lines.append(f'    <ssv:Parameter name="{k}"><ssv:Boolean value="{str(v).lower()}"/></ssv:Parameter>')

@@ -69,19 +69,20 @@ def test_inspect_validate_pack_and_plot(tmp_path, capsys):
     ssp = tmp_path / "demo.ssp"
     assert main(["pack", DEMO, "-o", str(ssp)]) == 0
     names = set(zipfile.ZipFile(ssp).namelist())
-    assert {"SystemStructure.ssd", "gains.ssv", "soft.ssv", "resources/pid_controller.fmu",
-            "resources/msd_plant.fmu", "resources/step_reference.fmu"} <= names
+    # one FMU per component (its start values are that component's applied parameters)
+    assert {"SystemStructure.ssd", "gains.ssv", "soft.ssv", "resources/pid.fmu",
+            "resources/plant.fmu", "resources/ref.fmu"} <= names
     assert main(["inspect", str(ssp)]) == 0
     capsys.readouterr()
     # the packed archive runs without the build cache, and FMPy reads its FMUs
     from fmpy import read_model_description
 
     with zipfile.ZipFile(ssp) as zf:
-        zf.extract("resources/pid_controller.fmu", tmp_path)
-    assert main(["inspect", str(tmp_path / "resources/pid_controller.fmu")]) == 0
+        zf.extract("resources/pid.fmu", tmp_path)
+    assert main(["inspect", str(tmp_path / "resources/pid.fmu")]) == 0
     assert "kp" in capsys.readouterr().out
-    assert main(["validate", str(tmp_path / "resources/pid_controller.fmu")]) == 0
-    assert read_model_description(str(tmp_path / "resources/pid_controller.fmu")).modelName == "PidController"
+    assert main(["validate", str(tmp_path / "resources/pid.fmu")]) == 0
+    assert read_model_description(str(tmp_path / "resources/pid.fmu")).modelName == "PidController"
     assert main(["run", str(ssp), "--stop-time", "0.1", "--out", str(tmp_path / "r1")]) == 0
     assert main(["run", DEMO, "--stop-time", "0.1", "--ssv", "soft", "--out", str(tmp_path / "r2")]) == 0
     png = tmp_path / "cmp.png"

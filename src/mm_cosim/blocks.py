@@ -8,7 +8,8 @@ Contract
 --------
 * ``INPUTS``, ``OUTPUTS``: tuples of :class:`Port`; a port of ``size`` n > 1 becomes the
   FMI structured names ``name[1]`` .. ``name[n]``.
-* ``PARAMETERS``: tuple of :class:`Param` (float, int, bool or str start values).
+* ``PARAMETERS``: tuple of :class:`Param` (float, int, bool or str start values; a fixed
+  set of names is a ``choices`` enumeration, an Integer in FMI).
 * ``__init__(**params)`` stores parameters; unknown names raise :class:`ConfigError`.
 * ``self.u[name]`` / ``self.y[name]`` are float64 numpy arrays (views into flat buffers
   owned by whoever runs the block). Never rebind them, write in place: ``self.y["x"][:] = ...``.
@@ -66,7 +67,13 @@ class Port:
 @dataclass(frozen=True)
 class Param:
     """A parameter: ``start`` fixes its type (float, int, bool, str). ``size`` > 1 gives
-    structured names ``name[i]`` (real only). ``tunable`` parameters may change during a run."""
+    structured names ``name[i]`` (real only). ``tunable`` parameters may change during a run.
+
+    ``choices`` makes an enumeration: the block sees the choice name (``self.p[name]`` is
+    a str), FMI sees an Integer, 1-based in the order of ``choices`` (documented in the
+    variable's description as ``1=eight, 2=infinity, ...``), so every SSP tool can set it.
+    Either form (``3`` or ``"circle"``) is accepted as a value.
+    """
 
     name: str
     start: Any
@@ -74,9 +81,16 @@ class Param:
     description: str = ""
     size: int = 1
     tunable: bool = False
+    choices: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        if self.choices is not None and self.start not in self.choices:
+            raise ValueError(f"parameter {self.name}: start {self.start!r} not in {self.choices}")
 
     @property
     def kind(self) -> type:
+        if self.choices is not None:
+            return int
         if self.size > 1:
             return float
         if isinstance(self.start, bool):
@@ -91,6 +105,32 @@ class Param:
         if self.size == 1:
             return [self.name]
         return [f"{self.name}[{i}]" for i in range(1, self.size + 1)]
+
+    @property
+    def fmi_description(self) -> str:
+        """The description, plus the Integer coding of an enumeration."""
+        if self.choices is None:
+            return self.description
+        coding = ", ".join(f"{i}={c}" for i, c in enumerate(self.choices, 1))
+        return f"{self.description} ({coding})" if self.description else coding
+
+    def choice(self, value: Any) -> str:
+        """The choice name of ``value`` (a name, or its 1-based Integer code)."""
+        assert self.choices is not None
+        if isinstance(value, str) and value.strip() in self.choices:
+            return value.strip()
+        try:
+            code = int(value)
+            if float(value) == code and 1 <= code <= len(self.choices) and not isinstance(value, bool):
+                return self.choices[code - 1]
+        except (TypeError, ValueError):
+            pass
+        coding = ", ".join(f"{i}={c}" for i, c in enumerate(self.choices, 1))
+        raise ValueError(f"{value!r} is not one of {coding}")
+
+    def code(self, value: Any) -> int:
+        """The 1-based Integer code of ``value`` (a name or a code)."""
+        return self.choices.index(self.choice(value)) + 1
 
 
 class Block:
@@ -137,6 +177,8 @@ class Block:
             if prm.size > 1:
                 arr = np.broadcast_to(np.asarray(value, dtype=float), (prm.size,))
                 self.p[base] = np.array(arr)
+            elif prm.choices is not None:
+                self.p[base] = prm.choice(value)
             elif prm.kind is bool:
                 self.p[base] = _to_bool(value)
             elif prm.kind is int:
@@ -146,7 +188,8 @@ class Block:
             else:
                 self.p[base] = float(value)
         except (TypeError, ValueError) as e:
-            raise ConfigError(f"bad value {value!r} for parameter {base} ({prm.kind.__name__})",
+            what = prm.fmi_description if prm.choices is not None else prm.kind.__name__
+            raise ConfigError(f"bad value {value!r} for parameter {base} ({what})",
                               element=name) from e
 
     # -- life cycle -----------------------------------------------------------

@@ -136,8 +136,8 @@ class FTCController(Block):
                Port("mode", 1, "1", "number of wheels taken as failed"))
     PARAMETERS = (Param("Kp", 2.0, "1/s", "kinematic gain (4.74)", tunable=True),
                   Param("K_psi", 4.0, "1/s", "LOS heading gain (two faults)", tunable=True),
-                  Param("allocation", "wpi", "1", "one-fault allocation: wpi | pi | nominal"),
-                  Param("health_source", "input", "1", "input | detector | none"),
+                  Param("allocation", "wpi", "1", "one-fault allocation", choices=("wpi", "pi", "nominal")),
+                  Param("health_source", "input", "1", "actuator health from", choices=("input", "detector", "none")),
                   Param("config", 1, "1", "roller configuration 1..4 (docs/ftc.md)"),
                   Param("wheel_radius", R0, "m", "wheel radius (robots/data/ftc_platform.toml)"),
                   Param("lx", LX0, "m", "half wheelbase"),
@@ -268,7 +268,7 @@ class FTCTrajectory(Block):
     OUTPUTS = (Port("eta_d", 3, "1", "desired pose [x m, y m, psi rad]"),
                Port("eta_d_dot", 3, "1", "desired pose rate [m/s, m/s, rad/s]"),
                Port("pose_d", 6, "1", "desired pose [x, y, z, roll, pitch, yaw] (m, rad)"))
-    PARAMETERS = (Param("kind", "circle", "1", "circle | setpoint"),
+    PARAMETERS = (Param("kind", "circle", "1", "reference kind", choices=("circle", "setpoint")),
                   Param("radius", 1.0, "m", "circle radius"),
                   Param("period", 40.0, "s", "circle period"),
                   Param("x0", 0.0, "m", "circle start x"), Param("y0", 0.0, "m", "circle start y"),

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import fnmatch
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -801,6 +802,9 @@ def _declared_unit(u: Unit, var: str) -> str | None:
     return None
 
 
+_ENUM_CODE = re.compile(r"\b(\d+)=([A-Za-z_][\w-]*)")
+
+
 def _coerce(vi: VariableInfo, val: Any, name: str, source: str) -> Any:
     t = vi.type
     try:
@@ -809,7 +813,16 @@ def _coerce(vi: VariableInfo, val: Any, name: str, source: str) -> Any:
                 raise ValueError
             return float(val)
         if t in ("Integer", "Enumeration"):
-            if isinstance(val, bool) or (isinstance(val, float) and not val.is_integer()) or isinstance(val, str):
+            if isinstance(val, str):  # an enumeration by name (older sets): "1=eight, 2=..." coding
+                coding = {n: int(c) for c, n in _ENUM_CODE.findall(vi.description or "")}
+                if val.strip() in coding:
+                    return coding[val.strip()]
+                if coding:
+                    raise ConfigError(f"parameter '{name}': value {val!r} is not one of "
+                                      f"{', '.join(f'{c}={n}' for n, c in coding.items())}",
+                                      source=source, element=name)
+                val = int(val.strip())  # "3" from a string-typed value
+            if isinstance(val, bool) or (isinstance(val, float) and not val.is_integer()):
                 raise ValueError
             return int(val)
         if t == "Boolean":

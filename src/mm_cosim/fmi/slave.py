@@ -108,11 +108,12 @@ class BlockSlave(Fmi2Slave):
         for kind, vcls in ((int, Integer), (bool, Boolean), (str, String)):
             for prm in cls.PARAMETERS:
                 if prm.kind is kind:
-                    self._other[prm.name] = self.block.p[prm.name]
+                    v0 = self.block.p[prm.name]
+                    self._other[prm.name] = prm.code(v0) if prm.choices is not None else v0
                     var = Fmi2Variability.tunable if prm.tunable else Fmi2Variability.fixed
                     self.register_variable(vcls(
                         prm.name, causality=Fmi2Causality.parameter, variability=var,
-                        description=prm.description,
+                        description=prm.fmi_description,
                         getter=(lambda n=prm.name: self._other[n]),
                         setter=(lambda v, n=prm.name: self._set_other(n, v))))
 

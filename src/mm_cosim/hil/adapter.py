@@ -159,9 +159,10 @@ class HILParticipant(Participant):
                     start = prm.start if prm.size == 1 else np.broadcast_to(
                         np.asarray(prm.start, dtype=float), (prm.size,))[i]
                     self._vars[nm] = VariableInfo(nm, vr, t, "parameter",
-                                                  "tunable" if prm.tunable else "fixed",
-                                                  prm.unit, start, prm.description)
-                    self._param_vr[vr] = (nm, prm.kind)
+                                                  "tunable" if prm.tunable else "fixed", prm.unit,
+                                                  prm.code(start) if prm.choices else start,
+                                                  prm.fmi_description)
+                    self._param_vr[vr] = (nm, prm if prm.choices else prm.kind)
                     self._params[nm] = start
                     vr += 1
         self._values = np.zeros(vr)
@@ -176,7 +177,7 @@ class HILParticipant(Participant):
             vr = int(vr)
             if vr in self._param_vr:
                 nm, kind = self._param_vr[vr]
-                self._params[nm] = v
+                self._params[nm] = v if isinstance(kind, type) else kind.choice(v)  # enum: its name
                 if vr < len(self._values) and isinstance(v, (int, float, np.floating)):
                     self._values[vr] = float(v)
             elif 0 <= vr < self._n_in:

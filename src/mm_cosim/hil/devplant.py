@@ -35,7 +35,7 @@ class KinematicPlant(Block):
                Port("eta_meas", 3 + N_JOINTS, "1", "measured eta"),
                Port("xi_meas", 3 + N_JOINTS, "1", "measured xi"),
                Port("ee_pose_meas", 6, "1", "measured ee_pose"))
-    PARAMETERS = (Param("actuator_mode", "velocity", "1", "velocity | torque"),
+    PARAMETERS = (Param("actuator_mode", "velocity", "1", "drive mode", choices=("velocity", "torque")),
                   Param("tau", 0.02, "s", "velocity-loop time constant"),
                   Param("inertia", 0.5, "kg.m2", "axis inertia (torque mode)"),
                   Param("friction", 0.1, "N.m.s/rad", "viscous friction (torque mode)"),

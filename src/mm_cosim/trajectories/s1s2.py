@@ -214,7 +214,7 @@ class S1S2Trajectory(Block):
                Port("payload", 1, "kg", "payload mass carried at the flange"),
                Port("wrench", 6, "1", "disturbance wrench at the EE [N, N.m] (world frame)"))
     PARAMETERS = (
-        Param("path", "pickplace", description="pickplace | circle | eight"),
+        Param("path", "pickplace", description="reference path", choices=("pickplace", "circle", "eight")),
         Param("home", (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "1", "home EE pose [m, rad] (= plant start)", size=6),
         Param("t_start", 0.0, "s", "hold at home until this time"),
         Param("time_scale", 1.0, "1", "pickplace: multiplies every segment duration"),
@@ -288,5 +288,5 @@ class S2Trajectory(S1S2Trajectory):
     """S2 eight-shaped EE path with payload and disturbance schedules (same ports as
     :class:`S1S2Trajectory`, ``path`` defaults to ``eight``)."""
 
-    PARAMETERS = tuple(Param("path", "eight", description=p.description) if p.name == "path" else p
+    PARAMETERS = tuple(Param("path", "eight", description=p.description, choices=p.choices) if p.name == "path" else p
                        for p in S1S2Trajectory.PARAMETERS)

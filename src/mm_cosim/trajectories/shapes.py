@@ -242,7 +242,8 @@ class ShapeTrajectory(Block):
     OUTPUTS = (Port("pose_d", 6, "1", "desired pose [x y z m, roll pitch yaw rad]"),
                Port("vel_d", 6, "1", "desired twist [v m/s, omega rad/s] (world frame)"),
                Port("acc_d", 6, "1", "desired twist rate [m/s2, rad/s2] (world frame)"))
-    PARAMETERS = (Param("shape", "eight", description="eight | infinity | circle | square | cubic"),
+    PARAMETERS = (Param("shape", "eight", description="trajectory shape",
+                        choices=("eight", "infinity", "circle", "square", "cubic")),
                   Param("duration", 40.0, "s", "time of one lap (or out and back for cubic)"),
                   Param("t_start", 0.0, "s", "hold at home until this time"),
                   Param("size", (1.0, 0.5, 0.1), "m", "a, b, c of the shape (cubic: displacement)", size=3),
