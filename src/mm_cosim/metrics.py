@@ -185,3 +185,41 @@ METRIC_KINDS: dict = {
     "tracking_position": _tracking_position,
     "tracking_orientation": _tracking_orientation,
 }
+
+
+def _signal_unit(units: dict, name: str | None) -> str | None:
+    if not name:
+        return None
+    u = units.get(name) or units.get(f"{name}[1]")
+    return None if u in (None, "") else u
+
+
+def _times_s2(u: str | None) -> str | None:
+    return None if u is None else ("s2" if u == "1" else f"{u}.s2")
+
+
+def metric_unit(kind: str, attrs: dict, units: dict) -> str | None:
+    """Unit of a ``mm:Metric`` of ``kind`` (attributes ``attrs``) from the results'
+    column units: a peak/RMS/final has its signal's unit, an ITAE ``∫ t|e| dt`` that
+    unit times s², a planar distance m, an overshoot %. None when unknown."""
+    if kind == "peak_abs_elements":  # the unit of its first element
+        sig = attrs.get("signal")
+        return _signal_unit(units, f"{sig}[{attrs.get('first', 1)}]") if sig else None
+    if kind in ("peak_abs", "rms", "final"):
+        return _signal_unit(units, attrs.get("signal"))
+    if kind == "rms_error":
+        return _signal_unit(units, attrs.get("actual"))
+    if kind == "itae":
+        return _times_s2(_signal_unit(units, attrs.get("actual")))
+    if kind == "min_planar_distance":
+        return "m"
+    if kind == "overshoot_percent":
+        return "%"
+    return None
+
+
+#: units of the tracking blocks (:func:`tracking_metrics`): position error in m,
+#: orientation error in rad; ITAE ∫ t|e| dt adds s²
+TRACKING_UNITS = {"position": {"rms": "m", "itae": "m.s2", "max_norm": "m", "rms_norm": "m", "final_norm": "m"},
+                  "orientation": {"rms": "rad", "itae": "rad.s2", "max_norm": "rad", "rms_norm": "rad",
+                                  "final_norm": "rad"}}

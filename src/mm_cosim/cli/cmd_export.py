@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--list", action="store_true", help="list exportable blocks")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="parameter start value baked into the FMU (repeatable)")
-    p.add_argument("-o", "--output", metavar="FILE.fmu", help="output file")
+    p.add_argument("-o", "--out", "--output", dest="output", metavar="FILE.fmu", help="output file")
     p.add_argument("--no-portable", action="store_true",
                    help="skip the libpython patch of the Linux binary (Python hosts only)")
     p.set_defaults(func=run)

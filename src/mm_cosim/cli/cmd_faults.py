@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 from ..errors import ConfigError
+from .common import add_jobs
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--plant", choices=["kinematic", "dynamic"], default="kinematic",
                    help="kinematic (as the thesis) or the Exudyn dynamic plant")
     s.add_argument("--step", type=float, default=0.01, metavar="H", help="communication step (s)")
-    s.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes")
+    add_jobs(s, default=1, help="worker processes (default 1)", aliases=())
     s.add_argument("--markdown", metavar="FILE", help="also write the table as Markdown")
     s.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     s.add_argument("--report", metavar="FILE",

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from .common import add_out
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from ..plotting import FIGURE_KINDS
@@ -10,14 +12,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plot", help="plot one or more results folders (overlaid)",
                        description="Overlay the time series of several runs (e.g. controllers compared).")
     p.add_argument("runs", nargs="+", metavar="RUN", help="results folders")
-    p.add_argument("-o", "--output", default="plot.png", metavar="FILE.png")
+    add_out(p, default="plot.png", metavar="FILE.png", help="figure file (default: plot.png)")
     p.add_argument("--kind", default="timeseries", choices=sorted(FIGURE_KINDS))
     p.add_argument("--var", action="append", dest="variables", metavar="COMP.VAR",
                    help="plot only these columns (repeatable)")
     p.add_argument("--label", action="append", dest="labels", metavar="NAME",
                    help="legend label per run (repeatable, in order)")
     p.add_argument("--title")
-    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     p.set_defaults(func=run)
 
 
@@ -27,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.labels and len(args.labels) != len(args.runs):
         raise ConfigError(f"{len(args.labels)} labels for {len(args.runs)} runs", element="--label")
-    out = plot_runs(args.runs, args.output, kind=args.kind, variables=args.variables, labels=args.labels,
+    out = plot_runs(args.runs, args.out, kind=args.kind, variables=args.variables, labels=args.labels,
                     title=args.title)
     print(f"wrote {out}")
     return 0

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from .common import add_out
+
 
 def register(sub) -> None:
     p = sub.add_parser("report", help="write a self-contained HTML report of runs and sweeps",
@@ -11,7 +13,7 @@ def register(sub) -> None:
                                    "commands, fault labels and, for sweeps, robustness heat maps. Several "
                                    "runs are overlaid.")
     p.add_argument("paths", nargs="+", metavar="RUN_OR_SWEEP", help="run result folders and/or sweep folders")
-    p.add_argument("-o", "--out", default="report.html", help="output HTML file (default: report.html)")
+    add_out(p, default="report.html", metavar="FILE.html", help="output HTML file (default: report.html)")
     p.add_argument("--title", help="page title")
     p.add_argument("--label", action="append", help="label of the i-th run (repeat)")
     p.set_defaults(func=run)

@@ -3,13 +3,11 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import sys
 from pathlib import Path
 
 from ..errors import ConfigError
 
-#: runs with more steps than this show a progress bar (when stderr is a terminal)
-PROGRESS_STEPS = 20000
+from .common import add_out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,19 +17,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("ssp", metavar="SSP")
     p.add_argument("--stop-time", type=float, metavar="T", help="stop time (s); default: the SSD's")
     p.add_argument("--start-time", type=float, metavar="T", help="start time (s); default: the SSD's or 0")
-    p.add_argument("--step", type=float, metavar="H", help="communication step (s); default: the SSD's")
+    p.add_argument("--step", "--step-size", dest="step", type=float, metavar="H",
+                   help="communication step (s); default: the SSD's")
     p.add_argument("--algorithm", choices=["jacobi", "gauss-seidel"], default=None,
                    help="default: the SSD's experiment annotation, else jacobi")
     p.add_argument("--ssv", metavar="NAME|FILE", help="parameter set: NAME.ssv in the SSP or a file")
     p.add_argument("--param", action="append", default=[], metavar="COMP.VAR=VALUE",
                    help="parameter value (repeatable; wins over --ssv)")
+    p.add_argument("--start-values", nargs="+", action="append", default=[], metavar="NAME VALUE",
+                   help="FMPy style: COMP.VAR VALUE pairs (same as --param COMP.VAR=VALUE)")
     p.add_argument("--record", action="append", metavar="PATTERN",
                    help="record only matching outputs (glob, repeatable); default all outputs")
-    p.add_argument("--out", metavar="DIR", help="results folder (default runs/<system>-<UTC time>)")
+    add_out(p, help="results folder (default runs/<system>-<UTC time>)", aliases=())
+    p.add_argument("--output-file", metavar="FILE.csv",
+                   help="FMPy style: also write the recorded outputs as CSV (time first)")
+    p.add_argument("--output-interval", type=float, metavar="DT",
+                   help="sample interval of --output-file (a multiple of the step; default every step)")
+    p.add_argument("--metrics", choices=("brief", "full", "none"), default="brief",
+                   help="end-of-run summary: brief (default), full, or none (status line only)")
     p.add_argument("--plot", action="store_true", help="save plot.png in the results folder")
     p.add_argument("--csv", action="store_true", help="also write timeseries.csv")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help=f"progress bar (default: on for runs over {PROGRESS_STEPS} steps on a terminal)")
+                   help="progress (default on, off with -q): a bar after 2 s on a terminal, "
+                        "else a line per 10 %%")
     p.add_argument("--step-rejection", action="store_true",
                    help="redo a step in substeps when a unit returns fmi2Discard (needs get/setFMUstate)")
     p.add_argument("--hil", metavar="CONFIG.toml", help="replace a component by the HIL adapter")
@@ -39,7 +47,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pace the run to the wall clock (FACTOR > 1 faster); default with --hil")
     p.add_argument("--no-real-time", action="store_true", help="with --hil: run as fast as possible")
     p.add_argument("--replay-timing", metavar="LOG", help="replay a recorded timing log (manipulator)")
-    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     p.set_defaults(func=run)
 
 
@@ -62,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     pkg = load_ssp(args.ssp)
     params = parse_param_args(args.param)
+    params.update(_start_values(args.start_values))
     real_time = args.real_time
     if args.hil and real_time is None and not args.no_real_time:
         real_time = 1.0
@@ -78,39 +86,30 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("runs") / (
         f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}")
     replace = _hil_replacement(args.hil, pkg, out) if args.hil else None
-    progress = args.progress
-    if progress is None:
-        from ..cosim import load
+    progress = not args.quiet if args.progress is None else args.progress
+    observers = []
+    if progress:
+        from .progress import RunProgress
 
-        progress = False
-        if sys.stderr.isatty():
-            try:
-                progress = load(pkg, step=args.step, stop_time=args.stop_time, start_time=args.start_time,
-                                replace=replace).n_steps > PROGRESS_STEPS
-            except ConfigError:
-                progress = False
+        observers.append(RunProgress(pkg.name))
     res = run_ssp(pkg, stop_time=args.stop_time, start_time=args.start_time, step=args.step,
                   algorithm=args.algorithm, ssv=args.ssv, params=params, out=out, replace=replace,
-                  manipulators=manipulators, real_time=real_time, progress=progress, record=args.record,
+                  manipulators=manipulators, real_time=real_time, observers=observers, record=args.record,
                   step_rejection=args.step_rejection, csv=args.csv, raise_on_error=False)
-    con = Console(stderr=False)
-    m = res.manifest
-    con.print(f"[bold]{pkg.name}[/]: {res.status}, {m['steps_done']} steps of {m['step']} s "
-              f"({m['algorithm']}), loop {m['loop_time_s']:.3f} s")
-    if res.metrics:
-        from rich.table import Table
+    con = Console(stderr=False, quiet=args.quiet)
+    if args.output_file:
+        _write_output_file(res, args.output_file, args.output_interval)
+    elif args.output_interval is not None:
+        raise ConfigError("--output-interval applies to --output-file", element="--output-interval")
+    from ..results import read_units
+    from .summary import summary_lines
 
-        t = Table(title="metrics")
-        t.add_column("metric")
-        t.add_column("value", justify="right")
-        shown = dict(res.metrics)
-        if "tracking" in shown:  # top-level position/orientation repeat tracking.*
-            for key in ("position", "orientation"):
-                if shown.get(key) is shown["tracking"].get(key):
-                    shown.pop(key)
-        for k, v in _flatten(shown):
-            t.add_row(k, f"{v:.6g}" if isinstance(v, float) else str(v))
-        con.print(t)
+    units = {}
+    if res.out_dir is not None and (Path(res.out_dir) / "timeseries.parquet").is_file():
+        units = read_units(res.out_dir)
+    lines = summary_lines(res, pkg, mode=args.metrics, units=units)
+    if not args.quiet:
+        print("\n".join(lines[:-1] if res.out_dir is not None else lines))
     if args.plot and res.columns and len(res.columns["time"]) > 1:
         from ..plotting import plot_runs
 
@@ -121,19 +120,44 @@ def run(args: argparse.Namespace) -> int:
             png = plot_runs([res], out / "tracking.png", kind="tracking3d",
                             title=f"{pkg.name} ({res.status})", labels=[pkg.name])
             con.print(f"tracking figure: {png}")
-    con.print(f"results: {res.out_dir}")
+    con.print(f"results: {res.out_dir}", markup=False, highlight=False, soft_wrap=True)
     if res.error is not None:
         raise res.error
     return 0
 
 
-def _flatten(d: dict, prefix: str = ""):
-    for k, v in d.items():
-        if isinstance(v, dict):
-            yield from _flatten(v, f"{prefix}{k}.")
-        elif isinstance(v, list) and len(v) > 3:
-            continue
-        elif v is None:
-            yield f"{prefix}{k}", "- (empty window)"
-        elif isinstance(v, (int, float, str)) or isinstance(v, list):
-            yield f"{prefix}{k}", v
+def _start_values(groups: list[list[str]]) -> dict:
+    """``--start-values A 1 B 2`` (FMPy's spelling) as a params dict."""
+    from ..cosim.master import _param_value
+
+    out = {}
+    for g in groups:
+        if len(g) % 2:
+            raise ConfigError(f"--start-values takes NAME VALUE pairs, got {len(g)} words: {' '.join(g)}",
+                              element="--start-values")
+        for name, value in zip(g[::2], g[1::2]):
+            out[name] = _param_value(value)
+    return out
+
+
+def _write_output_file(res, path: str, interval: float | None) -> None:
+    """The recorded columns as CSV (FMPy's layout: a header row, time first)."""
+    import numpy as np
+
+    cols = res.columns
+    if not cols or "time" not in cols:
+        return
+    h = res.manifest["step"]
+    every = 1
+    if interval is not None:
+        k = interval / h
+        if interval <= 0 or abs(k - round(k)) > 1e-9 * max(1.0, k):
+            raise ConfigError(f"--output-interval {interval} is not a positive multiple of the step {h}",
+                              element="--output-interval")
+        every = int(round(k))
+    names = ["time"] + [n for n in cols if n != "time"]
+    data = np.column_stack([np.asarray(cols[n], dtype=float) for n in names])[::every]
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    header = ",".join(f'"{n}"' for n in names)
+    np.savetxt(p, data, delimiter=",", header=header, comments="", fmt="%.17g")

@@ -5,6 +5,7 @@ import argparse
 import sys
 
 from ..errors import ConfigError
+from .common import add_jobs, add_out
 
 
 def register(sub) -> None:
@@ -13,15 +14,14 @@ def register(sub) -> None:
                                    "writes OUT/sweep.parquet, OUT/sweep_manifest.json and one result "
                                    "folder per run.")
     p.add_argument("spec", help="sweep spec (TOML), e.g. ssp/sweeps/s2_robustness.toml")
-    p.add_argument("-o", "--out", help="sweep folder (default: the spec's sweep.out or runs/sweeps/NAME)")
-    p.add_argument("-j", "--workers", type=int, default=None,
-                   help="worker processes (default: number of CPUs); with --scheduler local, Dask workers")
+    add_out(p, help="sweep folder (default: the spec's sweep.out or runs/sweeps/NAME)")
+    add_jobs(p, help="worker processes (default: number of CPUs); with --scheduler local, Dask workers")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="Dask scheduler address (tcp://host:8786), or 'local' for a LocalCluster on 127.0.0.1")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep, keeping finished runs")
     p.add_argument("--retry-failed", action="store_true", help="with --resume: run failed/crashed runs again")
     p.add_argument("--overwrite", action="store_true", help="delete an existing sweep folder first")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true", help=argparse.SUPPRESS)  # older -q
     p.add_argument("--no-plots", action="store_true", help="skip the spec's [[plots]]")
     p.add_argument("--stop-time", type=float, metavar="S", help="override the spec's stop time (s), e.g. for a quick look")
     p.add_argument("--dry-run", action="store_true", help="validate the spec and list the runs, run nothing")
@@ -47,10 +47,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.retry_failed and not args.resume:
         raise ConfigError("--retry-failed needs --resume", element="--retry-failed")
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    workers = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     res = run_sweep(spec, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume,
                     overwrite=args.overwrite, retry_failed=args.retry_failed,
-                    progress=not args.no_progress and sys.stderr.isatty(), make_plots=not args.no_plots)
+                    progress=not (args.no_progress or args.quiet) and sys.stderr.isatty(),
+                    make_plots=not args.no_plots)
     counts = ", ".join(f"{n} {s}" for s, n in sorted(res.counts.items()))
     print(f"{res.out_dir}/sweep.parquet: {len(res.rows)} runs ({counts}); "
           f"{res.manifest.get('reused_runs', 0)} reused, {res.manifest['wall_time_s']:.1f} s")

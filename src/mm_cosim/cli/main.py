@@ -13,6 +13,7 @@ import sys
 
 from .. import __version__
 from ..errors import ConfigError, MMCosimError
+from .common import add_subcommands
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,18 +21,33 @@ def build_parser() -> argparse.ArgumentParser:
         "Co-simulation of mobile-manipulator controllers from FMUs wired by SSP files."))
     parser.add_argument("--version", action="version", version=f"mm-cosim {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = add_subcommands(parser, dest="command", metavar="COMMAND")
     from . import __path__ as cli_path
 
     for mod in sorted(m.name for m in pkgutil.iter_modules(cli_path) if m.name.startswith("cmd_")):
         importlib.import_module(f"{__package__}.{mod}").register(sub)
+    parser._mm_sub = sub
     return parser
+
+
+def _subparser(parser, args, argv):
+    """The deepest (sub)subcommand parser named in ``argv`` (for its usage on errors)."""
+    p = parser
+    for w in argv:
+        sp = next((a for a in p._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if sp is None:
+            break
+        if w in sp.choices:
+            p = sp.choices[w]
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # report them with the subcommand's usage, not the top-level one
+        _subparser(parser, args, argv).error(f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

@@ -519,8 +519,7 @@ class Execution:
             if var not in vs:
                 valid = [n for n, v in vs.items() if v.causality in ("parameter", "input")]
                 raise ConfigError(f"parameter '{name}': component '{u.name}' has no variable '{var}'; "
-                                  f"parameters/inputs: {', '.join(valid) or '(none)'}", source=source,
-                                  element=name)
+                                  + _did_you_mean(var, valid, u.name), source=source, element=name)
             vi = vs[var]
             if vi.causality not in ("parameter", "input") or vi.variability == "constant":
                 raise ConfigError(f"'{name}' is {vi.variability} {vi.causality}, not a settable parameter",
@@ -800,6 +799,21 @@ def _declared_unit(u: Unit, var: str) -> str | None:
         if c.name == var:
             return c.unit
     return None
+
+
+def _did_you_mean(word: str, valid: list[str], comp: str) -> str:
+    """"did you mean ctrl.K1?" (case-insensitive, then close matches), else a short list."""
+    import difflib
+
+    bases = list(dict.fromkeys(n.split("[")[0] for n in valid))
+    same = [n for n in valid if n.lower() == word.lower()]
+    low = {n.lower(): n for n in valid}
+    close = same or [low[c] for c in difflib.get_close_matches(word.lower(), list(low), n=3, cutoff=0.6)]
+    if close:
+        return "did you mean " + " or ".join(f"{comp}.{c}" for c in close) + "?"
+    shown = ", ".join(bases[:12]) or "(none)"
+    more = f", ... ({len(bases) - 12} more: mm-cosim inspect SSP)" if len(bases) > 12 else ""
+    return f"parameters/inputs: {shown}{more}"
 
 
 _ENUM_CODE = re.compile(r"\b(\d+)=([A-Za-z_][\w-]*)")

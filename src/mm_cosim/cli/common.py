@@ -1,0 +1,112 @@
+"""The one CLI convention shared by every subcommand.
+
+* ``-q/--quiet`` and ``--debug`` on every subcommand (:func:`add_common`);
+* ``-o/--out`` for what a subcommand writes (:func:`add_out`), ``-j/--jobs`` for worker
+  processes (:func:`add_jobs`); older spellings (``--output``, ``--workers``,
+  ``--no-progress``) stay accepted as hidden aliases;
+* an error names the subcommand's usage, and an unknown option or name gets a
+  "did you mean" (:func:`suggest`).
+"""
+from __future__ import annotations
+
+import argparse
+import difflib
+import sys
+from typing import Iterable
+
+
+def suggest(word: str, candidates: Iterable[str], n: int = 3) -> list[str]:
+    """Close matches of ``word`` (case-insensitive first, then difflib)."""
+    cands = list(dict.fromkeys(candidates))
+    exact = [c for c in cands if c.lower() == word.lower() and c != word]
+    if exact:
+        return exact[:n]
+    lower = {c.lower(): c for c in cands}
+    close = difflib.get_close_matches(word.lower(), list(lower), n=n, cutoff=0.6)
+    return [lower[c] for c in close]
+
+
+class Parser(argparse.ArgumentParser):
+    """ArgumentParser whose errors show this (sub)command's usage and a close match."""
+
+    def error(self, message: str):  # noqa: D401 - argparse API
+        if "unrecognized arguments:" in message or "ambiguous option" in message:
+            words = message.split(":", 1)[1].split()
+            opts = [s for a in self._actions for s in a.option_strings
+                    if a.help is not argparse.SUPPRESS]
+            hints = []
+            for w in words:
+                if w.startswith("-"):
+                    m = suggest(w.split("=", 1)[0], opts, n=1)
+                    if m:
+                        hints.append(f"{w} -> did you mean {m[0]}?")
+            if hints:
+                message += "; " + "; ".join(hints)
+        self.print_usage(sys.stderr)
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """``-q/--quiet`` and ``--debug`` (fresh actions per parser: a subcommand that defines
+    one of them itself replaces it only in its own parser)."""
+    g = p.add_argument_group("common options")
+    g.add_argument("-q", "--quiet", action="store_true", default=False,
+                   help="no progress and no summary; errors only")
+    g.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show tracebacks on errors")
+
+
+def add_out(p: argparse.ArgumentParser, *, default=None, metavar: str = "DIR", help: str = "",
+            required: bool = False, aliases: tuple[str, ...] = ("--output",)) -> None:
+    """``-o/--out`` (dest ``out``), plus hidden older spellings."""
+    p.add_argument("-o", "--out", dest="out", default=default, metavar=metavar, help=help,
+                   required=required)
+    for a in aliases:
+        p.add_argument(a, dest="out", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+
+def add_jobs(p: argparse.ArgumentParser, *, default=None, help: str = "worker processes",
+             aliases: tuple[str, ...] = ("--workers",)) -> None:
+    """``-j/--jobs N`` (dest ``jobs``), plus hidden older spellings."""
+    p.add_argument("-j", "--jobs", dest="jobs", type=int, default=default, metavar="N", help=help)
+    for a in aliases:
+        p.add_argument(a, dest="jobs", type=int, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+
+def add_subcommands(parser: argparse.ArgumentParser, **kw):
+    """``parser.add_subparsers`` whose ``add_parser`` adds :func:`add_common` to every
+    subcommand and uses :class:`Parser` (so each module's ``register`` stays unchanged)."""
+    sub = parser.add_subparsers(parser_class=Parser, **kw)
+    orig = sub.add_parser
+
+    def add_parser(name, **kwargs):
+        kwargs.setdefault("conflict_handler", "resolve")  # a module's own --debug/--quiet wins
+        p = orig(name, **kwargs)
+        add_common(p)
+        if isinstance(p, Parser):
+            _nest(p)
+        return p
+
+    sub.add_parser = add_parser
+    return sub
+
+
+def _nest(p: argparse.ArgumentParser) -> None:
+    """Nested subcommands (``faults summary``) get the same treatment."""
+    orig = p.add_subparsers
+
+    def add_subparsers(**kw):
+        kw.setdefault("parser_class", Parser)
+        s = orig(**kw)
+        o = s.add_parser
+
+        def add_parser(name, **kwargs):
+            kwargs.setdefault("conflict_handler", "resolve")
+            sp = o(name, **kwargs)
+            add_common(sp)
+            return sp
+
+        s.add_parser = add_parser
+        return s
+
+    p.add_subparsers = add_subparsers

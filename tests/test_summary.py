@@ -1,0 +1,40 @@
+"""The end-of-run summary: short, each quantity once, units, x/y/z on one row."""
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from mm_cosim.cli.main import main
+
+
+@pytest.mark.slow
+def test_s3_eight_summary_is_short_with_units(tmp_path, capsys):
+    assert main(["run", "ssp/s3_resolved", "--ssv", "eight", "-o", str(tmp_path / "r"), "--no-progress"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) <= 20, out
+    text = "\n".join(out)
+    assert out[0].startswith("s3_resolved: complete, 2700 steps of 0.01 s") and "sim/wall" in text
+    # one row per quantity with x, y, z (and the max of the norm), units in brackets
+    assert re.search(r"tracking plant\.ee_pose vs traj\.pose_d\s+x\s+y\s+z", text)
+    pos = [ln for ln in out if "position" in ln and "RMS" in ln and "[m]" in ln]
+    assert len(pos) >= 1 and len(pos[0].split("[m]")[1].split()) == 4
+    assert any("ITAE [m.s2]" in ln for ln in out) and any("orientation RMS  [rad]" in ln for ln in out)
+    assert "peak_wheel_speed" in text and "rad/s" in text
+    # no repeated families, no long reprs
+    assert text.count("position    RMS") == 1
+    assert not re.search(r"\d\.\d{8,}", text)
+    assert out[-1].startswith("results: ")
+
+
+def test_summary_modes(tmp_path, capsys):
+    args = ["run", "ssp/s3_resolved", "--ssv", "eight", "--stop-time", "0.3", "--no-progress"]
+    assert main([*args, "-o", str(tmp_path / "a"), "--metrics", "none"]) == 0
+    none = capsys.readouterr().out.strip().splitlines()
+    assert len(none) == 2 and none[1].startswith("results:")
+    assert main([*args, "-o", str(tmp_path / "b"), "--metrics", "full"]) == 0
+    full = capsys.readouterr().out.strip().splitlines()
+    assert any("norm: RMS" in ln for ln in full)
+    assert main([*args, "-o", str(tmp_path / "c")]) == 0
+    brief = capsys.readouterr().out.strip().splitlines()
+    assert len(none) < len(brief) < len(full)
