@@ -26,8 +26,10 @@ gains), executed on the sweep executors (process pool or Dask) through scipy's
 ``workers=`` map interface (``updating="deferred"``, no polishing: it would be serial).
 A failed run scores ``PENALTY``. Results: ``OUT/tune.json`` (baseline and best metric,
 best gains, per-generation best, seed, evaluation count), ``OUT/evals.parquet`` and
-``OUT/best.ssv`` — the base parameter set plus ``[fixed]`` plus the best gains, usable as
-``mm-cosim run SSP --ssv OUT/best.ssv``.
+``OUT/best.ssv`` — the base parameter set plus ``[fixed]`` plus the best gains, with the
+stop time and step it was tuned at (an ``org.mm-cosim.tune`` annotation) — and
+``OUT/best.toml`` with the exact ``mm-cosim run ... --ssv OUT/best.ssv --stop-time T --step H``
+that reproduces the best metric. Optima within 1 % of a bound are listed (``at_bound``).
 """
 from __future__ import annotations
 
@@ -248,7 +250,13 @@ def run_tune(spec: TuneSpec, out: str | Path | None = None, *, workers: int = 1,
         r["index"] = i
     if rows:
         write_table(rows, out_dir / "evals.parquet")
-    ssv_path = write_ssv(out_dir / "best.ssv", spec, {**spec.fixed, **best})
+    stop, step = effective_experiment(spec)
+    ssv_path = write_ssv(out_dir / "best.ssv", spec, {**spec.fixed, **best},
+                         tuned={"stopTime": stop, "step": step, "algorithm": spec.algorithm,
+                                "metric": spec.metric, "value": float(res.fun)})
+    at_bound = bound_optima(spec, best)
+    command = run_command(spec, ssv_path, stop, step)
+    write_best_toml(out_dir / "best.toml", spec, best, stop, step, float(res.fun), command, at_bound)
     result = {
         "kind": "mm_cosim.tune", "name": spec.name, "spec_file": spec.source, "ssp": str(spec.ssp),
         "ssv": spec.ssv, "metric": spec.metric, "seed": spec.seed, "maxiter": spec.maxiter,
@@ -257,7 +265,9 @@ def run_tune(spec: TuneSpec, out: str | Path | None = None, *, workers: int = 1,
         "baseline_metric": float(baseline), "best_metric": float(res.fun), "best_gains": best,
         "improvement": float(baseline / res.fun) if res.fun > 0 else math.inf,
         "evaluations": int(res.nfev), "runs": len(rows), "generations": history, "message": str(res.message),
-        "best_ssv": str(ssv_path), "executor": getattr(executor, "describe", lambda: {})(),
+        "best_ssv": str(ssv_path), "best_toml": str(out_dir / "best.toml"), "stop_time": stop,
+        "step": step, "algorithm": spec.algorithm, "run_command": command, "at_bound": at_bound,
+        "executor": getattr(executor, "describe", lambda: {})(),
         "wall_time_s": time.perf_counter() - t0, "versions": _versions(),
     }
     _write_json(out_dir / "tune.json", result)
@@ -277,8 +287,65 @@ def base_ssv_path(ssp: Path, ssv: str | None) -> Path | None:
     raise ConfigError(f"no parameter set {ssv!r} in {ssp}", element="ssv")
 
 
-def write_ssv(path: Path, spec: TuneSpec, values: dict[str, float]) -> Path:
-    """The base parameter set (if any) with ``values`` overriding/added as Real parameters."""
+def effective_experiment(spec: TuneSpec) -> tuple[float, float]:
+    """(stop time, step) the evaluations ran with: the spec's, else the SSD's."""
+    from ..cosim.ssp import load_ssp
+
+    de = load_ssp(spec.ssp).ssd.default_experiment
+    stop = spec.stop_time if spec.stop_time is not None else de.stop_time
+    step = spec.step if spec.step is not None else de.step
+    return float(stop), float(step)
+
+
+#: an optimum closer than this fraction of the range to a bound is reported
+BOUND_FRACTION = 0.01
+
+
+def bound_optima(spec: TuneSpec, best: dict[str, float]) -> list[dict]:
+    """Gains whose optimum sits at a bound (within 1 % of the range): widen those bounds."""
+    out = []
+    for g in spec.gains:
+        v = best[g.variable]
+        tol = BOUND_FRACTION * (g.high - g.low)
+        for side, b in (("low", g.low), ("high", g.high)):
+            if abs(v - b) <= tol:
+                out.append({"gain": g.variable, "value": v, "bound": side, "bounds": [g.low, g.high]})
+    return out
+
+
+def run_command(spec: TuneSpec, ssv_path: Path, stop: float, step: float) -> str:
+    """The exact ``mm-cosim run`` that reproduces the best metric."""
+    import shlex
+
+    parts = ["mm-cosim", "run", str(spec.ssp), "--ssv", str(ssv_path), "--stop-time", repr(stop),
+             "--step", repr(step)]
+    if spec.algorithm != "jacobi":
+        parts += ["--algorithm", spec.algorithm]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def write_best_toml(path: Path, spec: TuneSpec, best: dict, stop: float, step: float, value: float,
+                    command: str, at_bound: list[dict]) -> Path:
+    """``best.toml``: the experiment, the gains and the exact command of the round trip."""
+    def q(x):
+        return json.dumps(str(x))
+
+    lines = ["# written by mm-cosim tune: run `command` to reproduce best_metric", f"command = {q(command)}",
+             f"ssp = {q(spec.ssp)}", f"ssv = {q(spec.ssv or '')}", f"stop_time = {stop!r}", f"step = {step!r}",
+             f"algorithm = {q(spec.algorithm)}", f"metric = {q(spec.metric)}", f"best_metric = {value!r}",
+             "", "[gains]", *[f"{q(k)} = {float(v)!r}" for k, v in best.items()]]
+    if spec.fixed:
+        lines += ["", "[fixed]", *[f"{q(k)} = {json.dumps(v)}" for k, v in spec.fixed.items()]]
+    for b in at_bound:
+        lines += ["", "[[at_bound]]", f"gain = {q(b['gain'])}", f"value = {b['value']!r}",
+                  f"bound = {q(b['bound'])}", f"bounds = [{b['bounds'][0]!r}, {b['bounds'][1]!r}]"]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def write_ssv(path: Path, spec: TuneSpec, values: dict[str, float], tuned: dict | None = None) -> Path:
+    """The base parameter set (if any) with ``values`` overriding/added as Real parameters;
+    ``tuned`` (stop time, step, metric...) goes in an ``org.mm-cosim.tune`` annotation."""
     from lxml import etree
 
     base = base_ssv_path(spec.ssp, spec.ssv)
@@ -313,6 +380,16 @@ def write_ssv(path: Path, spec: TuneSpec, values: dict[str, float]) -> Path:
             r = etree.SubElement(el, f"{{{ns}}}Real", value=repr(float(v)))
             if unit:
                 r.set("unit", unit)
+    if tuned:
+        ssc = "http://ssp-standard.org/SSP1/SystemStructureCommon"
+        for old in root.findall(f"{{{ssc}}}Annotations"):
+            root.remove(old)
+        anns = etree.SubElement(root, f"{{{ssc}}}Annotations", nsmap={"ssc": ssc})
+        a = etree.SubElement(anns, f"{{{ssc}}}Annotation", type="org.mm-cosim.tune", nsmap={"ssc": ssc})
+        etree.SubElement(a, "{urn:mm-cosim:ssp:1}Tuned", {k: str(v) for k, v in tuned.items()},
+                         nsmap={"mm": "urn:mm-cosim:ssp:1"})
+        root.insert(0, etree.Comment(f" tuned at stop time {tuned.get('stopTime')} s, step {tuned.get('step')} s: "
+                                     "run it with the same stop time and step (see best.toml) "))
     path.parent.mkdir(parents=True, exist_ok=True)
     tree.write(str(path), xml_declaration=True, encoding="UTF-8", pretty_print=True)
     return path
