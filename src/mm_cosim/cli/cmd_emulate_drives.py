@@ -13,6 +13,7 @@ import sys
 import threading
 
 from ..errors import ConfigError
+from .common import add_bus, bus_override
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,6 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="plant parameter (repeatable; wins over [emulator.params])")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--serve", metavar="127.0.0.1:PORT", help="override [emulator] serve")
+    add_bus(p)
     p.set_defaults(func=run)
 
 
@@ -32,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from .cmd_export import parse_assignments
     from ..hil.emulator import DriveEmulator
 
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, bus_override=bus_override(args))
     if args.serve:
         cfg.emulator["serve"] = args.serve
     serve = cfg.emulator.get("serve")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..errors import ConfigError
 
-from .common import add_out
+from .common import add_bus, add_out, bus_override
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,16 +47,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pace the run to the wall clock (FACTOR > 1 faster); default with --hil")
     p.add_argument("--no-real-time", action="store_true", help="with --hil: run as fast as possible")
     p.add_argument("--replay-timing", metavar="LOG", help="replay a recorded timing log (manipulator)")
+    add_bus(p)
     p.set_defaults(func=run)
 
 
-def _hil_replacement(config: str, pkg, out: Path):
+def _hil_replacement(config: str, pkg, out: Path, bus: dict | None = None):
     try:
         from ..hil.session import make_replacement
     except ImportError as e:
         raise ConfigError("HIL support not available (mm_cosim.hil.session)", source=config,
                           element="--hil") from e
     # the CAN and timing logs go next to the results
+    if bus:  # --bus-* overrides
+        from ..hil.config import load_config
+
+        config = load_config(config, bus_override=bus)
     name, participant = make_replacement(config, pkg.ssd, out_dir=out)
     return {name: participant}
 
@@ -85,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         manipulators.append(TimingReplay(args.replay_timing))
     out = Path(args.out) if args.out else Path("runs") / (
         f"{pkg.name}-{_dt.datetime.now(_dt.timezone.utc).strftime('%Y%m%d-%H%M%S')}")
-    replace = _hil_replacement(args.hil, pkg, out) if args.hil else None
+    replace = _hil_replacement(args.hil, pkg, out, bus_override(args)) if args.hil else None
     progress = not args.quiet if args.progress is None else args.progress
     observers = []
     if progress:

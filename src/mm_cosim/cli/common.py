@@ -110,3 +110,19 @@ def _nest(p: argparse.ArgumentParser) -> None:
         return s
 
     p.add_subparsers = add_subparsers
+
+
+def add_bus(p: argparse.ArgumentParser) -> None:
+    """``--bus-interface/--bus-channel/--bus-bitrate``: override a HIL config's ``[bus]``
+    (and python-can's own configuration, which fills what ``[bus]`` leaves out)."""
+    g = p.add_argument_group("CAN bus (HIL)")
+    g.add_argument("--bus-interface", metavar="NAME", help="python-can interface (socketcan, pcan, virtual, ...)")
+    g.add_argument("--bus-channel", metavar="CHANNEL", help="python-can channel (can0, PCAN_USBBUS1, ...)")
+    g.add_argument("--bus-bitrate", type=int, metavar="BIT/S", help="bit rate, e.g. 1000000")
+
+
+def bus_override(args: argparse.Namespace) -> dict:
+    """The ``[bus]`` keys given by :func:`add_bus` options."""
+    return {k: v for k, v in (("interface", getattr(args, "bus_interface", None)),
+                              ("channel", getattr(args, "bus_channel", None)),
+                              ("bitrate", getattr(args, "bus_bitrate", None))) if v is not None}

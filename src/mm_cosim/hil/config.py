@@ -4,8 +4,11 @@ A config file has these tables (see ``hil/jr2_cia402_emulated.toml`` for a full 
 
     [session]   component, robot, deadline_policy, max_misses, cpu_affinity, can_log,
                 feedback_timeout_ms, real_time
-    [bus]       python-can's own keys, passed to ``can.Bus(**bus)``: interface, channel,
-                bitrate, ... (socketcan, pcan, kvaser, virtual, remote, ...)
+    [bus]       optional; python-can's own keys, passed to ``can.Bus(**bus)``: interface,
+                channel, bitrate, ... (socketcan, pcan, kvaser, virtual, remote, ...). Keys
+                it leaves out come from python-can's configuration (``CAN_INTERFACE``,
+                ``CAN_CHANNEL``, ``CAN_BITRATE``, ``CAN_CONFIG``, ``~/can.conf``); the CLI's
+                ``--bus-interface/--bus-channel/--bus-bitrate`` override both.
     [protocol]  name ("cia402" | "odrive" | an entry point of ``mm_cosim.drive_protocols``),
                 mode ("velocity" | "torque"), protocol-specific keys (eds, dbc, heartbeat ...)
     [limits]    command saturation overriding the robot description: wheel_speed,
@@ -173,10 +176,13 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
                               element=f"[session] {k}")
     bus = dict(raw.get("bus", {}))
     if bus_override:
-        bus.update(bus_override)
+        bus.update({k: v for k, v in bus_override.items() if v is not None})
+    if "interface" not in bus:  # python-can's own configuration (environment, can.conf)
+        bus = _python_can_config(bus)
     if "interface" not in bus:
-        raise ConfigError("missing 'interface' (python-can interface name, e.g. virtual, "
-                          "socketcan, pcan, kvaser)", source=src, element="[bus]")
+        raise ConfigError("no CAN interface: set [bus] interface, --bus-interface, CAN_INTERFACE or "
+                          "python-can's config file (e.g. virtual, socketcan, pcan, kvaser)",
+                          source=src, element="[bus]")
     if bus["interface"] == "udp_multicast":
         raise ConfigError("udp_multicast is not allowed (it leaves the host); use 'remote' "
                           "on 127.0.0.1 for a separate emulator process", source=src,
@@ -261,6 +267,21 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
             raise ConfigError(f"the emulator serves on the loopback address only, got {serve!r}",
                               source=src, element="[emulator] serve")
     return cfg
+
+
+def _python_can_config(bus: dict[str, Any]) -> dict[str, Any]:
+    """``bus`` completed from python-can's configuration (``can.util.load_config``: the
+    CAN_* environment variables and config files); ``bus``'s own keys win."""
+    try:
+        from can.util import load_config as can_load_config
+
+        found = can_load_config(config={k: v for k, v in bus.items() if k in ("interface", "channel")})
+    except Exception:  # noqa: BLE001 - no usable python-can configuration
+        return bus
+    out = {k: v for k, v in found.items() if v is not None and k in ("interface", "channel", "bitrate",
+                                                                        "fd", "data_bitrate")}
+    out.update(bus)
+    return out
 
 
 def open_bus(cfg: HILConfig):
