@@ -264,3 +264,29 @@ def run_block(block: Block, t0: float, h: float, n_steps: int,
     out = {k: np.array(v) for k, v in rec.items()}
     out["time"] = np.array(times)
     return out
+
+
+# -- per-element units of the common mobile-manipulator vectors (Port(..., units=...)) --
+#: pose [x, y, z, roll, pitch, yaw]
+POSE_UNITS = ("m", "m", "m", "rad", "rad", "rad")
+#: twist [vx, vy, vz, wx, wy, wz]
+TWIST_UNITS = ("m/s", "m/s", "m/s", "rad/s", "rad/s", "rad/s")
+#: twist rate
+TWIST_RATE_UNITS = ("m/s2", "m/s2", "m/s2", "rad/s2", "rad/s2", "rad/s2")
+#: wrench [Fx, Fy, Fz, Mx, My, Mz]
+WRENCH_UNITS = ("N", "N", "N", "N.m", "N.m", "N.m")
+
+
+def config_units(n: int) -> tuple[str, ...]:
+    """Configuration [x m, y m, psi rad, joint angles rad] of ``n`` elements (n >= 3)."""
+    return ("m", "m") + ("rad",) * (n - 2)
+
+
+def rate_units(n: int) -> tuple[str, ...]:
+    """Body twist and joint rates [u m/s, v m/s, r rad/s, joint rates rad/s] (n >= 3)."""
+    return ("m/s", "m/s") + ("rad/s",) * (n - 2)
+
+
+def generalized_force_units(n: int) -> tuple[str, ...]:
+    """Generalised forces [Fx N, Fy N, Mz N.m, joint torques N.m] (n >= 3)."""
+    return ("N", "N") + ("N.m",) * (n - 2)

@@ -43,7 +43,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..blocks import Block, Param, Port
+from ..blocks import (POSE_UNITS, TWIST_RATE_UNITS, TWIST_UNITS, Block, Param, Port, config_units,
+                      generalized_force_units, rate_units)
 from ..errors import ConfigError
 from .dynctrl import MecanumAllocation, nominal_model, pinv_dot
 from .jplus import jr2_kinematics, rpy_matrix, so3_error
@@ -112,14 +113,14 @@ class DoubleLoopController(Block):
     param_error)`` (the controller's belief, never the plant).
     """
 
-    INPUTS = (Port("pose_d", 6, "1", "desired EE pose [m, rad]"),
-              Port("vel_d", 6, "1", "desired EE twist [m/s, rad/s] world"),
-              Port("acc_d", 6, "1", "desired EE twist rate [m/s2, rad/s2] world"),
-              Port("eta", 9, "1", "measured configuration [x y m, psi rad, joints rad]"),
-              Port("xi", 9, "1", "measured body twist [u v m/s, r rad/s, joint rates rad/s]"))
+    INPUTS = (Port("pose_d", 6, description="desired EE pose [m, rad]", units=POSE_UNITS),
+              Port("vel_d", 6, description="desired EE twist [m/s, rad/s] world", units=TWIST_UNITS),
+              Port("acc_d", 6, description="desired EE twist rate [m/s2, rad/s2] world", units=TWIST_RATE_UNITS),
+              Port("eta", 9, description="measured configuration [x y m, psi rad, joints rad]", units=config_units(9)),
+              Port("xi", 9, description="measured body twist [u v m/s, r rad/s, joint rates rad/s]", units=rate_units(9)))
     OUTPUTS = (Port("wheel_cmd", 4, "N.m", "wheel torques FL FR RL RR"),
                Port("joint_cmd", 6, "N.m", "joint torques"),
-               Port("dist_est", 9, "1", "estimated disturbance [N N N.m, N.m x6]"),
+               Port("dist_est", 9, description="estimated disturbance [N N N.m, N.m x6]", units=generalized_force_units(9)),
                Port("e1_norm", 1, "1", "task error norm (m and rad mixed)"))
     PARAMETERS = (Param("K1", 3.0, "1/s", "outer (task) gain"),
                   Param("K2", 10.0, "1/s", "inner (velocity) gain"),

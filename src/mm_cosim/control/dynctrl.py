@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ..blocks import Block, Param, Port
+from ..blocks import POSE_UNITS, TWIST_RATE_UNITS, TWIST_UNITS, Block, Param, Port, config_units, rate_units
 from ..errors import ConfigError
 
 N_ARM = 3  # JR2-3R: the thesis' S1/S2 robot (3-dof base + first three AUBO joints)
@@ -152,19 +152,21 @@ class ComputedTorqueBase(TaskSpaceLaw):
 
 # -- Block side ------------------------------------------------------------------------
 TRAJ_INPUTS = (
-    Port("pose_d", 6, "1", "desired end-effector pose [x, y, z, roll, pitch, yaw] (m, rad); position used"),
-    Port("vel_d", 6, "1", "desired end-effector velocity (linear, angular)"),
-    Port("acc_d", 6, "1", "desired end-effector acceleration (linear, angular)"),
+    Port("pose_d", 6, description="desired end-effector pose [x, y, z, roll, pitch, yaw] (m, rad); position used",
+         units=POSE_UNITS),
+    Port("vel_d", 6, description="desired end-effector velocity (linear, angular)", units=TWIST_UNITS),
+    Port("acc_d", 6, description="desired end-effector acceleration (linear, angular)", units=TWIST_RATE_UNITS),
 )
 MEAS_INPUTS = (
-    Port("eta", NQ, "1", "measured configuration [x, y, psi, th1..th3] (m, m, rad, rad)"),
-    Port("xi", NQ, "1", "measured body twist and joint rates [u, v, r, th1_dot..] (m/s, rad/s)"),
-    Port("ee_pose", 6, "1", "measured end-effector pose [x, y, z, roll, pitch, yaw] (m, rad)"),
+    Port("eta", NQ, description="measured configuration [x, y, psi, th1..th3] (m, m, rad, rad)", units=config_units(NQ)),
+    Port("xi", NQ, description="measured body twist and joint rates [u, v, r, th1_dot..] (m/s, rad/s)",
+         units=rate_units(NQ)),
+    Port("ee_pose", 6, description="measured end-effector pose [x, y, z, roll, pitch, yaw] (m, rad)", units=POSE_UNITS),
 )
 # mixed-unit vectors carry unit "1" (as the plant's ports), the units are in the descriptions
 CMD_OUTPUTS = (
-    Port("wheel_cmd", 4, "1", "wheel torques (N.m) FL, FR, RL, RR (positive drives forward), saturated"),
-    Port("joint_cmd", N_ARM, "1", "arm joint torques (N.m), saturated"),
+    Port("wheel_cmd", 4, "N.m", "wheel torques (N.m) FL, FR, RL, RR (positive drives forward), saturated"),
+    Port("joint_cmd", N_ARM, "N.m", "arm joint torques (N.m), saturated"),
 )
 COMMON_PARAMS = (
     Param("robot", "jr2_3r", description="robot of the nominal model (mm_cosim.robots)"),

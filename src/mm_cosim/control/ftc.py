@@ -45,7 +45,7 @@ from collections import deque
 
 import numpy as np
 
-from ..blocks import Block, Param, Port
+from ..blocks import POSE_UNITS, Block, Param, Port, config_units, rate_units
 from ..errors import ConfigError
 from ..kinematics.mecanum import CONFIGS, config_matrix  # noqa: F401  re-exported (old home, kept importable)
 from ..robots import load_robot
@@ -125,13 +125,13 @@ class FTCController(Block):
 
     DEFAULT_EXPERIMENT = (0.0, 40.0, 0.01)  # the S5 runs: 40 s circle, 10 ms steps
 
-    INPUTS = (Port("eta_d", 3, "1", "desired pose [x m, y m, psi rad]"),
-              Port("eta_d_dot", 3, "1", "desired pose rate [m/s, m/s, rad/s]"),
-              Port("eta", 3, "1", "measured pose [x m, y m, psi rad]"),
+    INPUTS = (Port("eta_d", 3, description="desired pose [x m, y m, psi rad]", units=config_units(3)),
+              Port("eta_d_dot", 3, description="desired pose rate [m/s, m/s, rad/s]", units=rate_units(3)),
+              Port("eta", 3, description="measured pose [x m, y m, psi rad]", units=config_units(3)),
               Port("health_in", 4, "1", "wheel health FL FR RL RR (1 healthy, 0 failed)", start=1.0),
               Port("wheel_speed", 4, "rad/s", "measured wheel speed FL FR RL RR"))
     OUTPUTS = (Port("wheel_cmd", 4, "rad/s", "wheel speed command FL FR RL RR"),
-               Port("xi_cmd", 3, "1", "commanded body twist [u m/s, v m/s, r rad/s]"),
+               Port("xi_cmd", 3, description="commanded body twist [u m/s, v m/s, r rad/s]", units=rate_units(3)),
                Port("health", 4, "1", "wheel health used by the allocation", start=1.0),
                Port("mode", 1, "1", "number of wheels taken as failed"))
     PARAMETERS = (Param("Kp", 2.0, "1/s", "kinematic gain (4.74)", tunable=True),
@@ -265,9 +265,9 @@ class FTCTrajectory(Block):
 
     DEFAULT_EXPERIMENT = (0.0, 40.0, 0.01)  # the S5 runs: 40 s circle, 10 ms steps
 
-    OUTPUTS = (Port("eta_d", 3, "1", "desired pose [x m, y m, psi rad]"),
-               Port("eta_d_dot", 3, "1", "desired pose rate [m/s, m/s, rad/s]"),
-               Port("pose_d", 6, "1", "desired pose [x, y, z, roll, pitch, yaw] (m, rad)"))
+    OUTPUTS = (Port("eta_d", 3, description="desired pose [x m, y m, psi rad]", units=config_units(3)),
+               Port("eta_d_dot", 3, description="desired pose rate [m/s, m/s, rad/s]", units=rate_units(3)),
+               Port("pose_d", 6, description="desired pose [x, y, z, roll, pitch, yaw] (m, rad)", units=POSE_UNITS))
     PARAMETERS = (Param("kind", "circle", "1", "reference kind", choices=("circle", "setpoint")),
                   Param("radius", 1.0, "m", "circle radius"),
                   Param("period", 40.0, "s", "circle period"),

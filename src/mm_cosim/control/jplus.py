@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from ..kinematics.frames import matrix_to_rpy, rotz, rpy_to_matrix
 
-from ..blocks import Block, Param, Port
+from ..blocks import POSE_UNITS, TWIST_UNITS, Block, Param, Port, config_units, rate_units
 from ..errors import ConfigError
 
 
@@ -285,12 +285,12 @@ class KinematicControllerBase(Block):
     horizontal distance from the vehicle frame to the measured EE).
     """
 
-    INPUTS = (Port("pose_d", 6, "1", "desired EE pose [m, rad]"),
-              Port("vel_d", 6, "1", "desired EE twist [m/s, rad/s] world"),
-              Port("eta", 9, "1", "configuration [x y m, psi rad, joints rad]"))
+    INPUTS = (Port("pose_d", 6, description="desired EE pose [m, rad]", units=POSE_UNITS),
+              Port("vel_d", 6, description="desired EE twist [m/s, rad/s] world", units=TWIST_UNITS),
+              Port("eta", 9, description="configuration [x y m, psi rad, joints rad]", units=config_units(9)))
     OUTPUTS = (Port("wheel_cmd", 4, "rad/s", "wheel speed commands FL FR RL RR"),
                Port("joint_cmd", 6, "rad/s", "arm joint rate commands"),
-               Port("xi_cmd", 9, "1", "commanded body twist [u v m/s, r rad/s, joint rates rad/s]"),
+               Port("xi_cmd", 9, description="commanded body twist [u v m/s, r rad/s, joint rates rad/s]", units=rate_units(9)),
                Port("ee_vehicle_dist", 1, "m", "horizontal vehicle-frame to EE distance"))
 
     def _setup_kin(self):

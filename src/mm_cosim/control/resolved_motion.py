@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..blocks import Param, Port
+from ..blocks import Param, Port, config_units
 from ..errors import ConfigError
 from .jplus import (KinematicControllerBase, WholeBodyKinematics, cross, damped_pinv, jr2_kinematics, rotz,
                     rpy_matrix, wrap)
@@ -138,7 +138,7 @@ class ResolvedMotionController(KinematicControllerBase):
     """
 
     OUTPUTS = KinematicControllerBase.OUTPUTS + (
-        Port("eta_d", 9, "1", "resolved configuration [x y m, psi rad, joints rad]"),)
+        Port("eta_d", 9, description="resolved configuration [x y m, psi rad, joints rad]", units=config_units(9)),)
     PARAMETERS = (Param("lam", 3.0, "1/s", "configuration-space gain Lambda = lam I"),
                   Param("R_min", 0.0, "m", "minimum safe vehicle-EE radius (0 = from the dexterous workspace)"),
                   Param("max_branch_step", 0.2, "rad", "largest IK change per step before holding the branch"),

@@ -14,7 +14,7 @@ latency to each path it sits on (as every block does).
 from __future__ import annotations
 
 
-from ..blocks import Block, Param, Port
+from ..blocks import WRENCH_UNITS, Block, Param, Port, config_units, rate_units
 from ..errors import ConfigError
 from .engine import FaultEngine
 from .scenario import Scenario, load_scenario
@@ -23,17 +23,20 @@ from .scenario import Scenario, load_scenario
 CHANNELS = {
     "wheel_cmd": (4, "rad/s", "wheel command FL, FR, RL, RR"),
     "joint_cmd": (6, "1", "arm joint command (rad/s or N.m, as the plant's actuator_mode)"),
-    "eta_meas": (9, "1", "measured configuration [x m, y m, psi rad, q rad...]"),
-    "xi_meas": (9, "1", "measured body twist [u m/s, v m/s, r rad/s, dq rad/s...]"),
+    "eta_meas": (9, config_units(9), "measured configuration [x m, y m, psi rad, q rad...]"),
+    "xi_meas": (9, rate_units(9), "measured body twist [u m/s, v m/s, r rad/s, dq rad/s...]"),
     "wheel_speed_meas": (4, "rad/s", "measured wheel speed FL, FR, RL, RR"),
     "payload_mass": (1, "kg", "payload mass"),
-    "wrench": (6, "1", "external wrench on the end effector [N N N N.m N.m N.m]"),
+    "wrench": (6, WRENCH_UNITS, "external wrench on the end effector [N N N N.m N.m N.m]"),
 }
 
 
 def _ports():
-    ins = tuple(Port(f"{p}_in", n, u, f"clean {d}") for p, (n, u, d) in CHANNELS.items())
-    outs = tuple(Port(p, n, u, f"faulty {d}") for p, (n, u, d) in CHANNELS.items())
+    def unit(u):  # one unit, or one per element
+        return {"unit": u} if isinstance(u, str) else {"units": tuple(u)}
+
+    ins = tuple(Port(f"{p}_in", n, description=f"clean {d}", **unit(u)) for p, (n, u, d) in CHANNELS.items())
+    outs = tuple(Port(p, n, description=f"faulty {d}", **unit(u)) for p, (n, u, d) in CHANNELS.items())
     labels = tuple(Port(f"label_{p}", n, "1", f"active-fault bit mask per channel of {p}")
                    for p, (n, u, d) in CHANNELS.items())
     extra = (Port("health", 4, "1", "wheel actuator health (0 failed .. 1 healthy), ground truth"),

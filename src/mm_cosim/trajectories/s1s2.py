@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..blocks import Block, Param, Port
+from ..blocks import POSE_UNITS, TWIST_RATE_UNITS, TWIST_UNITS, WRENCH_UNITS, Block, Param, Port
 from ..errors import ConfigError
 
 PATHS = ("pickplace", "circle", "eight")
@@ -208,11 +208,11 @@ class S1S2Trajectory(Block):
     :mod:`mm_cosim.trajectories.s1s2`.
     """
 
-    OUTPUTS = (Port("pose_d", 6, "1", "desired pose [x y z m, roll pitch yaw rad]"),
-               Port("vel_d", 6, "1", "desired twist [m/s, rad/s] (world frame)"),
-               Port("acc_d", 6, "1", "desired twist rate [m/s2, rad/s2] (world frame)"),
+    OUTPUTS = (Port("pose_d", 6, description="desired pose [x y z m, roll pitch yaw rad]", units=POSE_UNITS),
+               Port("vel_d", 6, description="desired twist [m/s, rad/s] (world frame)", units=TWIST_UNITS),
+               Port("acc_d", 6, description="desired twist rate [m/s2, rad/s2] (world frame)", units=TWIST_RATE_UNITS),
                Port("payload", 1, "kg", "payload mass carried at the flange"),
-               Port("wrench", 6, "1", "disturbance wrench at the EE [N, N.m] (world frame)"))
+               Port("wrench", 6, description="disturbance wrench at the EE [N, N.m] (world frame)", units=WRENCH_UNITS))
     PARAMETERS = (
         Param("path", "pickplace", description="reference path", choices=("pickplace", "circle", "eight")),
         Param("home", (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), "1", "home EE pose [m, rad] (= plant start)", size=6),

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..blocks import Block, Param, Port
+from ..blocks import POSE_UNITS, TWIST_RATE_UNITS, TWIST_UNITS, Block, Param, Port
 from ..errors import ConfigError
 
 SHAPES = ("eight", "infinity", "circle", "square", "cubic")
@@ -239,9 +239,9 @@ class ShapeTrajectory(Block):
     end of the step (``t + h``). No inputs. See :mod:`mm_cosim.trajectories.shapes`.
     """
 
-    OUTPUTS = (Port("pose_d", 6, "1", "desired pose [x y z m, roll pitch yaw rad]"),
-               Port("vel_d", 6, "1", "desired twist [v m/s, omega rad/s] (world frame)"),
-               Port("acc_d", 6, "1", "desired twist rate [m/s2, rad/s2] (world frame)"))
+    OUTPUTS = (Port("pose_d", 6, description="desired pose [x y z m, roll pitch yaw rad]", units=POSE_UNITS),
+               Port("vel_d", 6, description="desired twist [v m/s, omega rad/s] (world frame)", units=TWIST_UNITS),
+               Port("acc_d", 6, description="desired twist rate [m/s2, rad/s2] (world frame)", units=TWIST_RATE_UNITS))
     PARAMETERS = (Param("shape", "eight", description="trajectory shape",
                         choices=("eight", "infinity", "circle", "square", "cubic")),
                   Param("duration", 40.0, "s", "time of one lap (or out and back for cubic)"),
