@@ -94,9 +94,15 @@ HEADERS = ["case", "cfg", "failed", "alloc", "RMS x m", "RMS y m", "thesis x", "
            "goal tol / final err", "max|w| rad/s"]
 
 
+def _md(cell: str) -> str:
+    return str(cell).replace("|", "\\|")  # a literal | would split the Markdown cell
+
+
 def markdown(rows: list[dict]) -> str:
-    lines = ["| " + " | ".join(HEADERS) + " |", "|" + "---|" * len(HEADERS)]
-    lines += ["| " + " | ".join(_cells(r)) + " |" for r in rows]
+    """The summary as a GitHub Markdown table (one row per case)."""
+    lines = ["| " + " | ".join(_md(h) for h in HEADERS) + " |",
+             "|" + "|".join("---" if h in ("case", "failed", "alloc") else "---:" for h in HEADERS) + "|"]
+    lines += ["| " + " | ".join(_md(c) for c in _cells(r)) + " |" for r in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -186,6 +192,8 @@ def report(rows: list[dict], plant: str, h: float) -> str:
     if "nofault" in by:
         r = by["nofault"]
         out += [f"No fault (circle, configuration 3): RMS x {r['rms_x']:.4f} m, y {r['rms_y']:.4f} m.", ""]
+    # every case, also those no thesis table is complete for (a subset of the cases)
+    out += ["### Cases run", "", markdown(rows)]
     del need
     return "\n".join(out)
 
