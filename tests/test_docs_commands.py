@@ -176,3 +176,17 @@ def test_every_shell_command_in_the_docs_runs(doc, tmp_path):
                     p.wait()
     print(f"{doc.name}: ran {ran}, skipped {len(skipped)}: " + "; ".join(f"`{c}` ({w})" for c, w in skipped))
     assert not failures, "\n\n".join(failures)
+
+
+def test_python_snippets_of_the_docs_run(tmp_path, monkeypatch):
+    """Fenced ``python`` blocks that are scripts (not ``>>>`` sessions) run without error."""
+    monkeypatch.chdir(ROOT)
+    ran = 0
+    for doc in DOCS:
+        for m in re.finditer(r"```python\n(.*?)```", doc.read_text(encoding="utf-8"), re.S):
+            code = m.group(1)
+            if ">>>" in code:
+                continue  # doctest sessions: tests/test_api.py
+            exec(compile(code, f"{doc.name}:python", "exec"), {"__name__": "__docs__"})  # noqa: S102
+            ran += 1
+    assert ran >= 1

@@ -1,4 +1,5 @@
-"""metrics.json has the documented top-level shape for every system with a tracking target."""
+"""metrics.json: the tracking family stored once (no top-level copies), with the documented
+per-axis blocks, recomputed from the recorded columns."""
 import json
 
 import numpy as np
@@ -7,9 +8,11 @@ from mm_cosim.cosim import run_ssp
 from mm_cosim.metrics import signal_matrix, tracking_metrics
 
 
-def test_metrics_json_top_level_position_orientation(tmp_path):
+def test_metrics_json_tracking_blocks_stored_once(tmp_path):
     r = run_ssp("ssp/s3_resolved", ssv="eight", stop_time=0.5, out=tmp_path / "run")
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert "position" not in m and "orientation" not in m  # no duplicated families
+    m = m["tracking"]
     for part in ("position", "orientation"):
         assert len(m[part]["rms"]) == 3 and len(m[part]["itae"]) == 3
         assert m[part]["max_norm"] >= max(m[part]["rms"])

@@ -66,13 +66,13 @@ def test_metrics_json_has_position_and_orientation_blocks(build, tmp_path):
     res = run_ssp("ssp/s2_adaptive_backstepping", ssv="uncertain", step=H, stop_time=2.0,
                   out=tmp_path / "run", record=REC)
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    # the shape at the top level (SSD mm:Metric kinds tracking_position/orientation),
-    # the same numbers as the master's tracking block
+    # the per-axis blocks, stored once (the SSD's mm:Metric kinds tracking_position/orientation
+    # give the same numbers as the master's tracking block, so they are not repeated)
     for part in ("position", "orientation"):
-        assert len(m[part]["rms"]) == 3 and len(m[part]["itae"]) == 3
-        assert m[part]["max_norm"] > 0.0
-        np.testing.assert_allclose(m[part]["itae"], m["tracking"][part]["itae"], rtol=1e-12)
-        np.testing.assert_allclose(m[part]["rms"], m["tracking"][part]["rms"], rtol=1e-12)
+        assert part not in m
+        t = m["tracking"][part]
+        assert len(t["rms"]) == 3 and len(t["itae"]) == 3
+        assert t["max_norm"] > 0.0
     assert res.manifest["seeds"] == {"plant.noise_seed": 1}
     # thesis-style figure (3-D path, error norm, per-axis errors) from the results folder
     from mm_cosim.plots_tracking import plot_tracking

@@ -223,3 +223,30 @@ def metric_unit(kind: str, attrs: dict, units: dict) -> str | None:
 TRACKING_UNITS = {"position": {"rms": "m", "itae": "m.s2", "max_norm": "m", "rms_norm": "m", "final_norm": "m"},
                   "orientation": {"rms": "rad", "itae": "rad.s2", "max_norm": "rad", "rms_norm": "rad",
                                   "final_norm": "rad"}}
+
+
+def dedupe(mets: dict) -> dict:
+    """``mets`` without top-level ``position``/``orientation`` blocks that repeat the
+    ``tracking`` block's numbers (each family is stored once, under ``tracking``)."""
+    tr = mets.get("tracking")
+    if not isinstance(tr, dict):
+        return mets
+    out = dict(mets)
+    for key in ("position", "orientation"):
+        if key in out and key in tr and _same(out[key], tr[key]):
+            del out[key]
+    return out
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (a != a and b != b)
+    return a == b
+
+
+#: short names that mean the tracking block's (``position.itae`` = ``tracking.position.itae``)
+TRACKING_ALIASES = ("position.", "orientation.", "after_transient.")

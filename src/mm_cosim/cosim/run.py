@@ -69,13 +69,12 @@ def system_metrics(pkg: SspPackage, columns: dict[str, np.ndarray]) -> dict:
             except KeyError as e:
                 raise ConfigError(f"metric {ln} {attrs}: no recorded signal or attribute {e}",
                                   source=src, element=ln) from None
-    # the documented metrics.json shape has "position"/"orientation" at the top level
-    # ({"position": {"rms": [x, y, z], "itae": [...], "max_norm": v}, ...}); an explicit
-    # mm:Metric of that name wins
-    for key in ("position", "orientation"):
-        if key in out.get("tracking", {}) and key not in out:
-            out[key] = out["tracking"][key]
-    return out
+    # each family once: a top-level "position"/"orientation" (an explicit mm:Metric of kind
+    # tracking_position/orientation) with the same numbers as the tracking block is not
+    # stored twice; "position.itae" still names "tracking.position.itae" (metric lookups)
+    from .. import metrics as M
+
+    return M.dedupe(out)
 
 
 def _make_pacer(real_time, h: float):

@@ -58,6 +58,8 @@ def _stride(n: int) -> int:
 
 
 def _fmt(v: Any) -> str:
+    if v is None:  # an empty window or a value not recorded
+        return "-"
     if isinstance(v, float):
         return f"{v:.6g}"
     if isinstance(v, (dict, list)):
@@ -243,7 +245,8 @@ def _sweep_metrics(rows: list[dict], spec_text: str) -> list[str]:
 
     names = metric_names(rows)
     wanted = re.findall(r'metric\s*=\s*"([^"]+)"', spec_text or "")
-    pref = [m for m in wanted + ["position.itae", "position.rms_norm", "position.max_norm"] if m in names]
+    short = ["position.itae", "position.rms_norm", "position.max_norm"]
+    pref = [m for m in wanted + short + [f"tracking.{s}" for s in short] if m in names]
     out = list(dict.fromkeys(pref))
     return out[:3] if out else names[:2]
 

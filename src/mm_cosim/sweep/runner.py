@@ -54,6 +54,8 @@ def metric_value(flat: dict[str, float], name: str) -> float:
     if name in flat:
         return flat[name]
     parts = [v for k, v in flat.items() if k.startswith(name + "[") and k.endswith("]")]
+    if not parts and name.startswith(("position.", "orientation.", "after_transient.")):
+        return metric_value(flat, "tracking." + name)  # stored once, under tracking
     return float(sum(parts)) if parts else math.nan
 
 
