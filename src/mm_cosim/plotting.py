@@ -4,7 +4,9 @@
 controllers' comparison figures). Figure kinds live in :data:`FIGURE_KINDS`
 (``kind -> fn(results, labels, variables) -> Figure``); a scenario may register its own.
 
-* ``timeseries``: one panel per component, every recorded variable (or ``variables``).
+* ``timeseries``: one panel per signal and unit (y label with the unit from the results),
+  every recorded variable or ``variables`` (vector base names expand); colour by run,
+  line style by channel; panels/lines beyond the caps are dropped with a warning.
 * ``tracking``: when the runs declare a tracking target (``metrics.json``): desired and
   actual components, and the position error norm.
 """
@@ -33,29 +35,108 @@ def _figure(n_panels: int):
     return fig, axes[:, 0]
 
 
+def _units_of(r: RunResult) -> dict[str, str]:
+    """Column units of a run (the parquet metadata of its folder), {} when unknown."""
+    if r.out_dir is None:
+        return {}
+    try:
+        from .results import read_units
+
+        return read_units(r.out_dir)
+    except Exception:  # noqa: BLE001 - a figure without units is still a figure
+        return {}
+
+
+def expand_variables(names: Sequence[str], columns: Sequence[str]) -> list[str]:
+    """Column names for ``names``: a vector base name (``plant.ee_pose``) expands to its
+    elements (``plant.ee_pose[1]`` ..). Unknown names raise ConfigError with close matches."""
+    cols = [c for c in columns if c != "time"]
+    out: list[str] = []
+    for n in names:
+        hit = [c for c in cols if c == n or (c.startswith(n + "[") and c.endswith("]"))]
+        if not hit:
+            from .cli.common import suggest
+
+            bases = sorted({c.split("[")[0] for c in cols})
+            close = suggest(n, bases + cols)
+            hint = f"; did you mean {' or '.join(close)}?" if close else ""
+            raise ConfigError(f"variable '{n}' is not recorded{hint}", element="variables")
+        out += [c for c in hit if c not in out]
+    return out
+
+
+def _panels(names: list[str], units: dict[str, str]) -> dict[tuple[str, str], list[str]]:
+    """One panel per signal and unit: ``plant.ee_pose`` in m and in rad are two panels."""
+    groups: dict[tuple[str, str], list[str]] = {}
+    for n in names:
+        u = units.get(n) or "1"
+        groups.setdefault((n.split("[")[0], u), []).append(n)
+    return groups
+
+
 def _timeseries(results: Sequence[RunResult], labels: Sequence[str], variables=None):
-    names = list(variables) if variables else [c for c in results[0].columns if c != "time"]
+    """One panel per signal (and unit), y label with its unit; colour by run and line
+    style by channel (a single run: colour by channel); what does not fit is dropped with
+    a warning and a note in the figure."""
+    import warnings
+
+    cols0 = list(results[0].columns)
+    names = expand_variables(variables, cols0) if variables else [c for c in cols0 if c != "time"]
     for r, lab in zip(results, labels):
         missing = [n for n in names if n not in r.columns]
         if variables and missing:
             raise ConfigError(f"variables {missing} not recorded in run '{lab}'", element="variables")
-    groups: dict[str, list[str]] = {}
-    for n in names:
-        groups.setdefault(n.split(".", 1)[0], []).append(n)
-    keys = list(groups)[:_MAX_PANELS]
+    units = {}
+    for r in results:
+        for k, v in _units_of(r).items():
+            units.setdefault(k, v)
+    groups = _panels(names, units)
+    keys = list(groups)
+    dropped_panels = keys[_MAX_PANELS:]
+    keys = keys[:_MAX_PANELS]
     fig, axes = _figure(max(1, len(keys)))
     styles = ["-", "--", ":", "-."]
+    capped = []
+    multi = len(results) > 1
     for ax, k in zip(axes, keys):
+        chans = groups[k]
+        if len(chans) > _MAX_LINES:
+            capped.append(f"{k[0]}: {len(chans) - _MAX_LINES} of {len(chans)} channels")
+            chans = chans[:_MAX_LINES]
         for j, (r, lab) in enumerate(zip(results, labels)):
-            for n in groups[k][:_MAX_LINES]:
-                if n in r.columns:
-                    ax.plot(r.columns["time"], r.columns[n], styles[j % len(styles)],
-                            label=(f"{lab}: {n}" if len(results) > 1 else n), lw=1.2)
-        ax.set_ylabel(k)
+            for i, n in enumerate(chans):
+                if n not in r.columns:
+                    continue
+                el = n[len(k[0]):] or n.split(".")[-1]
+                color = f"C{j % 10}" if multi else f"C{i % 10}"
+                ls = styles[i % len(styles)] if multi else "-"
+                ax.plot(r.columns["time"], r.columns[n], ls, color=color, lw=1.1,
+                        label=(el if not multi else None))
+        unit = "" if k[1] in ("1", "") else f" [{k[1]}]"
+        ax.set_ylabel(f"{k[0]}{unit}", fontsize=8)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="best")
-    axes[-1].set_xlabel("time (s)")
-    fig.tight_layout()
+        from matplotlib.lines import Line2D
+
+        if multi:  # compact: runs by colour, channels by style
+            h = [Line2D([], [], color=f"C{j % 10}", lw=1.5) for j in range(len(results))]
+            leg = ax.legend(h, labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="run",
+                            title_fontsize=7)
+            if len(chans) > 1:
+                ax.add_artist(leg)
+                hs = [Line2D([], [], color="0.3", ls=styles[i % len(styles)]) for i in range(len(chans))]
+                ax.legend(hs, [n[len(k[0]):] or n for n in chans], fontsize=6, loc="lower left",
+                          bbox_to_anchor=(1.0, 0.0), ncol=1 + len(chans) // 8)
+        elif len(chans) > 1:
+            ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0), ncol=1 + len(chans) // 8)
+    if dropped_panels:
+        capped.append(f"{len(dropped_panels)} more signals ({', '.join(k[0] for k in dropped_panels[:4])}"
+                      f"{', ...' if len(dropped_panels) > 4 else ''})")
+    if capped:
+        msg = "not shown (pass --var to choose): " + "; ".join(capped)
+        warnings.warn(msg, stacklevel=3)
+        fig.text(0.01, 0.003, msg, fontsize=6, color="0.4", va="bottom")
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout(rect=(0, 0.02 if capped else 0, 1, 1))
     return fig
 
 

@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_out(p, default="plot.png", metavar="FILE.png", help="figure file (default: plot.png)")
     p.add_argument("--kind", default="timeseries", choices=sorted(FIGURE_KINDS))
     p.add_argument("--var", action="append", dest="variables", metavar="COMP.VAR",
-                   help="plot only these columns (repeatable)")
+                   help="plot only these signals (repeatable); a vector (plant.ee_pose) expands to its elements")
     p.add_argument("--label", action="append", dest="labels", metavar="NAME",
                    help="legend label per run (repeatable, in order)")
     p.add_argument("--title")
@@ -28,7 +28,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.labels and len(args.labels) != len(args.runs):
         raise ConfigError(f"{len(args.labels)} labels for {len(args.runs)} runs", element="--label")
-    out = plot_runs(args.runs, args.out, kind=args.kind, variables=args.variables, labels=args.labels,
-                    title=args.title)
+    import sys
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = plot_runs(args.runs, args.out, kind=args.kind, variables=args.variables, labels=args.labels,
+                        title=args.title)
+    for w in caught:
+        if not args.quiet:
+            print(f"warning: {w.message}", file=sys.stderr)
     print(f"wrote {out}")
     return 0
