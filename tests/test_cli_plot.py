@@ -40,9 +40,10 @@ def test_vector_expands_and_units_label_the_panels(s3_runs):
     # colour by run, style by channel
     assert {ln.get_color() for ln in lines[:3]} == {"C0"} and {ln.get_color() for ln in lines[3:]} == {"C1"}
     assert len({ln.get_linestyle() for ln in lines[:3]}) == 3
-    # compact legends: runs (2 entries) and channels (3), not 6 "run: variable" entries
-    legends = [c for c in ax.get_children() if isinstance(c, matplotlib.legend.Legend)]
-    assert sorted(len(lg.get_texts()) for lg in legends) == [2, 3]
+    # compact legends: the runs once for the figure (2 entries), channels per panel (3),
+    # not 6 "run: variable" entries
+    assert [len(lg.get_texts()) for lg in fig.legends] == [2]
+    assert len(ax.get_legend().get_texts()) == 3
 
 
 def test_capped_figures_warn(s3_runs, tmp_path, capsys):

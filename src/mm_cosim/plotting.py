@@ -117,17 +117,17 @@ def _timeseries(results: Sequence[RunResult], labels: Sequence[str], variables=N
         ax.grid(True, alpha=0.3)
         from matplotlib.lines import Line2D
 
-        if multi:  # compact: runs by colour, channels by style
-            h = [Line2D([], [], color=f"C{j % 10}", lw=1.5) for j in range(len(results))]
-            leg = ax.legend(h, labels, fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), title="run",
-                            title_fontsize=7)
-            if len(chans) > 1:
-                ax.add_artist(leg)
-                hs = [Line2D([], [], color="0.3", ls=styles[i % len(styles)]) for i in range(len(chans))]
-                ax.legend(hs, [n[len(k[0]):] or n for n in chans], fontsize=6, loc="lower left",
-                          bbox_to_anchor=(1.0, 0.0), ncol=1 + len(chans) // 8)
+        if multi and len(chans) > 1:  # compact: runs by colour (one figure legend), channels by style
+            hs = [Line2D([], [], color="0.3", ls=styles[i % len(styles)]) for i in range(len(chans))]
+            ax.legend(hs, [n[len(k[0]):] or n for n in chans], fontsize=6, loc="upper left",
+                      bbox_to_anchor=(1.0, 1.0), ncol=1 + len(chans) // 8)
         elif len(chans) > 1:
             ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.0, 1.0), ncol=1 + len(chans) // 8)
+    if multi:  # the runs once, for the whole figure
+        from matplotlib.lines import Line2D
+
+        h = [Line2D([], [], color=f"C{j % 10}", lw=1.5) for j in range(len(results))]
+        fig.legend(h, labels, fontsize=7, loc="upper center", ncol=min(len(results), 6), frameon=False)
     if dropped_panels:
         capped.append(f"{len(dropped_panels)} more signals ({', '.join(k[0] for k in dropped_panels[:4])}"
                       f"{', ...' if len(dropped_panels) > 4 else ''})")
@@ -136,7 +136,7 @@ def _timeseries(results: Sequence[RunResult], labels: Sequence[str], variables=N
         warnings.warn(msg, stacklevel=3)
         fig.text(0.01, 0.003, msg, fontsize=6, color="0.4", va="bottom")
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout(rect=(0, 0.02 if capped else 0, 1, 1))
+    fig.tight_layout(rect=(0, 0.02 if capped else 0, 1, 0.96 if multi else 1))
     return fig
 
 
@@ -190,7 +190,7 @@ def plot_runs(runs: Sequence[str | os.PathLike | RunResult], out_png: str | os.P
         fig.tight_layout(rect=(0, 0, 1, 0.97))
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, bbox_inches="tight")  # legends sit outside the axes
     import matplotlib.pyplot as plt
 
     plt.close(fig)
