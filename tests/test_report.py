@@ -68,8 +68,21 @@ def test_report_is_self_contained_and_has_every_section(results):
     norms = [t["name"] for t in traces if "error|" in t.get("name", "")]
     assert norms == ["s2 |position error|", "s2 |orientation error|", "kp20 |position error|",
                      "kp80 |position error|"]
-    act = {t.get("name") for t in traces if t["type"] == "scatter"}
-    assert {"ctrl.wheel_cmd[1]", "ctrl.joint_cmd[3]"} <= act
+    # actuator commands: one figure per command signal, the runs overlaid (colour by run)
+    def text(x):
+        return x.get("text") if isinstance(x, dict) else x
+
+    act_figs = {text(f["layout"].get("title")): f for f in figs
+                if text(f["layout"].get("title")) in ("ctrl.wheel_cmd", "ctrl.joint_cmd", "pid.u")}
+    assert set(act_figs) == {"ctrl.wheel_cmd", "ctrl.joint_cmd", "pid.u"}
+    pid = act_figs["pid.u"]["data"]
+    assert [t["legendgroup"] for t in pid] == ["kp20", "kp80"] and pid[0]["line"]["color"] != pid[1]["line"]["color"]
+    assert {"s2 [1]", "s2 [4]"} <= {t["name"] for t in act_figs["ctrl.wheel_cmd"]["data"]}
+    assert text(act_figs["pid.u"]["layout"]["yaxis"]["title"]) == "pid.u (N)"
+    # the 3-D path is framed (equal scale, no squashed axis) and no table shows None
+    scene = next(f["layout"]["scene"] for f in figs if "scene" in f["layout"])
+    assert scene["aspectmode"] == "manual" and min(scene["aspectratio"].values()) >= 0.25
+    assert "<td>None</td>" not in html
     heat = [t for t in traces if t["type"] == "heatmap"]
     assert heat and heat[0]["x"] == ["20", "80"] and heat[0]["y"] == ["1", "2"]  # category axes
     assert all(v is not None and v > 0 for row in heat[0]["z"] for v in row)

@@ -28,6 +28,7 @@ class RunData:
     actual: str | None = None
     label: str = ""
     events: list = field(default_factory=list)  # {"t", "label"} dicts or (t, target, kind, phase)
+    units: dict = field(default_factory=dict)  # column -> unit (the parquet metadata)
 
     @property
     def time(self) -> np.ndarray:
@@ -133,8 +134,16 @@ def load_run(path: str | Path, label: str | None = None) -> RunData:
     if not isinstance(events, list):
         events = []
     events = [e for e in events if isinstance(e, dict) or (isinstance(e, (list, tuple)) and len(e) >= 2)]
+    units = {}
+    if ts.is_file():
+        try:
+            from ..results import read_units
+
+            units = read_units(p)
+        except Exception:  # noqa: BLE001 - a report without units is still a report
+            units = {}
     return RunData(p, manifest, metrics, columns, *(pair or (None, None)),
-                   label=label or p.name, events=events)
+                   label=label or p.name, events=events, units=units)
 
 
 def is_sweep(path: str | Path) -> bool:

@@ -117,6 +117,21 @@ def _titles(d: Any) -> Any:
     return d
 
 
+def _scene_framing(data: list[dict]) -> dict:
+    """Equal scale on every axis (a path keeps its shape), but no axis thinner than a
+    quarter of the widest (a flat path would otherwise be a line), camera far enough out
+    that nothing is clipped."""
+    import numpy as np
+
+    ranges = []
+    for k in ("x", "y", "z"):
+        vals = np.concatenate([np.asarray(tr[k], dtype=float) for tr in data if tr.get(k)] or [np.zeros(1)])
+        ranges.append(float(np.ptp(vals)) if vals.size else 0.0)
+    top = max(ranges) or 1.0
+    ratio = {k: max(r / top, 0.25) for k, r in zip(("x", "y", "z"), ranges)}
+    return {"aspectmode": "manual", "aspectratio": ratio, "camera": {"eye": {"x": 1.6, "y": -1.6, "z": 1.1}}}
+
+
 def _time_shapes(runs: list[RunData]) -> tuple[list[dict], list[dict]]:
     """Vertical lines + labels for fault events of every run."""
     shapes, notes = [], []
@@ -205,8 +220,9 @@ def add_runs(rep: Report, runs: list[RunData]) -> None:
     if data:
         rep.sections.append("<h2>Path: desired vs actual</h2>" + rep.fig(
             data, {"title": "end-effector path (m)", "height": 560,
+                   "margin": {"l": 0, "r": 0, "t": 40, "b": 0},
                    "scene": {"xaxis": {"title": "x (m)"}, "yaxis": {"title": "y (m)"}, "zaxis": {"title": "z (m)"},
-                             "aspectmode": "data"}}, "3d"))
+                             **_scene_framing(data)}}, "3d"))
     # error norms
     data = []
     for r in runs:
@@ -221,23 +237,67 @@ def add_runs(rep: Report, runs: list[RunData]) -> None:
         if any(tr.get("yaxis") == "y2" for tr in data):
             lay["yaxis2"] = {"title": "|õ| (rad)", "overlaying": "y", "side": "right"}
         rep.sections.append("<h2>Tracking errors</h2>" + rep.fig(data, lay))
-    # actuator commands: one figure per run (several runs x many channels would be unreadable)
+    # actuator commands: one figure per command signal, the runs overlaid (colour by run,
+    # dash by channel)
     parts = []
+    signals: dict[str, None] = {}
     for r in runs:
-        cols = actuator_columns(r)
-        if not cols:
-            continue
-        t = r.time
-        s = _stride(len(t))
-        data = [{"type": "scatter", "mode": "lines", "name": c, "x": _arr(t[::s]), "y": _arr(r.columns[c][::s])}
-                for c in cols[:24]]
-        parts.append(rep.fig(data, {"title": f"{r.label}: actuator commands", "xaxis": {"title": "time (s)"},
+        for c in actuator_columns(r):
+            signals.setdefault(c.split("[")[0], None)
+    dashes = ["solid", "dash", "dot", "dashdot", "longdash", "longdashdot"]
+    for sig in list(signals)[:8]:
+        data = []
+        for j, r in enumerate(runs):
+            chans = [c for c in actuator_columns(r) if c.split("[")[0] == sig][:12]
+            t = r.time
+            s = _stride(len(t))
+            for i, c in enumerate(chans):
+                data.append({"type": "scatter", "mode": "lines", "name": f"{r.label} {c[len(sig):] or sig}",
+                             "legendgroup": r.label, "x": _arr(t[::s]), "y": _arr(r.columns[c][::s]),
+                             "line": {"color": _COLOURS[j % len(_COLOURS)], "dash": dashes[i % len(dashes)],
+                                      "width": 1.4}})
+        unit = next((r.units.get(c) for r in runs for c in actuator_columns(r)
+                     if c.split("[")[0] == sig and getattr(r, "units", None) and r.units.get(c)), None)
+        ytitle = sig + (f" ({unit})" if unit and unit != "1" else "")
+        parts.append(rep.fig(data, {"title": f"{sig}", "xaxis": {"title": "time (s)"}, "yaxis": {"title": ytitle},
                                     "shapes": shapes, "annotations": notes}))
     if parts:
         rep.sections.append("<h2>Actuator commands</h2>" + "".join(parts))
     ev = [(r.label, t, lab) for r in runs for t, lab in fault_events(r)]
     if ev:
         rep.sections.append("<h2>Events and fault labels</h2>" + _table(["run", "t (s)", "event"], ev, "faults"))
+
+
+_COLOURS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+            "#bcbd22", "#17becf"]
+
+
+def _param_title(spec_text: str, key: str) -> str:
+    """The spec's ``label`` and ``unit`` of parameter ``key`` ("payload (kg)"), else the key."""
+    try:
+        import tomllib
+
+        p = tomllib.loads(spec_text or "").get("parameters", {}).get(key, {})
+    except Exception:  # noqa: BLE001 - an axis title is not worth failing the report
+        p = {}
+    label, unit = p.get("label") or key, p.get("unit") or ""
+    return f"{label} ({unit})" if unit else label
+
+
+def _metric_title(m: str) -> str:
+    """A metric name with its unit (tracking blocks: m, rad; ITAE m.s2 ...)."""
+    from ..metrics import TRACKING_UNITS
+
+    parts = m.split(".")
+    if parts and parts[0] == "tracking":
+        parts = parts[1:]
+    if parts and parts[0] == "after_transient":
+        parts = parts[1:]
+    if len(parts) >= 2 and parts[0] in TRACKING_UNITS:
+        u = TRACKING_UNITS[parts[0]].get(parts[1].split("[")[0])
+        if u:
+            return f"{m} ({u})"
+    return m
 
 
 def _sweep_metrics(rows: list[dict], spec_text: str) -> list[str]:
@@ -267,7 +327,8 @@ def add_sweep(rep: Report, path: Path) -> None:
     n = len(tab["index"])
     rows = [{c: tab[c][i] for c in cols} for i in range(n)]
     show = [c for c in cols if not c.startswith("metric:")]
-    metrics = _sweep_metrics(rows, man.get("spec_text", ""))
+    spec = man.get("spec_text", "")
+    metrics = _sweep_metrics(rows, spec)
     header = [c for c in show if c != "out_dir"] + metrics
     body = [[r.get(c) for c in header[:len(header) - len(metrics)]] + [row_metric(r, m) for m in metrics]
             for r in rows[:500]]
@@ -280,28 +341,30 @@ def add_sweep(rep: Report, path: Path) -> None:
             for i in range(len(numeric)):
                 for j in range(i + 1, len(numeric)):
                     x, y = numeric[i], numeric[j]
+                    xt, yt = _param_title(spec, x), _param_title(spec, y)
                     xs, ys, z = heatmap_grid(rows, x, y, m)
                     if len(xs) * len(ys) <= 2 * len(rows):  # a grid: one equal cell per value pair
                         data = [{"type": "heatmap", "x": [_fmt(v) for v in xs], "y": [_fmt(v) for v in ys],
                                  "z": [_arr(zr) for zr in z],
-                                 "colorscale": "Viridis", "colorbar": {"title": {"text": m}},
-                                 "hovertemplate": f"{x}=%{{x}}<br>{y}=%{{y}}<br>{m}=%{{z}}<extra></extra>"}]
+                                 "colorscale": "Viridis", "colorbar": {"title": {"text": _metric_title(m)}},
+                                 "hovertemplate": f"{xt}=%{{x}}<br>{yt}=%{{y}}<br>{m}=%{{z}}<extra></extra>"}]
                     else:  # scattered samples (random / LHS): coloured markers
                         vals = [row_metric(r, m) for r in rows]
                         data = [{"type": "scatter", "mode": "markers", "name": m,
                                  "x": [r[f"param:{x}"] for r in rows], "y": [r[f"param:{y}"] for r in rows],
                                  "marker": {"color": _arr(vals), "colorscale": "Viridis", "size": 10,
-                                            "showscale": True, "colorbar": {"title": {"text": m}}},
+                                            "showscale": True, "colorbar": {"title": {"text": _metric_title(m)}}},
                                  "text": [r["run_id"] for r in rows]}]
                     cat = {"type": "category"} if data[0]["type"] == "heatmap" else {}
-                    parts.append(rep.fig(data, {"title": f"{man.get('name', '')}: {m}",
-                                                "xaxis": {"title": x, **cat}, "yaxis": {"title": y, **cat}}))
+                    parts.append(rep.fig(data, {"title": f"{man.get('name', '')}: {_metric_title(m)}",
+                                                "xaxis": {"title": xt, **cat}, "yaxis": {"title": yt, **cat}}))
         elif numeric:
             x = numeric[0]
             data = [{"type": "scatter", "mode": "markers+lines", "name": m,
                      "x": [r[f"param:{x}"] for r in rows], "y": _arr([row_metric(r, m) for r in rows])}]
-            parts.append(rep.fig(data, {"title": f"{man.get('name', '')}: {m}", "xaxis": {"title": x},
-                                        "yaxis": {"title": m}}))
+            parts.append(rep.fig(data, {"title": f"{man.get('name', '')}: {_metric_title(m)}",
+                                        "xaxis": {"title": _param_title(spec, x)},
+                                        "yaxis": {"title": _metric_title(m)}}))
     if parts:
         rep.sections.append("<h3>Robustness maps</h3>" + "".join(parts))
     if man.get("sampling") == "oat" or len(params) == 1:
