@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import io
+from pathlib import Path
 
 import pytest
 
@@ -106,3 +107,23 @@ def test_progress_lines_without_terminal():
     for n in range(100):
         p.on_step(n, (n + 1) * 0.01, Ex)
     assert buf.getvalue() == ""
+
+
+def test_sweep_without_terminal_prints_percent_lines(tmp_path, capsys):
+    spec = tmp_path / "s.toml"
+    spec.write_text(f"""
+[sweep]
+ssp = "{Path(DEMO).resolve()}"
+ssv = "gains"
+stop_time = 0.2
+step = 0.01
+[parameters."pid.kp"]
+values = [10.0, 20.0, 40.0, 80.0]
+""", encoding="utf-8")
+    assert main(["sweep", str(spec), "-o", str(tmp_path / "sw"), "-j", "2", "--no-plots"]) == 0
+    err = capsys.readouterr().err
+    assert [ln for ln in err.splitlines() if ln.startswith("sweep: ")] == [
+        "sweep: 25% (1/4 runs, 0 failed)", "sweep: 50% (2/4 runs, 0 failed)",
+        "sweep: 75% (3/4 runs, 0 failed)", "sweep: 100% (4/4 runs, 0 failed)"]
+    assert main(["sweep", str(spec), "-o", str(tmp_path / "sw2"), "-q", "--no-plots"]) == 0
+    assert "sweep: " not in capsys.readouterr().err

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     workers = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     res = run_sweep(spec, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume,
                     overwrite=args.overwrite, retry_failed=args.retry_failed,
-                    progress=not (args.no_progress or args.quiet) and sys.stderr.isatty(),
+                    progress=not (args.no_progress or args.quiet),
                     make_plots=not args.no_plots)
     counts = ", ".join(f"{n} {s}" for s, n in sorted(res.counts.items()))
     print(f"{res.out_dir}/sweep.parquet: {len(res.rows)} runs ({counts}); "

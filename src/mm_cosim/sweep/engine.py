@@ -261,9 +261,14 @@ class _Bar:
     """rich progress bar (done / failed / ETA) on stderr; silent when disabled."""
 
     def __init__(self, enabled: bool, total: int, done: int, failed: int):
-        self.enabled = enabled
+        import sys
+
         self.failed = failed
-        if enabled:
+        # without a terminal: one line per 10 % instead of a bar (logs of long sweeps)
+        self.lines = enabled and not sys.stderr.isatty()
+        self.enabled = enabled and not self.lines
+        self.total, self.done, self._next = total, done, 10
+        if self.enabled:
             from rich.console import Console
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
                                        TimeElapsedColumn, TimeRemainingColumn)
@@ -285,5 +290,14 @@ class _Bar:
     def advance(self, row: dict) -> None:
         if row["status"] in FAILED:
             self.failed += 1
+        self.done += 1
+        if self.lines and self.total:
+            import sys
+
+            pct = 100 * self.done // self.total
+            if pct >= self._next:
+                print(f"sweep: {pct}% ({self.done}/{self.total} runs, {self.failed} failed)",
+                      file=sys.stderr, flush=True)
+                self._next = (pct // 10 + 1) * 10
         if self.enabled:
             self._p.update(self._id, advance=1, failed=self.failed)
