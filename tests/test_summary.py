@@ -38,3 +38,12 @@ def test_summary_modes(tmp_path, capsys):
     assert main([*args, "-o", str(tmp_path / "c")]) == 0
     brief = capsys.readouterr().out.strip().splitlines()
     assert len(none) < len(brief) < len(full)
+
+
+def test_real_time_figures_line():
+    from mm_cosim.cli.summary import real_time_line
+
+    line = real_time_line({"factor": 1.0, "steps": 500, "misses": 3, "lateness_s_p99": 0.00021,
+                           "lateness_s_max": 0.0023, "compute_s_p99": 0.0008})
+    assert line == ("real time x1: 3 missed deadlines in 500 steps, lateness p99 0.21 ms (max 2.3), "
+                    "compute p99 0.8 ms")

@@ -80,9 +80,8 @@ def summary_lines(res, pkg=None, *, mode: str = "brief", units: dict | None = No
             f"({m.get('algorithm')}), wall {_g(wall)} s{ratio}")
     lines = [head]
     rt = m.get("real_time")
-    if isinstance(rt, dict) and rt:  # HIL pacing figures, when paced
-        keys = [k for k in ("factor", "misses", "lateness_p99_s", "lateness_max_s", "compute_p99_s") if k in rt]
-        lines.append("real time: " + ", ".join(f"{k} {_g(rt[k])}" for k in keys))
+    if isinstance(rt, dict) and rt:  # HIL / paced runs: the pacer's figures
+        lines.append(real_time_line(rt))
     if mode != "none" and res.metrics:
         mets = dict(res.metrics)
         tr = mets.pop("tracking", None)
@@ -119,3 +118,21 @@ def summary_lines(res, pkg=None, *, mode: str = "brief", units: dict | None = No
     if res.out_dir is not None:
         lines.append(f"results: {res.out_dir}")
     return lines
+
+
+def real_time_line(rt: dict) -> str:
+    """``real time x1: 3 misses in 500 steps, lateness p99 0.21 ms (max 2.3), compute p99 0.8 ms``."""
+    def ms(k):
+        v = rt.get(k)
+        return None if v is None else f"{1e3 * float(v):.3g}"
+
+    parts = [f"real time x{_g(rt.get('factor'))}"]
+    if "misses" in rt:
+        parts.append(f"{rt['misses']} missed deadlines in {rt.get('steps', '?')} steps")
+    if ms("lateness_s_p99") is not None:
+        parts.append(f"lateness p99 {ms('lateness_s_p99')} ms (max {ms('lateness_s_max')})")
+    if ms("compute_s_p99") is not None:
+        parts.append(f"compute p99 {ms('compute_s_p99')} ms")
+    if ms("bus_s_p99") is not None:
+        parts.append(f"bus p99 {ms('bus_s_p99')} ms")
+    return ", ".join(parts)
