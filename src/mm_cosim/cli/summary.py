@@ -135,4 +135,4 @@ def real_time_line(rt: dict) -> str:
         parts.append(f"compute p99 {ms('compute_s_p99')} ms")
     if ms("bus_s_p99") is not None:
         parts.append(f"bus p99 {ms('bus_s_p99')} ms")
-    return ", ".join(parts)
+    return parts[0] + (": " + ", ".join(parts[1:]) if len(parts) > 1 else "")
