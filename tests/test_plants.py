@@ -364,7 +364,7 @@ def test_plant_fmu_state_get_set_through_fmpy(build):
     f.instantiate()
     try:
         f.setupExperiment(startTime=0.0)
-        f.setString([vr["actuator_mode"]], ["velocity"])
+        f.setInteger([vr["actuator_mode"]], [1])  # an enumeration: 1=velocity, 2=torque
         f.setReal([vr["noise_sigma"]], [0.01])
         f.enterInitializationMode()
         f.exitInitializationMode()

@@ -178,7 +178,11 @@ class Block:
                 arr = np.broadcast_to(np.asarray(value, dtype=float), (prm.size,))
                 self.p[base] = np.array(arr)
             elif prm.choices is not None:
-                self.p[base] = prm.choice(value)
+                try:
+                    self.p[base] = prm.choice(value)
+                except ValueError:
+                    coding = ", ".join(f"{i}={c}" for i, c in enumerate(prm.choices, 1))
+                    raise ConfigError(f"unknown {base} {value!r}; valid: {coding}", element=name) from None
             elif prm.kind is bool:
                 self.p[base] = _to_bool(value)
             elif prm.kind is int:

@@ -809,11 +809,10 @@ def _did_you_mean(word: str, valid: list[str], comp: str) -> str:
     same = [n for n in valid if n.lower() == word.lower()]
     low = {n.lower(): n for n in valid}
     close = same or [low[c] for c in difflib.get_close_matches(word.lower(), list(low), n=3, cutoff=0.6)]
-    if close:
-        return "did you mean " + " or ".join(f"{comp}.{c}" for c in close) + "?"
     shown = ", ".join(bases[:12]) or "(none)"
     more = f", ... ({len(bases) - 12} more: mm-cosim inspect SSP)" if len(bases) > 12 else ""
-    return f"parameters/inputs: {shown}{more}"
+    hint = ("; did you mean " + " or ".join(f"{comp}.{c}" for c in close) + "?") if close else ""
+    return f"parameters/inputs: {shown}{more}{hint}"
 
 
 _ENUM_CODE = re.compile(r"\b(\d+)=([A-Za-z_][\w-]*)")

@@ -335,11 +335,20 @@ def ssv_text(name: str) -> str:
             typ, val = "Integer", str(v)
         elif isinstance(v, float):
             typ, val = "Real", repr(v)
+        elif k.split(".")[-1] in _ENUMS and v in _ENUMS[k.split(".")[-1]]:  # FMI Integer, 1-based
+            lines.append(f'    <ssv:Parameter name="{k}"><ssv:Integer value="{_ENUMS[k.split(".")[-1]].index(v) + 1}"/>'
+                         f'</ssv:Parameter><!-- {v} -->')
+            continue
         else:
             typ, val = "String", str(v)
         lines.append(f'    <ssv:Parameter name="{k}"><ssv:{typ} value={quoteattr(val)}/></ssv:Parameter>')
     lines += ['  </ssv:Parameters>', '</ssv:ParameterSet>', '']
     return "\n".join(lines)
+
+
+#: enumeration parameters (mm_cosim.blocks.Param choices) written as their Integer codes
+_ENUMS = {"allocation": ("wpi", "pi", "nominal"), "health_source": ("input", "detector", "none"),
+          "kind": ("circle", "setpoint"), "actuator_mode": ("velocity", "torque")}
 
 
 def write_ssp(folder) -> list:
