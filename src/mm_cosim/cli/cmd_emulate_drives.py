@@ -17,6 +17,7 @@ import sys
 import threading
 
 from ..errors import ConfigError
+from .common import add_bus, bus_override
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,6 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
     p.add_argument("--serve", metavar="127.0.0.1:PORT",
                    help="override [emulator] serve (interface remote only)")
+    add_bus(p)
     p.set_defaults(func=run)
 
 
@@ -37,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from .cmd_export import parse_assignments
     from ..hil.emulator import DriveEmulator
 
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, bus_override=bus_override(args))
     if args.serve:
         cfg.emulator["serve"] = args.serve
     iface = cfg.bus.get("interface")

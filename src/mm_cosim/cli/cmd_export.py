@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --list: plain text (default) or JSON")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="parameter start value baked into the FMU (repeatable)")
-    p.add_argument("-o", "--output", metavar="FILE.fmu", help="output file")
+    p.add_argument("-o", "--out", "--output", dest="output", metavar="FILE.fmu", help="output file")
     p.add_argument("--no-portable", action="store_true",
                    help="no effect (kept for old scripts): every FMU carries the project's runtime, "
                         "which loads in Python and C hosts alike")

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import fnmatch
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -434,8 +435,7 @@ class SystemLoader:
             if var not in vs:
                 valid = [n for n, v in vs.items() if v.causality in ("parameter", "input")]
                 raise ConfigError(f"parameter '{name}': component '{u.name}' has no variable '{var}'; "
-                                  f"parameters/inputs: {', '.join(valid) or '(none)'}", source=source,
-                                  element=name)
+                                  + _did_you_mean(var, valid, u.name), source=source, element=name)
             vi = vs[var]
             if vi.causality not in ("parameter", "input") or vi.variability == "constant":
                 raise ConfigError(f"'{name}' is {vi.variability} {vi.causality}, not a settable parameter",
@@ -453,6 +453,23 @@ def _declared_unit(u: Unit, var: str) -> str | None:
     return None
 
 
+def _did_you_mean(word: str, valid: list[str], comp: str) -> str:
+    """"did you mean ctrl.K1?" (case-insensitive, then close matches), else a short list."""
+    import difflib
+
+    bases = list(dict.fromkeys(n.split("[")[0] for n in valid))
+    same = [n for n in valid if n.lower() == word.lower()]
+    low = {n.lower(): n for n in valid}
+    close = same or [low[c] for c in difflib.get_close_matches(word.lower(), list(low), n=3, cutoff=0.6)]
+    shown = ", ".join(bases[:12]) or "(none)"
+    more = f", ... ({len(bases) - 12} more: mm-cosim inspect SSP)" if len(bases) > 12 else ""
+    hint = ("; did you mean " + " or ".join(f"{comp}.{c}" for c in close) + "?") if close else ""
+    return f"parameters/inputs: {shown}{more}{hint}"
+
+
+_ENUM_CODE = re.compile(r"\b(\d+)=([A-Za-z_][\w-]*)")
+
+
 def _coerce(vi: VariableInfo, val: Any, name: str, source: str) -> Any:
     t = vi.type
     try:
@@ -465,7 +482,16 @@ def _coerce(vi: VariableInfo, val: Any, name: str, source: str) -> Any:
                                   element=name)
             return x
         if t in ("Integer", "Enumeration"):
-            if isinstance(val, bool) or (isinstance(val, float) and not val.is_integer()) or isinstance(val, str):
+            if isinstance(val, str):  # an enumeration by name (older sets): "1=eight, 2=..." coding
+                coding = {n: int(c) for c, n in _ENUM_CODE.findall(vi.description or "")}
+                if val.strip() in coding:
+                    return coding[val.strip()]
+                if coding:
+                    raise ConfigError(f"parameter '{name}': value {val!r} is not one of "
+                                      f"{', '.join(f'{c}={n}' for n, c in coding.items())}",
+                                      source=source, element=name)
+                val = int(val.strip())  # "3" from a string-typed value
+            if isinstance(val, bool) or (isinstance(val, float) and not val.is_integer()):
                 raise ValueError
             return int(val)
         if t == "Boolean":

@@ -113,7 +113,8 @@ class BlockSlave(Fmi2Slave):
         self._svr: dict[int, str] = {}
         ints = [p for p in cls.PARAMETERS if p.kind is int]
         bools = [p for p in cls.PARAMETERS if p.kind is bool]
-        self._ibuf = np.array([int(self.block.p[p.name]) for p in ints], dtype=np.int32)
+        self._ibuf = np.array([p.code(self.block.p[p.name]) if p.choices is not None else int(self.block.p[p.name])
+                               for p in ints], dtype=np.int32)
         self._bbuf = np.array([bool(self.block.p[p.name]) for p in bools], dtype=np.int32)
         self._ibase = len(self.vars)
         for i, prm in enumerate(ints):
@@ -136,7 +137,7 @@ class BlockSlave(Fmi2Slave):
 
     def _reg_other(self, vcls, prm, getter, setter) -> int:
         var = Fmi2Variability.tunable if prm.tunable else Fmi2Variability.fixed
-        v = vcls(prm.name, causality=Fmi2Causality.parameter, variability=var, description=prm.description,
+        v = vcls(prm.name, causality=Fmi2Causality.parameter, variability=var, description=prm.fmi_description,
                  getter=getter, setter=setter)
         self.register_variable(v)
         return v.value_reference

@@ -43,7 +43,7 @@ import math
 
 import numpy as np
 
-from ..blocks import Block, Param, Port
+from ..blocks import POSE_UNITS, TWIST_RATE_UNITS, TWIST_UNITS, Block, Param, Port
 from ..errors import ConfigError
 
 SHAPES = ("eight", "infinity", "circle", "square", "cubic")
@@ -338,10 +338,11 @@ class ShapeTrajectory(Block):
     end of the step (``t + h``). No inputs. See :mod:`mm_cosim.trajectories.shapes`.
     """
 
-    OUTPUTS = (Port("pose_d", 6, "1", "desired pose [x y z m, roll pitch yaw rad]"),
-               Port("vel_d", 6, "1", "desired twist [v m/s, omega rad/s] (world frame)"),
-               Port("acc_d", 6, "1", "desired twist rate [m/s2, rad/s2] (world frame)"))
-    PARAMETERS = (Param("shape", "eight", description="eight | infinity | circle | square | cubic"),
+    OUTPUTS = (Port("pose_d", 6, description="desired pose [x y z m, roll pitch yaw rad]", units=POSE_UNITS),
+               Port("vel_d", 6, description="desired twist [v m/s, omega rad/s] (world frame)", units=TWIST_UNITS),
+               Port("acc_d", 6, description="desired twist rate [m/s2, rad/s2] (world frame)", units=TWIST_RATE_UNITS))
+    PARAMETERS = (Param("shape", "eight", description="trajectory shape",
+                        choices=("eight", "infinity", "circle", "square", "cubic")),
                   Param("duration", 40.0, "s", "time of one lap (or out and back for cubic)"),
                   Param("t_start", 0.0, "s", "hold at home until this time"),
                   Param("size", (1.0, 0.5, 0.1), "m", "a, b, c of the shape (cubic: displacement)", size=3),
