@@ -53,6 +53,7 @@ import numpy as np
 from mm_cosim.blocks import Block, Param, Port
 from mm_cosim.errors import ConfigError
 
+from .actuators import ActuatorModel, actuator_params
 from .tree import MobileManipulatorSpec, TreeModel
 
 MODES = ("torque", "velocity")
@@ -126,7 +127,7 @@ def plant_params(spec: MobileManipulatorSpec) -> tuple[Param, ...]:
         Param("substeps", 1, description="minimum internal steps per communication step"),
         Param("max_internal_step", 1e-3, "s", "maximum internal step"),
         Param("eta0", eta0, "1", "initial x_v, y_v (m), theta_v (rad), joint angles (rad)", size=3 + n),
-    )
+    ) + actuator_params(spec)  # act_*: plant_models.actuators (all off by default)
 
 
 def _cos_sin(theta) -> tuple[float, float]:
@@ -228,6 +229,8 @@ class MobileManipulatorPlant(Block):
         self.wheel_angle = np.zeros(4)
         self.payload = 0.0
         self._rng = np.random.default_rng(int(p["noise_seed"]))
+        # actuator/joint-limit hook (plant_models.actuators); None when every act_* stage is off
+        self._act = ActuatorModel.from_plant(p, s, n, self._tmax, self._vmax, self.velocity_mode)
         self._update_outputs()
         self.y["wheel_angle"][:] = self.wheel_angle
         self._add_noise()
@@ -328,6 +331,8 @@ class MobileManipulatorPlant(Block):
         cmd[4:] = self.u["joint_cmd"]
         lim = self._vmax if self.velocity_mode else self._tmax
         _clip(cmd, -lim, lim, out=cmd)
+        if self._act is not None:  # actuator hook (plant_models.actuators), once per communication step
+            self._act.command(cmd, self.y, h)
         self._cmd_l = cmd.tolist()
         if self.exact_wheel_angle:
             for _ in range(nsub):
@@ -380,6 +385,8 @@ class MobileManipulatorPlant(Block):
             y["eta_meas"][:] = y["eta"]
             y["xi_meas"][:] = y["xi"]
             y["ee_pose_meas"][:] = y["ee_pose"]
+        if self._act is not None:  # actuator hook: encoder quantisation of the measurements
+            self._act.measure(y, self._h)
 
     # -- FMU state ----------------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
@@ -389,7 +396,8 @@ class MobileManipulatorPlant(Block):
             st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(),
                       integ=np.asarray(self.integ, dtype=float).tolist(),
                       wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
-                      rng=self._rng.bit_generator.state)
+                      rng=self._rng.bit_generator.state,
+                      act=None if self._act is None else self._act.get_state())
         return st
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -406,6 +414,8 @@ class MobileManipulatorPlant(Block):
             self.integ = list(state["integ"])
             self.wheel_angle = np.array(state["wheel_angle"])
             self._rng.bit_generator.state = state["rng"]
+            if self._act is not None and state.get("act"):
+                self._act.set_state(state["act"])
 
 
 @lru_cache(maxsize=None)
