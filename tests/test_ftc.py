@@ -117,6 +117,31 @@ def test_wpi_moves_the_load_without_a_jump(one_fault):
         assert m["peak_rate_at_fault"] <= 0.1 * switched["peak_rate_at_fault"], (m, switched)
 
 
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (kinematic plant, h = 10 ms, fault at 20 s): peak live-wheel command rate in [19, 23] s "
+    "with the reduced-B inverse (PI) 11.0/11.9/22.4/24.0 rad/s^2 for actuators 1-4, with the WPI "
+    "13.6/14.4/23.8/25.7 rad/s^2 (0.7 before the fault for both): the PI's live wheels keep their "
+    "commands at the fault (the dead wheel is simply dropped) and only the feedback reacts, so it "
+    "is no more abrupt than the WPI"))
+def test_pi_gives_an_abrupt_jump_in_wheel_speeds(one_fault):
+    """Thesis 5.5: with the plain inverse the remaining wheel speeds jump at the fault (the
+    WPI moves the load smoothly): PI peak rate at least twice the WPI's, for every actuator."""
+    ratio = {a: one_fault[f"onefault_pi_a{a}"]["peak_rate_at_fault"] / one_fault[f"onefault_wpi_a{a}"][
+        "peak_rate_at_fault"] for a in range(1, 5)}
+    assert all(r >= 2.0 for r in ratio.values()), ratio
+
+
+def test_no_jump_metric_takes_the_fault_time_from_the_scenario():
+    """A fault at 8 s (not the one-fault cases' 20 s): the metric's window follows it."""
+    from mm_cosim.faults.study import _scenario, case, fault_time
+
+    c = case("onefault_wpi_a2", **{"inj.scenario": _scenario([2], 8.0)})
+    assert fault_time(c) == 8.0 and fault_time(case("nofault")) is None
+    m = run_case(c, stop_time=12.0, **{"ctrl.tau_h": 0.0})["metrics"]
+    # the unfiltered health switch jumps at 8 s: the window [7, 11] s sees it, "before" ends at 7 s
+    assert m["peak_rate_at_fault"] > 20 * m["peak_rate_before"], m
+
+
 def test_detector_finds_the_dead_wheel_and_wpi_still_tracks():
     r = run_case("onefault_wpi_a1", **{"ctrl.health_source": "detector"})
     t, mode = r["time"], r["ctrl.mode"][:, 0]
@@ -160,7 +185,7 @@ def test_two_faults_circle_a_few_cm_in_most_decimetres_in_a_few(two_fault):
     assert max(rms.values()) < 1.0, rms  # the bad cases stay at decimetres
 
 
-@pytest.mark.xfail(strict=True, reason=(
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "measured: configuration 3, diagonal failure FL+RR, circle, h = 0.02 s: radius drift over the second "
     "half -0.0000 m for ly/lx = 0.8 and -0.0000 m for 1.2 (RMS 0.0026/0.0031 m both) on the kinematic plant; "
     "Exudyn plant -0.0009 m for both (RMS 0.012/0.015 m), and +0.217 m at 0.95 (RMS 0.36 m, yaw authority "

@@ -36,6 +36,26 @@ def test_master_run_equals_the_in_process_study(build):
     assert np.all(lab[t < 19.995] == 0) and np.all(lab[t > 20.005] == 1)
 
 
+@pytest.mark.slow
+def test_parameter_sets_carry_their_stop_time(build):
+    """Every case's .ssv carries its stop time (40 s circle, 50 s set-point); mm-cosim run
+    without --stop-time takes it, and gives the in-process study's numbers (docs/results_s5.md)."""
+    from mm_cosim.cosim import run_ssp
+    from mm_cosim.cosim.ssp import load_ssv
+    from mm_cosim.faults.study import case
+
+    for n in case_names():
+        for sub in (SSP, SSP / "dynamic"):
+            assert load_ssv(sub / f"{n}.ssv").stop_time == case(n).stop_time == (50.0 if "setpoint" in n else 40.0)
+    res = run_ssp(SSP, ssv="twofault_setpoint_c3_a14", record=["plant.eta*", "traj.eta_d*"])
+    assert res.status == "complete" and res.manifest["stop_time"] == 50.0
+    ref = run_case("twofault_setpoint_c3_a14")
+    np.testing.assert_allclose(_eta(res)[-1], ref["plant.eta"][-1], rtol=0, atol=1e-9)
+    # an explicit stop time still wins
+    assert run_ssp(SSP, ssv="twofault_setpoint_c3_a14", stop_time=1.0, record=["plant.eta*"]).manifest[
+        "stop_time"] == 1.0
+
+
 def test_exudyn_plant_fmu_run_equals_the_in_process_study(build):
     from mm_cosim.cosim import run_ssp
 

@@ -51,7 +51,7 @@ def test_resolved_motion_has_the_larger_initial_transient(runs):
         assert r > 3 * j, (shape, j, r)
 
 
-@pytest.mark.xfail(strict=True, reason="measured (27 s runs, h = 10 ms, after 3 s): resolved orientation "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured (27 s runs, h = 10 ms, after 3 s): resolved orientation "
                    "RMS-norm 3.28/2.57/1.67/2.00 mrad vs J+ 0.55/0.68/0.39/0.60 mrad (eight/infinity/circle/square); on our plant the resolved law "
                    "rotates the vehicle and the wrist compensates with its slower drive, while J+ "
                    "controls the EE orientation directly (Table 5.4 has resolved lower)")
@@ -60,7 +60,7 @@ def test_resolved_motion_orientation_rms_lower_than_jplus(runs):
         assert rms_norm(runs["resolved", shape], "orientation") < rms_norm(runs["jplus", shape], "orientation")
 
 
-@pytest.mark.xfail(strict=True, reason="measured: minimum EE-vehicle distance 0.7049 m on all four "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured: minimum EE-vehicle distance 0.7049 m on all four "
                    "shapes vs R_min = 0.705 m, i.e. 0.1 mm inside, during the initial transient: the "
                    "vehicle is resolved exactly R_min behind the EE *target* and the real EE lags it")
 def test_resolved_motion_never_brings_the_ee_inside_r_min(runs):
@@ -68,7 +68,7 @@ def test_resolved_motion_never_brings_the_ee_inside_r_min(runs):
         assert runs["resolved", shape]["min_ee_vehicle_distance"] >= R_MIN, shape
 
 
-@pytest.mark.xfail(strict=True, reason="measured: J+ minimum horizontal EE-vehicle distance 0.788 "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured: J+ minimum horizontal EE-vehicle distance 0.788 "
                    "(infinity) .. 0.836 m (circle), all above R_min = 0.705 m: the minimum-norm J+ "
                    "moves the base for almost all of the translation, so the arm stays near home "
                    "(0.839 m) on these shapes")
@@ -103,7 +103,7 @@ def test_lambda_sweep_2_to_8_faster_convergence_higher_peak_speeds(sweep):
     assert np.all(np.diff(peak_q) > 0), peak_q
 
 
-@pytest.mark.xfail(strict=True, reason="measured: 2 mm convergence times 1.45, 0.86, 0.63, 0.48, 0.62 s and "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured: 2 mm convergence times 1.45, 0.86, 0.63, 0.48, 0.62 s and "
                    "peak joint speeds 0.95, 2.98, 4.37, 4.484, 4.478 rad/s for Λ = 2, 4, 6, 8, 10: at Λ = 10 "
                    "the drives' speed limits and lag give an overshoot, so the trend stops at Λ = 8")
 def test_lambda_sweep_2_to_10_monotone(sweep):

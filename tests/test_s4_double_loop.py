@@ -78,7 +78,7 @@ def test_s4_within_the_s3_design_limits(s4, cond):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured (27 s eight, h = 10 ms): uncertain/ideal RMS ratios "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured (27 s eight, h = 10 ms): uncertain/ideal RMS ratios "
                    "x 1.03, y 2.42, z 1.76 and roll 1.48, pitch 0.89, yaw 7.5: on our plant y and yaw "
                    "grow most (sensor noise on the base heading and the random EE force), not z and pitch")
 def test_s4_z_and_pitch_errors_grow_most_under_model_error(s4):
@@ -93,7 +93,7 @@ def test_s4_z_and_pitch_errors_grow_most_under_model_error(s4):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured (27 s eight, h = 10 ms, uncertain, after 3 s): position "
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured (27 s eight, h = 10 ms, uncertain, after 3 s): position "
                    "RMS x/y/z 1.00/1.21/0.67 mm (y largest), orientation RMS roll/pitch/yaw 13.8/11.5/7.5 mrad "
                    "(roll largest); "
                    "the issue's wording of thesis 5.4 (z and pitch the largest components) does not hold")

@@ -15,7 +15,7 @@ from ..errors import ConfigError
 from ..results import RunResult, write_results
 from .master import Execution, load
 from .participant import Participant
-from .ssp import SspPackage, load_ssp
+from .ssp import SspPackage, load_ssp, load_ssv
 
 _PACKAGES = ("mm-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "exudyn", "pyarrow", "lxml")
 
@@ -91,6 +91,18 @@ def _make_pacer(real_time, h: float):
     return Pacer(h, factor)
 
 
+def ssv_stop_time(pkg: SspPackage, ssv) -> float | None:
+    """The stop time annotated on the parameter set ``ssv`` (name, path or ParameterSet), or None
+    (also when the set is not found: the parameter step reports that)."""
+    if hasattr(ssv, "parameters"):
+        return getattr(ssv, "stop_time", None)
+    s = str(ssv)
+    for c in (Path(s), pkg.root / s, pkg.root / f"{s}.ssv"):
+        if c.is_file():
+            return load_ssv(c).stop_time
+    return None
+
+
 def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, algorithm: str = "jacobi",
             ssv=None, params: Mapping[str, Any] | None = None, out=None,
             replace: Mapping[str, Participant] | None = None, observers: Iterable = (),
@@ -109,6 +121,8 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
     """
     t_wall = time.perf_counter()
     pkg = ssp if isinstance(ssp, SspPackage) else load_ssp(ssp)
+    if stop_time is None and ssv is not None:  # a parameter set may carry its condition's stop time
+        stop_time = ssv_stop_time(pkg, ssv)
     ex = load(pkg, step=step, stop_time=stop_time, start_time=start_time, algorithm=algorithm,
               replace=replace, step_multiples=step_multiples, record=record)
     checked = ex.check_parameters(ex.collect_parameters(ssv, params))

@@ -9,6 +9,8 @@ mm_cosim extensions (all inside ``ssc:Annotation`` elements, ignored by other to
 
 * ``org.mm-cosim.experiment`` on ``ssd:DefaultExperiment``:
   ``<mm:Experiment step="0.001" algorithm="jacobi"/>`` (step in s).
+* ``org.mm-cosim.experiment`` on an ``ssv:ParameterSet``: ``<mm:Experiment stopTime="50"/>``,
+  the stop time of the condition the set describes (used when no stop time is given).
 * ``org.mm-cosim.component`` on a component: ``<mm:Rate stepMultiple="10"/>`` (the unit
   steps every 10 master steps, with step 10*h).
 * ``org.mm-cosim.metrics`` on the root system: tracking target and metrics (see
@@ -82,6 +84,7 @@ class ParameterSet:
     name: str
     parameters: tuple[Parameter, ...]
     source: str  # file the set came from (or the SSD for inline sets)
+    stop_time: float | None = None  # org.mm-cosim.experiment annotation of the set, if any
 
 
 @dataclass(frozen=True)
@@ -287,7 +290,13 @@ def _parameter_set(el, src: str) -> ParameterSet:
             raise ConfigError(f"parameter '{name}' has no typed value (line {p.sourceline})",
                               source=src, element=name)
         params.append(Parameter(name, typ, val, unit))
-    return ParameterSet(el.get("name", Path(src).stem), tuple(params), src)
+    stop = None
+    for a in _annotations(el):
+        if a.type == "org.mm-cosim.experiment":
+            for x in a.element.iter():
+                if _local(x.tag) == "Experiment":
+                    stop = _float(x, "stopTime", src)
+    return ParameterSet(el.get("name", Path(src).stem), tuple(params), src, stop)
 
 
 def load_ssv(path: str | os.PathLike) -> ParameterSet:

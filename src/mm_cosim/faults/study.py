@@ -28,7 +28,7 @@ from ..blocks import Block
 from ..errors import ConfigError
 
 ONE_FAULT_CONFIG = 3  # thesis: "actuator-1 fails after 20 seconds for the wheel configuration-3"
-FAULT_TIME = 20.0
+FAULT_TIME = 20.0  # the one-fault cases' scenario start; metrics read it from the case's scenario
 CIRCLE = {"kind": "circle", "radius": 1.0, "period": 40.0}
 SETPOINT = {"kind": "setpoint", "x_goal": 10.0, "y_goal": 10.0}
 STOP = {"circle": 40.0, "setpoint": 50.0}
@@ -159,9 +159,23 @@ def run_case(name: str | Case, *, plant: str = "kinematic", h: float = 0.01, sto
     return res
 
 
+def fault_time(c: Case) -> float | None:
+    """The earliest fault start of the case's injector scenario (s), None without faults."""
+    import json
+
+    raw = c.params.get("inj.scenario", "[]")
+    try:
+        faults = json.loads(raw) if isinstance(raw, str) else list(raw)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"inj.scenario is not valid JSON: {e}", element=f"{c.name}: inj.scenario") from None
+    starts = [float(f.get("start", 0.0)) for f in faults if isinstance(f, dict)]
+    return min(starts) if starts else None
+
+
 def case_metrics(res: dict, c: Case) -> dict[str, float]:
     """RMS x/y error (whole run, m), final distance, goal tolerance (% of the (0,0)->goal distance),
-    peak live wheel-speed rate around the fault (rad/s²), peak wheel speed."""
+    peak live wheel-speed rate around the fault (rad/s², the fault time taken from the case's
+    injector scenario), peak wheel speed."""
     t = res["time"]
     ed = res["traj.eta_d"][:, :2] - res["plant.eta"][:, :2]
     w = res["plant.wheel_speed"]
@@ -174,13 +188,14 @@ def case_metrics(res: dict, c: Case) -> dict[str, float]:
     if c.task == "circle" and len(c.failed) == 2:
         r = np.hypot(res["plant.eta"][:, 0], res["plant.eta"][:, 1] - c.params.get("traj.radius", 1.0))
         out["radius_drift"] = float(r[-1] - r[len(r) // 2])
-    if len(c.failed) == 1:
+    tf = fault_time(c)
+    if len(c.failed) == 1 and tf is not None:
         h = t[1] - t[0]
         live = [k for k in range(4) if k + 1 not in c.failed]
         cmd = res["ctrl.wheel_cmd"][:, live]
-        win = (t > FAULT_TIME - 1.0) & (t < FAULT_TIME + 3.0)
+        win = (t > tf - 1.0) & (t < tf + 3.0)
         rate = np.abs(np.diff(cmd, axis=0)) / h
-        before = (t[1:] > 5.0) & (t[1:] < FAULT_TIME - 1.0)
+        before = (t[1:] > 5.0) & (t[1:] < tf - 1.0)
         if win[1:].any():  # short runs may end before the fault
             out["peak_rate_at_fault"] = float(rate[win[1:]].max())
         if before.any():
@@ -317,14 +332,16 @@ def ssv_text(name: str) -> str:
     c = case(name)
     what = {"nofault": "circle, no fault, B+ allocation"}.get(name)
     if what is None and len(c.failed) == 1:
-        what = (f"circle, actuator {c.failed[0]} dead from t = {FAULT_TIME:g} s, "
+        what = (f"circle, actuator {c.failed[0]} dead from t = {fault_time(c):g} s, "
                 f"{'reduced-B inverse' if c.allocation == 'pi' else 'weighted pseudo-inverse'} allocation")
     elif what is None:
         what = (f"{c.task}, configuration {c.config}, actuators {c.failed[0]} and {c.failed[1]} dead from t = 0, "
                 "LOS on the differential-drive reduction" + (f" (run to t = {STOP['setpoint']:g} s)" if c.task == "setpoint" else ""))
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', f"<!-- S5 case {name}: {what}. -->",
              f'<ssv:ParameterSet version="1.0" name="{name}"',
-             '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues">', '  <ssv:Parameters>']
+             '    xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues"',
+             '    xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"',
+             '    xmlns:mm="urn:mm-cosim:ssp:1">', '  <ssv:Parameters>']
     alloc = "nominal" if not c.failed else c.params.get("ctrl.allocation", "wpi")
     full = {"inj.scenario": "[]", "ctrl.allocation": alloc, "ctrl.health_source": "input", **c.params}
     for k in sorted(full):
@@ -338,7 +355,11 @@ def ssv_text(name: str) -> str:
         else:
             typ, val = "String", str(v)
         lines.append(f'    <ssv:Parameter name="{k}"><ssv:{typ} value={quoteattr(val)}/></ssv:Parameter>')
-    lines += ['  </ssv:Parameters>', '</ssv:ParameterSet>', '']
+    # the case's stop time travels with the set (mm-cosim run honours it without --stop-time)
+    lines += ['  </ssv:Parameters>', '  <ssc:Annotations>',
+              '    <ssc:Annotation type="org.mm-cosim.experiment">',
+              f'      <mm:Experiment stopTime="{c.stop_time!r}"/>',
+              '    </ssc:Annotation>', '  </ssc:Annotations>', '</ssv:ParameterSet>', '']
     return "\n".join(lines)
 
 
