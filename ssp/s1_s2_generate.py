@@ -156,46 +156,64 @@ S1_GAINS = {"s1_npid_estimator": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0), ("ctrl
             "s1_npid": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0), ("ctrl.gamma", 1.2)],
             "s1_lpid": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0)],
             "s1_ctc": [("ctrl.Gamma", 3.0)]}
+# Tuned gains (differential evolution on the ideal condition, one set per law for every
+# condition): `mm-cosim tune ssp/sweeps/tune_<system>.toml -j 2` (spec, bounds, seed and
+# budget in the spec; runs/tune/<name>/tune.json has the history). The thesis' gains stay in
+# the *_thesis (S1) and *_k3 (S2) parameter sets. None: not tuned (the thesis' gains ship).
+S1_TUNED = {"s1_npid_estimator": None, "s1_npid": None, "s1_lpid": None, "s1_ctc": None}
+S2_TUNED = {"s2_backstepping": None, "s2_adaptive_backstepping": None}
+
+def _gain_note(tuned, spec):
+    if tuned is None:
+        return ""
+    g = ", ".join(f"{k.split('.')[1]} = {v:.4g}" for k, v in tuned)
+    return f" Gains tuned by differential evolution on the ideal condition (ssp/sweeps/{spec}.toml): {g}."
+
 
 for name, (blk, what) in S1.items():
+  for variant in ("", "_thesis"):
     d = ROOT / name
     d.mkdir(parents=True, exist_ok=True)
     (d / "SystemStructure.ssd").write_text(ssd(name, f"S1 (thesis 4.2.1, 5.1): JR2-3R end-effector position tracking with {what}.",
-                                               "s1_trajectory", blk, ["pickplace", "circle"], 30.0, 5.0))
-    ctrl = [("ctrl.robot", "jr2_3r"), ("ctrl.param_error", 0.1)] + S1_GAINS[name]
-    (d / "pickplace.ssv").write_text(ssv("pickplace",
+                                               "s1_trajectory", blk, ["pickplace", "circle", "pickplace_thesis", "circle_thesis"], 30.0, 5.0))
+    tuned = None if variant else S1_TUNED[name]
+    note = _gain_note(tuned, f"tune_{name}") if tuned else " Thesis gains Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3."
+    ctrl = [("ctrl.robot", "jr2_3r"), ("ctrl.param_error", 0.1)] + (tuned or S1_GAINS[name])
+    (d / f"pickplace{variant}.ssv").write_text(ssv(f"pickplace{variant}",
         "S1 task A: pick-and-place path with an unknown 2 kg payload (picked after the descent, dropped after the "
         "upward ramp), +10 % nominal-model error, friction, sensor noise and the eq. 5.2 disturbance (A = 5 N, wd = 0.5 rad/s). "
-        "traj.home = the plant's initial EE pose. Thesis gains Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3.",
+        "traj.home = the plant's initial EE pose." + note,
         [("traj.path", "pickplace"), ("traj.home", HOME), ("traj.payload_mass", 2.0),
          ("traj.dist_amp", 5.0), ("traj.dist_omega", 0.5)] + ctrl + common_plant(1.0, 1e-4)))
-    (d / "circle.ssv").write_text(ssv("circle",
+    (d / f"circle{variant}.ssv").write_text(ssv(f"circle{variant}",
         "S1 task B (sensitivity): eq. 5.1 circle mu = c + 0.3 [sin wt, -cos wt, sin wt], w = 0.5 rad/s, centre "
         "[0.6, 0.3, 0.75] m (eq. 5.1 has z_c = 0.95: on our JR2-3R its top, 1.25 m, is the arm's full stretch, "
         "so z_c is lowered by 0.2 m); 1 kg payload carried all along, +10 % model error, friction, noise, "
-        "eq. 5.2 disturbance A = 5 N, wd = 1 rad/s. Approach 3 s + lap 14.6 s + return 3 s, then hold at home.",
+        "eq. 5.2 disturbance A = 5 N, wd = 1 rad/s. Approach 3 s + lap 14.6 s + return 3 s, then hold at home." + note,
         [("traj.path", "circle"), ("traj.home", HOME), ("traj.center", [0.6, 0.3, 0.75]), ("traj.radius", 0.3),
          ("traj.omega", 0.5), ("traj.laps", 1.0), ("traj.ramp_time", 2.0), ("traj.approach_time", 3.0),
          ("traj.payload_mass", 1.0), ("traj.payload_t_on", 0.0),
          ("traj.dist_amp", 5.0), ("traj.dist_omega", 1.0)] + ctrl + common_plant(1.0, 1e-4)))
 
 for name, (blk, what) in S2.items():
+  for variant in ("", "_k3"):
     d = ROOT / name
     d.mkdir(parents=True, exist_ok=True)
     (d / "SystemStructure.ssd").write_text(ssd(name, f"S2 (thesis 4.2.2, 5.2): JR2-3R end-effector tracking of the eight-shaped path with {what}.",
-                                               "s2_trajectory", blk, ["ideal", "uncertain"], 32.0, 0.0))
-    ctrl = [("ctrl.robot", "jr2_3r"), ("ctrl.param_error", 0.1), ("ctrl.K1", 3.0), ("ctrl.K2", 3.0)]
-    if "adaptive" in name:
-        ctrl.append(("ctrl.K3", 3.0))
+                                               "s2_trajectory", blk, ["ideal", "uncertain", "ideal_k3", "uncertain_k3"], 32.0, 0.0))
+    k3 = [("ctrl.K1", 3.0), ("ctrl.K2", 3.0)] + ([("ctrl.K3", 3.0)] if "adaptive" in name else [])
+    tuned = None if variant else S2_TUNED[name]
+    ctrl = [("ctrl.robot", "jr2_3r"), ("ctrl.param_error", 0.1)] + (tuned or k3)
+    gains = (_gain_note(tuned, f"tune_{name}") if tuned else
+             " K1 = K2 = K3 = 3 I (Table 5.1).")
     traj = [("traj.path", "eight"), ("traj.home", HOME), ("traj.size", [0.5, 0.4, 0.1]), ("traj.duration", 30.0),
             ("traj.t_start", 1.0)]
-    (d / "ideal.ssv").write_text(ssv("ideal",
-        "S2 ideal condition (Table 5.3): no disturbance, no friction, no noise, no payload; +10 % nominal-model error. "
-        "K1 = K2 = K3 = 3 I (Table 5.1).",
+    (d / f"ideal{variant}.ssv").write_text(ssv(f"ideal{variant}",
+        "S2 ideal condition (Table 5.3): no disturbance, no friction, no noise, no payload; +10 % nominal-model error." + gains,
         traj + [("traj.payload_mass", 0.0)] + ctrl + common_plant(0.0, 0.0)))
-    (d / "uncertain.ssv").write_text(ssv("uncertain",
+    (d / f"uncertain{variant}.ssv").write_text(ssv(f"uncertain{variant}",
         "S2 uncertain condition (Table 5.3): +10 % model error, joint/wheel friction, sensor noise (sigma 1e-3, seed 1), "
-        "payload changing along the path (2 kg picked at t = 8 s, dropped at t = 24 s).",
+        "payload changing along the path (2 kg picked at t = 8 s, dropped at t = 24 s)." + gains,
         traj + [("traj.payload_mass", 2.0), ("traj.payload_t_on", 8.0), ("traj.payload_t_off", 24.0)]
         + ctrl + common_plant(1.0, 1e-3)))
 print("ok")
