@@ -160,8 +160,15 @@ S1_GAINS = {"s1_npid_estimator": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0), ("ctrl
 # condition): `mm-cosim tune ssp/sweeps/tune_<system>.toml -j 2` (spec, bounds, seed and
 # budget in the spec; runs/tune/<name>/tune.json has the history). The thesis' gains stay in
 # the *_thesis (S1) and *_k3 (S2) parameter sets. None: not tuned (the thesis' gains ship).
-S1_TUNED = {"s1_npid_estimator": None, "s1_npid": None, "s1_lpid": None, "s1_ctc": None}
-S2_TUNED = {"s2_backstepping": None, "s2_adaptive_backstepping": None}
+S1_TUNED = {"s1_npid_estimator": None, "s1_npid": None, "s1_lpid": None,
+            # ITAE sum 33.06 -> 9.585 (ideal task A, 25 s, h = 2 ms), 20 runs
+            "s1_ctc": [("ctrl.Gamma", 5.842045661191088)]}
+S2_TUNED = {
+    # ITAE sum 20.61 -> 1.276 (ideal, 20 s eight, h = 2 ms), 42 runs
+    "s2_backstepping": [("ctrl.K1", 14.468088675898587), ("ctrl.K2", 13.921847732902766)],
+    # ITAE sum 0.2178 -> 0.001651, 42 runs
+    "s2_adaptive_backstepping": [("ctrl.K1", 13.596022335183072), ("ctrl.K2", 11.802392454493578),
+                                 ("ctrl.K3", 29.953335101295743)]}
 
 def _gain_note(tuned, spec):
     if tuned is None:

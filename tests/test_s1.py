@@ -2,8 +2,10 @@
 real FMUs (trajectory, controller, plant).
 
 Runs at h = 2 ms instead of the SSD's 1 ms to halve the cost: the steady errors below
-equal the 1 ms ones within 2 % (docs/results_s1_s2.md). One set of gains per comparison:
-the thesis' Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3 (the .ssv files).
+equal the 1 ms ones within 2 % (docs/results_s1_s2.md). One set of gains per law for every
+comparison: the shipped ``pickplace``/``circle`` sets (gains tuned as the thesis tuned them,
+ssp/sweeps/tune_s1_*.toml; the thesis' Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3 stay in
+``*_thesis``).
 """
 import numpy as np
 import pytest
@@ -36,6 +38,18 @@ def pickplace(build):
 
 
 @pytest.fixture(scope="module")
+def circle(build):
+    """Task B: mean |position error| (m) in the final hold at home [22, 30) s, and the max."""
+    out = {}
+    for name in LAWS:
+        res = run_ssp(f"ssp/{name}", ssv="circle", step=H, record=REC)
+        assert res.status == "complete"
+        t, e = _err(res)
+        out[name] = (float(e[t >= 22.0].mean()), float(e.max()))
+    return out
+
+
+@pytest.fixture(scope="module")
 def gamma_runs(build):
     """RMS |position error| (m) after the approach on the eq. 5.1 circle (w = 1 rad/s)
     for Gamma = 1, 3, 10 with NPID + estimator."""
@@ -57,6 +71,14 @@ def test_estimator_has_the_smallest_steady_error(pickplace):
     assert steady["s1_npid_estimator"] < 0.6 * min(others), steady
     # a visible steady error remains without the estimator (NPID, LPID) and with CTC
     assert steady["s1_ctc"] > 20 * steady["s1_npid_estimator"], steady
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="TASK_B")
+def test_estimator_has_the_smallest_steady_error_task_b(circle):
+    """The same claim on task B (eq. 5.1 circle, 1 kg payload, disturbance at 1 rad/s)."""
+    steady = {k: v[0] for k, v in circle.items()}
+    assert steady["s1_npid_estimator"] < min(steady[k] for k in LAWS[1:]), steady
 
 
 @pytest.mark.slow

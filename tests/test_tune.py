@@ -86,3 +86,35 @@ def test_tune_spec_errors_name_the_key(tmp_path, capsys):
     bad.write_text(textwrap.dedent(SPEC).replace('metric = "itae"\n', ""), encoding="utf-8")
     with pytest.raises(ConfigError, match="tune.metric"):
         load_tune_spec(bad)
+
+
+def test_same_spec_and_seed_give_the_same_gains(tuned, tmp_path):
+    """Tuning is reproducible from the spec and its seed (fresh output folder, no cached runs)."""
+    spec, res, _ = tuned
+    again = run_tune(spec, tmp_path / "again", workers=2)
+    assert again["best_gains"] == res["best_gains"] and again["best_metric"] == res["best_metric"]
+    assert [g["best_metric"] for g in again["generations"]] == [g["best_metric"] for g in res["generations"]]
+
+
+SCENARIO_SPECS = sorted((ROOT / "ssp" / "sweeps").glob("tune_s[12]_*.toml"))
+
+
+@pytest.mark.parametrize("spec_file", SCENARIO_SPECS, ids=lambda p: p.stem)
+def test_scenario_tune_specs_and_the_shipped_gains(spec_file):
+    """S1/S2 specs load (gains exist in the SSP, bounds valid, seeded, ITAE sum on the ideal
+    condition); the shipped parameter sets carry ONE gain set per law for every condition, inside
+    the spec's bounds; the thesis' gains are kept in the *_thesis / *_k3 sets."""
+    from mm_cosim.cosim.ssp import load_ssv
+
+    spec = load_tune_spec(spec_file)
+    assert spec.metric == "tracking.position.itae" and spec.seed == 16
+    conds = ("ideal", "uncertain") if spec_file.stem.startswith("tune_s2") else ("pickplace", "circle")
+    thesis = "_k3" if conds[0] == "ideal" else "_thesis"
+    assert spec.ssv == conds[0] + thesis
+    sets = {c: {p.name: p.value for p in load_ssv(spec.ssp / f"{c}.ssv").parameters} for c in conds}
+    for g in spec.gains:
+        vals = {sets[c][g.variable] for c in conds}
+        assert len(vals) == 1, (g.variable, vals)  # one gain set for both conditions
+        assert g.low <= vals.pop() <= g.high
+        ref = {p.name: p.value for p in load_ssv(spec.ssp / f"{conds[0]}{thesis}.ssv").parameters}
+        assert ref[g.variable] == g.start  # the thesis' gain is the tuning's start
