@@ -160,9 +160,10 @@ S1_GAINS = {"s1_npid_estimator": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0), ("ctrl
 # condition): `mm-cosim tune ssp/sweeps/tune_<system>.toml -j 2` (spec, bounds, seed and
 # budget in the spec; runs/tune/<name>/tune.json has the history). The thesis' gains stay in
 # the *_thesis (S1) and *_k3 (S2) parameter sets. None: not tuned (the thesis' gains ship).
-S1_TUNED = {"s1_npid_estimator": None, "s1_npid": None, "s1_lpid": None,
-            # ITAE sum 33.06 -> 9.585 (ideal task A, 25 s, h = 2 ms), 20 runs
-            "s1_ctc": [("ctrl.Gamma", 5.842045661191088)]}
+# S1: only CTC was tuned within this session's budget (Gamma = 5.842, ITAE sum 33.06 -> 9.585 on
+# the ideal task A, 25 s, h = 2 ms, 20 runs); mixing tuned and untuned laws would bias the S1
+# comparison, so every S1 set keeps the thesis' gains until all four laws are tuned.
+S1_TUNED = {"s1_npid_estimator": None, "s1_npid": None, "s1_lpid": None, "s1_ctc": None}
 S2_TUNED = {
     # ITAE sum 20.61 -> 1.276 (ideal, 20 s eight, h = 2 ms), 42 runs
     "s2_backstepping": [("ctrl.K1", 14.468088675898587), ("ctrl.K2", 13.921847732902766)],

@@ -74,7 +74,11 @@ def test_estimator_has_the_smallest_steady_error(pickplace):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="TASK_B")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (circle.ssv, h = 2 ms, thesis gains): mean |position error| in the hold at home "
+    "22-30 s: NPID + estimator 4.66 mm, NPID 3.30 mm, LPID 1.82 mm, CTC 61.3 mm: with the eq. 5.2 "
+    "disturbance rotating at 1 rad/s (about the estimator's Ko/Kc pole) the estimator lags it, and "
+    "with gamma = 1.2 the fractional term is weaker than LPID's linear one for millimetre errors"))
 def test_estimator_has_the_smallest_steady_error_task_b(circle):
     """The same claim on task B (eq. 5.1 circle, 1 kg payload, disturbance at 1 rad/s)."""
     steady = {k: v[0] for k, v in circle.items()}

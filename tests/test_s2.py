@@ -64,20 +64,32 @@ def test_tuning_improves_on_table_5_1_gains_at_the_ideal_condition(itae):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="TUNED_IDEAL")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured with the tuned gains (20 s eight, h = 2 ms): ITAE x/y/z conventional "
+    "0.0987/0.255/0.923, adaptive 0.0010/0.00015/0.0005 (ratio 99/1674/1853; Table 5.1 gains: "
+    "31/115/143): tuning both laws on the ideal condition drives both to high gains (K1, K2 near the "
+    "15 1/s bound), and the observer (K3 = 30) then removes the 10 % model error almost entirely while "
+    "the conventional law, without integral action, keeps a steady gravity error"))
 def test_ideal_both_laws_similar(itae):
     r = _ratio(itae, "ideal")
     assert np.all((r <= 3.0) & (r >= 1 / 3.0)), r
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="TUNED_UNCERTAIN")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured with the tuned gains (20 s eight, h = 2 ms): ITAE x/y/z conventional "
+    "0.540/0.157/1.002, adaptive 0.0369/0.0214/0.0360, ratio 14.6/7.3/27.8 (claim >= 10 on every "
+    "axis: y misses; Table 5.1 gains: 2.6/2.8/2.0)"))
 def test_uncertain_adaptive_ten_times_smaller(itae):
     assert np.all(_ratio(itae, "uncertain") >= 10.0), _ratio(itae, "uncertain")
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="TUNED_GROWTH")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured with the tuned gains (20 s eight, h = 2 ms): ideal -> uncertain ITAE growth "
+    "conventional 5.5/0.61/1.09, adaptive 37/140/72 (Table 5.1 gains: 1.8/0.73/0.61 and 22/30/43); "
+    "thesis 52-1871 and 1.05-3.6: inverted. The conventional error is dominated by the model error "
+    "present in both conditions, the adaptive one starts from almost nothing at the ideal condition"))
 def test_conventional_degrades_far_more_than_adaptive(itae):
     """Table 5.3: ideal -> uncertain the conventional ITAE grows 52-1871x, the adaptive 1.05-3.6x:
     conventional growth >= 10 and adaptive growth <= 4 on every axis."""
