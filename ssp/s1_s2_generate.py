@@ -160,10 +160,18 @@ S1_GAINS = {"s1_npid_estimator": [("ctrl.Gamma", 3.0), ("ctrl.Kc", 20.0), ("ctrl
 # condition): `mm-cosim tune ssp/sweeps/tune_<system>.toml -j 2` (spec, bounds, seed and
 # budget in the spec; runs/tune/<name>/tune.json has the history). The thesis' gains stay in
 # the *_thesis (S1) and *_k3 (S2) parameter sets. None: not tuned (the thesis' gains ship).
-# S1: only CTC was tuned within this session's budget (Gamma = 5.842, ITAE sum 33.06 -> 9.585 on
-# the ideal task A, 25 s, h = 2 ms, 20 runs); mixing tuned and untuned laws would bias the S1
-# comparison, so every S1 set keeps the thesis' gains until all four laws are tuned.
-S1_TUNED = {"s1_npid_estimator": None, "s1_npid": None, "s1_lpid": None, "s1_ctc": None}
+# S1: ITAE sum on the ideal task A (25 s, h = 2 ms), start -> best, runs
+S1_TUNED = {
+    # 0.1511 -> 0.009773, 32 runs
+    "s1_npid_estimator": [("ctrl.Gamma", 5.931211984950655), ("ctrl.Kc", 17.042094025138887),
+                          ("ctrl.gamma", 0.7416570848271212), ("ctrl.Ko", 15.746538637494984)],
+    # 0.2848 -> 0.01362, 24 runs
+    "s1_npid": [("ctrl.Gamma", 4.437848070956157), ("ctrl.Kc", 19.312829767230717),
+                ("ctrl.gamma", 0.7029538426291204)],
+    # 0.1404 -> 0.04362, 24 runs
+    "s1_lpid": [("ctrl.Gamma", 5.788187040805326), ("ctrl.Kc", 18.192017665267024)],
+    # 33.06 -> 9.585, 20 runs
+    "s1_ctc": [("ctrl.Gamma", 5.842045661191088)]}
 S2_TUNED = {
     # ITAE sum 20.61 -> 1.276 (ideal, 20 s eight, h = 2 ms), 42 runs
     "s2_backstepping": [("ctrl.K1", 14.468088675898587), ("ctrl.K2", 13.921847732902766)],

@@ -65,7 +65,8 @@ def gamma_runs(build):
 @pytest.mark.slow
 def test_estimator_has_the_smallest_steady_error(pickplace):
     steady = {k: v[0] for k, v in pickplace.items()}
-    # measured: estimator 2.2 mm, NPID 5.6 mm, LPID 4.6 mm, CTC 176 mm
+    # measured (tuned gains): estimator 0.46 mm, NPID 0.84 mm, LPID 1.22 mm, CTC 57.9 mm
+    # (thesis gains: 2.2, 5.6, 4.6, 176 mm)
     assert pickplace["s1_npid_estimator"][1] < 0.05  # it tracks the whole path
     others = [steady[k] for k in LAWS[1:]]
     assert steady["s1_npid_estimator"] < 0.6 * min(others), steady
@@ -75,10 +76,10 @@ def test_estimator_has_the_smallest_steady_error(pickplace):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "measured (circle.ssv, h = 2 ms, thesis gains): mean |position error| in the hold at home "
-    "22-30 s: NPID + estimator 4.66 mm, NPID 3.30 mm, LPID 1.82 mm, CTC 61.3 mm: with the eq. 5.2 "
-    "disturbance rotating at 1 rad/s (about the estimator's Ko/Kc pole) the estimator lags it, and "
-    "with gamma = 1.2 the fractional term is weaker than LPID's linear one for millimetre errors"))
+    "measured (circle.ssv, h = 2 ms, tuned gains): mean |position error| in the hold at home "
+    "22-30 s: NPID + estimator 0.189 mm, NPID 0.117 mm, LPID 0.844 mm, CTC 15.8 mm (thesis gains: "
+    "4.66, 3.30, 1.82, 61.3 mm): with the eq. 5.2 disturbance rotating at 1 rad/s, about the "
+    "estimator's Ko/Kc pole, the estimator lags it; NPID without it is smallest"))
 def test_estimator_has_the_smallest_steady_error_task_b(circle):
     """The same claim on task B (eq. 5.1 circle, 1 kg payload, disturbance at 1 rad/s)."""
     steady = {k: v[0] for k, v in circle.items()}
@@ -92,7 +93,8 @@ def test_gamma_below_the_range_degrades(gamma_runs):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "measured (h = 2 ms): RMS error 14.4 mm at Gamma = 3 but 2.1 mm at Gamma = 10; on our plant "
+    "measured (h = 2 ms, the other gains tuned): RMS error 7.43 mm at Gamma = 3 but 1.01 mm at "
+    "Gamma = 10 (thesis gains: 14.4 and 2.1 mm); on our plant "
     "(1 kHz-class sampling, no actuator dynamics) a larger Gamma keeps improving tracking; the "
     "thesis' 'above 6 destabilises' does not reproduce"))
 def test_gamma_above_the_range_degrades(gamma_runs):
