@@ -53,6 +53,7 @@ import numpy as np
 from mm_cosim.blocks import Block, Param, Port
 from mm_cosim.errors import ConfigError
 
+from .actuators import ActuatorModel, actuator_params
 from .tree import MobileManipulatorSpec, TreeModel
 
 MODES = ("torque", "velocity")
@@ -127,7 +128,7 @@ def plant_params(spec: MobileManipulatorSpec) -> tuple[Param, ...]:
         Param("substeps", 1, description="minimum internal steps per communication step"),
         Param("max_internal_step", 1e-3, "s", "maximum internal step"),
         Param("eta0", eta0, "1", "initial x_v, y_v (m), theta_v (rad), joint angles (rad)", size=3 + n),
-    )
+    ) + actuator_params(spec)  # act_*: plant_models.actuators (all off by default)
 
 
 def _cos_sin(theta) -> tuple[float, float]:
@@ -230,6 +231,8 @@ class MobileManipulatorPlant(Block):
         self.wheel_angle = np.zeros(4)
         self.payload = 0.0
         self._rng = np.random.default_rng(int(p["noise_seed"]))
+        # actuator/joint-limit hook (plant_models.actuators); None when every act_* stage is off
+        self._act = ActuatorModel.from_plant(p, s, n, self._tmax, self._vmax, self.velocity_mode)
         self._update_outputs()
         self.y["wheel_angle"][:] = self.wheel_angle
         self._add_noise()
@@ -341,6 +344,8 @@ class MobileManipulatorPlant(Block):
             cmd[4:] = u["joint_cmd"]
             lim = self._vmax if self.velocity_mode else self._tmax
             _clip(cmd, -lim, lim, out=cmd)
+            if self._act is not None:  # actuator hook (plant_models.actuators), once per communication step
+                self._act.command(cmd, self.y, h)
             self._cmd_l = cmd.tolist()
             for _ in range(nsub):
                 self._substep(dt, cmd)
@@ -353,6 +358,11 @@ class MobileManipulatorPlant(Block):
         cl += u["joint_cmd"].tolist()
         self._cmd_l = [-m if x < -m else (m if x > m else x)
                        for x, m in zip(cl, self._vmax_l if self.velocity_mode else self._tmax_l)]
+        if self._act is not None:  # actuator hook (plant_models.actuators), once per communication step
+            cmd = self._cmd
+            cmd[:] = self._cmd_l
+            self._act.command(cmd, self.y, h)
+            self._cmd_l = cmd.tolist()
         # wheel angles: trapezoid over the internal steps (wheel speeds at the step ends)
         acc = self._substep(dt)
         for _ in range(nsub - 1):
@@ -398,6 +408,8 @@ class MobileManipulatorPlant(Block):
             y["eta_meas"][:] = y["eta"]
             y["xi_meas"][:] = y["xi"]
             y["ee_pose_meas"][:] = y["ee_pose"]
+        if self._act is not None:  # actuator hook: encoder quantisation of the measurements
+            self._act.measure(y, self._h)
 
     # -- FMU state ----------------------------------------------------------------------------
     def get_state(self) -> dict[str, Any]:
@@ -407,7 +419,8 @@ class MobileManipulatorPlant(Block):
             st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(),
                       integ=np.asarray(self.integ, dtype=float).tolist(),
                       wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
-                      rng=self._rng.bit_generator.state)
+                      rng=self._rng.bit_generator.state,
+                      act=None if self._act is None else self._act.get_state())
         return st
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -424,6 +437,8 @@ class MobileManipulatorPlant(Block):
             self.integ = list(state["integ"])
             self.wheel_angle = np.array(state["wheel_angle"])
             self._rng.bit_generator.state = state["rng"]
+            if self._act is not None and state.get("act"):
+                self._act.set_state(state["act"])
 
 
 @lru_cache(maxsize=None)

@@ -2,8 +2,10 @@
 real FMUs (trajectory, controller, plant).
 
 Runs at h = 2 ms instead of the SSD's 1 ms to halve the cost: the steady errors below
-equal the 1 ms ones within 2 % (docs/results_s1_s2.md). One set of gains per comparison:
-the thesis' Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3 (the .ssv files).
+equal the 1 ms ones within 2 % (docs/results_s1_s2.md). One set of gains per law for every
+comparison: the shipped ``pickplace``/``circle`` sets (gains tuned as the thesis tuned them,
+ssp/sweeps/tune_s1_*.toml; the thesis' Ko = 20, Kc = 20, gamma = 1.2, Gamma = 3 stay in
+``*_thesis``).
 """
 import numpy as np
 import pytest
@@ -36,6 +38,18 @@ def pickplace(build):
 
 
 @pytest.fixture(scope="module")
+def circle(build):
+    """Task B: mean |position error| (m) in the final hold at home [22, 30) s, and the max."""
+    out = {}
+    for name in LAWS:
+        res = run_ssp(f"ssp/{name}", ssv="circle", step=H, record=REC)
+        assert res.status == "complete"
+        t, e = _err(res)
+        out[name] = (float(e[t >= 22.0].mean()), float(e.max()))
+    return out
+
+
+@pytest.fixture(scope="module")
 def gamma_runs(build):
     """RMS |position error| (m) after the approach on the eq. 5.1 circle (w = 1 rad/s)
     for Gamma = 1, 3, 10 with NPID + estimator."""
@@ -51,12 +65,25 @@ def gamma_runs(build):
 @pytest.mark.slow
 def test_estimator_has_the_smallest_steady_error(pickplace):
     steady = {k: v[0] for k, v in pickplace.items()}
-    # measured: estimator 2.2 mm, NPID 5.6 mm, LPID 4.6 mm, CTC 176 mm
+    # measured (tuned gains): estimator 0.46 mm, NPID 0.84 mm, LPID 1.22 mm, CTC 57.9 mm
+    # (thesis gains: 2.2, 5.6, 4.6, 176 mm)
     assert pickplace["s1_npid_estimator"][1] < 0.05  # it tracks the whole path
     others = [steady[k] for k in LAWS[1:]]
     assert steady["s1_npid_estimator"] < 0.6 * min(others), steady
     # a visible steady error remains without the estimator (NPID, LPID) and with CTC
     assert steady["s1_ctc"] > 20 * steady["s1_npid_estimator"], steady
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (circle.ssv, h = 2 ms, tuned gains): mean |position error| in the hold at home "
+    "22-30 s: NPID + estimator 0.189 mm, NPID 0.117 mm, LPID 0.844 mm, CTC 15.8 mm (thesis gains: "
+    "4.66, 3.30, 1.82, 61.3 mm): with the eq. 5.2 disturbance rotating at 1 rad/s, about the "
+    "estimator's Ko/Kc pole, the estimator lags it; NPID without it is smallest"))
+def test_estimator_has_the_smallest_steady_error_task_b(circle):
+    """The same claim on task B (eq. 5.1 circle, 1 kg payload, disturbance at 1 rad/s)."""
+    steady = {k: v[0] for k, v in circle.items()}
+    assert steady["s1_npid_estimator"] < min(steady[k] for k in LAWS[1:]), steady
 
 
 @pytest.mark.slow
@@ -66,7 +93,8 @@ def test_gamma_below_the_range_degrades(gamma_runs):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "measured (h = 2 ms): RMS error 14.4 mm at Gamma = 3 but 2.1 mm at Gamma = 10; on our plant "
+    "measured (h = 2 ms, the other gains tuned): RMS error 7.43 mm at Gamma = 3 but 1.01 mm at "
+    "Gamma = 10 (thesis gains: 14.4 and 2.1 mm); on our plant "
     "(1 kHz-class sampling, no actuator dynamics) a larger Gamma keeps improving tracking; the "
     "thesis' 'above 6 destabilises' does not reproduce"))
 def test_gamma_above_the_range_degrades(gamma_runs):

@@ -16,7 +16,7 @@ from ..errors import ConfigError
 from ..results import ResultsFolder, RunResult
 from .master import Execution, load
 from .participant import Participant
-from .ssp import SspPackage, load_ssp
+from .ssp import SspPackage, load_ssp, load_ssv
 
 _PACKAGES = ("mm-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "exudyn", "pyarrow", "lxml")
 
@@ -87,6 +87,18 @@ def _make_pacer(real_time, h: float):
     return Pacer(h, factor)
 
 
+def ssv_stop_time(pkg: SspPackage, ssv) -> float | None:
+    """The stop time annotated on the parameter set ``ssv`` (name, path or ParameterSet), or None
+    (also when the set is not found: the parameter step reports that)."""
+    if hasattr(ssv, "parameters"):
+        return getattr(ssv, "stop_time", None)
+    s = str(ssv)
+    for c in (Path(s), pkg.root / s, pkg.root / f"{s}.ssv"):
+        if c.is_file():
+            return load_ssv(c).stop_time
+    return None
+
+
 def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, algorithm: str | None = None,
             ssv=None, params: Mapping[str, Any] | None = None, out=None,
             replace: Mapping[str, Participant] | None = None, observers: Iterable = (),
@@ -146,6 +158,8 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
 def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, replace, observers,
          manipulators, real_time, progress, start_time, record, step_multiples, step_rejection, csv,
          raise_on_error, factory, flush_s) -> RunResult:
+    if stop_time is None and ssv is not None:  # a parameter set may carry its condition's stop time
+        stop_time = ssv_stop_time(pkg, ssv)
     ex = load(pkg, step=step, stop_time=stop_time, start_time=start_time, algorithm=algorithm,
               replace=replace, step_multiples=step_multiples, record=record, factory=factory)
     try:
