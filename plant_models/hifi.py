@@ -17,8 +17,8 @@ contact/friction states updated ``contact_iterations`` times per step. One Newto
 ``jacobian_steps`` steps (Exudyn would recompute it at every ``SolveSteps`` call, i.e.
 every step): ~0.2 ms of CPU
 per 1 ms step for JR2 instead of ~1.2 ms (bench/bench_plants.py, docs/plants.md). The
-reuse needs a Python host stepping the plant from its main thread (FMPy, in-process); it
-switches itself off in a C host and when stepped from another thread (libcosim).
+reuse is a Python pre-step user function; it runs in every host and thread (the FMU
+runtime takes the GIL per call), so results do not depend on who steps the plant.
 
 Outputs follow the reduced plant's port scheme, with ``eta = [x, y, yaw, q_arm]``,
 ``xi = [u, v, r, qd_arm]`` (u, v: chassis-origin velocity in the yaw-rotated frame,
@@ -27,7 +27,6 @@ r = yaw rate) and the true wheel angles/speeds (with slip, not ``B xi``).
 from __future__ import annotations
 
 import math
-import threading
 from typing import ClassVar
 
 import numpy as np
@@ -52,25 +51,6 @@ HIFI_PARAMS = (
 )
 
 
-def _python_host() -> bool:
-    """True when the interpreter was started as a Python program (FMPy, pytest, the CLI),
-    not embedded by a C host through pythonfmu: there pythonfmu holds the GIL across
-    doStep, and an Exudyn Python user function would wait forever for it (NOTES.md)."""
-    import sys
-
-    argv = getattr(sys, "argv", None)
-    return bool(argv and argv[0])
-
-
-def _main_thread() -> bool:
-    """True in the interpreter's main thread. A host that steps FMUs from its own threads
-    (libcosim's worker pool, measured with libcosimpy) deadlocks on an Exudyn Python user
-    function called from such a thread, as a C host does."""
-    import threading
-
-    return threading.get_ident() == threading.main_thread().ident
-
-
 class HifiTreeModel(TreeModel):
     """Floating-base tree with four rolling-disc wheels (see module docstring)."""
 
@@ -80,7 +60,10 @@ class HifiTreeModel(TreeModel):
         kw.pop("wheel_spin_inertia", None)  # the wheels are bodies here
         super().__init__(spec, **kw)
         self.jacobian_steps = int(jacobian_steps)
-        self.jacobian_reuse = self.jacobian_steps > 1 and _python_host()
+        # the kept Jacobian needs a Python user function inside SolveSteps; our FMU runtime takes
+        # the GIL per call and releases it between calls, so it runs in every host and thread
+        # (C hosts, libcosim's worker threads, Dask) and the results do not depend on the host
+        self.jacobian_reuse = self.jacobian_steps > 1
         self._jac_age = 0
         self.newton_tolerance = float(newton_tolerance)
         self.contact_iterations = int(contact_iterations)
@@ -200,9 +183,6 @@ class HifiTreeModel(TreeModel):
         self._it = self.solver.it
         self._sd = mbs.systemData
         self._bind()
-        self._main_ident = threading.main_thread().ident
-        if self.jacobian_reuse and not _main_thread():
-            self.jacobian_reuse = False
         if self.jacobian_reuse:
             # SolveSteps requests a new Jacobian at every call (CSolverBase::SolveSteps:
             # "jacobianUpdateRequested = true"), i.e. at every communication step: ~75 % of
@@ -245,14 +225,7 @@ class HifiTreeModel(TreeModel):
     def step(self, dt: float) -> None:
         if dt != self._dt:
             self._jac_stale = True  # the Jacobian's integration factors depend on the step
-        if self.jacobian_reuse and threading.get_ident() != self._main_ident:
-            self._stop_reuse()
         super().step(dt)
-
-    def _stop_reuse(self) -> None:
-        """Back to Exudyn's default (a Jacobian per step): no Python user function."""
-        self.mbs.SetPreStepUserFunction(0)
-        self.jacobian_reuse = False
 
     def set_wheel_drive(self, kp: float | None = None, v_offset=None) -> None:
         """Wheel velocity-loop P gain (N m s/rad) and its target speeds (rad/s)."""

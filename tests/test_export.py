@@ -83,9 +83,14 @@ def test_block_exports_clean_and_matches_in_process(name, exported):
     # evaluates them exactly at the sample times)
     assert len(res) == N_STEPS + 1
     moved = False
+    # an implicit plant stops Newton at its relative tolerance (newton_tolerance, 1e-5 for
+    # the rolling-disc plant): FMPy's input samples (at its accumulated times) differ from
+    # ours in the last bits, and the iterations then end within that tolerance, not to 1e-9
+    tol = next((float(p.start) for p in cls.PARAMETERS if p.name == "newton_tolerance"), None)
+    rtol, atol = (1e-9, 1e-12) if tol is None else (tol * 1e-1, tol * 1e-4)
     for port in cls.OUTPUTS:
         got = np.column_stack([res[n] for n in port.names()])
-        np.testing.assert_allclose(got, ref[port.name], rtol=1e-9, atol=1e-12, err_msg=f"{name}.{port.name}")
+        np.testing.assert_allclose(got, ref[port.name], rtol=rtol, atol=atol, err_msg=f"{name}.{port.name}")
         moved |= bool(np.ptp(got) > 0)
     if cls.INPUTS:
         assert moved, f"{name}: no output responds to its inputs within {N_STEPS} steps"

@@ -5,7 +5,6 @@ changing the solution beyond the Newton tolerance; the faster defaults (newton_t
 are refused by name. Speed itself is measured by bench/bench_plants.py, not here."""
 from __future__ import annotations
 
-import sys
 
 import numpy as np
 import pytest
@@ -62,19 +61,6 @@ def test_fast_defaults_agree_with_strict_settings_in_steady_motion(fresh):
     assert np.abs(y[:, :3] - ys[:, :3]).max() < 1e-3
 
 
-def test_a_c_host_gets_no_python_user_function(monkeypatch):
-    """Embedded by a C host (empty sys.argv), pythonfmu holds the GIL across doStep and an
-    Exudyn Python user function would wait forever: the reuse switches itself off."""
-    from plant_models.hifi import HifiTreeModel, _python_host
-    from plant_models.spec import load_spec
-
-    assert _python_host()
-    monkeypatch.setattr(sys, "argv", [""])
-    assert not _python_host()
-    m = HifiTreeModel(load_spec("jr2"))
-    assert not m.jacobian_reuse
-
-
 @pytest.mark.parametrize("name, value", [("jacobian_steps", 0), ("newton_tolerance", 0.0),
                                          ("contact_iterations", 0)])
 def test_bad_solver_settings_are_refused_by_name(name, value):
@@ -86,28 +72,36 @@ def test_bad_solver_settings_are_refused_by_name(name, value):
     assert e.value.element == name
 
 
-def test_stepped_from_another_thread_it_drops_the_user_function():
-    """libcosim steps FMUs from its worker threads, where an Exudyn Python user function
-    deadlocks (measured with libcosimpy on ssp/s3_resolved_hifi): the plant goes back to a
-    Jacobian per step before the first such step."""
+def test_stepped_from_another_thread_it_keeps_the_user_function_and_the_results():
+    """libcosim and Dask step FMUs from worker threads: the kept Jacobian (a Python
+    user function inside SolveSteps) still runs there, and the outputs are the same as
+    from the main thread, bit for bit."""
     import threading
 
     from plant_models.jr2_hifi import JR2HifiPlant
 
-    b = JR2HifiPlant(actuator_mode="velocity")
-    b.initialize(0.0)
-    assert b.model.jacobian_reuse
-    b.u["wheel_cmd"][:] = 1.0
-    done = []
+    def run(in_thread: bool):
+        b = JR2HifiPlant(actuator_mode="velocity")
+        b.initialize(0.0)
+        b.u["wheel_cmd"][:] = 1.0
+        out = []
 
-    def work():
-        for k in range(20):
-            b.do_step(k * H, H)
-        done.append(True)
+        def work():
+            for k in range(20):
+                b.do_step(k * H, H)
+            out.append(b.y["xi"].copy())
 
-    th = threading.Thread(target=work)
-    th.start()
-    th.join(timeout=120)  # hang guard
-    assert done and not b.model.jacobian_reuse
-    assert b.model.solver.it.newtonJacobiCount >= 20
-    assert np.isfinite(b.y["xi"]).all() and b.y["xi"][0] > 0
+        if in_thread:
+            th = threading.Thread(target=work)
+            th.start()
+            th.join(timeout=120)  # hang guard
+        else:
+            work()
+        return b, out
+
+    b, main = run(False)
+    bt, other = run(True)
+    assert other, "the step from another thread did not finish"
+    assert bt.model.jacobian_reuse and bt.model.solver.it.newtonJacobiCount < 20
+    np.testing.assert_array_equal(other[0], main[0])
+    assert np.isfinite(other[0]).all() and other[0][0] > 0
