@@ -65,6 +65,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from mm_cosim.cli.main import exit_without_teardown
-
-    exit_without_teardown(main())
+    sys.exit(main())

@@ -174,7 +174,7 @@ def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
 
 def _start_values(groups: list[list[str]]) -> dict:
     """``--start-values A 1 B 2`` (FMPy's spelling) as a params dict."""
-    from ..cosim.master import _param_value
+    from ..cosim.loader import _param_value
 
     out = {}
     for g in groups:
