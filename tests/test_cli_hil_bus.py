@@ -15,8 +15,9 @@ CFG = Path(__file__).resolve().parents[1] / "hil" / "jr2_cia402_emulated.toml"
 
 def _without_bus(tmp_path) -> Path:
     text = CFG.read_text()
-    text = re.sub(r"\n\[bus\][^\[]*", "\n", text, count=1)
-    assert "[bus]" not in text
+    # the [bus] table: its header line and every line up to the next table header
+    text = re.sub(r"(?m)^\[bus\][^\n]*\n(?:(?!\[)[^\n]*\n)*", "", text, count=1)
+    assert not re.search(r"(?m)^\[bus\]", text)
     (tmp_path / "cia402_drive.eds").write_text((CFG.parent / "cia402_drive.eds").read_text())
     p = tmp_path / "nobus.toml"
     p.write_text(text)
@@ -43,7 +44,7 @@ def test_bus_table_is_optional_with_python_can_environment(tmp_path, no_can_conf
     assert cfg.bus == {"interface": "virtual", "channel": "hil_env", "bitrate": 500000}
     # the config file's own keys win over the environment, the CLI's over both
     cfg = load_config(CFG)
-    assert cfg.bus["interface"] == "remote" and cfg.bus["channel"] == "127.0.0.1:54701"
+    assert cfg.bus["interface"] == "uds" and cfg.bus["channel"] == "mm-cosim-jr2-cia402"
     cfg = load_config(CFG, bus_override={"interface": "virtual", "channel": "x", "bitrate": None})
     assert cfg.bus == {"interface": "virtual", "channel": "x", "bitrate": 1000000}
 

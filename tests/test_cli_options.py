@@ -97,7 +97,7 @@ def test_progress_lines_without_terminal():
     p = RunProgress("demo", stream=buf, tty=False, delay_s=0.0)
     p.on_start(Ex)
     for n in range(100):
-        p.on_step(n, (n + 1) * 0.01, Ex)
+        p.on_progress(n + 1, (n + 1) * 0.01, Ex)
     lines = buf.getvalue().splitlines()
     assert [int(ln.split(":")[1].split("%")[0]) for ln in lines] == list(np.arange(10, 101, 10))
     # short runs stay silent: nothing before the delay
@@ -105,7 +105,7 @@ def test_progress_lines_without_terminal():
     p = RunProgress("demo", stream=buf, tty=False, delay_s=3600.0)
     p.on_start(Ex)
     for n in range(100):
-        p.on_step(n, (n + 1) * 0.01, Ex)
+        p.on_progress(n + 1, (n + 1) * 0.01, Ex)
     assert buf.getvalue() == ""
 
 

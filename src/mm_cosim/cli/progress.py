@@ -12,7 +12,7 @@ DELAY_S = 2.0
 
 
 class RunProgress:
-    """Observer (``on_start``/``on_step``/``on_end``) writing progress to ``stream``."""
+    """Observer (``on_start``/``on_progress``/``on_end``) writing progress to ``stream``."""
 
     def __init__(self, name: str, stream=None, tty: bool | None = None, delay_s: float = DELAY_S):
         self.name = name
@@ -27,12 +27,16 @@ class RunProgress:
         self.t_wall0 = time.perf_counter()
         self._check = max(1, self.n // 1000)
         self._next_pct = 10
+        self._last = 0
 
-    def on_step(self, n: int, t: float, ex) -> None:
-        k = n + 1
+    def on_progress(self, done: int, t: float, ex) -> None:
+        """``done`` steps finished at time ``t`` (after every step on the Python loop,
+        after every batch on the native loop: progress keeps the run on the native loop)."""
+        k = done
         if self.tty:
-            if k % self._check:
+            if k - self._last < self._check and k < self.n:
                 return
+            self._last = k
             if self._bar is None:
                 if time.perf_counter() - self.t_wall0 < self.delay_s:
                     return

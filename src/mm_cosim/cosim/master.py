@@ -263,6 +263,7 @@ class Execution(SystemLoader):
         obs = [as_observer(o) for o in observers]
         attach_all(obs, manipulators, self)
         obs_step = [o.on_step for o in obs if hasattr(o, "on_step")]
+        self._obs_progress = obs_prog = [o.on_progress for o in obs if hasattr(o, "on_progress")]
         overrides = Overrides(self._resolve_override, self.input_value)
         mans = [m.before_step for m in manipulators]
         self.rejected_steps = 0
@@ -302,6 +303,8 @@ class Execution(SystemLoader):
             self.t_end = t1
             for f in obs_step:
                 f(n, t1, self)
+            for f in obs_prog:
+                f(n + 1, t1, self)
         return rec
 
     def plan(self, checked=()):
@@ -342,6 +345,8 @@ class Execution(SystemLoader):
             n += done
             self.rows = rec.rows
             self.t_end = t0 + n * h
+            for f in self._obs_progress:
+                f(n, self.t_end, self)
             if code == 1:
                 try:
                     native.failure(n)

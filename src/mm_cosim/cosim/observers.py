@@ -4,7 +4,13 @@ Observer protocol (every method optional)::
 
     on_start(execution)                 # after initialization, values at t0 available
     on_step(n, t, execution)            # after step n: values valid at t = t0 + (n+1)*h
+    on_progress(done, t, execution)     # now and then: ``done`` steps finished, time t
     on_end(execution, status)           # status: complete | incomplete | failed
+
+``on_progress`` is for observers that only need to know how far the run is (progress
+bars, logs): it is called after every step on the Python loop and after every batch
+(0.1-0.5 s of wall time) on the native loop, so it does not take the run off the
+native loop as ``on_step`` does.
 
 A plain callable in ``observers`` is wrapped as :class:`LiveCallback` (called as
 ``fn(t, values)`` with a dict of the recorded variables). ``execution.value(name)``
@@ -124,7 +130,7 @@ class Overrides:
 
 
 def as_observer(o):
-    if callable(o) and not any(hasattr(o, m) for m in ("on_start", "on_step", "on_end")):
+    if callable(o) and not any(hasattr(o, m) for m in ("on_start", "on_step", "on_progress", "on_end")):
         return LiveCallback(o)
     return o
 
