@@ -516,7 +516,7 @@ def test_cli_emulate_drives_then_run_with_hil(tmp_path):
         r = subprocess.run([sys.executable, "-m", "mm_cosim.cli.main", "run", "ssp/s3_resolved",
                             "--ssv", "eight", "--stop-time", "3.5", "--no-real-time", "--hil", str(cfg),
                             "--out", str(out)], capture_output=True, text=True, cwd=ROOT, timeout=300)
-        assert r.returncode == 0, r.stderr
+        assert r.returncode == 0, r.stderr + r.stdout
         assert "complete" in r.stdout
         for f in ("timeseries.parquet", "manifest.json", "metrics.json", "can_traffic.asc",
                   "hil_timing.jsonl", "hil_session.json"):

@@ -326,15 +326,18 @@ class DriveProtocol(ABC):
         """Configure, start the heartbeat, enable; raise HILError if a drive refuses."""
         self._arming = True
         try:
-            self._configure()
-            self._verify()
-            self._force_frames = self.stop_frames()
+            # the heartbeat runs before the drives learn to supervise it (consumer heartbeat
+            # written in _configure): the SDO configuration and read-back of every drive can
+            # take longer than the consumer timeout, and a drive must not trip on that
             if self.master_heartbeat and self.heartbeat_period_s() > 0:
                 msg = self._heartbeat_message()
                 if msg is not None:
                     self._heartbeat = _Heartbeat(self.bus.send, lambda: msg,
                                                  self.heartbeat_period_s(), self._loop_alive)
                     self._heartbeat.start()
+            self._configure()
+            self._verify()
+            self._force_frames = self.stop_frames()
             self._last_cycle = time.perf_counter()
             self._enable()
             deadline = time.perf_counter() + self.arm_timeout_s
