@@ -51,6 +51,15 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    if not args.debug:
+        import warnings
+
+        # our own warnings (a capped plot, an optimum on a bound) as one line each, not
+        # Python's "file:line: UserWarning" with the source line under it
+        def _show(message, category, filename, lineno, file=None, line=None):
+            print(f"mm-cosim: warning: {message}", file=file or sys.stderr)
+
+        warnings.showwarning = _show
     try:
         rc = args.func(args)
         return int(rc or 0)
