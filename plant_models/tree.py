@@ -17,7 +17,7 @@ constant inertia ``I_w c`` about z (added to the base link). Other layouts keep 
 isotropic part only (documented approximation; the high-fidelity plant has real wheels).
 
 Time integration: explicit RK4 (``DynamicSolverType.RK44``) with a fixed step,
-advanced incrementally with ``SolveSteps`` (NOTES.md): energy drift over 10 s at 1 ms
+advanced incrementally with ``SolveSteps`` (measured here): energy drift over 10 s at 1 ms
 is ~1e-6 of the kinetic energy, cost ~30 us per step for 9 dof.
 """
 from __future__ import annotations

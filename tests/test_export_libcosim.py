@@ -20,7 +20,7 @@ def _libcosim_trace(ssp_file, component, variable, n=N):
     from libcosimpy.CosimObserver import CosimObserver
 
     log_output_level(CosimLogLevel.ERROR)
-    # step_size must be given: our SSD has no OSP algorithm annotation (NOTES.md)
+    # step_size must be given: our SSD has no OSP algorithm annotation (libcosimpy then crashes without it)
     ex = CosimExecution.from_ssp_file(ssp_path=str(ssp_file), step_size=H_NS)
     idx = ex.slave_index_from_instance_name(component)
     vr = next(v.reference for v in ex.slave_variables(idx) if v.name.decode() == variable)

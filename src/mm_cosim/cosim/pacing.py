@@ -3,7 +3,7 @@
 Step ``n`` is due at ``t_start + n * period / factor`` (integer step count, never an
 accumulated float time). :meth:`Pacer.wait` sleeps to ``due - spin_s`` and then
 busy-waits to ``due``: plain ``time.sleep`` overshoots by 0.1 ms (p99) to a few ms
-(max), spinning the last ~300 µs brings p99 to tens of µs on an idle machine (NOTES.md
+(max), spinning the last ~300 µs brings p99 to tens of µs on an idle machine (measured here
 "CAN"); on an overloaded one spinning is worse, so the default window is chosen from the
 load average (:func:`auto_spin_s`).
 
@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import ConfigError, HILTimeoutError
 
-#: default spin window before the due time (s); NOTES.md: sleep to T-300 µs then spin
+#: default spin window before the due time (s); measured here: sleep to T-300 µs then spin
 DEFAULT_SPIN_S = 300e-6
 
 

@@ -6,7 +6,7 @@ run executes. Functions and arguments must be picklable (top-level functions).
 
 * :class:`PoolExecutor` — ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn``
   start method: a worker never inherits FMU modules, threads or locks from the parent
-  (pythonfmu slave modules are imported by name, see NOTES.md). A worker that dies
+  (pythonfmu slave modules are imported by name: the same module cannot be imported twice under one name). A worker that dies
   (segfault, an abrupt process exit) breaks the pool; :meth:`PoolExecutor.restart` makes a new one
   and the sweep resubmits the runs that were in flight.
 * :class:`DaskExecutor` — ``distributed.Client(address)``; ``address="local"`` starts a

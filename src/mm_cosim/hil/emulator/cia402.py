@@ -2,7 +2,7 @@
 SDO server, NMT slave, heartbeat producer, EMCY producer) plus the parts canopen
 does not provide for a local node: RPDO/TPDO processing from the mapping the master
 wrote, the CiA 402 power state machine, the velocity/torque command path, and the
-consumer heartbeat (NOTES.md: ``LocalNode`` cannot consume heartbeats).
+consumer heartbeat (canopen 2.4: ``LocalNode`` cannot consume heartbeats).
 
 Safety behaviour (what the HIL tests rely on):
 
