@@ -103,7 +103,8 @@ def _write_parquet(path: Path, table) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (one of another user counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -268,7 +269,7 @@ def read_results(path: str | os.PathLike) -> RunResult:
             t = pa.concat_tables([pq.read_table(x) for x in parts])
             columns = {n: t.column(n).to_numpy() for n in t.column_names}
     if manifest.get("status") == "running" and isinstance(manifest.get("pid"), int) \
-            and not _pid_alive(manifest["pid"]):
+            and not pid_alive(manifest["pid"]):
         manifest["status"] = "incomplete"
         manifest["error"] = manifest.get("error") or {
             "type": "Killed", "message": f"the run (pid {manifest['pid']}) ended without finishing "

@@ -13,21 +13,13 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from ..results import pid_alive
+
 _NAME = re.compile(r"mm_(fmu|ssp)_(\d+)_")
 
 
 def make(kind: str) -> Path:
     return Path(tempfile.mkdtemp(prefix=f"mm_{kind}_{os.getpid()}_"))
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def sweep_stale() -> list[Path]:
@@ -39,7 +31,7 @@ def sweep_stale() -> list[Path]:
         return gone
     for e in entries:
         m = _NAME.match(e.name)
-        if not m or int(m.group(2)) == os.getpid() or _alive(int(m.group(2))):
+        if not m or int(m.group(2)) == os.getpid() or pid_alive(int(m.group(2))):
             continue
         try:
             if e.is_dir(follow_symlinks=False) and e.stat(follow_symlinks=False).st_uid == os.getuid():
