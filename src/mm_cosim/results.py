@@ -140,6 +140,8 @@ class ResultsFolder:
     def _open(self) -> None:
         import fcntl
 
+        import pyarrow.parquet  # noqa: F401 - imported now, not by the first part written mid-run
+
         out = self.path
         try:
             out.mkdir(parents=True, exist_ok=True)

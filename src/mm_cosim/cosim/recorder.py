@@ -5,9 +5,17 @@ gathered at the recorded indices, copied into a preallocated chunk; no allocatio
 step). Every ``flush_s`` seconds of wall time the rows not yet written are handed to
 ``sink(columns)`` (``run_ssp`` writes them as the next parquet part and updates the
 manifest), so a killed process loses at most the last ``flush_s`` seconds.
+
+The sink runs on a writer thread, not in the stepping loop: a parquet write (and, the
+first time, importing pyarrow) takes 0.1-0.7 s on a loaded machine, which a paced or HIL
+loop must not wait for (a stalled HIL loop stops the master heartbeat and the drives
+trip, as they should). :meth:`close` waits for the writer; a sink error is raised by the
+next :meth:`flush` or by :meth:`close`.
 """
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from typing import Callable, Sequence
 
@@ -28,6 +36,9 @@ class Recorder:
         self.rows = 0
         self._flushed = 0
         self._t_flush = time.monotonic()
+        self._queue: queue.Queue | None = None
+        self._writer: threading.Thread | None = None
+        self._sink_error: BaseException | None = None
 
     def append(self, values: np.ndarray) -> None:
         """Record one row (``values[j]`` of ``names[j]``); row ``k`` is at ``t0 + k*h``."""
@@ -74,10 +85,37 @@ class Recorder:
         return cols
 
     def flush(self) -> None:
-        """Hand the rows not yet written to the sink."""
+        """Hand the rows not yet written to the sink (on the writer thread)."""
         self._t_flush = time.monotonic()
+        self._raise_sink_error()
         if self.sink is None or self.rows == self._flushed:
             return
         start = self._flushed
         self._flushed = self.rows
-        self.sink(self.columns(start))
+        if self._writer is None:
+            self._queue = queue.Queue()
+            self._writer = threading.Thread(target=self._write_parts, daemon=True,
+                                            name="mm-cosim-results-writer")
+            self._writer.start()
+        self._queue.put(self.columns(start))  # copies: the loop goes on filling its blocks
+
+    def close(self) -> None:
+        """Wait until every handed-over part is written; raise the sink's error if any."""
+        if self._writer is not None:
+            self._queue.put(None)
+            self._writer.join()
+            self._writer = None
+        self._raise_sink_error()
+
+    def _write_parts(self) -> None:
+        while (cols := self._queue.get()) is not None:
+            if self._sink_error is None:
+                try:
+                    self.sink(cols)
+                except BaseException as e:  # noqa: BLE001 - handed to the loop's thread
+                    self._sink_error = e
+
+    def _raise_sink_error(self) -> None:
+        if self._sink_error is not None:
+            e, self._sink_error = self._sink_error, None
+            raise e

@@ -206,6 +206,11 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
             status = "complete"
         finally:
             t_loop = time.perf_counter() - t1
+            try:  # the streamed parts are on disk before the folder is finished
+                recorder.close()
+            except Exception:  # noqa: BLE001 - a failing loop's own error is the run's error
+                if status == "complete":
+                    raise
     except ConfigError as e:
         if recorder.rows == 0:
             ex.shutdown()
