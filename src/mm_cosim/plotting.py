@@ -25,6 +25,11 @@ _MAX_PANELS = 8
 _MAX_LINES = 12
 
 
+class CappedWarning(UserWarning):
+    """Panels or lines beyond the caps were not drawn. :func:`plot_runs` adds how to
+    choose them (``var_option``: the option of the command the user typed)."""
+
+
 def _figure(n_panels: int):
     import matplotlib
 
@@ -129,11 +134,12 @@ def _timeseries(results: Sequence[RunResult], labels: Sequence[str], variables=N
         h = [Line2D([], [], color=f"C{j % 10}", lw=1.5) for j in range(len(results))]
         fig.legend(h, labels, fontsize=7, loc="upper center", ncol=min(len(results), 6), frameon=False)
     if dropped_panels:
-        capped.append(f"{len(dropped_panels)} more signals ({', '.join(k[0] for k in dropped_panels[:4])}"
-                      f"{', ...' if len(dropped_panels) > 4 else ''})")
+        names = list(dict.fromkeys(k[0] for k in dropped_panels))  # a signal in m and rad: once
+        capped.append(f"{len(dropped_panels)} more panels ({', '.join(names[:4])}"
+                      f"{', ...' if len(names) > 4 else ''})")
     if capped:
-        msg = "not shown (pass --var to choose): " + "; ".join(capped)
-        warnings.warn(msg, stacklevel=3)
+        msg = "not shown: " + "; ".join(capped)
+        warnings.warn(CappedWarning(msg), stacklevel=3)
         fig.text(0.01, 0.003, msg, fontsize=6, color="0.4", va="bottom")
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout(rect=(0, 0.02 if capped else 0, 1, 0.96 if multi else 1))
@@ -172,8 +178,13 @@ FIGURE_KINDS: dict[str, Callable] = {"timeseries": _timeseries, "tracking": _tra
 
 def plot_runs(runs: Sequence[str | os.PathLike | RunResult], out_png: str | os.PathLike, *,
               kind: str = "timeseries", variables: Sequence[str] | None = None,
-              labels: Sequence[str] | None = None, title: str | None = None) -> Path:
-    """Overlay ``runs`` (folders or results) in one PNG; returns its path."""
+              labels: Sequence[str] | None = None, title: str | None = None,
+              var_option: str = "variables=[...]") -> Path:
+    """Overlay ``runs`` (folders or results) in one PNG; returns its path. A capped figure
+    warns (:class:`CappedWarning`) naming ``var_option`` as the way to choose the signals
+    (the CLI passes its own option: ``--var`` for ``plot``, ``--plot-var`` for ``run``)."""
+    import warnings
+
     if kind not in FIGURE_KINDS:
         raise ConfigError(f"unknown figure kind {kind!r}; valid: {', '.join(FIGURE_KINDS)}", element="kind")
     if not runs:
@@ -184,7 +195,12 @@ def plot_runs(runs: Sequence[str | os.PathLike | RunResult], out_png: str | os.P
             raise ConfigError("run has no recorded time series", source=str(r.out_dir))
     if labels is None:
         labels = [Path(r.out_dir).name if r.out_dir else f"run{i + 1}" for i, r in enumerate(results)]
-    fig = FIGURE_KINDS[kind](results, list(labels), variables)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fig = FIGURE_KINDS[kind](results, list(labels), variables)
+    for w in caught:  # re-issued at the caller, a capped figure with how to choose
+        hint = f" (choose with {var_option})" if issubclass(w.category, CappedWarning) else ""
+        warnings.warn(w.category(f"{w.message}{hint}"), stacklevel=2)
     if title:
         fig.suptitle(title)
         fig.tight_layout(rect=(0, 0, 1, 0.97))

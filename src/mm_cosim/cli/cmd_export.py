@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import ConfigError
+from .common import add_out
 
 
 def parse_assignments(items: list[str] | None, what: str = "--param") -> dict[str, str]:
@@ -29,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --list: plain text (default) or JSON")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="parameter start value baked into the FMU (repeatable)")
-    p.add_argument("-o", "--out", "--output", dest="output", metavar="FILE.fmu", help="output file")
+    add_out(p, metavar="FILE.fmu", help="the FMU to write")
     p.add_argument("--no-portable", action="store_true",
                    help="no effect (kept for old scripts): every FMU carries the project's runtime, "
                         "which loads in Python and C hosts alike")
@@ -58,11 +59,11 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.block:
         raise ConfigError("name a block to export, or use --list", element="BLOCK")
-    if not args.output:
+    if not args.out:
         raise ConfigError("missing -o FILE.fmu", element="-o")
-    if not args.output.endswith(".fmu"):
-        raise ConfigError(f"output must end in .fmu: {args.output}", element="-o")
+    if not args.out.endswith(".fmu"):
+        raise ConfigError(f"output must end in .fmu: {args.out}", element="-o")
     params = parse_assignments(args.param)
-    path = build_fmu(args.block, out=args.output, params=params)
+    path = build_fmu(args.block, out=args.out, params=params)
     print(f"wrote {path}")
     return 0

@@ -2,8 +2,10 @@
 
 * ``mm-cosim faults summary`` runs every S5 case (or ``--cases GLOB``) in-process, exactly as
   ``ssp/s5_ftc`` under the Jacobi master, and prints a rich table with the thesis' numbers
-  beside ours (Tables 5.5-5.7); ``--markdown FILE`` / ``--json FILE`` also write it.
-* ``mm-cosim faults check FILE`` validates a scenario file (TOML/YAML/JSON) and lists its faults.
+  beside ours (Tables 5.5-5.7); ``-o FILE`` also writes it (``.json`` the rows, ``.md`` a
+  Markdown table, else plain text; ``--markdown``/``--json FILE`` as before).
+* ``mm-cosim faults check FILE`` validates a scenario file (TOML/YAML/JSON) and lists its
+  faults (``--format json`` / ``-o FILE``).
 * ``mm-cosim faults cases`` lists the case names (= the parameter sets of ``ssp/s5_ftc``).
 """
 from __future__ import annotations
@@ -14,7 +16,7 @@ import json
 from pathlib import Path
 
 from ..errors import ConfigError
-from .common import add_jobs
+from .common import add_format, add_jobs, add_out, out_format, render_text, write_out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,7 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--plant", choices=["kinematic", "dynamic"], default="kinematic",
                    help="kinematic (as the thesis) or the Exudyn dynamic plant")
     s.add_argument("--step", type=float, default=0.01, metavar="H", help="communication step (s)")
-    add_jobs(s, default=1, help="worker processes (default 1)", aliases=())
+    add_jobs(s, default=1, help="worker processes (default 1)")
+    add_out(s, metavar="FILE", aliases=(),
+            help="also write the table: FILE.json (the rows), FILE.md (Markdown), else plain text")
     s.add_argument("--markdown", metavar="FILE", help="also write the table as Markdown")
     s.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     s.add_argument("--report", metavar="FILE",
@@ -34,6 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=run_summary)
     c = fs.add_parser("check", help="validate a fault scenario file and list its faults")
     c.add_argument("file", metavar="FILE")
+    add_format(c, what="the fault list")
+    add_out(c, metavar="OUT", aliases=(), help="write the fault list to OUT instead of the terminal")
     c.set_defaults(func=run_check)
     ls = fs.add_parser("cases", help="list the S5 case names")
     ls.set_defaults(func=run_cases)
@@ -119,7 +125,7 @@ def run_summary(args: argparse.Namespace) -> int:
     names = [n for n in case_names() if fnmatch.fnmatchcase(n, args.cases)]
     if not names:
         raise ConfigError(f"no S5 case matches {args.cases!r}; see 'mm-cosim faults cases'", element="--cases")
-    con = Console(stderr=True)
+    con = Console(stderr=True, quiet=args.quiet)
     with con.status(f"running {len(names)} case(s) on the {args.plant} plant") as st:
         done = [0]
 
@@ -128,22 +134,35 @@ def run_summary(args: argparse.Namespace) -> int:
             st.update(f"{done[0]}/{len(names)}: {r['case']}")
 
         rows = summary_rows(names, args.plant, args.step, args.jobs, prog)
-    t = Table(title=f"S5 fault study, {args.plant} plant, h = {args.step:g} s (thesis: Tables 5.5-5.7)")
-    for hname in HEADERS:
-        t.add_column(hname, justify="left" if hname in ("case", "failed", "alloc") else "right",
-                     no_wrap=hname == "case")
-    for r in rows:
-        t.add_row(*_cells(r))
-    out = Console()
-    if not out.is_terminal:  # piped: do not squeeze the table into 80 columns
-        out = Console(width=140)
-    out.print(t)
-    if args.markdown:
-        Path(args.markdown).write_text(markdown(rows), encoding="utf-8")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1), encoding="utf-8")
-    if args.report:
-        Path(args.report).write_text(report(rows, args.plant, args.step), encoding="utf-8")
+    title = f"S5 fault study, {args.plant} plant, h = {args.step:g} s (thesis: Tables 5.5-5.7)"
+
+    def table(rows, con):
+        t = Table(title=title)
+        for hname in HEADERS:
+            t.add_column(hname, justify="left" if hname in ("case", "failed", "alloc") else "right",
+                         no_wrap=hname == "case")
+        for r in rows:
+            t.add_row(*_cells(r))
+        con.print(t)
+
+    if not args.quiet:
+        write_out(render_text(rows, table, width=140), None)  # piped: not squeezed into 80 columns
+    files = [(args.markdown, markdown(rows)), (args.json, json.dumps(rows, indent=1)),
+             (args.report, report(rows, args.plant, args.step) if args.report else "")]
+    if args.out:
+        suffix = Path(args.out).suffix.lower()
+        if suffix == ".json":
+            text = json.dumps(rows, indent=1)
+        elif suffix in (".md", ".markdown"):
+            text = markdown(rows)
+        else:
+            text = render_text(rows, table, to_file=True, width=140)
+        files.append((args.out, text))
+    for f, text in files:
+        if f:
+            write_out(text, f)
+            if not args.quiet:
+                print(f"wrote {f}")
     return 0
 
 
@@ -199,25 +218,39 @@ def report(rows: list[dict], plant: str, h: float) -> str:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    from rich.console import Console
     from rich.table import Table
 
     from ..faults import load_scenario
 
     sc = load_scenario(Path(args.file)) if not str(args.file).lstrip().startswith(("[", "{")) else \
         load_scenario(args.file)
-    t = Table(title=f"{sc.source}: {len(sc.faults)} fault(s), seed {sc.seed if sc.seed is not None else '(default 0)'}")
-    for h in ("#", "kind", "target", "start", "end", "fields"):
-        t.add_column(h)
+    seed = sc.seed if sc.seed is not None else "(default 0)"
+    rows = []
     for i, f in enumerate(sc.faults, 1):
         fields = {"loss": f"k={f.k:g}", "bias": f"value={f.value}", "noise": f"sigma={f.sigma}",
                   "delay": f"steps={f.steps}", "payload_step": f"value={f.value}",
                   "wrench": f"mode={f.mode} amplitude={f.amplitude} omega={f.omega:g} sigma={f.sigma}"}.get(f.kind, "")
-        start = f"{f.start:g} s" if f.start is not None else ""
-        if f.when is not None:
-            start = (start + " and " if start else "") + f"when {f.when}"
-        t.add_row(str(i), f.kind, f.target, start, "-" if f.end is None else f"{f.end:g} s", fields)
-    Console().print(t)
+        rows.append({"index": i, "kind": f.kind, "target": f.target, "start_s": f.start, "when": f.when,
+                     "end_s": f.end, "fields": fields})
+    if out_format(args) == "json":
+        text = json.dumps({"source": str(sc.source), "seed": sc.seed, "faults": rows}, indent=1, default=str)
+    else:
+        def table(rows, con):
+            t = Table(title=f"{sc.source}: {len(sc.faults)} fault(s), seed {seed}")
+            for h in ("#", "kind", "target", "start", "end", "fields"):
+                t.add_column(h)
+            for r in rows:
+                start = f"{r['start_s']:g} s" if r["start_s"] is not None else ""
+                if r["when"] is not None:
+                    start = (start + " and " if start else "") + f"when {r['when']}"
+                t.add_row(str(r["index"]), r["kind"], r["target"], start,
+                          "-" if r["end_s"] is None else f"{r['end_s']:g} s", r["fields"])
+            con.print(t)
+
+        text = render_text(rows, table, to_file=bool(args.out))
+    write_out(text, args.out)
+    if args.out and not args.quiet:
+        print(f"wrote {args.out}")
     return 0
 
 

@@ -28,15 +28,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.labels and len(args.labels) != len(args.runs):
         raise ConfigError(f"{len(args.labels)} labels for {len(args.runs)} runs", element="--label")
-    import sys
-    import warnings
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        out = plot_runs(args.runs, args.out, kind=args.kind, variables=args.variables, labels=args.labels,
-                        title=args.title)
-    for w in caught:
-        if not args.quiet:
-            print(f"warning: {w.message}", file=sys.stderr)
-    print(f"wrote {out}")
+    out = plot_runs(args.runs, args.out, kind=args.kind, variables=args.variables, labels=args.labels,
+                    title=args.title, var_option="--var")
+    if not args.quiet:
+        print(f"wrote {out}")
     return 0

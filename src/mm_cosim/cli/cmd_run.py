@@ -37,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--metrics", choices=("brief", "full", "none"), default="brief",
                    help="end-of-run summary: brief (default), full, or none (status line only)")
     p.add_argument("--plot", action="store_true", help="save plot.png in the results folder")
+    p.add_argument("--plot-var", action="append", dest="plot_vars", metavar="COMP.VAR",
+                   help="with --plot: plot only these signals (repeatable; a vector expands)")
     p.add_argument("--csv", action="store_true", help="also write timeseries.csv")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress (default on, off with -q): a bar after 2 s on a terminal, "
@@ -156,7 +158,8 @@ def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
     if args.plot and res.columns and len(res.columns["time"]) > 1:
         from ..plotting import plot_runs
 
-        png = plot_runs([res], out / "plot.png", title=f"{pkg.name} ({res.status})", labels=[pkg.name])
+        png = plot_runs([res], out / "plot.png", title=f"{pkg.name} ({res.status})", labels=[pkg.name],
+                        variables=args.plot_vars, var_option="--plot-var")
         con.print(f"plot: {png}")
         if (res.metrics or {}).get("tracking"):
             # the thesis-style figure: 3-D desired vs actual path, error norm, per-axis errors

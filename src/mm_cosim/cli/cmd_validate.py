@@ -3,7 +3,9 @@
 SSP: the SSD against the SSP 1.0 schema (FMPy ships it), every connection resolvable and
 causality/type/unit compatible, every parameter binding naming a real variable, each
 FMU validated, unconnected inputs reported (allowed: they keep their start value).
-Exit 0 when there are no errors (warnings are printed), 2 otherwise.
+Exit 0 when there are no errors (warnings are printed), 2 otherwise. ``--format json``
+(or ``-o FILE.json``) writes the verdict for programs: ``{"path", "valid", "errors",
+"warnings", "problems": [{"severity", "message"}]}``, also when it is not valid.
 """
 from __future__ import annotations
 
@@ -11,13 +13,15 @@ import argparse
 from pathlib import Path
 
 from ..errors import ConfigError
+from .common import add_format, add_out, out_format, write_out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("validate", help="check an FMU or SSP (schema, wiring, units, parameters)",
                        description=__doc__.split("\n\n", 1)[1])
     p.add_argument("path", metavar="FMU|SSP")
-    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
+    add_format(p, what="the verdict")
+    add_out(p, metavar="FILE", help="write the verdict to FILE (e.g. report.json) as well")
     p.set_defaults(func=run)
 
 
@@ -103,15 +107,26 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if not path.exists():
         raise ConfigError("no such file or folder", source=str(path))
-    con = Console()
-    if path.suffix.lower() == ".fmu":
-        probs = check_fmu_file(path)
-    else:
-        probs = validate_ssp(path)
+    probs = check_fmu_file(path) if path.suffix.lower() == ".fmu" else validate_ssp(path)
     errors = [m for s, m in probs if s == "error"]
-    for s, m in probs:
-        con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {m}", highlight=False, soft_wrap=True)
+    verdict = f"{path}: valid ({len(probs)} warning(s))"
+    if out_format(args) == "json":
+        import json
+
+        write_out(json.dumps({"path": str(path), "valid": not errors, "errors": len(errors),
+                              "warnings": len(probs) - len(errors),
+                              "problems": [{"severity": s, "message": m} for s, m in probs]}, indent=1),
+                  args.out)
+    elif args.out:
+        write_out("\n".join([f"{s}: {m}" for s, m in probs] + ([] if errors else [verdict])), args.out)
+    if not args.quiet and not (out_format(args) == "json" and not args.out):  # stdout: the JSON
+        con = Console()
+        for s, m in probs:
+            con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {m}", highlight=False, soft_wrap=True)
+        if not errors:
+            con.print(verdict, highlight=False, soft_wrap=True)
+        if args.out:
+            con.print(f"wrote {args.out}", highlight=False, soft_wrap=True)
     if errors:
         raise ConfigError(f"{len(errors)} error(s) found", source=str(path))
-    con.print(f"{path}: valid ({len(probs)} warning(s))")
     return 0

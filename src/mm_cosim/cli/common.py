@@ -4,6 +4,9 @@
 * ``-o/--out`` for what a subcommand writes (:func:`add_out`), ``-j/--jobs`` for worker
   processes (:func:`add_jobs`); older spellings (``--output``, ``--workers``,
   ``--no-progress``) stay accepted as hidden aliases;
+* ``--format text|json`` where a report can be read by a program (:func:`add_format`,
+  :func:`out_format`, :func:`write_out`), ``--metrics brief|full|none`` where a run's
+  metrics are summed up at the end (:func:`add_metrics`);
 * an error names the subcommand's usage, and an unknown option or name gets a
   "did you mean" (:func:`suggest`).
 """
@@ -71,6 +74,57 @@ def add_jobs(p: argparse.ArgumentParser, *, default=None, help: str = "worker pr
     p.add_argument("-j", "--jobs", dest="jobs", type=int, default=default, metavar="N", help=help)
     for a in aliases:
         p.add_argument(a, dest="jobs", type=int, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+
+
+def add_format(p: argparse.ArgumentParser, *, what: str = "the report") -> None:
+    """``--format text|json``; default: JSON when ``-o`` names a ``.json`` file, else text."""
+    p.add_argument("--format", choices=("text", "json"), default=None,
+                   help=f"{what} as plain text or JSON (default: json when -o ends in .json, else text)")
+
+
+def out_format(args: argparse.Namespace) -> str:
+    """The format :func:`add_format` chose (``--format``, else the ``-o`` suffix)."""
+    if getattr(args, "format", None):
+        return args.format
+    out = getattr(args, "out", None)
+    return "json" if out and str(out).lower().endswith(".json") else "text"
+
+
+def write_out(text: str, out: str | None) -> None:
+    """``text`` to the file ``out`` (parent folders made), or to stdout without ``-o``."""
+    if not out:
+        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+        return
+    from pathlib import Path
+
+    p = Path(out)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(text if text.endswith("\n") else text + "\n", encoding="utf-8")
+
+
+def render_text(d, printer, *, to_file: bool = False, width: int = 160) -> str:
+    """``printer(d, console)`` (rich tables) as text: the terminal's width on a terminal,
+    ``width`` columns and no colour in a file or a pipe (names are not cut at 80)."""
+    import io
+
+    from rich.console import Console
+
+    buf = io.StringIO()
+    term = not to_file and sys.stdout.isatty()
+    con = Console(file=buf, force_terminal=term, width=None if term else width, no_color=not term)
+    if term:
+        con.size = Console().size
+    printer(d, con)
+    return buf.getvalue()
+
+
+METRICS_MODES = ("brief", "full", "none")
+
+
+def add_metrics(p: argparse.ArgumentParser, *, help: str = "") -> None:
+    """``--metrics brief|full|none``: how much of the metrics the end-of-run summary shows."""
+    p.add_argument("--metrics", choices=METRICS_MODES, default="brief",
+                   help=help or "end-of-run summary: brief (default), full, or none (status line only)")
 
 
 def add_subcommands(parser: argparse.ArgumentParser, **kw):

@@ -51,15 +51,23 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    if not args.debug:
-        import warnings
+    import warnings
 
-        # our own warnings (a capped plot, an optimum on a bound) as one line each, not
-        # Python's "file:line: UserWarning" with the source line under it
-        def _show(message, category, filename, lineno, file=None, line=None):
-            print(f"mm-cosim: warning: {message}", file=file or sys.stderr)
+    with warnings.catch_warnings():  # the filters and the display are this command's only
+        if getattr(args, "quiet", False):  # -q: errors only
+            warnings.simplefilter("ignore", UserWarning)
+        if not args.debug:
+            # our own warnings (a capped plot, an optimum on a bound) as one line each, not
+            # Python's "file:line: UserWarning" with the source line under it
+            def _show(message, category, filename, lineno, file=None, line=None):
+                print(f"mm-cosim: warning: {message}", file=file or sys.stderr)
 
-        warnings.showwarning = _show
+            warnings.showwarning = _show
+        return _call(args)
+
+
+def _call(args) -> int:
+    """``args.func(args)`` with errors mapped to exit codes (see the module docstring)."""
     try:
         rc = args.func(args)
         return int(rc or 0)
