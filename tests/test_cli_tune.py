@@ -37,8 +37,12 @@ def test_tune_records_the_experiment_and_warns_at_bounds(tmp_path, capsys):
     spec.write_text(SPEC, encoding="utf-8")
     out = tmp_path / "out"
     # tuned at 1.5 s (the CLI override), not the spec's 3 s
-    assert main(["tune", str(spec), "-o", str(out), "-j", "2", "--stop-time", "1.5", "-q"]) == 0
+    assert main(["tune", str(spec), "-o", str(out), "-j", "2", "--stop-time", "1.5", "--metrics", "full"]) == 0
     cap = capsys.readouterr()
+    # the summary: objective and wall, gains, the best run's metrics with units, the files
+    assert any(ln.startswith("itae: ") and " evaluations, wall " in ln for ln in cap.out.splitlines())
+    assert "best gains: pid.kp = " in cap.out and "best run (e_" in cap.out
+    assert any(ln.split()[:2] == ["itae", "[m.s2]"] for ln in cap.out.splitlines()), cap.out
     res = json.loads((out / "tune.json").read_text())
     assert res["stop_time"] == 1.5 and res["step"] == 0.01
     best = tomllib.loads((out / "best.toml").read_text())
@@ -56,6 +60,9 @@ def test_tune_records_the_experiment_and_warns_at_bounds(tmp_path, capsys):
     # the round trip: the exact command reproduces the best metric
     argv = shlex.split(best["command"])
     assert argv[:2] == ["mm-cosim", "run"]
+    # -q: errors only (the evaluations are reused: nothing runs again)
+    assert main(["tune", str(spec), "-o", str(out), "-j", "2", "--stop-time", "1.5", "-q"]) == 0
+    assert capsys.readouterr() == ("", "")
     assert main([*argv[1:], "-o", str(tmp_path / "rt"), "-q"]) == 0
     m = json.loads((tmp_path / "rt" / "metrics.json").read_text())
     assert abs(m["itae"] - best["best_metric"]) <= 1e-12 * max(1.0, abs(best["best_metric"]))

@@ -250,3 +250,18 @@ def _same(a, b) -> bool:
 
 #: short names that mean the tracking block's (``position.itae`` = ``tracking.position.itae``)
 TRACKING_ALIASES = ("position.", "orientation.", "after_transient.")
+
+
+def flat_metric_unit(name: str, specs: dict | None = None, units: dict | None = None) -> str | None:
+    """Unit of a flattened metric name (``tracking.position.itae[2]``, ``peak_wheel_speed``):
+    the tracking blocks' from :data:`TRACKING_UNITS`, a declared ``mm:Metric``'s from
+    ``specs`` (``{name: (kind, attrs)}``) and the results' column ``units``. None when unknown."""
+    parts = name.split("[", 1)[0].split(".")
+    if parts and parts[0] == "tracking":
+        parts = parts[1:]
+    if parts and parts[0] == "after_transient":
+        parts = parts[1:]
+    if len(parts) >= 2 and parts[0] in TRACKING_UNITS:
+        return TRACKING_UNITS[parts[0]].get(parts[1])
+    kind, attrs = (specs or {}).get(parts[0], (None, {})) if parts else (None, {})
+    return metric_unit(kind, attrs, units or {}) if kind else None

@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from ..errors import ConfigError
-from .common import add_jobs, add_out
+from .common import add_jobs, add_metrics, add_out
 
 
 def register(sub) -> None:
@@ -25,6 +25,8 @@ def register(sub) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip the spec's [[plots]]")
     p.add_argument("--stop-time", type=float, metavar="S", help="override the spec's stop time (s), e.g. for a quick look")
     p.add_argument("--dry-run", action="store_true", help="validate the spec and list the runs, run nothing")
+    add_metrics(p, help="end-of-sweep summary: brief (default: min/median/max of the main metrics), "
+                        "full (every metric), or none (the status line only)")
     p.set_defaults(func=run)
 
 
@@ -52,13 +54,26 @@ def run(args: argparse.Namespace) -> int:
                     overwrite=args.overwrite, retry_failed=args.retry_failed,
                     progress=not (args.no_progress or args.quiet),
                     make_plots=not args.no_plots)
-    counts = ", ".join(f"{n} {s}" for s, n in sorted(res.counts.items()))
-    print(f"{res.out_dir}/sweep.parquet: {len(res.rows)} runs ({counts}); "
-          f"{res.manifest.get('reused_runs', 0)} reused, {res.manifest['wall_time_s']:.1f} s")
-    for p in res.manifest.get("plots", []):
-        print(f"  plot {res.out_dir / p}")
+    if not args.quiet:
+        print("\n".join(sweep_summary(spec, res, args.metrics)))
     bad = [r for r in res.rows if r["status"] in ("error", "crashed", "failed")]
     for r in bad[:5]:
         print(f"  {r['run_id']} {r['status']}: {r['error']}", file=sys.stderr)
     # failed runs are results (rows with their error), not a failure of the sweep
     return 0
+
+
+def sweep_summary(spec, res, mode: str = "brief") -> list[str]:
+    """The end-of-sweep lines: status counts and wall time, the metrics (``mode``), plots."""
+    from .summary import ssp_metric_context, sweep_metric_lines
+
+    counts = ", ".join(f"{n} {s}" for s, n in sorted(res.counts.items()))
+    lines = [f"{res.out_dir}/sweep.parquet: {len(res.rows)} runs ({counts}); "
+             f"{res.manifest.get('reused_runs', 0)} reused, wall {res.manifest['wall_time_s']:.1f} s"]
+    if mode != "none":
+        dirs = [res.out_dir / r["out_dir"] for r in res.rows if r.get("status") == "complete"][:1]
+        specs, units = ssp_metric_context(spec.ssp, dirs)
+        lines += sweep_metric_lines(res.rows, mode, preferred=tuple(p.metric for p in spec.plots if p.metric),
+                                    specs=specs, units=units)
+    lines += [f"  plot {res.out_dir / p}" for p in res.manifest.get("plots", [])]
+    return lines

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_jobs, add_out
+from .common import add_jobs, add_metrics, add_out
 
 
 def register(sub) -> None:
@@ -17,17 +17,17 @@ def register(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="Dask scheduler address, or 'local' for a LocalCluster on 127.0.0.1")
     p.add_argument("--stop-time", type=float, metavar="S", help="override the spec's stop time (s)")
+    add_metrics(p, help="end-of-tune summary: brief (default: the best gains), full (and every metric "
+                        "of the best run), or none (the objective and the files written)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import os
-
-    from ..sweep.tune import load_tune_spec, run_tune
-
-    import sys
+    import warnings
 
     from ..errors import ConfigError
+    from ..sweep.tune import load_tune_spec, run_tune
 
     spec = load_tune_spec(args.spec)
     if args.stop_time is not None:
@@ -36,12 +36,43 @@ def run(args: argparse.Namespace) -> int:
         spec.stop_time = args.stop_time
     workers = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     res = run_tune(spec, args.out, workers=workers, scheduler=args.scheduler, progress=not args.quiet)
-    gains = ", ".join(f"{k}={v:.6g}" for k, v in res["best_gains"].items())
-    print(f"{spec.metric}: {res['baseline_metric']:.6g} (start) -> {res['best_metric']:.6g} (best) "
-          f"in {res['evaluations']} evaluations; best gains {gains}")
     for b in res.get("at_bound", []):
-        print(f"warning: {b['gain']} = {b['value']:.6g} is at its {b['bound']} bound "
-              f"{b['bounds']}: the optimum may lie outside, widen the bounds", file=sys.stderr)
-    print(f"wrote {res['best_ssv']} and {res['best_toml']} (tuned at stop time {res['stop_time']} s, "
-          f"step {res['step']} s); reproduce with:\n  {res['run_command']}")
+        warnings.warn(f"{b['gain']} = {b['value']:.6g} is at its {b['bound']} bound {b['bounds']}: "
+                      "the optimum may lie outside, widen the bounds", stacklevel=1)
+    if not args.quiet:
+        print("\n".join(tune_summary(spec, res, args.metrics)))
     return 0
+
+
+def tune_summary(spec, res: dict, mode: str = "brief") -> list[str]:
+    """The end-of-tune lines: the objective, the best gains (``brief``), every metric of the
+    best evaluation (``full``), the files written and the command that reproduces the best."""
+    lines = [f"{spec.metric}: {res['baseline_metric']:.6g} (start) -> {res['best_metric']:.6g} (best) "
+             f"in {res['evaluations']} evaluations, wall {res['wall_time_s']:.1f} s"]
+    if mode != "none":
+        lines.append("best gains: " + ", ".join(f"{k} = {v:.6g}" for k, v in res["best_gains"].items()))
+    if mode == "full":
+        lines += _best_run_lines(spec, res)
+    lines.append(f"wrote {res['best_ssv']} and {res['best_toml']} (tuned at stop time {res['stop_time']} s, "
+                 f"step {res['step']} s); reproduce with:\n  {res['run_command']}")
+    return lines
+
+
+def _best_run_lines(spec, res: dict) -> list[str]:
+    from pathlib import Path
+
+    from ..sweep import read_table
+    from ..sweep.tune import score
+    from .summary import metric_value_lines, ssp_metric_context
+
+    table = Path(res["best_toml"]).parent / "evals.parquet"
+    if not table.is_file():
+        return []
+    cols = read_table(table)
+    rows = [dict(zip(cols, vals)) for vals in zip(*cols.values())]
+    best = min(rows, key=lambda r: score(r, spec.metric), default=None)
+    if best is None:
+        return []
+    specs, units = ssp_metric_context(spec.ssp)
+    flat = {k[len("metric:"):]: v for k, v in best.items() if k.startswith("metric:") and v == v}
+    return [f"best run ({best['run_id']}) metrics:"] + metric_value_lines(flat, specs=specs, units=units)

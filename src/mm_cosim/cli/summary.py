@@ -136,3 +136,91 @@ def real_time_line(rt: dict) -> str:
     if ms("bus_s_p99") is not None:
         parts.append(f"bus p99 {ms('bus_s_p99')} ms")
     return parts[0] + (": " + ", ".join(parts[1:]) if len(parts) > 1 else "")
+
+
+def _unit_tag(unit: str | None) -> str:
+    return "" if unit in (None, "", "1") else f" [{unit}]"
+
+
+def group_vectors(flat: dict[str, float]) -> dict[str, list[float]]:
+    """``{"a[1]": x, "a[2]": y, "b": z}`` -> ``{"a": [x, y], "b": [z]}`` (x/y/z on one row)."""
+    out: dict[str, list[float]] = {}
+    for k, v in flat.items():
+        base = k.split("[", 1)[0] if k.endswith("]") else k
+        out.setdefault(base, []).append(v)
+    return out
+
+
+def metric_value_lines(flat: dict[str, float], *, specs: dict | None = None, units: dict | None = None,
+                       prefix: str = "  ") -> list[str]:
+    """One row per metric of a flattened metrics dict (a sweep or tune row): name, unit,
+    the value or the x/y/z values on the same row."""
+    from ..metrics import flat_metric_unit
+
+    rows = []
+    for name, vals in group_vectors(flat).items():
+        label = f"{prefix}{name}{_unit_tag(flat_metric_unit(name, specs, units))}"
+        rows.append(f"{label:<44}" + "".join(f"{_g(v):>10}" for v in vals[:6]))
+    return rows
+
+
+def sweep_metric_lines(rows: list[dict], mode: str = "brief", *, preferred: tuple[str, ...] = (),
+                       specs: dict | None = None, units: dict | None = None, brief_rows: int = 8) -> list[str]:
+    """min / median / max over the complete runs of a sweep, one metric a row.
+
+    A vector metric is summed over its axes (``position.itae`` = ITAE x + y + z, as the
+    sweep plots and ``tune`` use it). ``brief`` shows ``preferred`` first and at most
+    ``brief_rows`` rows, ``full`` every metric, ``none`` nothing."""
+    import math
+    import statistics
+
+    from ..metrics import flat_metric_unit
+    from ..sweep.plots import metric_names
+    from ..sweep.runner import metric_value
+
+    ok = [r for r in rows if r.get("status") == "complete"]
+    if mode == "none" or not ok:
+        return []
+    flats = [{k[len("metric:"):]: v for k, v in r.items() if k.startswith("metric:")} for r in ok]
+    names = metric_names(ok)
+    if mode == "brief":
+        names = list(dict.fromkeys([n for n in preferred if n in names] + names))
+    out = [f"{'metrics over ' + str(len(ok)) + ' complete runs':<44}" + "".join(
+        f"{c:>10}" for c in ("min", "median", "max"))]
+    shown = names[:brief_rows] if mode == "brief" else names
+    for n in shown:
+        vals = [v for v in (metric_value(f, n) for f in flats) if not math.isnan(v)]
+        if not vals:
+            continue
+        axes = "" if any(n in f for f in flats) else " (sum of axes)"
+        label = f"  {n}{axes}{_unit_tag(flat_metric_unit(n, specs, units))}"
+        out.append(f"{label:<44}" + "".join(f"{_g(float(v)):>10}" for v in
+                                           (min(vals), statistics.median(vals), max(vals))))
+    if len(shown) < len(names):
+        out.append(f"  (+{len(names) - len(shown)} more metrics: --metrics full)")
+    return out
+
+
+def ssp_metric_context(ssp, run_dirs=()) -> tuple[dict, dict]:
+    """``(specs, units)`` for :func:`flat_metric_unit`: the SSP's declared metrics, and the
+    column units of the first of ``run_dirs`` that kept its time series, else the units the
+    SSD's connectors declare."""
+    from pathlib import Path
+
+    from ..cosim.ssp import Component, load_ssp
+    from ..results import TIMESERIES, read_units
+
+    try:
+        pkg = load_ssp(ssp)
+    except Exception:  # noqa: BLE001 - a summary without units is still a summary
+        return {}, {}
+    try:
+        specs = _metric_specs(pkg)
+        units = {f"{e.name}.{c.name}": c.unit for e in pkg.ssd.system.elements if isinstance(e, Component)
+                 for c in e.connectors if c.unit}
+    finally:
+        pkg.close()
+    for d in run_dirs:
+        if (Path(d) / TIMESERIES).is_file():
+            return specs, read_units(d)
+    return specs, units

@@ -286,18 +286,10 @@ def _param_title(spec_text: str, key: str) -> str:
 
 def _metric_title(m: str) -> str:
     """A metric name with its unit (tracking blocks: m, rad; ITAE m.s2 ...)."""
-    from ..metrics import TRACKING_UNITS
+    from ..metrics import flat_metric_unit
 
-    parts = m.split(".")
-    if parts and parts[0] == "tracking":
-        parts = parts[1:]
-    if parts and parts[0] == "after_transient":
-        parts = parts[1:]
-    if len(parts) >= 2 and parts[0] in TRACKING_UNITS:
-        u = TRACKING_UNITS[parts[0]].get(parts[1].split("[")[0])
-        if u:
-            return f"{m} ({u})"
-    return m
+    u = flat_metric_unit(m)
+    return f"{m} ({u})" if u else m
 
 
 def _sweep_metrics(rows: list[dict], spec_text: str) -> list[str]:
