@@ -121,9 +121,23 @@ step = 0.01
 values = [10.0, 20.0, 40.0, 80.0]
 """, encoding="utf-8")
     assert main(["sweep", str(spec), "-o", str(tmp_path / "sw"), "-j", "2", "--no-plots"]) == 0
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
+    # the summary: status and wall, then min/median/max of each metric with its unit
+    lines = out.splitlines()
+    assert "sweep.parquet: 4 runs (4 complete); 0 reused, wall " in lines[0]
+    assert lines[1].split()[:5] == ["metrics", "over", "4", "complete", "runs"]
+    assert lines[1].split()[-3:] == ["min", "median", "max"]
+    # (rms_error starts at t = 0.5 s, after these runs end: no value, no row)
+    assert [ln.split()[:2] for ln in lines[2:]] == [["final_position", "[m]"], ["peak_force", "[N]"]]
     assert [ln for ln in err.splitlines() if ln.startswith("sweep: ")] == [
         "sweep: 25% (1/4 runs, 0 failed)", "sweep: 50% (2/4 runs, 0 failed)",
         "sweep: 75% (3/4 runs, 0 failed)", "sweep: 100% (4/4 runs, 0 failed)"]
     assert main(["sweep", str(spec), "-o", str(tmp_path / "sw2"), "-q", "--no-plots"]) == 0
-    assert "sweep: " not in capsys.readouterr().err
+    assert capsys.readouterr() == ("", "")
+    # --metrics on the finished sweep (resumed: nothing runs again)
+    again = ["sweep", str(spec), "-o", str(tmp_path / "sw"), "--resume", "--no-plots", "--metrics"]
+    assert main([*again, "none"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 1
+    assert main([*again, "full"]) == 0
+    full = capsys.readouterr().out.splitlines()
+    assert len(full) > 2 and all(len(ln.split()) >= 4 for ln in full[2:])

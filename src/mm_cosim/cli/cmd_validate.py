@@ -107,26 +107,36 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if not path.exists():
         raise ConfigError("no such file or folder", source=str(path))
-    probs = check_fmu_file(path) if path.suffix.lower() == ".fmu" else validate_ssp(path)
+    try:
+        probs = check_fmu_file(path) if path.suffix.lower() == ".fmu" else validate_ssp(path)
+    except ConfigError as e:  # structural: the verdict file says so too, the error ends the run
+        _write_verdict(args, path, [("error", str(e))])
+        raise
     errors = [m for s, m in probs if s == "error"]
-    verdict = f"{path}: valid ({len(probs)} warning(s))"
-    if out_format(args) == "json":
-        import json
-
-        write_out(json.dumps({"path": str(path), "valid": not errors, "errors": len(errors),
-                              "warnings": len(probs) - len(errors),
-                              "problems": [{"severity": s, "message": m} for s, m in probs]}, indent=1),
-                  args.out)
-    elif args.out:
-        write_out("\n".join([f"{s}: {m}" for s, m in probs] + ([] if errors else [verdict])), args.out)
+    _write_verdict(args, path, probs)
     if not args.quiet and not (out_format(args) == "json" and not args.out):  # stdout: the JSON
         con = Console()
         for s, m in probs:
             con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {m}", highlight=False, soft_wrap=True)
         if not errors:
-            con.print(verdict, highlight=False, soft_wrap=True)
+            con.print(f"{path}: valid ({len(probs)} warning(s))", highlight=False, soft_wrap=True)
         if args.out:
             con.print(f"wrote {args.out}", highlight=False, soft_wrap=True)
     if errors:
         raise ConfigError(f"{len(errors)} error(s) found", source=str(path))
     return 0
+
+
+def _write_verdict(args: argparse.Namespace, path: Path, probs: list[tuple[str, str]]) -> None:
+    """The verdict to ``-o`` (text or JSON) or, with ``--format json``, to stdout."""
+    errors = sum(s == "error" for s, _ in probs)
+    if out_format(args) == "json":
+        import json
+
+        write_out(json.dumps({"path": str(path), "valid": not errors, "errors": errors,
+                              "warnings": len(probs) - errors,
+                              "problems": [{"severity": s, "message": m} for s, m in probs]}, indent=1),
+                  args.out)
+    elif args.out:
+        write_out("\n".join([f"{s}: {m}" for s, m in probs]
+                            + ([] if errors else [f"{path}: valid ({len(probs)} warning(s))"])), args.out)
