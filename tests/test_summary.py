@@ -47,3 +47,15 @@ def test_real_time_figures_line():
                            "lateness_s_max": 0.0023, "compute_s_p99": 0.0008})
     assert line == ("real time x1: 3 missed deadlines in 500 steps, lateness p99 0.21 ms (max 2.3), "
                     "compute p99 0.8 ms")
+
+
+def test_after_transient_from_the_start_is_not_repeated(tmp_path, capsys):
+    # S2 measures "after the transient" from t = 0: the same numbers as the whole run
+    assert main(["run", "ssp/s2_backstepping", "--stop-time", "0.05", "-o", str(tmp_path / "r"),
+                 "--no-progress", "--metrics", "full"]) == 0
+    import json
+
+    tr = json.loads((tmp_path / "r" / "metrics.json").read_text())["tracking"]
+    assert tr["after_transient"]["t_from"] == 0 and tr["after_transient"]["position"] == tr["position"]
+    text = capsys.readouterr().out
+    assert text.count("position    RMS") == 1 and "after t =" not in text

@@ -233,16 +233,17 @@ def dedupe(mets: dict) -> dict:
         return mets
     out = dict(mets)
     for key in ("position", "orientation"):
-        if key in out and key in tr and _same(out[key], tr[key]):
+        if key in out and key in tr and same_values(out[key], tr[key]):
             del out[key]
     return out
 
 
-def _same(a, b) -> bool:
+def same_values(a, b) -> bool:
+    """``a == b`` for nested metrics (dicts, lists, floats; NaN equals NaN)."""
     if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+        return a.keys() == b.keys() and all(same_values(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+        return len(a) == len(b) and all(same_values(x, y) for x, y in zip(a, b))
     if isinstance(a, float) and isinstance(b, float):
         return a == b or (a != a and b != b)
     return a == b

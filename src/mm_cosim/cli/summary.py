@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..metrics import TRACKING_UNITS, metric_unit
+from ..metrics import TRACKING_UNITS, metric_unit, same_values
 
 MODES = ("brief", "full", "none")
 
@@ -93,6 +93,8 @@ def summary_lines(res, pkg=None, *, mode: str = "brief", units: dict | None = No
                          + "".join(f"{c:>10}" for c in ("x", "y", "z", "max|e|")))
             lines += _tracking_rows(tr, mode)
             at = tr.get("after_transient") or {}
+            if all(same_values(at.get(q), tr.get(q)) for q in ("position", "orientation")):
+                at = {}  # the window starts at the run's start (a short run): the same numbers
             if any(isinstance(at.get(q), dict) for q in ("position", "orientation")):
                 if mode == "full":
                     lines.append(f"after t = {_g(at.get('t_from'))} s")
