@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import csv
 import io
-from pathlib import Path
 
 import pytest
+
+from demo_specs import sweep_spec, write
 
 from mm_cosim.cli.main import build_parser, main
 
@@ -110,16 +111,8 @@ def test_progress_lines_without_terminal():
 
 
 def test_sweep_without_terminal_prints_percent_lines(tmp_path, capsys):
-    spec = tmp_path / "s.toml"
-    spec.write_text(f"""
-[sweep]
-ssp = "{Path(DEMO).resolve()}"
-ssv = "gains"
-stop_time = 0.2
-step = 0.01
-[parameters."pid.kp"]
-values = [10.0, 20.0, 40.0, 80.0]
-""", encoding="utf-8")
+    spec = write(tmp_path / "s.toml", sweep_spec('[parameters."pid.kp"]\nvalues = [10.0, 20.0, 40.0, 80.0]',
+                                                stop_time=0.2))
     assert main(["sweep", str(spec), "-o", str(tmp_path / "sw"), "-j", "2", "--no-plots"]) == 0
     out, err = capsys.readouterr()
     # the summary: status and wall, then min/median/max of each metric with its unit

@@ -4,32 +4,13 @@ from __future__ import annotations
 import json
 import shlex
 import tomllib
-from pathlib import Path
 
 from mm_cosim.cli.main import main
 from mm_cosim.cosim.ssp import load_ssv
 
-DEMO = Path(__file__).resolve().parents[1] / "ssp" / "demo_pid"
+from demo_specs import tune_spec
 
-SPEC = f"""
-[tune]
-ssp = "{DEMO}"
-ssv = "gains"
-stop_time = 3.0
-step = 0.01
-metric = "itae"
-maxiter = 1
-popsize = 2
-seed = 3
-
-[gains."pid.kp"]
-bounds = [5.0, 12.0]
-start = 10.0
-
-[gains."pid.kd"]
-bounds = [0.5, 40.0]
-start = 2.0
-"""
+SPEC = tune_spec(stop_time=3.0, maxiter=1, popsize=2, seed=3, kp_bounds=(5.0, 12.0))
 
 
 def test_tune_records_the_experiment_and_warns_at_bounds(tmp_path, capsys):

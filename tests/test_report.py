@@ -6,15 +6,14 @@ import json
 import re
 import shutil
 import subprocess
-import textwrap
 from pathlib import Path
 
 import pytest
 
+from demo_specs import DEMO, ROOT, sweep_spec, write
+
 from mm_cosim.cli.main import main
 
-ROOT = Path(__file__).resolve().parents[1]
-DEMO = ROOT / "ssp" / "demo_pid"
 S2 = ROOT / "ssp" / "s2_adaptive_backstepping"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -29,18 +28,12 @@ def results(tmp_path_factory):
     s2 = run_ssp(S2, stop_time=0.6, ssv="uncertain", params={"traj.payload_t_on": 0.3}, out=tmp / "s2")
     d1 = run_ssp(DEMO, stop_time=1.5, step=0.01, ssv="gains", params={"pid.kp": 20.0}, out=tmp / "kp20")
     d2 = run_ssp(DEMO, stop_time=1.5, step=0.01, ssv="gains", params={"pid.kp": 80.0}, out=tmp / "kp80")
-    spec = tmp / "sweep.toml"
-    spec.write_text(textwrap.dedent(f"""
-        [sweep]
-        ssp = "{DEMO}"
-        ssv = "gains"
-        stop_time = 1.0
-        step = 0.01
-        [parameters."pid.kp"]
-        values = [20.0, 80.0]
-        [parameters."plant.m"]
-        values = [1.0, 2.0]
-        """), encoding="utf-8")
+    spec = write(tmp / "sweep.toml", sweep_spec("""
+[parameters."pid.kp"]
+values = [20.0, 80.0]
+[parameters."plant.m"]
+values = [1.0, 2.0]
+""", stop_time=1.0))
     sw = run_sweep(load_spec(spec), tmp / "sweep", workers=2, make_plots=False)
     assert {s2.status, d1.status, d2.status} == {"complete"}
     out = tmp / "report.html"

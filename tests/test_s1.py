@@ -25,28 +25,27 @@ def _err(res):
     return res.columns["time"], np.linalg.norm(d - a, axis=1)
 
 
+def _hold_errors(ssv: str, t_hold: float) -> dict:
+    """Per law: mean |position error| (m) in the final hold from ``t_hold``, and the max."""
+    out = {}
+    for name in LAWS:
+        res = run_ssp(f"ssp/{name}", ssv=ssv, step=H, record=REC)
+        assert res.status == "complete"
+        t, e = _err(res)
+        out[name] = (float(e[t >= t_hold].mean()), float(e.max()))
+    return out
+
+
 @pytest.fixture(scope="module")
 def pickplace(build):
     """Mean |position error| (m) in the final hold at home [25, 30) s, and the max."""
-    out = {}
-    for name in LAWS:
-        res = run_ssp(f"ssp/{name}", ssv="pickplace", step=H, record=REC)
-        assert res.status == "complete"
-        t, e = _err(res)
-        out[name] = (float(e[t >= 25.0].mean()), float(e.max()))
-    return out
+    return _hold_errors("pickplace", 25.0)
 
 
 @pytest.fixture(scope="module")
 def circle(build):
     """Task B: mean |position error| (m) in the final hold at home [22, 30) s, and the max."""
-    out = {}
-    for name in LAWS:
-        res = run_ssp(f"ssp/{name}", ssv="circle", step=H, record=REC)
-        assert res.status == "complete"
-        t, e = _err(res)
-        out[name] = (float(e[t >= 22.0].mean()), float(e.max()))
-    return out
+    return _hold_errors("circle", 22.0)
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import textwrap
-from pathlib import Path
 
 import pytest
 
@@ -12,28 +11,9 @@ from mm_cosim.errors import ConfigError
 from mm_cosim.sweep import read_table
 from mm_cosim.sweep.tune import load_tune_spec, run_tune
 
-ROOT = Path(__file__).resolve().parents[1]
-DEMO = ROOT / "ssp" / "demo_pid"
+from demo_specs import DEMO, ROOT, tune_spec
 
-SPEC = f"""
-[tune]
-ssp = "{DEMO}"
-ssv = "gains"
-stop_time = 1.5
-step = 0.01
-metric = "itae"
-maxiter = 2
-popsize = 3
-seed = 5
-
-[gains."pid.kp"]
-bounds = [5.0, 200.0]
-start = 10.0
-
-[gains."pid.kd"]
-bounds = [0.5, 40.0]
-start = 2.0
-"""
+SPEC = tune_spec(stop_time=1.5, maxiter=2, popsize=3, seed=5)
 
 
 @pytest.fixture(scope="module")

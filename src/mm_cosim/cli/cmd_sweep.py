@@ -5,7 +5,7 @@ import argparse
 import sys
 
 from ..errors import ConfigError
-from .common import add_jobs, add_metrics, add_out
+from .common import add_jobs, add_metrics, add_out, add_scheduler, add_stop_time_override, apply_stop_time, jobs_or_cpus
 
 
 def register(sub) -> None:
@@ -16,14 +16,13 @@ def register(sub) -> None:
     p.add_argument("spec", help="sweep spec (TOML), e.g. ssp/sweeps/s2_robustness.toml")
     add_out(p, help="sweep folder (default: the spec's sweep.out or runs/sweeps/NAME)")
     add_jobs(p, help="worker processes (default: number of CPUs); with --scheduler local, Dask workers")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="Dask scheduler address (tcp://host:8786), or 'local' for a LocalCluster on 127.0.0.1")
+    add_scheduler(p)
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep, keeping finished runs")
     p.add_argument("--retry-failed", action="store_true", help="with --resume: run failed/crashed runs again")
     p.add_argument("--overwrite", action="store_true", help="delete an existing sweep folder first")
     p.add_argument("--no-progress", action="store_true", help=argparse.SUPPRESS)  # older -q
     p.add_argument("--no-plots", action="store_true", help="skip the spec's [[plots]]")
-    p.add_argument("--stop-time", type=float, metavar="S", help="override the spec's stop time (s), e.g. for a quick look")
+    add_stop_time_override(p, "the spec's (e.g. for a quick look)")
     p.add_argument("--dry-run", action="store_true", help="validate the spec and list the runs, run nothing")
     add_metrics(p, help="end-of-sweep summary: brief (default: min/median/max of the main metrics), "
                         "full (every metric), or none (the status line only)")
@@ -31,15 +30,9 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
-
     from ..sweep import load_spec, run_sweep
 
-    spec = load_spec(args.spec)
-    if args.stop_time is not None:
-        if not args.stop_time > 0:
-            raise ConfigError(f"--stop-time must be > 0, got {args.stop_time}", element="--stop-time")
-        spec.stop_time = args.stop_time
+    spec = apply_stop_time(load_spec(args.spec), args)
     if args.dry_run:
         pts = spec.points()
         print(f"{spec.name}: {len(pts)} runs of {spec.ssp} ({spec.sampling}, seed {spec.seed})")
@@ -49,8 +42,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.retry_failed and not args.resume:
         raise ConfigError("--retry-failed needs --resume", element="--retry-failed")
-    workers = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
-    res = run_sweep(spec, args.out, workers=workers, scheduler=args.scheduler, resume=args.resume,
+    res = run_sweep(spec, args.out, workers=jobs_or_cpus(args), scheduler=args.scheduler, resume=args.resume,
                     overwrite=args.overwrite, retry_failed=args.retry_failed,
                     progress=not (args.no_progress or args.quiet),
                     make_plots=not args.no_plots)

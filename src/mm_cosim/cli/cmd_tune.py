@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_jobs, add_metrics, add_out
+from .common import add_jobs, add_metrics, add_out, add_scheduler, add_stop_time_override, apply_stop_time, jobs_or_cpus
 
 
 def register(sub) -> None:
@@ -14,28 +14,20 @@ def register(sub) -> None:
     p.add_argument("spec", help="tune spec (TOML), e.g. ssp/sweeps/tune_demo_pid.toml")
     add_out(p, help="output folder (default: the spec's tune.out or runs/tune/NAME)")
     add_jobs(p, help="worker processes (default: number of CPUs)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="Dask scheduler address, or 'local' for a LocalCluster on 127.0.0.1")
-    p.add_argument("--stop-time", type=float, metavar="S", help="override the spec's stop time (s)")
+    add_scheduler(p)
+    add_stop_time_override(p)
     add_metrics(p, help="end-of-tune summary: brief (default: the best gains), full (and every metric "
                         "of the best run), or none (the objective and the files written)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
     import warnings
 
-    from ..errors import ConfigError
     from ..sweep.tune import load_tune_spec, run_tune
 
-    spec = load_tune_spec(args.spec)
-    if args.stop_time is not None:
-        if not args.stop_time > 0:
-            raise ConfigError(f"--stop-time must be > 0, got {args.stop_time}", element="--stop-time")
-        spec.stop_time = args.stop_time
-    workers = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
-    res = run_tune(spec, args.out, workers=workers, scheduler=args.scheduler, progress=not args.quiet)
+    spec = apply_stop_time(load_tune_spec(args.spec), args)
+    res = run_tune(spec, args.out, workers=jobs_or_cpus(args), scheduler=args.scheduler, progress=not args.quiet)
     for b in res.get("at_bound", []):
         warnings.warn(f"{b['gain']} = {b['value']:.6g} is at its {b['bound']} bound {b['bounds']}: "
                       "the optimum may lie outside, widen the bounds", stacklevel=1)

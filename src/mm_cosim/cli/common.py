@@ -127,6 +127,35 @@ def add_metrics(p: argparse.ArgumentParser, *, help: str = "") -> None:
                    help=help or "end-of-run summary: brief (default), full, or none (status line only)")
 
 
+def add_scheduler(p: argparse.ArgumentParser) -> None:
+    """``--scheduler ADDRESS|local``: run on a Dask cluster instead of the process pool."""
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="Dask scheduler address (tcp://host:8786), or 'local' for a LocalCluster on 127.0.0.1")
+
+
+def add_stop_time_override(p: argparse.ArgumentParser, what: str = "the spec's") -> None:
+    """``--stop-time S`` overriding a spec's stop time (see :func:`apply_stop_time`)."""
+    p.add_argument("--stop-time", type=float, metavar="S", help=f"override {what} stop time (s)")
+
+
+def apply_stop_time(spec, args: argparse.Namespace):
+    """``spec`` with ``--stop-time`` applied (must be > 0); returns ``spec``."""
+    if args.stop_time is not None:
+        if not args.stop_time > 0:
+            from ..errors import ConfigError
+
+            raise ConfigError(f"--stop-time must be > 0, got {args.stop_time}", element="--stop-time")
+        spec.stop_time = args.stop_time
+    return spec
+
+
+def jobs_or_cpus(args: argparse.Namespace) -> int:
+    """``-j N``, else the number of CPUs."""
+    import os
+
+    return args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+
+
 def add_subcommands(parser: argparse.ArgumentParser, **kw):
     """``parser.add_subparsers`` whose ``add_parser`` adds :func:`add_common` to every
     subcommand and uses :class:`Parser` (so each module's ``register`` stays unchanged)."""
