@@ -119,3 +119,16 @@ def test_run_plot_warning_names_plot_var(tmp_path, capsys):
     assert "(choose with --var)" in capsys.readouterr().err
     assert main(["plot", str(tmp_path / "a"), "-o", str(tmp_path / "p.png"), "-q"]) == 0
     assert capsys.readouterr() == ("", "")
+
+
+def test_closed_pipe_ends_quietly():
+    """``mm-cosim ... | head -1``: the reader leaves before the output; no "internal error"."""
+    import subprocess
+    import sys
+
+    p = subprocess.Popen([sys.executable, "-m", "mm_cosim.cli.main", "export", "--list", "--all"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # closed long before the CLI has imported anything and prints
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=300) == 141, err
+    assert err == ""

@@ -84,6 +84,11 @@ def _call(args) -> int:
     except KeyboardInterrupt:
         print("mm-cosim: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `mm-cosim ... | head`: the reader left; end quietly as SIGPIPE would
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 141
     except Exception as e:  # unexpected: still no traceback by default
         if args.debug:
             raise
