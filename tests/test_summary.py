@@ -59,3 +59,27 @@ def test_after_transient_from_the_start_is_not_repeated(tmp_path, capsys):
     assert tr["after_transient"]["t_from"] == 0 and tr["after_transient"]["position"] == tr["position"]
     text = capsys.readouterr().out
     assert text.count("position    RMS") == 1 and "after t =" not in text
+
+
+def test_sweep_summary_order_units_and_vectors():
+    """Rows as sweep.parquet holds them: the scenario's metrics, then the tracking norms,
+    a vector summed over its axes (and labelled so), no window start, failed runs left out."""
+    from mm_cosim.cli.summary import sweep_metric_lines
+
+    def row(i, status="complete"):
+        return {"run_id": f"run_{i:04d}", "status": status, "metric:peak_wheel_speed": 4.0 + i,
+                "metric:tracking.after_transient.t_from": 3.0,
+                "metric:tracking.position.rms_norm": 0.01 * (i + 1),
+                "metric:tracking.position.itae[1]": 1.0, "metric:tracking.position.itae[2]": 2.0,
+                "metric:tracking.position.itae[3]": float(i)}
+
+    rows = [row(0), row(1), row(2), row(9, "failed")]
+    specs = {"peak_wheel_speed": ("peak_abs", {"signal": "ctrl.wheel_cmd"})}
+    lines = sweep_metric_lines(rows, "brief", specs=specs, units={"ctrl.wheel_cmd[1]": "rad/s"})
+    assert lines[0].split() == ["metrics", "over", "3", "complete", "runs", "min", "median", "max"]
+    assert [ln.split()[0] for ln in lines[1:]] == ["peak_wheel_speed", "tracking.position.rms_norm",
+                                                   "tracking.position.itae"]
+    assert lines[1].split()[1:] == ["[rad/s]", "4", "5", "6"]
+    assert lines[3].split()[1:] == ["(x+y+z)", "[m.s2]", "3", "4", "5"]
+    assert sweep_metric_lines(rows, "brief", brief_rows=1)[-1] == "  (+2 more metrics: --metrics full)"
+    assert sweep_metric_lines(rows, "none") == []

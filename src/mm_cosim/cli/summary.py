@@ -166,13 +166,19 @@ def metric_value_lines(flat: dict[str, float], *, specs: dict | None = None, uni
     return rows
 
 
+#: the tracking figures a sweep summary shows first (after the spec's and the SSD's own metrics)
+SWEEP_TRACKING = ("tracking.position.rms_norm", "tracking.position.max_norm", "tracking.position.itae",
+                  "tracking.orientation.rms_norm", "tracking.orientation.max_norm")
+
+
 def sweep_metric_lines(rows: list[dict], mode: str = "brief", *, preferred: tuple[str, ...] = (),
                        specs: dict | None = None, units: dict | None = None, brief_rows: int = 8) -> list[str]:
     """min / median / max over the complete runs of a sweep, one metric a row.
 
-    A vector metric is summed over its axes (``position.itae`` = ITAE x + y + z, as the
-    sweep plots and ``tune`` use it). ``brief`` shows ``preferred`` first and at most
-    ``brief_rows`` rows, ``full`` every metric, ``none`` nothing."""
+    Order: ``preferred`` (the spec's plotted metrics), the scenario's own metrics,
+    :data:`SWEEP_TRACKING`, the rest. A vector metric is summed over its axes
+    (``position.itae`` = ITAE x + y + z, as the sweep plots and ``tune`` use it).
+    ``brief`` shows at most ``brief_rows`` rows, ``full`` every metric, ``none`` nothing."""
     import math
     import statistics
 
@@ -184,20 +190,21 @@ def sweep_metric_lines(rows: list[dict], mode: str = "brief", *, preferred: tupl
     if mode == "none" or not ok:
         return []
     flats = [{k[len("metric:"):]: v for k, v in r.items() if k.startswith("metric:")} for r in ok]
-    names = metric_names(ok)
-    if mode == "brief":
-        names = list(dict.fromkeys([n for n in preferred if n in names] + names))
-    out = [f"{'metrics over ' + str(len(ok)) + ' complete runs':<44}" + "".join(
-        f"{c:>10}" for c in ("min", "median", "max"))]
+    names = [n for n in metric_names(ok) if not n.endswith(".t_from")]  # a window's start, not a metric
+    first = list(preferred) + [n for n in names if not n.startswith("tracking.")] + list(SWEEP_TRACKING)
+    names = list(dict.fromkeys([n for n in first if n in names] + names))
     shown = names[:brief_rows] if mode == "brief" else names
+    body = []
     for n in shown:
         vals = [v for v in (metric_value(f, n) for f in flats) if not math.isnan(v)]
-        if not vals:
-            continue
-        axes = "" if any(n in f for f in flats) else " (sum of axes)"
-        label = f"  {n}{axes}{_unit_tag(flat_metric_unit(n, specs, units))}"
-        out.append(f"{label:<44}" + "".join(f"{_g(float(v)):>10}" for v in
-                                           (min(vals), statistics.median(vals), max(vals))))
+        if vals:
+            axes = "" if any(n in f for f in flats) else " (x+y+z)"
+            body.append((f"  {n}{axes}{_unit_tag(flat_metric_unit(n, specs, units))}",
+                         (min(vals), statistics.median(vals), max(vals))))
+    width = max([len(lab) for lab, _ in body] + [34]) + 2
+    out = [f"{'metrics over ' + str(len(ok)) + ' complete runs':<{width}}"
+           + "".join(f"{c:>10}" for c in ("min", "median", "max"))]
+    out += [f"{lab:<{width}}" + "".join(f"{_g(float(v)):>10}" for v in vals) for lab, vals in body]
     if len(shown) < len(names):
         out.append(f"  (+{len(names) - len(shown)} more metrics: --metrics full)")
     return out
