@@ -119,6 +119,10 @@ def test_run_plot_warning_names_plot_var(tmp_path, capsys):
     assert "(choose with --var)" in capsys.readouterr().err
     assert main(["plot", str(tmp_path / "a"), "-o", str(tmp_path / "p.png"), "-q"]) == 0
     assert capsys.readouterr() == ("", "")
+    # -q: errors only, also for the commands that only say what they wrote
+    assert main(["report", str(tmp_path / "a"), "-o", str(tmp_path / "r.html"), "-q"]) == 0
+    assert main(["pack", DEMO, "-o", str(tmp_path / "d.ssp"), "-q"]) == 0
+    assert capsys.readouterr() == ("", "") and (tmp_path / "r.html").is_file() and (tmp_path / "d.ssp").is_file()
 
 
 def test_closed_pipe_ends_quietly():

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import ConfigError
-from .common import add_out
+from .common import add_out, say
 
 
 def parse_assignments(items: list[str] | None, what: str = "--param") -> dict[str, str]:
@@ -65,5 +65,5 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"output must end in .fmu: {args.out}", element="-o")
     params = parse_assignments(args.param)
     path = build_fmu(args.block, out=args.out, params=params)
-    print(f"wrote {path}")
+    say(args, f"wrote {path}")
     return 0

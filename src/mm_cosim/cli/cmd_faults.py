@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 
 from ..errors import ConfigError
-from .common import add_format, add_jobs, add_out, out_format, render_text, write_out
+from .common import add_format, add_jobs, add_out, out_format, render_text, say, write_out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -161,8 +161,7 @@ def run_summary(args: argparse.Namespace) -> int:
     for f, text in files:
         if f:
             write_out(text, f)
-            if not args.quiet:
-                print(f"wrote {f}")
+            say(args, f"wrote {f}")
     return 0
 
 
@@ -249,8 +248,8 @@ def run_check(args: argparse.Namespace) -> int:
 
         text = render_text(rows, table, to_file=bool(args.out))
     write_out(text, args.out)
-    if args.out and not args.quiet:
-        print(f"wrote {args.out}")
+    if args.out:
+        say(args, f"wrote {args.out}")
     return 0
 
 

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from ..errors import ConfigError
-from .common import add_format, add_out, out_format, render_text, write_out
+from .common import add_format, add_out, out_format, render_text, say, write_out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         text = render_text(d, print_fmu if d["kind"] == "fmu" else print_ssp, to_file=bool(args.out))
     write_out(text, args.out)
-    if args.out and not args.quiet:
-        print(f"wrote {args.out}")
+    if args.out:
+        say(args, f"wrote {args.out}")
     return 0
 
 

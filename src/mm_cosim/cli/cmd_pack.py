@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_out
+from .common import add_out, say
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,5 +36,5 @@ def run(args: argparse.Namespace) -> int:
 
     out = pack(args.ssp, args.out, ssv=args.ssv, params=parse_param_args(args.param),
                stop_time=args.stop_time, step=args.step)
-    print(f"wrote {out}")
+    say(args, f"wrote {out}")
     return 0

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_out
+from .common import add_out, say
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,6 +30,5 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"{len(args.labels)} labels for {len(args.runs)} runs", element="--label")
     out = plot_runs(args.runs, args.out, kind=args.kind, variables=args.variables, labels=args.labels,
                     title=args.title, var_option="--var")
-    if not args.quiet:
-        print(f"wrote {out}")
+    say(args, f"wrote {out}")
     return 0

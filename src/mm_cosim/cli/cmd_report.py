@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_out
+from .common import add_out, say
 
 
 def register(sub) -> None:
@@ -23,5 +23,5 @@ def run(args: argparse.Namespace) -> int:
     from ..report import build_report
 
     out = build_report(args.paths, args.out, title=args.title, labels=args.label)
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    say(args, f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import ConfigError
 
-from .common import add_bus, add_out, bus_override
+from .common import add_bus, add_metrics, add_out, bus_override
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -34,8 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="FMPy style: also write the recorded outputs as CSV (time first)")
     p.add_argument("--output-interval", type=float, metavar="DT",
                    help="sample interval of --output-file (a multiple of the step; default every step)")
-    p.add_argument("--metrics", choices=("brief", "full", "none"), default="brief",
-                   help="end-of-run summary: brief (default), full, or none (status line only)")
+    add_metrics(p)
     p.add_argument("--plot", action="store_true", help="save plot.png in the results folder")
     p.add_argument("--plot-var", action="append", dest="plot_vars", metavar="COMP.VAR",
                    help="with --plot: plot only these signals (repeatable; a vector expands)")

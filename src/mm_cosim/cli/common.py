@@ -102,6 +102,12 @@ def write_out(text: str, out: str | None) -> None:
     p.write_text(text if text.endswith("\n") else text + "\n", encoding="utf-8")
 
 
+def say(args: argparse.Namespace, text: str) -> None:
+    """Print ``text`` unless ``-q`` (errors only)."""
+    if not getattr(args, "quiet", False):
+        print(text)
+
+
 def render_text(d, printer, *, to_file: bool = False, width: int = 160) -> str:
     """``printer(d, console)`` (rich tables) as text: the terminal's width on a terminal,
     ``width`` columns and no colour in a file or a pipe (names are not cut at 80)."""
