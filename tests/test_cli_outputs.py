@@ -39,7 +39,7 @@ def test_out_format_jobs_and_metrics_where_they_apply():
     assert a.out == "x.fmu" and "--output" not in _sub(parser, "export").format_help()
 
 
-def test_inspect_json_and_text_files(tmp_path, capsys):
+def test_inspect_json_and_text_files(tmp_path, capsys, build):
     assert main(["inspect", DEMO, "-o", str(tmp_path / "d.json")]) == 0
     assert capsys.readouterr().out.strip() == f"wrote {tmp_path / 'd.json'}"
     d = json.loads((tmp_path / "d.json").read_text())
@@ -57,6 +57,12 @@ def test_inspect_json_and_text_files(tmp_path, capsys):
     assert capsys.readouterr().out == ""
     text = (tmp_path / "d.txt").read_text()
     assert "resources/pid_controller.fmu" in text and "\x1b[" not in text
+    # an FMU: its modelDescription, no FMU code run
+    assert main(["inspect", str(build("pid_controller")), "--format", "json"]) == 0
+    f = json.loads(capsys.readouterr().out)
+    assert f["kind"] == "fmu" and f["model_name"] == "PidController" and f["fmi_version"] == "2.0"
+    kp = next(v for v in f["variables"] if v["name"] == "kp")
+    assert kp["causality"] == "parameter" and kp["type"] == "Real"
 
 
 def test_validate_writes_a_machine_readable_verdict(tmp_path, capsys):
