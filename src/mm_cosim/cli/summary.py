@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..metrics import TRACKING_UNITS, metric_unit, same_values
+from ..metrics import TRACKING_UNITS, dedupe, metric_unit, same_values
 
 MODES = ("brief", "full", "none")
 
@@ -83,11 +83,8 @@ def summary_lines(res, pkg=None, *, mode: str = "brief", units: dict | None = No
     if isinstance(rt, dict) and rt:  # HIL / paced runs: the pacer's figures
         lines.append(real_time_line(rt))
     if mode != "none" and res.metrics:
-        mets = dict(res.metrics)
+        mets = dedupe(dict(res.metrics))  # no top-level copies of tracking.* (older metrics.json)
         tr = mets.pop("tracking", None)
-        for q in ("position", "orientation"):  # top-level copies of tracking.* (metrics.json shape)
-            if tr is not None and isinstance(mets.get(q), dict) and mets.get(q) == tr.get(q):
-                mets.pop(q)
         if isinstance(tr, dict):
             lines.append(f"tracking {tr.get('actual')} vs {tr.get('desired')}".ljust(34)
                          + "".join(f"{c:>10}" for c in ("x", "y", "z", "max|e|")))
@@ -116,7 +113,7 @@ def summary_lines(res, pkg=None, *, mode: str = "brief", units: dict | None = No
                 continue
             if isinstance(v, list):
                 v = " ".join(_g(x) for x in v[:6])
-            lines.append(f"{name:<26}{_g(v)}{u}")
+            lines.append(f"{name:<25} {_g(v)}{u}")
     if res.out_dir is not None:
         lines.append(f"results: {res.out_dir}")
     return lines
