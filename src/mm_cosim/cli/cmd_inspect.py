@@ -63,6 +63,7 @@ def describe_fmu(path: Path) -> dict:
 
 
 def print_fmu(d: dict, con) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     cs = d["model_identifier"]
@@ -79,7 +80,7 @@ def print_fmu(d: dict, con) -> None:
     for c in cols:
         t.add_column(c)
     for v in d["variables"]:
-        t.add_row(*("" if v[c] is None else str(v[c]) for c in cols))
+        t.add_row(*(escape("" if v[c] is None else str(v[c])) for c in cols))
     con.print(t)
 
 
@@ -130,6 +131,7 @@ def describe_ssp(path: Path) -> dict:
 
 
 def print_ssp(d: dict, con) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     de = d["experiment"]
@@ -142,7 +144,7 @@ def print_ssp(d: dict, con) -> None:
         for h in headers:
             t.add_column(h)
         for r in rows:
-            t.add_row(*map(str, r))
+            t.add_row(*(escape(str(c)) for c in r))
         con.print(t)
 
     table("components", ("component", "source", "step multiple", "connectors"),

@@ -115,9 +115,11 @@ def run(args: argparse.Namespace) -> int:
     errors = [m for s, m in probs if s == "error"]
     _write_verdict(args, path, probs)
     if not args.quiet and not (out_format(args) == "json" and not args.out):  # stdout: the JSON
+        from rich.markup import escape
+
         con = Console()
-        for s, m in probs:
-            con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {m}", highlight=False, soft_wrap=True)
+        for s, m in probs:  # a message may hold [brackets] (a schema excerpt): not markup
+            con.print(f"[{'red' if s == 'error' else 'yellow'}]{s}[/]: {escape(m)}", highlight=False, soft_wrap=True)
         if not errors:
             con.print(f"{path}: valid ({len(probs)} warning(s))", highlight=False, soft_wrap=True)
         if args.out:
