@@ -199,8 +199,9 @@ def plot_runs(runs: Sequence[str | os.PathLike | RunResult], out_png: str | os.P
         warnings.simplefilter("always")
         fig = FIGURE_KINDS[kind](results, list(labels), variables)
     for w in caught:  # re-issued at the caller, a capped figure with how to choose
-        hint = f" (choose with {var_option})" if issubclass(w.category, CappedWarning) else ""
-        warnings.warn(w.category(f"{w.message}{hint}"), stacklevel=2)
+        capped = issubclass(w.category, CappedWarning)
+        warnings.warn(CappedWarning(f"{w.message} (choose with {var_option})") if capped else w.message,
+                      stacklevel=2)
     if title:
         fig.suptitle(title)
         fig.tight_layout(rect=(0, 0, 1, 0.97))
