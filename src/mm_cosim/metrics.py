@@ -233,16 +233,17 @@ def dedupe(mets: dict) -> dict:
         return mets
     out = dict(mets)
     for key in ("position", "orientation"):
-        if key in out and key in tr and _same(out[key], tr[key]):
+        if key in out and key in tr and same_values(out[key], tr[key]):
             del out[key]
     return out
 
 
-def _same(a, b) -> bool:
+def same_values(a, b) -> bool:
+    """``a == b`` for nested metrics (dicts, lists, floats; NaN equals NaN)."""
     if isinstance(a, dict) and isinstance(b, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+        return a.keys() == b.keys() and all(same_values(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+        return len(a) == len(b) and all(same_values(x, y) for x, y in zip(a, b))
     if isinstance(a, float) and isinstance(b, float):
         return a == b or (a != a and b != b)
     return a == b
@@ -250,3 +251,18 @@ def _same(a, b) -> bool:
 
 #: short names that mean the tracking block's (``position.itae`` = ``tracking.position.itae``)
 TRACKING_ALIASES = ("position.", "orientation.", "after_transient.")
+
+
+def flat_metric_unit(name: str, specs: dict | None = None, units: dict | None = None) -> str | None:
+    """Unit of a flattened metric name (``tracking.position.itae[2]``, ``peak_wheel_speed``):
+    the tracking blocks' from :data:`TRACKING_UNITS`, a declared ``mm:Metric``'s from
+    ``specs`` (``{name: (kind, attrs)}``) and the results' column ``units``. None when unknown."""
+    parts = name.split("[", 1)[0].split(".")
+    if parts and parts[0] == "tracking":
+        parts = parts[1:]
+    if parts and parts[0] == "after_transient":
+        parts = parts[1:]
+    if len(parts) >= 2 and parts[0] in TRACKING_UNITS:
+        return TRACKING_UNITS[parts[0]].get(parts[1])
+    kind, attrs = (specs or {}).get(parts[0], (None, {})) if parts else (None, {})
+    return metric_unit(kind, attrs, units or {}) if kind else None
