@@ -198,3 +198,38 @@ def test_spoofed_heartbeat_and_enable_without_master_keeps_drives_disabled(tmp_p
         for b in (ebus, xbus, mbus):
             if b is not None:
                 b.shutdown()
+
+
+def test_setting_changed_during_run_is_found_by_the_periodic_read_back(session):
+    """A foreign node changed the shoulder's 0x607F clamp and the master missed that
+    frame (injected inside the drive: nothing foreign on the bus). The settings written
+    at arm are re-read round robin during the run (one object every ``verify_every``
+    cycles, answered asynchronously): the difference safe-stops naming drive and object."""
+    s = session(protocol={"verify_every": 1})
+    s.step()
+    n_objects = len(s.p.proto._watch_list)
+    assert n_objects >= 10 * 6  # every verified setting of every drive is on the round
+    s.emu.inject_report(11, ids.MAX_PROFILE_VELOCITY, 123456)
+    with pytest.raises(HILError, match=r"drive setting changed during the run: node 11 \(shoulder\): "
+                                       r"0x607F reads 123456, wrote \d+"):
+        for _ in range(3 * n_objects):  # one full round is enough; hang guard: three
+            s.step()
+    assert _all_disabled(s)
+    assert s.p.proto.watch_reads >= 1
+
+
+def test_periodic_read_back_passes_when_nothing_changed(session):
+    s = session(protocol={"verify_every": 1})
+    n_objects = len(s.p.proto._watch_list)
+    for _ in range(n_objects + 5):
+        s.step(wheels=(1, 1, 1, 1))
+    assert s.p.proto.fault is None and s.p.proto.watch_reads >= n_objects
+
+
+def test_verify_every_must_be_a_cycle_count(tmp_path):
+    from mm_cosim.errors import ConfigError
+    from mm_cosim.hil.protocols.cia402 import CiA402Protocol
+
+    cfg = _config(tmp_path, verify_every=-1)
+    with pytest.raises(ConfigError, match=r"verify_every must be a whole number of cycles"):
+        CiA402Protocol(cfg, None, period_s=0.01)

@@ -35,7 +35,9 @@ def _check(r):
     assert not r.get("hung"), r
     assert r["states"] == ["SWITCH_ON_DISABLED"], r
     assert r["status"] == "incomplete" and r["results"], r
-    assert r["returncode"] not in (0, None) and "e-stop" in r["stderr_tail"] or r.get("double"), r
+    # as the master's own signal handling: 128 + signal (130 SIGINT, 143 SIGTERM)
+    assert r["returncode"] == 128 + int(getattr(signal, r["signal"])), r
+    assert "e-stop" in r["stderr_tail"] or r.get("double"), r
     assert r["log_frames"] > 0 and r["log_monotonic"], r
 
 
@@ -57,6 +59,7 @@ def test_second_sigint_forces_stop_frames(tmp_path):
     assert not r.get("hung"), r
     assert r["states"] == ["SWITCH_ON_DISABLED"], r
     assert r["results"] and r["status"] == "incomplete", r
+    assert r["returncode"] == 130, r
     assert r["log_frames"] > 0 and r["log_monotonic"], r
 
 
@@ -70,7 +73,7 @@ def test_blocked_control_loop_stopper_thread_disables(tmp_path):
 
     import can
 
-    from mm_cosim.errors import HILError
+    from mm_cosim.errors import HILError, Interrupted
     from mm_cosim.hil.adapter import HILParticipant
     from mm_cosim.hil.emulator import DriveEmulator
     from mm_cosim.hil.protocols.cia402 import CiA402State
@@ -96,8 +99,9 @@ def test_blocked_control_loop_stopper_thread_disables(tmp_path):
             time.sleep(0.02)  # the "blocked" loop: no do_step
         assert all(st == CiA402State.SWITCH_ON_DISABLED for st in emu.states()), emu.states()
         assert "control loop blocked" in p.estop_reason
-        with pytest.raises(HILError, match=r"e-stop \(SIGINT\)"):
+        with pytest.raises(HILError, match=r"e-stop \(SIGINT\)") as ei:
             p.do_step(0.01, 0.01)
+        assert isinstance(ei.value, Interrupted) and ei.value.exit_code == 130
     finally:
         p.free()
         emu.stop()

@@ -45,13 +45,28 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..cosim.participant import Participant, VariableInfo
-from ..errors import ConfigError, HILError
+from ..errors import ConfigError, HILError, Interrupted
 from .config import HILConfig, open_bus
 from ..cosim.pacing import DeadlineMiss, DeadlinePolicy, TimingLog, active_pacer
 from .protocols import get_protocol
 from .protocols.base import DriveState
 
 log = logging.getLogger(__name__)
+
+
+class HILInterrupted(Interrupted, HILError):
+    """A HIL run stopped by SIGINT/SIGTERM after the stop sequence ran (drives quick-
+    stopped and disabled): like the master's own :class:`Interrupted` the run ends
+    ``incomplete`` with exit code 128 + signal (130 SIGINT, 143 SIGTERM)."""
+
+    def __init__(self, unit: str, signal: str, signum: int, time: float | None = None):
+        super().__init__(signal, signum, time)
+        self.unit = unit
+        at = f" at t={time:.6g} s" if time is not None else ""
+        self.args = (f"{unit}: e-stop ({signal}){at}: drives quick-stopped and disabled",)
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
 class HILParticipant(Participant):
@@ -115,6 +130,9 @@ class HILParticipant(Participant):
         self.estop_reason: str | None = None
         #: name of the signal asking to stop (set by the handler, acted on by do_step)
         self.stop_requested: str | None = None
+        self._stop_signum = 0
+        self._gc_frozen = False
+        self._first_misses: list[tuple[int, float]] = []
         self._stop_t = 0.0
         self._stop_raised = False
 
@@ -286,6 +304,19 @@ class HILParticipant(Participant):
         self._u_prev = np.zeros(len(self.cfg.drives))
         self._fb_prev = fb
         self._update_outputs(fb, 0.0, first=True)
+        self._freeze_gc()
+
+    def _freeze_gc(self) -> None:
+        """Soft real time: the loop must not pause for a full garbage collection of
+        everything loaded before it (modules, FMUs, canopen: ~80k objects, 40 ms here
+        under load). Collect once now, at arm time, and move the survivors to the
+        permanent generation (``gc.freeze``); :meth:`free` undoes it."""
+        import gc
+
+        if not self._gc_frozen and gc.isenabled():
+            gc.collect()
+            gc.freeze()
+            self._gc_frozen = True
 
     def _install_signals(self) -> None:
         if not self.use_signals or threading.current_thread() is not threading.main_thread():
@@ -314,6 +345,7 @@ class HILParticipant(Participant):
         name = signal.Signals(signum).name
         if self.stop_requested is None:
             self._stop_t = time.monotonic()
+            self._stop_signum = int(signum)
             self.stop_requested = name
             return
         n = self.proto.force_stop() if self.proto is not None else 0
@@ -322,16 +354,18 @@ class HILParticipant(Participant):
                         "interrupting\n".encode())
         except OSError:
             pass
-        raise KeyboardInterrupt
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise SystemExit(128 + signum)  # as the master's StopGuard: SIGTERM twice -> 143
 
-    def _check_stop(self) -> None:
+    def _check_stop(self, t: float | None = None) -> None:
         name = self.stop_requested
         if name is not None and not self._stop_raised:
             self._stop_raised = True
             if self.estop_reason is None:
                 self.emergency_stop(f"e-stop ({name})")
             self.error = f"e-stop ({name}): drives quick-stopped and disabled"
-            raise HILError(f"{self.name}: {self.error}")
+            raise HILInterrupted(self.name, name, self._stop_signum or int(signal.SIGINT), t)
 
     def _stopper(self) -> None:
         """Fallback if the control loop does not reach its next check (blocked in another
@@ -376,7 +410,7 @@ class HILParticipant(Participant):
         n = self._n
         if self.proto is None or not self._armed:
             raise HILError(f"{self.name}: do_step before arming")
-        self._check_stop()
+        self._check_stop(t)
         if abs(h - self.period_s) > 1e-12 * max(1.0, h):
             # the drives were armed with the run's step (0x1006); no SDO inside the loop
             self._fail_safe()
@@ -403,8 +437,8 @@ class HILParticipant(Participant):
                 self.error = f"deadline miss at step {n}, t={t:.6g} s: {late * 1e3:.3f} ms late"
                 raise DeadlineMiss(f"{self.name}: {self.error}; policy {self.policy.value}: "
                                    "drives quick-stopped and disabled")
-            if self.policy is DeadlinePolicy.WARN and self.misses <= 10:
-                log.warning("%s: deadline miss at step %d (%.3f ms late)", self.name, n, late * 1e3)
+            if self.policy is DeadlinePolicy.WARN and len(self._first_misses) < 10:
+                self._first_misses.append((n, late))  # logged at the end: no I/O in the loop
         else:
             self._consecutive = 0
         cmd = np.empty(len(self.cfg.drives))
@@ -441,7 +475,7 @@ class HILParticipant(Participant):
             pacer.mark_compute(t_end - t_call - fb.bus_s)
         self._fb_prev = fb
         self._n += 1
-        self._check_stop()
+        self._check_stop(t + h)
 
     def _update_outputs(self, fb, h: float, first: bool = False) -> None:
         theta = fb.position[self._widx] - self._wheel0
@@ -483,6 +517,8 @@ class HILParticipant(Participant):
         if self.proto is not None:
             self.proto.shutdown()
         self._write_logs()
+        for n, late in self._first_misses:
+            log.warning("%s: deadline miss at step %d (%.3f ms late)", self.name, n, late * 1e3)
         if self._armed:
             print(f"HIL {self.name}: {self.summary_line()}", file=sys.stderr, flush=True)
 
@@ -552,6 +588,11 @@ class HILParticipant(Participant):
             self.terminate()
         finally:
             self._restore_signals()
+            if self._gc_frozen:
+                import gc
+
+                gc.unfreeze()
+                self._gc_frozen = False
             if self._bus_in is None and self.bus is not None:
                 try:
                     self.bus.shutdown()

@@ -273,6 +273,17 @@ class UnixSocketBus(can.BusABC):
             if t_end is not None and time.monotonic() >= t_end:
                 return None, False
 
+    def pending(self) -> bool:
+        """True when a frame (or a connection) waits to be received: the receiving
+        thread is behind (the emulator's heartbeat supervision asks before it trips)."""
+        p = select.poll()  # its own poll object: the receiving thread may be in self._poll
+        try:
+            for fd in list(self._fds):
+                p.register(fd, select.POLLIN)
+            return bool(p.poll(0))
+        except (OSError, ValueError):
+            return False
+
     @property
     def n_clients(self) -> int:
         return len(self._clients)

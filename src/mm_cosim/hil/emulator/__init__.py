@@ -173,6 +173,21 @@ class DriveEmulator:
         t = timestamp if self._mono_stamps else timestamp - (time.time() - now)
         return t if -1.0 < now - t < 5.0 else now
 
+    def rx_backlog(self) -> bool:
+        """True while received frames wait unread (the bus thread is behind, e.g. busy
+        stepping the plant): a heartbeat may be among them, so supervision waits until
+        the queue is read before blaming the master (a real drive's receive path is
+        never behind)."""
+        bus = self.bus
+        pending = getattr(bus, "pending", None)
+        if pending is not None:
+            return bool(pending())
+        q = getattr(bus, "queue", None)  # python-can's virtual bus
+        try:
+            return q is not None and q.qsize() > 0
+        except Exception:  # noqa: BLE001 - unknown bus: no backlog information
+            return False
+
     def _ticker(self) -> None:
         prev = time.monotonic()
         while not self._stop.wait(self.tick_s):
@@ -275,9 +290,14 @@ class DriveEmulator:
         self.node(node_id).fault(code)
 
     def inject_report(self, node_id: int, index: int, value: int, subindex: int = 0) -> None:
-        """Drive ``node_id`` answers SDO reads of ``index:subindex`` with ``value`` (a
-        firmware that clamps or ignores a setting; CiA 402 only)."""
-        self.node(node_id).report_override[(index, subindex)] = int(value)
+        """Drive ``node_id`` answers reads of ``index:subindex`` with ``value`` (a firmware
+        that clamps or ignores a setting, or a setting changed behind the master's back).
+        CiA 402: an SDO object; ODrive: the RxSdo endpoint ``index`` (``value`` float)."""
+        node = self.node(node_id)
+        if self.cfg.protocol_name == "odrive":
+            node.report_override[int(index)] = float(value)
+        else:
+            node.report_override[(index, subindex)] = int(value)
 
     def inject_bus_error(self, error_class: int = 0x40) -> None:
         """Put an error frame (SocketCAN error class bits, default bus-off) on the bus."""

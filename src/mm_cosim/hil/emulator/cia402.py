@@ -204,7 +204,7 @@ class CiA402DriveNode:
         master, ms = self.consumer()
         if self.state == S.OPERATION_ENABLED and ms and self.last_master_hb is not None:
             heard = max(self.last_master_hb, self.host.stall_end)  # see DriveEmulator._ticker
-            if now - heard > ms / 1e3:
+            if now - heard > ms / 1e3 and not self.host.rx_backlog():
                 self._trip(f"master heartbeat lost ({(now - self.last_master_hb) * 1e3:.0f} ms "
                            f"> {ms} ms)", emcy=0x8130)
 

@@ -55,6 +55,8 @@ class ODriveAxisNode:
         self.hb_period = float(host.cfg.emulator.get("heartbeat_ms", 100)) / 1e3
         self._next_hb = 0.0
         self.watchdog_ep = int(host.cfg.protocol.get("watchdog_endpoint", WATCHDOG_ENDPOINT))
+        #: endpoint -> value answered instead of the stored one (fault injection)
+        self.report_override: dict[int, float] = {}
 
     def _id(self, name: str) -> int:
         return (self.drive.node_id << 5) | self.host.dbc.get_message_by_name(name).frame_id
@@ -116,10 +118,12 @@ class ODriveAxisNode:
 
     def _on_sdo(self, msg) -> None:
         d = self._decode("RxSdo", msg)
-        if int(d["Endpoint_ID"]) == self.watchdog_ep and int(d["Opcode"]) == 1:
-            self.watchdog_s = float(d["Value"])
-        self._send("TxSdo", {"Reserved0": 0, "Endpoint_ID": int(d["Endpoint_ID"]), "Reserved1": 0,
-                             "Value": float(d["Value"])})
+        ep, value = int(d["Endpoint_ID"]), float(d["Value"])
+        if ep == self.watchdog_ep:
+            if int(d["Opcode"]) == 1:
+                self.watchdog_s = value
+            value = self.report_override.get(ep, self.watchdog_s)  # a read answers the stored value
+        self._send("TxSdo", {"Reserved0": 0, "Endpoint_ID": ep, "Reserved1": 0, "Value": value})
 
     def _on_reboot(self, msg) -> None:
         """Back to the power-on state (configuration not saved); when every axis has
@@ -179,7 +183,8 @@ class ODriveAxisNode:
 
     def tick(self, now: float) -> None:
         if self.state == CLOSED_LOOP and self.last_feed is not None and \
-                now - max(self.last_feed, self.host.stall_end) > self.watchdog_s:
+                now - max(self.last_feed, self.host.stall_end) > self.watchdog_s and \
+                not self.host.rx_backlog():
             self._fault(0x800, f"watchdog expired ({(now - self.last_feed) * 1e3:.0f} ms)")
         if now >= self._next_hb:
             self._next_hb = now + self.hb_period

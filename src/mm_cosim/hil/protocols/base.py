@@ -203,6 +203,9 @@ class DriveProtocol(ABC):
     """Base class of a drive protocol's master side. See the module docstring."""
 
     name: ClassVar[str] = ""
+    #: default of ``[protocol] verify_every``: every this many cycles one arm-time setting
+    #: of one drive is read again (round robin, answered asynchronously; 0: off)
+    VERIFY_EVERY: ClassVar[int] = 5
     #: extra config keys ``[protocol]`` understood by this protocol (for error messages)
     KEYS: ClassVar[tuple[str, ...]] = ()
 
@@ -225,7 +228,8 @@ class DriveProtocol(ABC):
         self._fault_lock = threading.Lock()
         self._stop_lock = threading.Lock()
         self._heartbeat: _Heartbeat | None = None
-        self._last_cycle = time.perf_counter()
+        self._last_cycle = self._cycle_end = time.perf_counter()
+        self._in_cycle = False
         self.stall_timeout_s = max(0.25, 10 * self.period_s)
         self._closed = False
         self._stopped = False
@@ -243,13 +247,26 @@ class DriveProtocol(ABC):
         self.canlog: CanLog | None = None
         self._force_frames: list[can.Message] = []
         self.disabled_confirmed: bool | None = None
+        common = ("name", "mode", "verify_every")
         for k in cfg.protocol:
-            if k not in ("name", "mode") + self.KEYS:
+            if k not in common + self.KEYS:
                 from ...errors import ConfigError
 
                 raise ConfigError(f"unknown key '{k}' for protocol {self.name}; valid: "
-                                  + ", ".join(("name", "mode") + self.KEYS),
+                                  + ", ".join(common + self.KEYS),
                                   source=cfg.source, element=f"[protocol] {k}")
+        try:
+            self.verify_every = int(cfg.protocol.get("verify_every", self.VERIFY_EVERY))
+            if self.verify_every < 0:
+                raise ValueError
+        except (TypeError, ValueError):
+            from ...errors import ConfigError
+
+            raise ConfigError(f"verify_every must be a whole number of cycles >= 0 (0: off), got "
+                              f"{cfg.protocol.get('verify_every')!r}", source=cfg.source,
+                              element="[protocol] verify_every") from None
+        #: settings re-read during the run (request sent, answer not yet seen)
+        self.watch_reads = 0
 
     # -- helpers for subclasses ------------------------------------------------
     def drive_label(self, node_id: int) -> str:
@@ -354,7 +371,7 @@ class DriveProtocol(ABC):
                         f"{why}: " + "; ".join(bad))
                 time.sleep(0.002)
             self.armed = True
-            self._last_cycle = time.perf_counter()
+            self._last_cycle = self._cycle_end = time.perf_counter()
             self._arming = False
         except Exception as e:
             self._arming = False
@@ -368,10 +385,17 @@ class DriveProtocol(ABC):
     FIRST_CYCLE_GRACE_S = 5.0
 
     def _loop_alive(self) -> bool:
+        """The heartbeat's liveness gate: the control loop is alive while it waits for
+        the drives inside a cycle (bounded by ``feedback_timeout_s``: a slow drive or
+        emulator is not a stalled master) and for ``stall_timeout_s`` after a cycle
+        ended (``FIRST_CYCLE_GRACE_S`` before the first one)."""
         if self._arming:  # SDO configuration may take longer than the stall timeout
             return True
+        now = time.perf_counter()
+        if self._in_cycle:
+            return now - self._last_cycle < self.cfg.feedback_timeout_s + self.stall_timeout_s
         limit = self.stall_timeout_s if self._cycles else self.FIRST_CYCLE_GRACE_S
-        return (time.perf_counter() - self._last_cycle) < limit
+        return (now - self._cycle_end) < limit
 
     def cycle(self, targets: np.ndarray) -> Feedback:
         """One step: write targets (SI, config order), trigger, wait for feedback."""
@@ -379,6 +403,7 @@ class DriveProtocol(ABC):
             raise HILError("drives are not armed")
         self._last_cycle = time.perf_counter()
         self._cycles += 1
+        self._in_cycle = True
         try:
             if self.fault is not None:
                 raise HILError(self.fault)
@@ -393,6 +418,9 @@ class DriveProtocol(ABC):
                     f"no feedback within {self.cfg.feedback_timeout_s * 1e3:.0f} ms from "
                     + ", ".join(self.drive_label(n) for n in missing))
             fb = self._feedback()
+            if self.verify_every and self._cycles % self.verify_every == 0:
+                self._watch_settings()  # a request only; its answer is checked on receipt
+                self.watch_reads += 1
             self._supervise(fb)
             if self.fault is not None:
                 raise HILError(self.fault)
@@ -408,6 +436,9 @@ class DriveProtocol(ABC):
         except HILError as e:
             self.safe_stop(str(e))
             raise
+        finally:
+            self._cycle_end = time.perf_counter()
+            self._in_cycle = False
 
     def set_period(self, period_s: float) -> None:
         """Tell the drives the cycle period (s) (before the first cycle, or if it changes)."""
@@ -526,6 +557,13 @@ class DriveProtocol(ABC):
 
     def _check_heartbeats(self) -> None:
         """Latch a fault for drives whose heartbeat is overdue (default: none)."""
+
+    def _watch_settings(self) -> None:
+        """Send the read request of the next arm-time setting (round robin over drives
+        and settings) without waiting; the receive thread compares the answer with what
+        was written and latches a fault naming drive, object and values when it differs
+        (a limit or mode changed by a foreign node, even if that frame was missed).
+        Default: nothing to re-read."""
 
     @abstractmethod
     def _set_period(self, period_s: float) -> None: ...

@@ -222,6 +222,9 @@ class CiA402Protocol(DriveProtocol):
         self.network: canopen.Network | None = None
         self.nodes: list[canopen.RemoteNode] = []
         self._nmt_started = False
+        self._watch_list: list[tuple[int, int, int, int]] = []  # (drive, index, sub, value)
+        self._watch_i = 0
+        self._watch_pending: tuple[int, int, int, int] | None = None
 
     # -- ids -----------------------------------------------------------------
     def is_known_id(self, arbitration_id: int) -> bool:
@@ -258,6 +261,7 @@ class CiA402Protocol(DriveProtocol):
             self.network.subscribe(ids.heartbeat(d.node_id), self._on_heartbeat)
             self.network.subscribe(ids.tpdo(1, d.node_id), self._on_tpdo1)
             self.network.subscribe(ids.tpdo(2, d.node_id), self._on_tpdo2)
+            self.network.subscribe(ids.sdo_tx(d.node_id), self._on_watch_answer)
             self.nodes.append(node)
         del od_cache
         od = self.nodes[0].object_dictionary
@@ -405,6 +409,54 @@ class CiA402Protocol(DriveProtocol):
         bad = self.read_back()
         if bad:
             raise HILError("drive settings differ from what was written: " + "; ".join(bad))
+        self._watch_list = [(i, ids.MODES_DISPLAY if index == ids.MODES_OF_OPERATION else index,
+                             sub or 0, value)
+                            for i in range(self.n) for index, sub, value in self.settings(i)
+                            if index in self.VERIFIED]
+        self._watch_i = 0
+        self._watch_pending = None
+
+    def _watch_settings(self) -> None:
+        if not self._watch_list:
+            return
+        item = self._watch_list[self._watch_i % len(self._watch_list)]
+        self._watch_i += 1
+        i, index, sub, _ = item
+        self._watch_pending = item
+        # expedited upload request (CiA 301): 0x40, index (LE), subindex, 4 reserved bytes
+        self.bus.send(can.Message(arbitration_id=ids.sdo_rx(self.node_ids[i]), is_extended_id=False,
+                                  data=bytes((0x40, index & 0xFF, index >> 8, sub, 0, 0, 0, 0))))
+
+    def _on_watch_answer(self, can_id, data, timestamp) -> None:
+        """Receive thread: the answer to :meth:`_watch_settings` (canopen's own SDO client
+        sees it too and drops it as stale before its next request)."""
+        item = self._watch_pending
+        if item is None or len(data) < 8:
+            return
+        i, index, sub, value = item
+        if ids.node_of(can_id) != self.node_ids[i] or data[1] | (data[2] << 8) != index or data[3] != sub:
+            return
+        self._watch_pending = None
+        label = f"{self.drive_label(self.node_ids[i])}: 0x{index:04X}{f':{sub}' if sub else ''}"
+        cmd = data[0]
+        if cmd == 0x80:
+            code = int.from_bytes(bytes(data[4:8]), "little")
+            self.latch_fault(f"drive setting re-read during the run failed: {label} aborted "
+                             f"(code 0x{code:08X})")
+            return
+        if cmd & 0xE2 != 0x42:  # not an expedited upload response: nothing to compare
+            return
+        var = self.nodes[i].object_dictionary[index]
+        if sub or isinstance(var, (canopen.objectdictionary.ODRecord, canopen.objectdictionary.ODArray)):
+            var = var[sub]
+        n = 4 - ((cmd >> 2) & 3) if cmd & 1 else max(1, min(4, len(var) // 8))
+        try:
+            got = var.decode_raw(bytes(data[4:4 + n]))
+        except Exception:  # noqa: BLE001 - a malformed answer is a difference too
+            got = bytes(data[4:4 + n]).hex()
+        if got != value:
+            self.latch_fault(f"drive setting changed during the run: {label} reads {got}, wrote {value} "
+                             "(another node or tool changed it; its frame may have been missed)")
 
     def stop_frames(self) -> list[can.Message]:
         out = []

@@ -111,6 +111,8 @@ class ODriveProtocol(DriveProtocol):
         self._notifier: can.Notifier | None = None
         self._closed_loop = False
         self._last_feed = 0.0
+        self._watch_i = 0
+        self._watch_node: int | None = None  # node whose watchdog read is outstanding
 
     def is_known_id(self, arbitration_id: int) -> bool:
         return arbitration_id in self._known
@@ -168,7 +170,14 @@ class ODriveProtocol(DriveProtocol):
             self.versions[node] = self.msg["Get_Version"].decode(msg.data, decode_choices=False)
         elif "TxSdo" in self.msg and cmd == self.msg["TxSdo"].frame_id:
             d = self.msg["TxSdo"].decode(msg.data, decode_choices=False)
-            self.sdo_replies[(node, int(d["Endpoint_ID"]))] = float(d["Value"])
+            ep, value = int(d["Endpoint_ID"]), float(d["Value"])
+            self.sdo_replies[(node, ep)] = value
+            if node == self._watch_node and ep == self.watchdog_ep:
+                self._watch_node = None
+                if abs(value - self.consumer_s) > 1e-6 * max(1.0, self.consumer_s):
+                    self.latch_fault(f"drive setting changed during the run: ODrive {self.drive_label(node)}: "
+                                     f"command watchdog (endpoint {ep}) reads {value:g} s, wrote "
+                                     f"{self.consumer_s:g} s (another node or tool changed it)")
         elif cmd == self.msg["Get_Encoder_Estimates"].frame_id:
             d = self.msg["Get_Encoder_Estimates"].decode(msg.data, decode_choices=False)
             self._pos[i] = d["Pos_Estimate"] * TWO_PI
@@ -274,6 +283,15 @@ class ODriveProtocol(DriveProtocol):
             raise HILTimeoutError("no encoder estimate from " + ", ".join(self.drive_label(k) for k in missing))
         return self._feedback()
 
+    def _watch_settings(self) -> None:
+        """Read the next axis' command watchdog back (RxSdo read; the TxSdo answer is
+        compared in the receive thread). CAN Simple cannot read Set_Limits back."""
+        k = self.node_ids[self._watch_i % self.n]
+        self._watch_i += 1
+        self._watch_node = k
+        self.bus.send(self._frame("RxSdo", k, {"Opcode": 0, "Endpoint_ID": self.watchdog_ep, "Reserved": 0,
+                                               "Value": 0.0}))
+
     def _check_heartbeats(self) -> None:
         age = time.perf_counter() - self._hb_seen
         for k, a in zip(self.node_ids, age):
@@ -289,6 +307,14 @@ class ODriveProtocol(DriveProtocol):
     def _disable(self) -> None:
         for k in self.node_ids:
             self.bus.send(self._frame("Set_Axis_State", k, {"Axis_Requested_State": IDLE}))
+        if self._closed_loop:
+            # the session's command watchdog goes with it (timeout 0): an axis that does
+            # not hold a watchdog refuses closed loop (the emulator; on a real ODrive keep
+            # enable_watchdog required by your firmware), so a process that later sends
+            # Set_Axis_State CLOSED_LOOP without the full arming sequence moves nothing
+            for k in self.node_ids:
+                self.bus.send(self._frame("RxSdo", k, {"Opcode": 1, "Endpoint_ID": self.watchdog_ep,
+                                                       "Reserved": 0, "Value": 0.0}))
         self._closed_loop = False
 
     def _close(self) -> None:
