@@ -97,6 +97,7 @@ class DriveEmulator:
         self.stall_end = 0.0
         self.lock = threading.RLock()
         self.cycle_log: list[float] = []
+        self._batch: list[can.Message] | None = None
 
     # -- plumbing ------------------------------------------------------------
     def subscribe(self, can_id: int, fn: Callable[[can.Message], None]) -> None:
@@ -112,8 +113,23 @@ class DriveEmulator:
                 log.exception("emulator handler for 0x%X failed", msg.arbitration_id)
 
     def send(self, msg: can.Message) -> None:
-        if not self.silent:
+        if self.silent:
+            return
+        if self._batch is not None:  # inside cycle(): sent as one burst at its end
+            self._batch.append(msg)
+        else:
             self.bus.send(msg)
+
+    def _flush_batch(self) -> None:
+        out, self._batch = self._batch, None
+        if not out or self.silent:
+            return
+        many = getattr(self.bus, "send_many", None)
+        if many is not None:
+            many(out)
+        else:
+            for m in out:
+                self.bus.send(m)
 
     def start(self) -> "DriveEmulator":
         emu = self.cfg.emulator
@@ -260,9 +276,13 @@ class DriveEmulator:
             t = self.t0 + self.n_steps * h
             self.plant.do_step(t, h)
             self.n_steps += 1
-            for n in self.nodes:
-                pos, vel = self.axis_state(n.drive)
-                n.publish(pos, vel)
+            self._batch = []  # every node's feedback in one burst (one system call on uds)
+            try:
+                for n in self.nodes:
+                    pos, vel = self.axis_state(n.drive)
+                    n.publish(pos, vel)
+            finally:
+                self._flush_batch()
             self.cycle_log.append(time.perf_counter() - t_wall)
 
     def request_reset(self) -> None:
