@@ -14,6 +14,7 @@ import time
 
 import can
 import canopen
+from canopen.sdo.exceptions import SdoError
 import numpy as np
 import pytest
 
@@ -78,8 +79,9 @@ def test_sdo_clamp_change_during_run_safe_stops_naming_the_frame(session):
     net.add_node(node)
     try:
         node.sdo[ids.MAX_PROFILE_VELOCITY].raw = int(6.0 * 524288 / (2 * np.pi))
-    except canopen.SdoError:
-        pass  # the write itself reached the drive; the master's reaction is the claim
+    except SdoError:
+        pass  # the write itself reached the drive (its answer may cross the master's periodic
+        # read-back answer on the same SDO channel); the master's reaction is the claim
     finally:
         net.notifier.stop(0.5)
         net.bus = None
@@ -110,9 +112,7 @@ def test_measured_overspeed_safe_stops(session):
     s = session()
     s.step()
     lim = float(s.p.limits.speed[4])
-    node = s.emu.node(11)
-    od = node.od[ids.MAX_PROFILE_VELOCITY]
-    node.node.data_store[ids.MAX_PROFILE_VELOCITY] = {0: od.encode_raw(int(10 * lim * 524288 / (2 * np.pi)))}
+    s.emu.node(11).set_object(ids.MAX_PROFILE_VELOCITY, 0, int(10 * lim * 524288 / (2 * np.pi)))
     target = np.zeros(10)
     target[4] = 1.3 * lim  # bypasses the adapter's saturation, like a foreign RPDO would
     with pytest.raises(HILError, match=r"node 11 \(shoulder\): measured speed .* above its limit "
@@ -150,7 +150,7 @@ def test_spoofed_heartbeat_and_enable_without_master_keeps_drives_disabled(tmp_p
                 for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION):
                     try:
                         node.sdo[ids.CONTROLWORD].raw = int(cw)
-                    except canopen.SdoError:
+                    except SdoError:
                         pass
         finally:
             net.notifier.stop(0.5)

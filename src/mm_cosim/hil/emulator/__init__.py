@@ -318,6 +318,7 @@ class DriveEmulator:
             node.report_override[int(index)] = float(value)
         else:
             node.report_override[(index, subindex)] = int(value)
+            node._cache.clear()
 
     def inject_bus_error(self, error_class: int = 0x40) -> None:
         """Put an error frame (SocketCAN error class bits, default bus-off) on the bus."""

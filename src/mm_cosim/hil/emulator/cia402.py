@@ -89,6 +89,22 @@ class CiA402DriveNode:
         self.report_override: dict[tuple[int, int], int] = {}
         self.node.add_write_callback(self._on_write)
         self.node.add_read_callback(self._on_read)
+        #: decoded parameters the cycle reads (mode, limits, mapping, cycle period), cleared
+        #: after every object write (SDO server or :meth:`set_object`) and reset
+        self._cache: dict[tuple[int, int], float] = {}
+        store = self.node.set_data
+
+        def set_data(*a, **kw):  # the SDO server stores through here, after _on_write
+            try:
+                return store(*a, **kw)
+            finally:
+                self._cache.clear()
+        self.node.set_data = set_data
+
+    def set_object(self, index: int, sub: int, value) -> None:
+        """Write an object inside the drive (no bus frame): a test or demo changing a
+        setting behind the master's back."""
+        self.node.set_data(index, sub, self._var(index, sub).encode_raw(value), check_writable=False)
 
     # -- wiring ----------------------------------------------------------------
     def attach(self) -> None:
@@ -117,6 +133,7 @@ class CiA402DriveNode:
             self.last_master_hb = None
             self._refused = False
             self._rpdo_map = self._tpdo_maps = None
+            self._cache.clear()
         self.node.nmt.stop_heartbeat()
         if self is self.host.nodes[-1]:
             # the last node of the broadcast restarts the plant now (no heartbeat is
@@ -145,13 +162,22 @@ class CiA402DriveNode:
         return obj if isinstance(obj, ODVariable) else obj[sub]
 
     def _u32(self, index: int, sub: int = 0) -> int:
-        try:
-            return int(self._var(index, sub).decode_raw(self.node.get_data(index, sub)))
-        except Exception:
-            return 0
+        key = (index, sub)
+        v = self._cache.get(key)
+        if v is None:
+            try:
+                v = int(self._var(index, sub).decode_raw(self.node.get_data(index, sub)))
+            except Exception:
+                return 0
+            self._cache[key] = v
+        return v
 
     def _param(self, index: int) -> float:
-        return float(self.od[index].decode_raw(self.node.get_data(index, 0)))
+        key = (index, -1)
+        v = self._cache.get(key)
+        if v is None:
+            v = self._cache[key] = float(self.od[index].decode_raw(self.node.get_data(index, 0)))
+        return v
 
     # -- SDO callbacks -----------------------------------------------------------
     def _on_read(self, index, subindex, od):
@@ -234,6 +260,7 @@ class CiA402DriveNode:
             self.trip_time = time.time()
             self.trip_reason = f"fault 0x{code:04X}"
             self.node.data_store.setdefault(ids.ERROR_CODE, {})[0] = self.od[ids.ERROR_CODE].encode_raw(code)
+            self._cache.clear()
         self._emcy(code)
 
     # -- state machine -------------------------------------------------------------
@@ -323,7 +350,7 @@ class CiA402DriveNode:
             self.host.cycle(period_us / 1e6 if period_us else None)
 
     def _mode(self) -> int:
-        return int(self.od[ids.MODES_OF_OPERATION].decode_raw(self.node.get_data(ids.MODES_OF_OPERATION, 0)))
+        return self._u32(ids.MODES_OF_OPERATION, 0)
 
     def plant_command(self, pos: float, vel: float, h: float) -> float:
         """SI command for the plant this step (drive frame)."""
