@@ -172,38 +172,3 @@ def test_remote_interface_still_selectable(tmp_path):
     finally:
         p.free()
         emu.stop()
-
-
-def test_send_many_is_one_datagram_per_frame_in_order():
-    """A burst (``send_many``: one sendmmsg call) arrives as the same frames, in order,
-    each its own datagram, from a client to the server and from the server to a client."""
-    ch = _uds_channel()
-    srv = UnixSocketBus(channel=ch, serve=True)
-    a = UnixSocketBus(channel=ch)
-    frames = [can.Message(arbitration_id=0x200 + k, data=bytes(range(k % 9)), is_extended_id=False)
-              for k in range(1, 12)]
-    frames.append(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
-    frames.append(can.Message(arbitration_id=0x1F, is_remote_frame=True, dlc=8, is_extended_id=False))
-    try:
-        _pump(srv, 0.1)
-        a.send_many(frames)
-        got = []
-        t_end = time.monotonic() + 20  # hang guard
-        while len(got) < len(frames) and time.monotonic() < t_end:
-            m = srv.recv(0.05)
-            if m is not None:
-                got.append(m)
-        assert [(m.arbitration_id, bytes(m.data), m.is_remote_frame, m.dlc) for m in got] == \
-               [(m.arbitration_id, bytes(m.data), m.is_remote_frame, m.dlc) for m in frames]
-        srv.send_many(frames[:5])
-        back = []
-        t_end = time.monotonic() + 20
-        while len(back) < 5 and time.monotonic() < t_end:
-            m = a.recv(0.05)
-            if m is not None:
-                back.append(m)
-        assert [m.arbitration_id for m in back] == [m.arbitration_id for m in frames[:5]]
-        assert a.recv(0.05) is None  # nothing duplicated
-    finally:
-        a.shutdown()
-        srv.shutdown()

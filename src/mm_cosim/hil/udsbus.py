@@ -19,10 +19,7 @@ by one member reaches every other member (not its sender), like a CAN bus.
   or an absolute path.
 
 Sending is lock-free (one ``send`` system call per frame, atomic for a datagram): it
-may be called from any thread, and from a signal handler. :meth:`UnixSocketBus.send_many`
-hands several frames (still one datagram each) to the kernel in one ``sendmmsg`` call:
-one system call and one wake-up of the receiver per burst instead of one per frame (on
-a loaded machine each wake-up costs the sender 0.1-0.3 ms).
+may be called from any thread, and from a signal handler.
 """
 from __future__ import annotations
 
@@ -39,61 +36,6 @@ from pathlib import Path
 import can
 
 log = logging.getLogger(__name__)
-
-
-def _make_sendmmsg():
-    """``sendmmsg(fd, packets, flags) -> n sent`` through libc (Linux), else None."""
-    import ctypes
-    import ctypes.util
-
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        fn = libc.sendmmsg
-    except (OSError, AttributeError):
-        return None
-
-    class IOVec(ctypes.Structure):
-        _fields_ = [("iov_base", ctypes.c_void_p), ("iov_len", ctypes.c_size_t)]
-
-    class MsgHdr(ctypes.Structure):
-        _fields_ = [("msg_name", ctypes.c_void_p), ("msg_namelen", ctypes.c_uint32),
-                    ("msg_iov", ctypes.POINTER(IOVec)), ("msg_iovlen", ctypes.c_size_t),
-                    ("msg_control", ctypes.c_void_p), ("msg_controllen", ctypes.c_size_t),
-                    ("msg_flags", ctypes.c_int)]
-
-    class MMsgHdr(ctypes.Structure):
-        _fields_ = [("msg_hdr", MsgHdr), ("msg_len", ctypes.c_uint)]
-
-    fn.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int]
-    fn.restype = ctypes.c_int  # ctypes releases the GIL during the call
-
-    def sendmmsg(fd: int, packets: list[bytes], flags: int = 0) -> int:
-        n = len(packets)
-        bufs = [ctypes.create_string_buffer(p, len(p)) for p in packets]
-        iov = (IOVec * n)(*[IOVec(ctypes.cast(b, ctypes.c_void_p), len(p)) for b, p in zip(bufs, packets)])
-        vec = (MMsgHdr * n)()
-        for i in range(n):
-            vec[i].msg_hdr.msg_iov = ctypes.pointer(iov[i])
-            vec[i].msg_hdr.msg_iovlen = 1
-        done = 0
-        while done < n:
-            r = fn(fd, ctypes.addressof(vec) + done * ctypes.sizeof(MMsgHdr), n - done, flags)
-            if r < 0:
-                e = ctypes.get_errno()
-                if e == errno.EINTR:
-                    continue
-                if done:
-                    return done
-                raise OSError(e, os.strerror(e))
-            if r == 0:
-                break
-            done += r
-        return done
-
-    return sendmmsg
-
-
-_sendmmsg = _make_sendmmsg() if hasattr(socket, "AF_UNIX") else None
 
 #: timestamp (f64, CLOCK_MONOTONIC s), arbitration id (u32), flags (u8), dlc (u8), then data
 HEADER = struct.Struct("<dIBB")
@@ -279,55 +221,6 @@ class UnixSocketBus(can.BusABC):
             self._sock.send(pkt)
         except OSError as e:
             raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
-
-    def send_many(self, msgs) -> None:
-        """Send frames in order, one datagram each, in one system call (``sendmmsg``)
-        where available; same semantics as calling :meth:`send` for each."""
-        now = time.monotonic()
-        pkts = [pack(m, now) for m in msgs]
-        if not pkts:
-            return
-        if self.serve:
-            for c in self._clients:
-                self._send_pkts(c, pkts, socket.MSG_DONTWAIT)
-            return
-        try:
-            self._send_pkts(self._sock, pkts, 0)
-        except OSError as e:
-            raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
-
-    def _send_pkts(self, sock: socket.socket, pkts: list[bytes], flags: int) -> None:
-        if _sendmmsg is None or len(pkts) == 1:
-            for p in pkts:
-                if self.serve:
-                    self._fanout_one(sock, p)
-                else:
-                    sock.send(p, flags)
-            return
-        try:
-            n = _sendmmsg(sock.fileno(), pkts, flags)
-        except BlockingIOError:
-            n = 0
-        except OSError as e:
-            if not self.serve:
-                raise
-            if e.errno not in (errno.EPIPE, errno.ECONNRESET, errno.EBADF, errno.EAGAIN):
-                log.warning("uds bus %s: client send failed: %s", self.path, e)
-            return
-        if self.serve:
-            self.dropped += len(pkts) - n  # the client does not read: its queue overran
-        elif n < len(pkts):
-            for p in pkts[n:]:
-                sock.send(p)
-
-    def _fanout_one(self, c: socket.socket, pkt: bytes) -> None:
-        try:
-            c.send(pkt, socket.MSG_DONTWAIT)
-        except BlockingIOError:
-            self.dropped += 1
-        except OSError as e:
-            if e.errno not in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
-                log.warning("uds bus %s: client send failed: %s", self.path, e)
 
     def _fanout(self, pkt: bytes, origin) -> None:
         for c in self._clients:

@@ -97,7 +97,6 @@ class DriveEmulator:
         self.stall_end = 0.0
         self.lock = threading.RLock()
         self.cycle_log: list[float] = []
-        self._batch: list[can.Message] | None = None
 
     # -- plumbing ------------------------------------------------------------
     def subscribe(self, can_id: int, fn: Callable[[can.Message], None]) -> None:
@@ -113,23 +112,8 @@ class DriveEmulator:
                 log.exception("emulator handler for 0x%X failed", msg.arbitration_id)
 
     def send(self, msg: can.Message) -> None:
-        if self.silent:
-            return
-        if self._batch is not None:  # inside cycle(): sent as one burst at its end
-            self._batch.append(msg)
-        else:
+        if not self.silent:
             self.bus.send(msg)
-
-    def _flush_batch(self) -> None:
-        out, self._batch = self._batch, None
-        if not out or self.silent:
-            return
-        many = getattr(self.bus, "send_many", None)
-        if many is not None:
-            many(out)
-        else:
-            for m in out:
-                self.bus.send(m)
 
     def start(self) -> "DriveEmulator":
         emu = self.cfg.emulator
@@ -276,13 +260,9 @@ class DriveEmulator:
             t = self.t0 + self.n_steps * h
             self.plant.do_step(t, h)
             self.n_steps += 1
-            self._batch = []  # every node's feedback in one burst (one system call on uds)
-            try:
-                for n in self.nodes:
-                    pos, vel = self.axis_state(n.drive)
-                    n.publish(pos, vel)
-            finally:
-                self._flush_batch()
+            for n in self.nodes:
+                pos, vel = self.axis_state(n.drive)
+                n.publish(pos, vel)
             self.cycle_log.append(time.perf_counter() - t_wall)
 
     def request_reset(self) -> None:

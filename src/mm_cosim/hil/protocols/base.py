@@ -112,34 +112,6 @@ class TappedBus(can.BusABC):
         if self.canlog is not None:
             self.canlog.record(msg, ts, False)
 
-    def send_many(self, msgs) -> None:
-        """Send frames in order; one system call for the burst when the inner bus has
-        ``send_many`` (the uds link: one wake-up of the receiver instead of one per frame)."""
-        msgs = list(msgs)
-        many = getattr(self.inner, "send_many", None)
-        ts = self.clock.now()
-        if many is None:
-            for m in msgs:
-                self.send(m)
-            return
-        try:
-            if self._slock is None:
-                many(msgs)
-            else:
-                with self._slock:
-                    many(msgs)
-        except (can.CanError, OSError):
-            raise
-        except Exception:  # noqa: BLE001 - a broken burst path must not block a stop sequence
-            log.exception("burst send failed; sending frame by frame")
-            for m in msgs:
-                self.send(m)
-            return
-        self.sent += len(msgs)
-        if self.canlog is not None:
-            for m in msgs:
-                self.canlog.record(m, ts, False)
-
     def force_send(self, msgs) -> int:
         """Send frames bypassing every lock (signal handler, second Ctrl-C); never raises.
         Returns the number of frames handed to the bus."""

@@ -225,7 +225,6 @@ class CiA402Protocol(DriveProtocol):
         self._watch_list: list[tuple[int, int, int, int]] = []  # (drive, index, sub, value)
         self._watch_i = 0
         self._watch_pending: tuple[int, int, int, int] | None = None
-        self._rpdo_out: list[can.Message] = []  # RPDOs of this cycle, sent with the SYNC
 
     # -- ids -----------------------------------------------------------------
     def is_known_id(self, arbitration_id: int) -> bool:
@@ -515,15 +514,12 @@ class CiA402Protocol(DriveProtocol):
         counts = np.clip(counts, lo, hi)
         with self._cond:
             self._rx[:] = False
-        enc, cw = self._rpdo.encode, self._cw
-        # sent with the SYNC as one burst by _trigger_and_wait (one system call on uds)
-        self._rpdo_out = [can.Message(arbitration_id=ids.rpdo(1, k), data=enc((cw, c)), is_extended_id=False)
-                          for k, c in zip(self.node_ids, counts)]
+        send, enc, cw = self.bus.send, self._rpdo.encode, self._cw
+        for k, c in zip(self.node_ids, counts):
+            send(can.Message(arbitration_id=ids.rpdo(1, k), data=enc((cw, c)), is_extended_id=False))
 
     def _trigger_and_wait(self, timeout: float) -> list[int]:
-        out, self._rpdo_out = self._rpdo_out, []
-        out.append(can.Message(arbitration_id=ids.SYNC, data=b"", is_extended_id=False))
-        self.bus.send_many(out)
+        self.bus.send(can.Message(arbitration_id=ids.SYNC, data=b"", is_extended_id=False))
         with self._cond:
             if not self._cond.wait_for(lambda: self._rx.all(), timeout):
                 return [k for k, r in zip(self.node_ids, self._rx.all(axis=1)) if not r]

@@ -254,17 +254,17 @@ class ODriveProtocol(DriveProtocol):
     def _write(self, targets: np.ndarray) -> None:
         with self._cond:
             self._rx[:] = False
+        send = self.bus.send
         turns = targets / TWO_PI
-        if self.velocity_mode:
-            out = [self._frame("Set_Input_Vel", k, {"Input_Vel": float(v), "Input_Torque_FF": 0.0})
-                   for k, v in zip(self.node_ids, turns)]
-        else:
-            out = [self._frame("Set_Input_Torque", k, {"Input_Torque": float(t)})
-                   for k, t in zip(self.node_ids, targets)]
-        self.bus.send_many(out)  # one burst (one system call on uds)
+        for k, v, t in zip(self.node_ids, turns, targets):
+            if self.velocity_mode:
+                send(self._frame("Set_Input_Vel", k, {"Input_Vel": float(v), "Input_Torque_FF": 0.0}))
+            else:
+                send(self._frame("Set_Input_Torque", k, {"Input_Torque": float(t)}))
 
     def _trigger_and_wait(self, timeout: float) -> list[int]:
-        self.bus.send_many([self._frame("Get_Encoder_Estimates", k, remote=True) for k in self.node_ids])
+        for k in self.node_ids:
+            self.bus.send(self._frame("Get_Encoder_Estimates", k, remote=True))
         with self._cond:
             if not self._cond.wait_for(lambda: self._rx.all(), timeout):
                 return [k for k, r in zip(self.node_ids, self._rx) if not r]
