@@ -4,6 +4,7 @@
     python bench/bench_hil.py --duration 60   # the issue's 60 s run
     python bench/bench_hil.py --pin 1         # pin the process to CPU 1
     python bench/bench_hil.py --s3 --duration 60   # S3 eight over the uds link (issue 15)
+    python bench/bench_hil.py --s3 --duration 60 --rt-priority 0 --rt-priority 20   # and under SCHED_FIFO
     python bench/bench_hil.py --storm 30      # signal storm: 30 runs, SIGINT/SIGTERM
 
 Prints, measured in the same run:
@@ -268,8 +269,11 @@ def link_round_trip(n: int = 2000) -> np.ndarray:
     return rt
 
 
-def _bench_config(workdir: Path, channel: str, wheels_only: bool = False, plant: str = "jr2") -> Path:
+def _bench_config(workdir: Path, channel: str, wheels_only: bool = False, plant: str = "jr2",
+                  rt_priority: int = 0) -> Path:
     text = storm_config(workdir, channel).read_text()
+    if rt_priority:
+        text = text.replace("[session]\n", f"[session]\nrt_priority = {rt_priority}\n", 1)
     text = text.replace('deadline_policy = "warn"', 'deadline_policy = "warn"').replace(
         "feedback_timeout_ms = 500", "feedback_timeout_ms = 200")
     if plant == "dev":
@@ -284,11 +288,13 @@ def _bench_config(workdir: Path, channel: str, wheels_only: bool = False, plant:
     return path
 
 
-def _emulator(cfg_path: Path):
+def _emulator(cfg_path: Path, rt_priority: int = 0):
     import subprocess
 
-    proc = subprocess.Popen([sys.executable, "-m", "mm_cosim.cli.main", "emulate-drives", str(cfg_path)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    cmd = [sys.executable, "-m", "mm_cosim.cli.main", "emulate-drives", str(cfg_path)]
+    if rt_priority:
+        cmd += ["--rt-priority", str(rt_priority)]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     line = proc.stdout.readline()
     if "emulating" not in line:
         proc.kill()
@@ -296,17 +302,26 @@ def _emulator(cfg_path: Path):
     return proc
 
 
-def s3_variant(workdir: Path, rate: float, duration: float, plant: str) -> dict:
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc)."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def s3_variant(workdir: Path, rate: float, duration: float, plant: str, rt_priority: int = 0) -> dict:
     """S3 eight through the CLI (``mm-cosim run ... --hil``), emulator in its own process."""
     import json
     import signal as _signal
     import subprocess
 
     h = 1.0 / rate
-    ch = f"bench-s3-{os.getpid()}-{int(rate)}"
-    cfg = _bench_config(workdir, ch, plant=plant)
-    emu = _emulator(cfg)
-    out: dict = {"rate_hz": rate, "drives": 10}
+    ch = f"bench-s3-{os.getpid()}-{int(rate)}-{rt_priority}"
+    cfg = _bench_config(workdir, ch, plant=plant, rt_priority=rt_priority)
+    emu = _emulator(cfg, rt_priority)
+    out: dict = {"rate_hz": rate, "drives": 10, "rt": rt_priority}
     try:
         for paced in (True, False):
             od = workdir / f"s3-{int(rate)}-{'paced' if paced else 'unpaced'}"
@@ -315,14 +330,18 @@ def s3_variant(workdir: Path, rate: float, duration: float, plant: str) -> dict:
                    "--hil", str(cfg), "--out", str(od)]
             if not paced:
                 cmd.append("--no-real-time")
+            c0 = _cpu_s(emu.pid)
             r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+            emu_cpu = _cpu_s(emu.pid) - c0
             man = json.loads((od / "manifest.json").read_text())
             st = man.get("hil", {}).get("plant", {})
             if paced:
                 out.update(status=man["status"], steps=st.get("steps"), misses=st.get("deadline_misses"),
                            late_p50=st.get("lateness_p50_s"), late_p99=st.get("lateness_p99_s"),
                            bus_p50=st.get("bus_p50_s"), bus_p99=st.get("bus_p99_s"),
-                           real_time=st.get("real_time"), rc=r.returncode)
+                           real_time=st.get("real_time"), rc=r.returncode,
+                           compute_adapter=st.get("compute_p50_s"),
+                           emu_cpu=emu_cpu / max(1, st.get("steps") or 1))
             else:
                 per = man["loop_time_s"] / max(1, man["steps_done"])
                 out.update(cycle_unpaced=per, compute_master=per - (st.get("bus_p50_s") or 0.0))
@@ -332,7 +351,7 @@ def s3_variant(workdir: Path, rate: float, duration: float, plant: str) -> dict:
     return out
 
 
-def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0) -> dict:
+def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, rt_priority: int = 0) -> dict:
     """500 Hz, the 4 wheel drives only: the protocol and pacer directly (the S3 adapter
     needs the 6 joint drives too), commands = the S3 eight's wheel speeds shape (sines)."""
     import signal as _signal
@@ -343,15 +362,20 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0) 
     from mm_cosim.hil.protocols import get_protocol
 
     h = 1.0 / rate
-    ch = f"bench-w-{os.getpid()}"
+    ch = f"bench-w-{os.getpid()}-{rt_priority}"
     cfg_path = _bench_config(workdir, ch, wheels_only=True, plant=plant)
-    emu = _emulator(cfg_path)
+    emu = _emulator(cfg_path, rt_priority)
+    if rt_priority:
+        from mm_cosim.cosim.pacing import set_realtime_priority
+
+        set_realtime_priority(rt_priority)
     cfg = load_config(cfg_path)
     bus = open_bus(cfg)
     proto = get_protocol("cia402")(cfg, bus, period_s=h, limits=None)
     n = int(duration * rate)
     comp = np.empty(n)
     busrt = np.empty(n)
+    c0 = _cpu_s(emu.pid)
     try:
         proto.open()
         proto.arm()
@@ -366,38 +390,44 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0) 
             busrt[k] = fb.bus_s
             comp[k] = time.perf_counter() - t0 - fb.bus_s
     finally:
+        emu_cpu = _cpu_s(emu.pid) - c0
         proto.shutdown()
         bus.shutdown()
         emu.send_signal(_signal.SIGTERM)
         emu.wait(10)
+        if rt_priority:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     lat = np.asarray(pacer.log.lateness)
     return {"rate_hz": rate, "drives": 4, "steps": n, "misses": int(np.sum(lat > h)),
             "late_p50": float(np.percentile(lat, 50)), "late_p99": float(np.percentile(lat, 99)),
             "bus_p50": float(np.percentile(busrt, 50)), "bus_p99": float(np.percentile(busrt, 99)),
-            "compute_master": float(np.percentile(comp, 50))}
+            "compute_master": float(np.percentile(comp, 50)), "rt": rt_priority, "emu_cpu": emu_cpu / n}
 
 
 def _us(v) -> str:
     return "-" if v is None else f"{v * 1e6:.0f} us"
 
 
-def s3_bench(duration: float, plant: str) -> int:
+def s3_bench(duration: float, plant: str, rt_priorities=(0,), rates=("100", "250", "500")) -> int:
     import tempfile
 
     work = Path(tempfile.mkdtemp(prefix="mm-cosim-bench-hil-"))
     print(f"# HIL S3 bench: CiA 402, emulator (plant {plant}) in a separate process over the uds link; "
-          f"{duration:.0f} s per rate; {os.cpu_count()} CPUs, load average {os.getloadavg()}")
+          f"{duration:.0f} s per rate; {os.cpu_count()} CPUs, load average {os.getloadavg()}", flush=True)
     rt = link_round_trip()
     print(f"uds link, one frame there and back (2 processes): p50 {np.percentile(rt, 50) * 1e6:.0f} us, "
-          f"p99 {np.percentile(rt, 99) * 1e6:.0f} us, max {rt.max() * 1e6:.0f} us")
-    rows = [s3_variant(work, 100.0, duration, plant), s3_variant(work, 250.0, duration, plant),
-            wheels_500(work, duration, plant)]
-    print("| rate | drives | steps | misses | lateness p50 | lateness p99 | bus p50 | bus p99 | master compute/cycle |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['rate_hz']:.0f} Hz | {r['drives']} | {r.get('steps')} | {r.get('misses')} | "
-              f"{_us(r.get('late_p50'))} | {_us(r.get('late_p99'))} | {_us(r.get('bus_p50'))} | "
-              f"{_us(r.get('bus_p99'))} | {_us(r.get('compute_master'))} |")
+          f"p99 {np.percentile(rt, 99) * 1e6:.0f} us, max {rt.max() * 1e6:.0f} us", flush=True)
+    print("| rate | drives | SCHED_FIFO | steps | misses | lateness p50 | lateness p99 | bus p50 | bus p99 | "
+          "master compute/cycle | adapter compute p50 | emulator CPU/cycle | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for prio in rt_priorities:
+        for rate in rates:
+            r = (wheels_500(work, duration, plant, rt_priority=prio) if rate == "500" else
+                 s3_variant(work, float(rate), duration, plant, rt_priority=prio))
+            print(f"| {r['rate_hz']:.0f} Hz | {r['drives']} | {prio or 'off'} | {r.get('steps')} | {r.get('misses')} | "
+                  f"{_us(r.get('late_p50'))} | {_us(r.get('late_p99'))} | {_us(r.get('bus_p50'))} | "
+                  f"{_us(r.get('bus_p99'))} | {_us(r.get('compute_master'))} | {_us(r.get('compute_adapter'))} | "
+                  f"{_us(r.get('emu_cpu'))} | {os.getloadavg()[0]:.1f} |", flush=True)
     print(f"# load average after: {os.getloadavg()}")
     return 0
 
@@ -414,11 +444,15 @@ def main(argv=None) -> int:
                          "emulator in a separate process over the uds link; per-frame link round trip")
     ap.add_argument("--plant", choices=["jr2", "dev"], default="jr2",
                     help="--s3: emulator plant (jr2: Exudyn JR2; dev: kinematic dev plant)")
+    ap.add_argument("--rt-priority", type=int, action="append",
+                    help="--s3: also run master and emulator under SCHED_FIFO at this priority "
+                         "(repeatable; 0 = default scheduling; needs CAP_SYS_NICE)")
+    ap.add_argument("--rates", default="100,250,500", help="--s3: rates to run (default 100,250,500)")
     a = ap.parse_args(argv)
     if a.storm:
         return signal_storm(a.storm)
     if a.s3:
-        return s3_bench(a.duration, a.plant)
+        return s3_bench(a.duration, a.plant, tuple(a.rt_priority or (0,)), tuple(a.rates.split(",")))
     if a.pin:
         from mm_cosim.cosim.pacing import pin_cpu
 

@@ -28,6 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="plant parameter (repeatable; wins over [emulator.params])")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the emulator under SCHED_FIFO priority N (1-99; needs CAP_SYS_NICE)")
     p.add_argument("--serve", metavar="127.0.0.1:PORT",
                    help="override [emulator] serve (interface remote only)")
     add_bus(p)
@@ -76,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     # a short GIL switch interval keeps the bus threads responsive next to the plant step
     sys.setswitchinterval(0.0005)
+    if args.rt_priority:
+        from ..cosim.pacing import set_realtime_priority
+
+        set_realtime_priority(args.rt_priority)  # before the bus threads start: they inherit it
     emu = DriveEmulator(cfg, plant_params=params)
     try:
         emu.start()

@@ -34,8 +34,12 @@ DEFAULT_SPIN_S = 300e-6
 
 def auto_spin_s() -> float:
     """The spin window to use here: DEFAULT_SPIN_S when a core is free (1-min load
-    average below the CPU count), else 0 — busy-waiting on an overloaded machine makes
-    the p99 worse, not better (bench/bench_hil.py measured 0.1-0.8x of plain sleep)."""
+    average below the CPU count) or this thread runs under a real-time policy
+    (:func:`set_realtime_priority`: it is not preempted while it spins), else 0 —
+    busy-waiting on an overloaded machine makes the p99 worse, not better
+    (bench/bench_hil.py measured 0.1-0.8x of plain sleep)."""
+    if realtime_policy():
+        return DEFAULT_SPIN_S
     try:
         free = os.getloadavg()[0] < (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                                      else (os.cpu_count() or 1))
@@ -243,6 +247,39 @@ class Pacer:
         """Record the current step's bus round trip (s)."""
         if self.record and self.log.bus:
             self.log.bus[-1] = float(seconds)
+
+
+def realtime_policy() -> bool:
+    """True when the calling thread runs under SCHED_FIFO or SCHED_RR."""
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (AttributeError, OSError):
+        return False
+
+
+def set_realtime_priority(priority: int) -> str:
+    """Opt-in soft real time: run the calling thread, and every thread it starts later,
+    under SCHED_FIFO at ``priority`` (1-99; 0: leave the policy alone). Linux keeps 5 %
+    of each CPU for other tasks (``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway
+    loop cannot lock the machine. Needs CAP_SYS_NICE or an ``rtprio`` limit
+    (``/etc/security/limits.conf``); a ConfigError says so. Returns a description."""
+    priority = int(priority)
+    if priority == 0:
+        return "default scheduling"
+    if not 1 <= priority <= 99:
+        raise ConfigError(f"real-time priority must be 0 (off) or 1..99, got {priority}",
+                          element="rt_priority")
+    if not hasattr(os, "sched_setscheduler"):
+        raise ConfigError("SCHED_FIFO is not available on this system", element="rt_priority")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise ConfigError(f"not allowed to use SCHED_FIFO priority {priority}: needs CAP_SYS_NICE "
+                          "(e.g. `sudo setcap cap_sys_nice+ep $(readlink -f $(which python))`) or an "
+                          "rtprio limit in /etc/security/limits.conf", element="rt_priority") from None
+    except OSError as e:
+        raise ConfigError(f"cannot set SCHED_FIFO priority {priority}: {e}", element="rt_priority") from None
+    return f"SCHED_FIFO priority {priority}"
 
 
 def pin_cpu(cpus) -> list[int]:

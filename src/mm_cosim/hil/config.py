@@ -3,7 +3,7 @@
 A config file has these tables (see ``hil/jr2_cia402_emulated.toml`` for a full example)::
 
     [session]   component, robot, deadline_policy, max_misses, cpu_affinity, can_log,
-                feedback_timeout_ms, real_time, external_pose, speed_margin
+                feedback_timeout_ms, real_time, external_pose, speed_margin, rt_priority
     [bus]       optional; python-can's own keys, passed to ``can.Bus(**bus)``: interface,
                 channel, bitrate, ... (socketcan, pcan, kvaser, virtual, uds, remote, ...). Keys
                 it leaves out come from python-can's configuration (``CAN_INTERFACE``,
@@ -83,6 +83,8 @@ class HILConfig:
     external_pose: bool = False
     #: measured speed above the limit by more than this fraction -> safe stop
     speed_margin: float = 0.10
+    #: SCHED_FIFO priority of the master process (1-99), 0: default scheduling
+    rt_priority: int = 0
 
     @property
     def protocol_name(self) -> str:
@@ -172,7 +174,7 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
                               source=src, element=k)
     ses = raw.get("session", {})
     session_keys = ("component", "robot", "deadline_policy", "max_misses", "cpu_affinity", "can_log",
-                    "feedback_timeout_ms", "real_time", "external_pose", "speed_margin")
+                    "feedback_timeout_ms", "real_time", "external_pose", "speed_margin", "rt_priority")
     for k in ses:
         if k not in session_keys:
             raise ConfigError(f"unknown key; valid: {', '.join(session_keys)}", source=src,
@@ -257,7 +259,11 @@ def load_config(path: str | Path, *, bus_override: dict[str, Any] | None = None)
         emulator=dict(raw.get("emulator", {})),
         external_pose=_get(ses, "external_pose", bool, False, src, "session"),
         speed_margin=_get(ses, "speed_margin", float, 0.10, src, "session"),
+        rt_priority=_get(ses, "rt_priority", int, 0, src, "session"),
     )
+    if not 0 <= cfg.rt_priority <= 99:
+        raise ConfigError(f"rt_priority must be 0 (off) or a SCHED_FIFO priority 1..99, got "
+                          f"{cfg.rt_priority}", source=src, element="[session] rt_priority")
     if not 0 <= cfg.speed_margin < 10:
         raise ConfigError(f"speed_margin is a fraction (0.1 = 10 %), got {cfg.speed_margin}",
                           source=src, element="[session] speed_margin")

@@ -114,6 +114,13 @@ def make_replacement(config_path, system_description=None, *, bus=None, out_dir=
             pin_cpu(cfg.cpu_affinity)
         except ConfigError as e:
             raise ConfigError(str(e), source=cfg.source, element="[session] cpu_affinity") from e
+    if cfg.rt_priority:
+        from ..cosim.pacing import set_realtime_priority
+
+        try:  # before the adapter starts its threads: they inherit the policy
+            log.info("HIL master: %s", set_realtime_priority(cfg.rt_priority))
+        except ConfigError as e:
+            raise ConfigError(str(e), source=cfg.source, element="[session] rt_priority") from e
     part = HILParticipant(cfg, name=cfg.component, plant_class=plant_class, bus=bus,
                           log_dir=out_dir, period_s=period, master_heartbeat=master_heartbeat,
                           signals=signals)
