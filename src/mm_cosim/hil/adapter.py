@@ -277,6 +277,7 @@ class HILParticipant(Participant):
         if mode is not None and mode != self.cfg.mode:
             raise ConfigError(f"{self.name}.actuator_mode = {mode!r} but the drives run in "
                               f"{self.cfg.mode!r} mode", source=self.cfg.source, element="[protocol] mode")
+        self._freeze_gc()  # before arm: a full collection must not delay the master heartbeat
         try:
             self.proto.arm()
             self._armed = True
@@ -304,13 +305,14 @@ class HILParticipant(Participant):
         self._u_prev = np.zeros(len(self.cfg.drives))
         self._fb_prev = fb
         self._update_outputs(fb, 0.0, first=True)
-        self._freeze_gc()
 
     def _freeze_gc(self) -> None:
         """Soft real time: the loop must not pause for a full garbage collection of
-        everything loaded before it (modules, FMUs, canopen: ~80k objects, 40 ms here
-        under load). Collect once now, at arm time, and move the survivors to the
-        permanent generation (``gc.freeze``); :meth:`free` undoes it."""
+        everything loaded before it (modules, FMUs, canopen: ~80k objects, 40-170 ms here
+        under load). Collect once just before arming (the drives do not supervise the
+        master heartbeat yet: a collection holds the GIL and delays the heartbeat thread)
+        and move the survivors to the permanent generation (``gc.freeze``); :meth:`free`
+        undoes it."""
         import gc
 
         if not self._gc_frozen and gc.isenabled():
