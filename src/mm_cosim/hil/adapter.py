@@ -405,7 +405,7 @@ class HILParticipant(Participant):
             speed = self._fb_prev.velocity
             over = (np.abs(speed) >= lim.speed) & (np.sign(v) == np.sign(speed))
             v[over] = 0.0  # no torque pushing an axis beyond its speed limit
-        return v, ~np.isclose(v, u, rtol=0, atol=1e-12)
+        return v, ~(np.abs(v - u) <= 1e-12)  # NaN-safe: a NaN command counts as clamped
 
     def do_step(self, t: float, h: float) -> None:
         t_call = time.perf_counter()

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import struct
 import threading
 import time
 from pathlib import Path
@@ -58,11 +59,20 @@ class PdoLayout:
         self.index = [v.index for v in self.vars]
         self._spans = []
         off = 0
+        fmt = "<"
         for v in self.vars:
             nb = len(v) // 8
             self._spans.append((off, off + nb))
             off += nb
+            st = getattr(v, "STRUCT_TYPES", {}).get(getattr(v, "data_type", None))
+            if fmt is not None and st is not None and st.size == nb:
+                fmt += st.format.lstrip("<")
+            else:
+                fmt = None  # a type without a fixed struct layout: per variable (canopen)
         self.size = off
+        #: one precompiled struct for the whole PDO (the cyclic path: 10-20 PDOs a cycle),
+        #: the same bytes as canopen's per-variable encode_raw/decode_raw
+        self._struct = struct.Struct(fmt) if fmt is not None and self.vars else None
 
     @classmethod
     def from_od(cls, od, indexes) -> "PdoLayout":
@@ -72,9 +82,16 @@ class PdoLayout:
         data = bytes(data)
         if len(data) < self.size:
             raise ValueError(f"PDO of {len(data)} bytes, mapping needs {self.size}")
+        if self._struct is not None:
+            return list(self._struct.unpack_from(data))
         return [v.decode_raw(data[a:b]) for v, (a, b) in zip(self.vars, self._spans)]
 
     def encode(self, values) -> bytes:
+        if self._struct is not None:
+            try:
+                return self._struct.pack(*(int(x) for x in values))
+            except struct.error as e:
+                raise ValueError(f"PDO value out of range for its mapping: {e}") from None
         return b"".join(v.encode_raw(int(x)) for v, x in zip(self.vars, values))
 
 
@@ -128,6 +145,17 @@ class CiA402State(enum.Enum):
                 CiA402State.QUICK_STOP_ACTIVE: DriveState.QUICK_STOP,
                 CiA402State.FAULT_REACTION_ACTIVE: DriveState.FAULT,
                 CiA402State.FAULT: DriveState.FAULT}[self]
+
+
+_NEUTRAL: dict[int, DriveState] = {}
+
+
+def _neutral_of(statusword: int) -> DriveState:
+    """``CiA402State.from_statusword(sw).neutral``, memoised (the cyclic path)."""
+    v = _NEUTRAL.get(statusword)
+    if v is None:
+        v = _NEUTRAL[statusword] = CiA402State.from_statusword(statusword).neutral
+    return v
 
 
 class Controlword(enum.IntEnum):
@@ -526,7 +554,7 @@ class CiA402Protocol(DriveProtocol):
         return []
 
     def _feedback(self) -> Feedback:
-        states = np.array([CiA402State.from_statusword(int(s)).neutral for s in self._sw], dtype=float)
+        states = np.array([_neutral_of(int(s)) for s in self._sw], dtype=float)
         return Feedback(position=self._pos * 2 * np.pi / self._cpr,
                         velocity=self._vel * 2 * np.pi / self._cpr,
                         torque=self._trq * self._rated / 1e3, state=states)
