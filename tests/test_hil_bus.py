@@ -14,6 +14,7 @@ import time
 
 import can
 import canopen
+from canopen.sdo.exceptions import SdoError
 import numpy as np
 import pytest
 
@@ -78,8 +79,9 @@ def test_sdo_clamp_change_during_run_safe_stops_naming_the_frame(session):
     net.add_node(node)
     try:
         node.sdo[ids.MAX_PROFILE_VELOCITY].raw = int(6.0 * 524288 / (2 * np.pi))
-    except canopen.SdoError:
-        pass  # the write itself reached the drive; the master's reaction is the claim
+    except SdoError:
+        pass  # the write itself reached the drive (its answer may cross the master's periodic
+        # read-back answer on the same SDO channel); the master's reaction is the claim
     finally:
         net.notifier.stop(0.5)
         net.bus = None
@@ -110,9 +112,7 @@ def test_measured_overspeed_safe_stops(session):
     s = session()
     s.step()
     lim = float(s.p.limits.speed[4])
-    node = s.emu.node(11)
-    od = node.od[ids.MAX_PROFILE_VELOCITY]
-    node.node.data_store[ids.MAX_PROFILE_VELOCITY] = {0: od.encode_raw(int(10 * lim * 524288 / (2 * np.pi)))}
+    s.emu.node(11).set_object(ids.MAX_PROFILE_VELOCITY, 0, int(10 * lim * 524288 / (2 * np.pi)))
     target = np.zeros(10)
     target[4] = 1.3 * lim  # bypasses the adapter's saturation, like a foreign RPDO would
     with pytest.raises(HILError, match=r"node 11 \(shoulder\): measured speed .* above its limit "
@@ -150,7 +150,7 @@ def test_spoofed_heartbeat_and_enable_without_master_keeps_drives_disabled(tmp_p
                 for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION):
                     try:
                         node.sdo[ids.CONTROLWORD].raw = int(cw)
-                    except canopen.SdoError:
+                    except SdoError:
                         pass
         finally:
             net.notifier.stop(0.5)
@@ -198,3 +198,38 @@ def test_spoofed_heartbeat_and_enable_without_master_keeps_drives_disabled(tmp_p
         for b in (ebus, xbus, mbus):
             if b is not None:
                 b.shutdown()
+
+
+def test_setting_changed_during_run_is_found_by_the_periodic_read_back(session):
+    """A foreign node changed the shoulder's 0x607F clamp and the master missed that
+    frame (injected inside the drive: nothing foreign on the bus). The settings written
+    at arm are re-read round robin during the run (one object every ``verify_every``
+    cycles, answered asynchronously): the difference safe-stops naming drive and object."""
+    s = session(protocol={"verify_every": 1})
+    s.step()
+    n_objects = len(s.p.proto._watch_list)
+    assert n_objects >= 10 * 6  # every verified setting of every drive is on the round
+    s.emu.inject_report(11, ids.MAX_PROFILE_VELOCITY, 123456)
+    with pytest.raises(HILError, match=r"drive setting changed during the run: node 11 \(shoulder\): "
+                                       r"0x607F reads 123456, wrote \d+"):
+        for _ in range(3 * n_objects):  # one full round is enough; hang guard: three
+            s.step()
+    assert _all_disabled(s)
+    assert s.p.proto.watch_reads >= 1
+
+
+def test_periodic_read_back_passes_when_nothing_changed(session):
+    s = session(protocol={"verify_every": 1})
+    n_objects = len(s.p.proto._watch_list)
+    for _ in range(n_objects + 5):
+        s.step(wheels=(1, 1, 1, 1))
+    assert s.p.proto.fault is None and s.p.proto.watch_reads >= n_objects
+
+
+def test_verify_every_must_be_a_cycle_count(tmp_path):
+    from mm_cosim.errors import ConfigError
+    from mm_cosim.hil.protocols.cia402 import CiA402Protocol
+
+    cfg = _config(tmp_path, verify_every=-1)
+    with pytest.raises(ConfigError, match=r"verify_every must be a whole number of cycles"):
+        CiA402Protocol(cfg, None, period_s=0.01)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import struct
 import threading
 import time
 from pathlib import Path
@@ -58,11 +59,20 @@ class PdoLayout:
         self.index = [v.index for v in self.vars]
         self._spans = []
         off = 0
+        fmt = "<"
         for v in self.vars:
             nb = len(v) // 8
             self._spans.append((off, off + nb))
             off += nb
+            st = getattr(v, "STRUCT_TYPES", {}).get(getattr(v, "data_type", None))
+            if fmt is not None and st is not None and st.size == nb:
+                fmt += st.format.lstrip("<")
+            else:
+                fmt = None  # a type without a fixed struct layout: per variable (canopen)
         self.size = off
+        #: one precompiled struct for the whole PDO (the cyclic path: 10-20 PDOs a cycle),
+        #: the same bytes as canopen's per-variable encode_raw/decode_raw
+        self._struct = struct.Struct(fmt) if fmt is not None and self.vars else None
 
     @classmethod
     def from_od(cls, od, indexes) -> "PdoLayout":
@@ -72,9 +82,16 @@ class PdoLayout:
         data = bytes(data)
         if len(data) < self.size:
             raise ValueError(f"PDO of {len(data)} bytes, mapping needs {self.size}")
+        if self._struct is not None:
+            return list(self._struct.unpack_from(data))
         return [v.decode_raw(data[a:b]) for v, (a, b) in zip(self.vars, self._spans)]
 
     def encode(self, values) -> bytes:
+        if self._struct is not None:
+            try:
+                return self._struct.pack(*(int(x) for x in values))
+            except struct.error as e:
+                raise ValueError(f"PDO value out of range for its mapping: {e}") from None
         return b"".join(v.encode_raw(int(x)) for v, x in zip(self.vars, values))
 
 
@@ -128,6 +145,17 @@ class CiA402State(enum.Enum):
                 CiA402State.QUICK_STOP_ACTIVE: DriveState.QUICK_STOP,
                 CiA402State.FAULT_REACTION_ACTIVE: DriveState.FAULT,
                 CiA402State.FAULT: DriveState.FAULT}[self]
+
+
+_NEUTRAL: dict[int, DriveState] = {}
+
+
+def _neutral_of(statusword: int) -> DriveState:
+    """``CiA402State.from_statusword(sw).neutral``, memoised (the cyclic path)."""
+    v = _NEUTRAL.get(statusword)
+    if v is None:
+        v = _NEUTRAL[statusword] = CiA402State.from_statusword(statusword).neutral
+    return v
 
 
 class Controlword(enum.IntEnum):
@@ -222,6 +250,9 @@ class CiA402Protocol(DriveProtocol):
         self.network: canopen.Network | None = None
         self.nodes: list[canopen.RemoteNode] = []
         self._nmt_started = False
+        self._watch_list: list[tuple[int, int, int, int]] = []  # (drive, index, sub, value)
+        self._watch_i = 0
+        self._watch_pending: tuple[int, int, int, int] | None = None
 
     # -- ids -----------------------------------------------------------------
     def is_known_id(self, arbitration_id: int) -> bool:
@@ -258,6 +289,7 @@ class CiA402Protocol(DriveProtocol):
             self.network.subscribe(ids.heartbeat(d.node_id), self._on_heartbeat)
             self.network.subscribe(ids.tpdo(1, d.node_id), self._on_tpdo1)
             self.network.subscribe(ids.tpdo(2, d.node_id), self._on_tpdo2)
+            self.network.subscribe(ids.sdo_tx(d.node_id), self._on_watch_answer)
             self.nodes.append(node)
         del od_cache
         od = self.nodes[0].object_dictionary
@@ -405,6 +437,54 @@ class CiA402Protocol(DriveProtocol):
         bad = self.read_back()
         if bad:
             raise HILError("drive settings differ from what was written: " + "; ".join(bad))
+        self._watch_list = [(i, ids.MODES_DISPLAY if index == ids.MODES_OF_OPERATION else index,
+                             sub or 0, value)
+                            for i in range(self.n) for index, sub, value in self.settings(i)
+                            if index in self.VERIFIED]
+        self._watch_i = 0
+        self._watch_pending = None
+
+    def _watch_settings(self) -> None:
+        if not self._watch_list:
+            return
+        item = self._watch_list[self._watch_i % len(self._watch_list)]
+        self._watch_i += 1
+        i, index, sub, _ = item
+        self._watch_pending = item
+        # expedited upload request (CiA 301): 0x40, index (LE), subindex, 4 reserved bytes
+        self.bus.send(can.Message(arbitration_id=ids.sdo_rx(self.node_ids[i]), is_extended_id=False,
+                                  data=bytes((0x40, index & 0xFF, index >> 8, sub, 0, 0, 0, 0))))
+
+    def _on_watch_answer(self, can_id, data, timestamp) -> None:
+        """Receive thread: the answer to :meth:`_watch_settings` (canopen's own SDO client
+        sees it too and drops it as stale before its next request)."""
+        item = self._watch_pending
+        if item is None or len(data) < 8:
+            return
+        i, index, sub, value = item
+        if ids.node_of(can_id) != self.node_ids[i] or data[1] | (data[2] << 8) != index or data[3] != sub:
+            return
+        self._watch_pending = None
+        label = f"{self.drive_label(self.node_ids[i])}: 0x{index:04X}{f':{sub}' if sub else ''}"
+        cmd = data[0]
+        if cmd == 0x80:
+            code = int.from_bytes(bytes(data[4:8]), "little")
+            self.latch_fault(f"drive setting re-read during the run failed: {label} aborted "
+                             f"(code 0x{code:08X})")
+            return
+        if cmd & 0xE2 != 0x42:  # not an expedited upload response: nothing to compare
+            return
+        var = self.nodes[i].object_dictionary[index]
+        if sub or isinstance(var, (canopen.objectdictionary.ODRecord, canopen.objectdictionary.ODArray)):
+            var = var[sub]
+        n = 4 - ((cmd >> 2) & 3) if cmd & 1 else max(1, min(4, len(var) // 8))
+        try:
+            got = var.decode_raw(bytes(data[4:4 + n]))
+        except Exception:  # noqa: BLE001 - a malformed answer is a difference too
+            got = bytes(data[4:4 + n]).hex()
+        if got != value:
+            self.latch_fault(f"drive setting changed during the run: {label} reads {got}, wrote {value} "
+                             "(another node or tool changed it; its frame may have been missed)")
 
     def stop_frames(self) -> list[can.Message]:
         out = []
@@ -474,7 +554,7 @@ class CiA402Protocol(DriveProtocol):
         return []
 
     def _feedback(self) -> Feedback:
-        states = np.array([CiA402State.from_statusword(int(s)).neutral for s in self._sw], dtype=float)
+        states = np.array([_neutral_of(int(s)) for s in self._sw], dtype=float)
         return Feedback(position=self._pos * 2 * np.pi / self._cpr,
                         velocity=self._vel * 2 * np.pi / self._cpr,
                         torque=self._trq * self._rated / 1e3, state=states)
