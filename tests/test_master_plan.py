@@ -59,3 +59,79 @@ def test_manipulator_reads_and_overrides_through_the_public_api(tmp_path, cfmu):
     assert m.attached is not None and r.manifest["stepper"] == "python"
     y0, y1 = r.columns["a0.y"], r.columns["a1.y"]
     np.testing.assert_allclose(y1[1:], 0.5 * (2.0 * y0[:-1]) + 1.0)
+
+
+def test_execution_is_built_from_the_plan_alone(tmp_path, cfmu):
+    """The Execution takes a Plan and participants; it has no load-time methods, applies
+    the plan's parameters, and its run equals run_ssp's."""
+    from mm_cosim.cosim import Execution
+    from mm_cosim.cosim.fmu_unit import make_fmu_participant
+
+    d = ring_ssp(tmp_path / "r", cfmu, n=3, stop_time=0.05, step=0.01, params={"a1": {"term_at": 0.03}})
+    ld = load(d)
+    plan = ld.plan(ld.check_parameters(ld.collect_parameters()))
+    ld.close()
+    assert {p.unit for p in plan.parameters} == {"a1"} and plan.unit("a1").input_group("Integer").src
+    fmu = d / "resources" / "CTest.fmu"
+    ex = Execution(plan, {u.name: make_fmu_participant(u.name, fmu) for u in plan.units})
+    for load_time in ("collect_parameters", "check_parameters", "select_record", "unconnected_inputs", "pkg"):
+        assert not hasattr(ex, load_time)
+    try:
+        for u in ex.units:
+            u.participant.instantiate()
+        ex.initialize()
+        rec = ex.run()
+    finally:
+        assert ex.shutdown() == []
+    assert ex.applied["a1.term_at"]["value"] == 0.03
+    assert ex.terminated_by["unit"] == "a1" and ex.t_end == pytest.approx(0.03)
+    ref = run_ssp(d)
+    got = rec.columns()
+    assert set(got) == set(ref.columns)
+    for k, v in ref.columns.items():
+        np.testing.assert_array_equal(got[k], v)
+
+
+def test_execution_refuses_a_plan_without_its_participants(tmp_path, cfmu):
+    from mm_cosim.cosim import Execution
+    from mm_cosim.errors import ConfigError
+
+    ld = load(ring_ssp(tmp_path / "r", cfmu, n=2, stop_time=0.05, step=0.01))
+    plan = ld.plan()
+    ld.close()
+    with pytest.raises(ConfigError, match="a0, a1"):
+        Execution(plan, {})
+
+
+def test_manifest_says_why_a_run_left_the_native_loop(tmp_path, cfmu):
+    from mm_cosim.cosim import native
+
+    if native.kernel() is None:
+        pytest.skip(f"native kernel unavailable: {native.unavailable()}")
+    d = ring_ssp(tmp_path / "r", cfmu, n=2, stop_time=0.05, step=0.01)
+    plain = run_ssp(d).manifest
+    assert plain["stepper"] == "native" and plain["native_fallback"] is None
+
+    class Nop:
+        def before_step(self, n, t, overrides):
+            pass
+
+    m = run_ssp(d, manipulators=[Nop()]).manifest
+    assert m["stepper"] == "python" and m["native_fallback"] == "manipulators"
+    m = run_ssp(d, step_multiples={"a1": 5}).manifest
+    assert m["stepper"] == "python" and m["native_fallback"] == "unit 'a1' has step multiple 5"
+    m = run_ssp(d, observers=[lambda t, v: None]).manifest
+    assert m["native_fallback"] == "per-step observers (on_step)"
+
+
+def test_cli_debug_prints_the_stepper_and_the_fallback_reason(tmp_path, cfmu):
+    import os
+    import subprocess
+    import sys
+
+    d = ring_ssp(tmp_path / "r", cfmu, n=2, stop_time=0.05, step=0.01)
+    env = {**os.environ, "MM_COSIM_NATIVE": "0"}
+    r = subprocess.run([sys.executable, "-m", "mm_cosim.cli.main", "--debug", "run", str(d), "-o", str(tmp_path / "o"),
+                        "-q"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "stepper: python (MM_COSIM_NATIVE=0)" in r.stderr

@@ -164,6 +164,9 @@ def _run_pkg(args: argparse.Namespace, folder, pkg) -> int:
                             title=f"{pkg.name} ({res.status})", labels=[pkg.name])
             con.print(f"tracking figure: {png}")
     con.print(f"results: {res.out_dir}", markup=False, highlight=False, soft_wrap=True)
+    if getattr(args, "debug", False) and res.manifest.get("stepper"):
+        why = res.manifest.get("native_fallback")
+        print(f"mm-cosim: stepper: {res.manifest['stepper']}" + (f" ({why})" if why else ""), file=sys.stderr)
     if isinstance(res.error, Interrupted):  # SIGINT 130, SIGTERM 143, results kept
         print(f"mm-cosim: {res.error}", file=sys.stderr)
         return res.error.exit_code

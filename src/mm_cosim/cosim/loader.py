@@ -1,14 +1,15 @@
 """The loader role: an SSP description -> checked units, routes, layout and parameters.
 
-:class:`SystemLoader` (the load-time half of :class:`~.master.Execution`) flattens the
-SSD's nested systems (component ``c`` in system ``sub`` is unit ``sub.c``), asks the
+:class:`SystemLoader` checks the experiment (times, step, integer step count, algorithm),
+flattens the SSD's nested systems (component ``c`` in system ``sub`` is unit ``sub.c``), asks the
 participant factory for each unit, checks the declared connectors against the units
 (names, causality, type, units from the SSD's ``ssc:Unit`` and the FMU's
 ``UnitDefinitions``), traces every connection through system connectors to one output ->
 input pair with the SSP linear transformation and the unit conversion folded into one
 ``factor*x + offset`` (:class:`Route`), lays out the signal vector, computes the
 Gauss-Seidel order, and collects and type-checks parameter values with their source.
-:meth:`~.master.Execution.plan` returns the result as an immutable :class:`~.plan.Plan`.
+:meth:`SystemLoader.plan` returns the result as an immutable :class:`~.plan.Plan`, and
+:meth:`SystemLoader.execution` the :class:`~.master.Execution` built from it.
 """
 from __future__ import annotations
 
@@ -22,9 +23,24 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..errors import ConfigError
+from .algorithm import normalise_algorithm
 from .participant import Participant, VariableInfo
-from .ssp import Component, System, load_ssv
+from .ssp import Component, SspPackage, System, load_ssv
 from .units import UnitError, check_unit, conversion
+
+#: most steps a run may have (refused at load above it; MM_COSIM_MAX_STEPS changes it)
+MAX_STEPS = 10**9
+
+
+def max_step_count() -> int:
+    import os
+
+    try:
+        return int(os.environ.get("MM_COSIM_MAX_STEPS", MAX_STEPS))
+    except ValueError:
+        raise ConfigError(f"MM_COSIM_MAX_STEPS={os.environ['MM_COSIM_MAX_STEPS']!r} is not an integer",
+                          element="MM_COSIM_MAX_STEPS") from None
+
 
 @dataclass(eq=False)
 class Unit:
@@ -32,7 +48,7 @@ class Unit:
 
     ``in_groups``: per type with connected inputs ``(type, vrs, src_idx, factor, offset,
     identity)``; ``out_groups``: per type with outputs ``(type, vrs, slice)`` into the
-    signal vector; ``writers``/``readers`` are the prepared calls made from them."""
+    signal vector (the :class:`~.plan.UnitPlan` carries both as typed records)."""
 
     name: str  # dotted path, e.g. "plant" or "sub.plant"
     component: Component | None
@@ -42,10 +58,8 @@ class Unit:
     in_names: list[str] = field(default_factory=list)  # Real inputs (override positions)
     out_names: list[str] = field(default_factory=list)  # Real outputs
     in_groups: list = field(default_factory=list)
+    in_group_names: list = field(default_factory=list)  # the input names of each in_groups entry
     out_groups: list = field(default_factory=list)
-    real_group: int | None = None  # index of the Real group in in_groups
-    writers: list = field(default_factory=list)
-    readers: list = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -92,7 +106,93 @@ def parse_param_args(items: Iterable[str], source: str = "--param") -> dict[str,
 
 
 class SystemLoader:
-    """Load-time methods of :class:`~.master.Execution` (see the module docstring)."""
+    """An SSP package loaded and checked (see the module docstring); nothing runs.
+
+    ``units``/``by_name``: the :class:`Unit` objects (their participants come from
+    ``factory``, which the :class:`~.master.Execution` built from this loader takes
+    over); ``routes``; ``output_names``; ``recorded``; ``order`` (Gauss-Seidel)."""
+
+    def __init__(self, pkg: SspPackage, *, step: float | None = None, stop_time: float | None = None,
+                 start_time: float | None = None, algorithm: str | None = None,
+                 replace: Mapping[str, Participant] | None = None,
+                 step_multiples: Mapping[str, int] | None = None, record: Iterable[str] | None = None,
+                 factory=None):
+        from .factory import FMUFactory, ReplacingFactory
+
+        self.pkg = pkg
+        ssd = pkg.ssd
+        src = ssd.path
+        de = ssd.default_experiment
+        self.t0 = float(start_time if start_time is not None else (de.start_time or 0.0))
+        stop = stop_time if stop_time is not None else de.stop_time
+        h = step if step is not None else de.step
+        if stop is None:
+            raise ConfigError("no stop time: give --stop-time or DefaultExperiment stopTime", source=src)
+        if h is None:
+            raise ConfigError("no step size: give --step or the org.mm-cosim.experiment annotation",
+                              source=src)
+        self.t_stop, self.h = float(stop), float(h)
+        for what, v in (("start time", self.t0), ("stop time", self.t_stop), ("step", self.h)):
+            if not math.isfinite(v):
+                raise ConfigError(f"{what} must be a finite number, got {v}", source=src,
+                                  element={"start time": "startTime", "stop time": "stopTime"}.get(what, "step"))
+        if not self.h > 0:
+            raise ConfigError(f"step must be > 0, got {self.h}", source=src, element="step")
+        if not self.t_stop > self.t0:
+            raise ConfigError(f"stop time {self.t_stop} must be greater than start time {self.t0}",
+                              source=src, element="stopTime")
+        ratio = (self.t_stop - self.t0) / self.h
+        max_steps = max_step_count()
+        if not math.isfinite(ratio) or ratio > max_steps:
+            raise ConfigError(f"step {self.h} s from {self.t0} to {self.t_stop} s is {ratio:.3g} steps, more "
+                              f"than the limit {max_steps} (MM_COSIM_MAX_STEPS)", source=src, element="step")
+        self.n_steps = int(round(ratio))
+        if abs(ratio - self.n_steps) > 1e-6 * max(1.0, ratio):
+            raise ConfigError(f"stop - start = {self.t_stop - self.t0} is not a multiple of the step {self.h}",
+                              source=src, element="step")
+        self.algorithm = normalise_algorithm(algorithm or de.algorithm or "jacobi")
+        self.algorithm_source = "argument" if algorithm else "SSD" if de.algorithm else "default"
+        self.units: list[Unit] = []
+        self.replace = dict(replace or {})
+        inner = factory if factory is not None else FMUFactory()
+        self.factory = ReplacingFactory(self.replace, inner) if self.replace else inner
+        try:
+            self._load(ssd, step_multiples, record)
+        except BaseException:
+            self.factory.close()
+            raise
+
+    def _load(self, ssd, step_multiples, record) -> None:
+        src = ssd.path
+        self._collect(ssd.system, "", step_multiples or {})
+        unknown = set(self.replace) - {u.name for u in self.units}
+        if unknown:
+            raise ConfigError(f"replace names unknown component(s) {sorted(unknown)}; valid: "
+                              f"{', '.join(u.name for u in self.units)}", source=src, element="replace")
+        self.by_name = {u.name: u for u in self.units}
+        self._check_declared()
+        self.routes = self._resolve_connections(ssd.system, "")
+        self._layout(record)
+        self.order = self._gs_order()
+
+    # -- results ---------------------------------------------------------------------------
+    def plan(self, checked=()):
+        """The loaded system as an immutable :class:`~.plan.Plan` (``checked``: the
+        result of :meth:`check_parameters`, applied at initialization)."""
+        from .plan import make_plan
+
+        return make_plan(self, checked)
+
+    def execution(self, checked=()):
+        """The :class:`~.master.Execution` built from :meth:`plan` and the participants
+        the factory made; it takes over the factory (``shutdown`` closes it)."""
+        from .master import Execution
+
+        return Execution(self.plan(checked), {u.name: u.participant for u in self.units}, self.factory)
+
+    def close(self) -> None:
+        """Release the factory's resources when no execution is built (idempotent)."""
+        self.factory.close()
 
     # -- units ---------------------------------------------------------------------------
     def _collect(self, system: System, prefix: str, mults: Mapping[str, int]) -> None:
@@ -307,7 +407,7 @@ class SystemLoader:
                 o = np.array([r.offset for r in rs])
                 if typ == "Real":
                     u.in_names = [r.dst_var for r in rs]
-                    u.real_group = len(u.in_groups)
+                u.in_group_names.append([r.dst_var for r in rs])
                 u.in_groups.append((typ, [vs[r.dst_var].value_reference for r in rs],
                                     np.array([self._sig_index[f"{r.src_unit}.{r.src_var}"] for r in rs],
                                              dtype=np.intp),
@@ -332,15 +432,12 @@ class SystemLoader:
                 sel += [n for n in self.output_names
                         if (n == base or (n.startswith(base + "[") and n.endswith("]"))) and n not in sel]
             self.recorded = sel
-        self._rec_idx = np.array([self._sig_index[n] for n in self.recorded], dtype=np.intp)
+        self.record_index = np.array([self._sig_index[n] for n in self.recorded], dtype=np.intp)
 
     def signal_index(self, name: str) -> int:
         if name not in self._sig_index:
             raise ConfigError(f"no output '{name}'", element=name)
         return self._sig_index[name]
-
-    def value(self, name: str) -> float:
-        return float(self.signals[self.signal_index(name)])
 
     def unconnected_inputs(self) -> list[str]:
         out = []

@@ -1,19 +1,20 @@
 """The fixed-step co-simulation master: :class:`Execution` owns time and the units.
 
-Roles (one file each): the loader (:mod:`.loader`, the load-time half of
-``Execution``: flatten, check, route, lay out, parameters; :meth:`Execution.plan` is
-its immutable result), the participant factory (:mod:`.factory`, :mod:`.isolation`),
-the stepping core (:mod:`.algorithm`: Jacobi / Gauss-Seidel, multi-rate and step
-rejection wrappers; :mod:`.native`: the plain loop in C), the recorder
-(:mod:`.recorder`), observers and manipulators (:mod:`.observers`), pacing
-(:mod:`.pacing`) and stop requests (:mod:`.interrupt`). The master knows units,
-variables and connections, not robots.
+Roles (one file each): the loader (:mod:`.loader`: flatten, check, route, lay out,
+parameters) produces an immutable :class:`~.plan.Plan` (:mod:`.plan`); an
+:class:`Execution` is built from a Plan and the participants the factory
+(:mod:`.factory`, :mod:`.isolation`) made for it, and holds no load-time logic. The
+stepping core is :mod:`.algorithm` (Jacobi / Gauss-Seidel, multi-rate and step rejection
+wrappers) and :mod:`.native` (the plain loop in C); the recorder is :mod:`.recorder`,
+observers and manipulators :mod:`.observers`, pacing :mod:`.pacing`, stop requests
+:mod:`.interrupt`. The master knows units, variables and connections, not robots.
 
 Time is an integer step count: step ``n`` advances ``t = t0 + n*h`` to ``t0 + (n+1)*h``.
 A unit with step multiple ``k`` steps at ``n % k == 0`` with step ``k*h``; its outputs
 become visible to the others when its step ends (after master step ``n + k - 1``).
 All outputs live in one float64 ``signals`` vector (Real, then Integer and Boolean);
-per unit and type the master keeps the source indices of its inputs and prepared calls.
+per unit and type the plan gives the source indices of its inputs, and the execution
+prepares one typed call per group.
 
 Jacobi: every due unit gets its inputs from the outputs at ``t``, then all step.
 Gauss-Seidel: units step one after the other, each reading the newest outputs. The
@@ -30,31 +31,19 @@ publishes its outputs at ``t0`` (row 0 of the results). A unit asking to termina
 from __future__ import annotations
 
 import math
-from typing import Iterable, Mapping
+from typing import Mapping
 
 import numpy as np
 
 from ..errors import ConfigError, FMUCallError, SimulationError, UnitTerminated
-from .factory import FMUFactory, ParticipantFactory, ReplacingFactory
-from .loader import Route, SystemLoader, Unit, parse_param_args  # noqa: F401 - re-exported
+from .loader import (MAX_STEPS, Route, SystemLoader, Unit, max_step_count,  # noqa: F401 - re-exported
+                     parse_param_args)
 from .observers import Overrides, as_observer
 from .participant import Participant
+from .plan import Plan, UnitPlan
 from .ssp import SspPackage, load_ssp
 
 ALGORITHMS = ("jacobi", "gauss-seidel")  # see .algorithm
-
-#: most steps a run may have (refused at load above it; MM_COSIM_MAX_STEPS changes it)
-MAX_STEPS = 10**9
-
-
-def max_step_count() -> int:
-    import os
-
-    try:
-        return int(os.environ.get("MM_COSIM_MAX_STEPS", MAX_STEPS))
-    except ValueError:
-        raise ConfigError(f"MM_COSIM_MAX_STEPS={os.environ['MM_COSIM_MAX_STEPS']!r} is not an integer",
-                          element="MM_COSIM_MAX_STEPS") from None
 
 
 def normalise_algorithm(name: str) -> str:
@@ -63,72 +52,77 @@ def normalise_algorithm(name: str) -> str:
     return _n(name)
 
 
-# -- load-time structures (runtime objects, kept apart from the parsed description) ------
-class Execution(SystemLoader):
-    """A loaded, checked system ready to run (see the module docstring)."""
+class RunUnit:
+    """A unit while it runs: its :class:`~.plan.UnitPlan`, participant and the prepared
+    typed calls (``writers``: per input group, ``readers``: per output group)."""
 
-    def __init__(self, pkg: SspPackage, *, step: float | None = None, stop_time: float | None = None,
-                 start_time: float | None = None, algorithm: str | None = None,
-                 replace: Mapping[str, Participant] | None = None,
-                 step_multiples: Mapping[str, int] | None = None, record: Iterable[str] | None = None,
-                 factory: ParticipantFactory | None = None):
-        self.pkg = pkg
-        ssd = pkg.ssd
-        src = ssd.path
-        de = ssd.default_experiment
-        self.t0 = float(start_time if start_time is not None else (de.start_time or 0.0))
-        stop = stop_time if stop_time is not None else de.stop_time
-        h = step if step is not None else de.step
-        if stop is None:
-            raise ConfigError("no stop time: give --stop-time or DefaultExperiment stopTime", source=src)
-        if h is None:
-            raise ConfigError("no step size: give --step or the org.mm-cosim.experiment annotation",
-                              source=src)
-        self.t_stop, self.h = float(stop), float(h)
-        for what, v in (("start time", self.t0), ("stop time", self.t_stop), ("step", self.h)):
-            if not math.isfinite(v):
-                raise ConfigError(f"{what} must be a finite number, got {v}", source=src,
-                                  element={"start time": "startTime", "stop time": "stopTime"}.get(what, "step"))
-        if not self.h > 0:
-            raise ConfigError(f"step must be > 0, got {self.h}", source=src, element="step")
-        if not self.t_stop > self.t0:
-            raise ConfigError(f"stop time {self.t_stop} must be greater than start time {self.t0}",
-                              source=src, element="stopTime")
-        ratio = (self.t_stop - self.t0) / self.h
-        max_steps = max_step_count()
-        if not math.isfinite(ratio) or ratio > max_steps:
-            raise ConfigError(f"step {self.h} s from {self.t0} to {self.t_stop} s is {ratio:.3g} steps, more "
-                              f"than the limit {max_steps} (MM_COSIM_MAX_STEPS)", source=src, element="step")
-        self.n_steps = int(round(ratio))
-        if abs(ratio - self.n_steps) > 1e-6 * max(1.0, ratio):
-            raise ConfigError(f"stop - start = {self.t_stop - self.t0} is not a multiple of the step {self.h}",
-                              source=src, element="step")
-        self.algorithm = normalise_algorithm(algorithm or de.algorithm or "jacobi")
-        self.units: list[Unit] = []
-        self._replace = dict(replace or {})
-        inner = factory if factory is not None else FMUFactory()
-        self.factory = ReplacingFactory(self._replace, inner) if self._replace else inner
-        try:
-            self._load(ssd, step_multiples, record)
-        except BaseException:
-            self.factory.close()
-            raise
+    __slots__ = ("name", "plan", "participant", "step_multiple", "in_names", "real_group", "writers",
+                 "readers")
+
+    def __init__(self, up: UnitPlan, participant: Participant):
+        self.name, self.plan, self.participant = up.name, up, participant
+        self.step_multiple = up.step_multiple
+        g = up.input_group("Real")
+        self.in_names = list(g.variables) if g is not None else []
+        self.real_group = next((k for k, g in enumerate(up.inputs) if g.type == "Real"), None)
+        self.writers: list = []
+        self.readers: list = []
+
+    def __repr__(self) -> str:
+        return f"RunUnit({self.name!r}, {type(self.participant).__name__})"
+
+
+class Execution:
+    """A system ready to run, built from a :class:`~.plan.Plan` and its participants
+    (``participants[name]`` for every unit of the plan; see the module docstring).
+    ``factory`` (optional) is closed by :meth:`shutdown` after the units are freed."""
+
+    def __init__(self, plan: Plan, participants: Mapping[str, Participant], factory=None):
+        missing = [u.name for u in plan.units if u.name not in participants]
+        if missing:
+            raise ConfigError(f"no participant for unit(s) {', '.join(missing)}", element="participants")
+        self.plan = plan
+        e = plan.experiment
+        self.t0, self.t_stop, self.h, self.n_steps, self.algorithm = e.start_time, e.stop_time, e.step, \
+            e.n_steps, e.algorithm
+        self.units = [RunUnit(up, participants[up.name]) for up in plan.units]
+        self.by_name = {u.name: u for u in self.units}
+        self.order = list(plan.init_order)
+        self.routes = plan.routes
+        self.output_names = list(plan.outputs)
+        self.recorded = list(plan.recorded)
+        self._sig_index = {n: i for i, n in enumerate(plan.outputs)}
+        self._rec_idx = np.array(plan.record_index, dtype=np.intp)
+        self._route_to = {f"{r.dst.unit}.{r.dst.variable}": r for r in plan.routes}
+        self.factory = factory
+        self.signals = np.zeros(len(plan.outputs))
         self.applied: dict[str, dict] = {}
         self.status = "created"
+        self.rows = 0
+        self.terminated_by = None
+        self.t_end = self.t0
+        self.stepper = None
+        self.native_fallback: str | None = None
+        self.rejected_steps = 0
 
-    def _load(self, ssd, step_multiples, record) -> None:
-        src = ssd.path
-        self._collect(ssd.system, "", step_multiples or {})
-        unknown = set(self._replace) - {u.name for u in self.units}
-        if unknown:
-            raise ConfigError(f"replace names unknown component(s) {sorted(unknown)}; valid: "
-                              f"{', '.join(u.name for u in self.units)}", source=src, element="replace")
-        self.by_name = {u.name: u for u in self.units}
-        self._check_declared()
-        self.routes = self._resolve_connections(ssd.system, "")
-        self._route_to = {f"{r.dst_unit}.{r.dst_var}": r for r in self.routes}
-        self._layout(record)
-        self.order = self._gs_order()
+    def signal_index(self, name: str) -> int:
+        if name not in self._sig_index:
+            raise ConfigError(f"no output '{name}'", element=name)
+        return self._sig_index[name]
+
+    def value(self, name: str) -> float:
+        """The current value of output ``component.variable``."""
+        return float(self.signals[self.signal_index(name)])
+
+    def _split(self, name: str) -> tuple[RunUnit, str]:
+        best = None
+        for u in self.units:
+            if name.startswith(u.name + ".") and (best is None or len(u.name) > len(best.name)):
+                best = u
+        if best is None:
+            raise ConfigError(f"'{name}': no component of that name; components: "
+                              f"{', '.join(u.name for u in self.units)}", element=name)
+        return best, name[len(best.name) + 1:]
 
     # -- running -------------------------------------------------------------------------------
     def instantiate(self) -> None:
@@ -136,23 +130,28 @@ class Execution(SystemLoader):
         for u in self.units:
             u.participant.instantiate()
 
-    def initialize(self, checked_params) -> None:
+    def initialize(self) -> None:
+        """Enter initialization, apply the plan's parameters, prepare the typed calls and
+        initialise the units in the Gauss-Seidel order (see the module docstring)."""
         for u in self.units:
             u.participant.setup(self.t0, self.t_stop)
-        for u, vi, val, name, source in checked_params:
-            p = u.participant
+        for rec in self.plan.parameters:
+            p = self.by_name[rec.unit].participant
             try:
                 {"Real": p.set_real, "Integer": p.set_integer, "Boolean": p.set_boolean,
-                 "String": p.set_string}[vi.type]([vi.value_reference], [val])
+                 "String": p.set_string}[rec.type]([rec.value_reference], [rec.value])
             except FMUCallError as e:
-                raise ConfigError(f"setting '{name}' = {val!r} failed: {e}", source=source, element=name) from e
-            self.applied[name] = {"value": val, "source": source}
-        self.signals = np.zeros(self.n_signals)
+                raise ConfigError(f"setting '{rec.name}' = {rec.value!r} failed: {e}", source=rec.source,
+                                  element=rec.name) from e
+            self.applied[rec.name] = {"value": rec.value, "source": rec.source}
+        self.signals = np.zeros(len(self.output_names))
         for u in self.units:
             p = u.participant
-            u.writers = [(p.typed_writer(typ, vrs), src, f, o, ident, np.zeros(len(vrs)))
-                         for typ, vrs, src, f, o, ident in u.in_groups]
-            u.readers = [(p.typed_reader(typ, vrs), sl) for typ, vrs, sl in u.out_groups]
+            u.writers = [(p.typed_writer(g.type, list(g.value_references)), np.array(g.src, dtype=np.intp),
+                          np.array(g.factor), np.array(g.offset), g.identity, np.zeros(len(g.src)))
+                         for g in u.plan.inputs]
+            u.readers = [(p.typed_reader(g.type, list(g.value_references)), slice(g.start, g.stop))
+                         for g in u.plan.outputs]
         # outputs' start values first; then, in the Gauss-Seidel order, each unit gets its
         # inputs from the units initialised before it, ends initialization and publishes
         # its outputs at t0 (so a controller initialises from the plant's initial state)
@@ -166,7 +165,7 @@ class Execution(SystemLoader):
         self._check_finite(self.t0)
 
     # the io role the algorithms use: write a unit's inputs, publish its outputs
-    def write(self, u: Unit, ov) -> None:
+    def write(self, u: RunUnit, ov) -> None:
         sig = self.signals
         for k, (write, src, f, o, ident, buf) in enumerate(u.writers):
             np.take(sig, src, out=buf)
@@ -179,17 +178,17 @@ class Execution(SystemLoader):
         if ov:
             self._apply_vr_overrides(u, ov)
 
-    def read(self, u: Unit) -> None:
+    def read(self, u: RunUnit) -> None:
         sig = self.signals
         for read, sl in u.readers:
             sig[sl] = read()
 
-    def _apply_overrides(self, u: Unit, buf, ov) -> None:
+    def _apply_overrides(self, u: RunUnit, buf, ov) -> None:
         for (kind, ou, pos), val in ov:
             if ou is u and kind == "in":
                 buf[pos] = val
 
-    def _apply_vr_overrides(self, u: Unit, ov) -> None:
+    def _apply_vr_overrides(self, u: RunUnit, ov) -> None:
         vrs, vals = [], []
         for (kind, ou, pos), val in ov:
             if ou is u and kind == "vr":
@@ -202,7 +201,7 @@ class Execution(SystemLoader):
         if not np.isfinite(self.signals).all():
             i = int(np.flatnonzero(~np.isfinite(self.signals))[0])
             name = self.output_names[i]
-            unit, _ = self._split(name, "outputs")
+            unit = self.by_name[self.plan.output_units[i]]
             raise SimulationError(f"unit '{unit.name}': output '{name[len(unit.name) + 1:]}' became "
                                   f"{self.signals[i]} at t={t:.6g} s", unit=unit.name,
                                   variable=name[len(unit.name) + 1:], time=t)
@@ -210,10 +209,10 @@ class Execution(SystemLoader):
     def _resolve_override(self, name: str):
         if "." not in name:
             raise ConfigError(f"override '{name}': expected component.variable", element=name)
-        u, var = self._split(name, "override")
+        u, var = self._split(name)
         if var in u.in_names:
             return ("in", u, u.in_names.index(var))
-        vi = self._unit_vars(u).get(var)
+        vi = u.participant.variables.get(var)
         if vi is None or vi.type != "Real" or not (vi.causality == "input" or vi.variability == "tunable"):
             raise ConfigError(f"override '{name}': not a Real input or tunable parameter of '{u.name}'",
                               element=name)
@@ -224,7 +223,7 @@ class Execution(SystemLoader):
         ``name`` is an output): the read side of :class:`~.observers.Overrides`."""
         r = self._route_to.get(name)
         if r is not None:
-            return r.factor * self.value(f"{r.src_unit}.{r.src_var}") + r.offset
+            return r.factor * self.value(f"{r.src.unit}.{r.src.variable}") + r.offset
         return self.value(name)
 
     def make_stepper(self, step_rejection: bool = False):
@@ -267,10 +266,11 @@ class Execution(SystemLoader):
         overrides = Overrides(self._resolve_override, self.input_value)
         mans = [m.before_step for m in manipulators]
         self.rejected_steps = 0
-        native = None
-        if not (mans or obs_step or pacer is not None or step_rejection):
-            native = self._native_stepper()
+        why = ("manipulators" if mans else "per-step observers (on_step)" if obs_step else
+               "real-time pacing" if pacer is not None else "step rejection" if step_rejection else None)
+        native, why = (None, why) if why else self._native_stepper()
         self.stepper = "native" if native is not None else "python"
+        self.native_fallback = why
         if native is not None:
             return self._run_native(native, rec, stop)
         stepper = self.make_stepper(step_rejection)
@@ -307,25 +307,22 @@ class Execution(SystemLoader):
                 f(n + 1, t1, self)
         return rec
 
-    def plan(self, checked=()):
-        """The loaded system as an immutable :class:`~.plan.Plan` (``checked``: the
-        result of :meth:`check_parameters`)."""
-        from .plan import make_plan
-
-        return make_plan(self, checked)
-
     def _native_stepper(self):
-        """The C kernel for the plain loop when every unit is an in-process FMI 2.0 FMU
-        with step multiple 1 (see :mod:`.native`); None otherwise."""
+        """``(stepper, None)``: the C kernel for the plain loop when every unit is an
+        in-process FMI 2.0 FMU with step multiple 1 (see :mod:`.native`); else
+        ``(None, why)``, the reason the run stays on the Python loop."""
         from . import native
         from .fmu_unit import FMUParticipant
 
-        if any(type(u.participant) is not FMUParticipant or u.step_multiple != 1 for u in self.units):
-            return None
+        for u in self.units:
+            if type(u.participant) is not FMUParticipant:
+                return None, f"unit '{u.name}' is a {type(u.participant).__name__} (not an in-process FMI 2.0 FMU)"
+            if u.step_multiple != 1:
+                return None, f"unit '{u.name}' has step multiple {u.step_multiple}"
         fn = native.kernel()
         if fn is None:
-            return None
-        return native.NativeStepper(self, fn, self.algorithm == "gauss-seidel")
+            return None, native.unavailable() or "native kernel unavailable"
+        return native.NativeStepper(self, fn, self.algorithm == "gauss-seidel"), None
 
     def _run_native(self, native, rec, stop):
         import time
@@ -369,13 +366,15 @@ class Execution(SystemLoader):
                 except Exception as e:  # noqa: BLE001 - free everything, report what failed
                     problems.append(f"{u.name}: {fn.__name__}: {e}")
         try:
-            self.factory.close()
+            if self.factory is not None:
+                self.factory.close()
         except Exception as e:  # noqa: BLE001
             problems.append(f"factory: close: {e}")
         return problems
 
 
-def load(ssp, **kw) -> Execution:
-    """Load and check an SSP (path or :class:`SspPackage`) without running anything."""
+def load(ssp, **kw) -> SystemLoader:
+    """Load and check an SSP (path or :class:`SspPackage`) without running anything:
+    the :class:`~.loader.SystemLoader` (``.plan()``, ``.execution()``, ``.close()``)."""
     pkg = ssp if isinstance(ssp, SspPackage) else load_ssp(ssp)
-    return Execution(pkg, **kw)
+    return SystemLoader(pkg, **kw)

@@ -128,6 +128,7 @@ int mm_steps(int n_units, const int* order, int gauss, void** comp, void** fn,
 """
 
 _LIB = None
+_WHY = None  # why the kernel is not available (after kernel() returned None)
 _FN_NAMES = ("fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2DoStep",
              "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean")
 
@@ -137,13 +138,22 @@ def _cache_dir() -> Path:
     return Path(base) / "native"
 
 
+def unavailable() -> str | None:
+    """Why :func:`kernel` returns None (``MM_COSIM_NATIVE=0``, no gcc, build failed), or None."""
+    if os.environ.get("MM_COSIM_NATIVE", "1") == "0":
+        return "MM_COSIM_NATIVE=0"
+    return _WHY if _LIB is False else None
+
+
 def kernel():
     """The compiled kernel (ctypes function), or None when it cannot be built here."""
-    global _LIB
+    global _LIB, _WHY
+    if os.environ.get("MM_COSIM_NATIVE", "1") == "0":
+        return None
     if _LIB is not None:
         return _LIB or None
-    if os.environ.get("MM_COSIM_NATIVE", "1") == "0" or shutil.which("gcc") is None:
-        _LIB = False
+    if shutil.which("gcc") is None:
+        _LIB, _WHY = False, "no gcc to build the native kernel"
         return None
     key = hashlib.sha256(C_KERNEL.encode()).hexdigest()[:16]
     d = _cache_dir()
@@ -162,8 +172,8 @@ def kernel():
                 src.unlink(missing_ok=True)
                 tmp.unlink(missing_ok=True)
         lib = ctypes.CDLL(str(so))
-    except (OSError, subprocess.SubprocessError):
-        _LIB = False
+    except (OSError, subprocess.SubprocessError) as e:
+        _LIB, _WHY = False, f"building the native kernel failed: {e}"
         return None
     fn = lib.mm_steps
     fn.restype = ctypes.c_int
@@ -195,27 +205,24 @@ class NativeStepper:
             c, f = u.participant.native_handles()
             comps.append(c)
             fns += [f[n] for n in _FN_NAMES]
-            groups = {g[0]: g for g in u.in_groups}
             for typ in ("Real", "Integer", "Boolean"):
-                g = groups.get(typ)
+                g = u.plan.input_group(typ)
                 in_start.append(len(vr_in))
-                n_in.append(0 if g is None else len(g[1]))
+                n_in.append(0 if g is None else len(g.value_references))
                 if g is not None:
-                    _, vrs, s, fa, of, _ = g
-                    vr_in += list(vrs)
-                    src += list(s)
-                    fac += list(fa)
-                    off += list(of)
-                    biggest = max(biggest, len(vrs))
-            outs = {g[0]: g for g in u.out_groups}
+                    vr_in += list(g.value_references)
+                    src += list(g.src)
+                    fac += list(g.factor)
+                    off += list(g.offset)
+                    biggest = max(biggest, len(g.value_references))
             for typ in ("Real", "Integer", "Boolean"):
-                g = outs.get(typ)
+                g = u.plan.output_group(typ)
                 out_start.append(len(vr_out))
-                n_out.append(0 if g is None else len(g[1]))
-                out_off.append(0 if g is None else g[2].start)
+                n_out.append(0 if g is None else len(g.value_references))
+                out_off.append(0 if g is None else g.start)
                 if g is not None:
-                    vr_out += list(g[1])
-                    biggest = max(biggest, len(g[1]))
+                    vr_out += list(g.value_references)
+                    biggest = max(biggest, len(g.value_references))
         L = np.int_ if np.dtype(np.int_).itemsize == ctypes.sizeof(ctypes.c_long) else np.int64
         self.arrays = {
             "comp": (ctypes.c_void_p * len(comps))(*comps),
@@ -226,10 +233,11 @@ class NativeStepper:
             "n_out": np.array(n_out, dtype=L), "out_start": np.array(out_start, dtype=L),
             "vr_out": np.array(vr_out or [0], dtype=np.uintc), "out_off": np.array(out_off, dtype=L),
             "dbuf": np.zeros(biggest), "ibuf": np.zeros(biggest, dtype=np.intc),
-            "rec_idx": np.array(ex._rec_idx, dtype=L),
+            "rec_idx": np.array(ex.plan.record_index or [0], dtype=L),
         }
-        self.n_real = sum(len(g[1]) for u in units for g in u.out_groups if g[0] == "Real")
-        self.rows = np.zeros((self.BATCH, len(ex._rec_idx)))
+        self.n_real = sum(len(g.value_references) for u in units for g in u.plan.outputs if g.type == "Real")
+        self.n_rec = len(ex.plan.record_index)
+        self.rows = np.zeros((self.BATCH, self.n_rec))
         self._done = ctypes.c_long(0)
         self._fu, self._ff, self._fs = ctypes.c_int(0), ctypes.c_int(0), ctypes.c_int(0)
 
@@ -242,7 +250,7 @@ class NativeStepper:
                        _ptr(a["off"]), _ptr(a["n_out"]), _ptr(a["out_start"]), _ptr(a["vr_out"]),
                        _ptr(a["out_off"]), _ptr(ex.signals), ctypes.c_long(self.n_real), _ptr(a["dbuf"]),
                        _ptr(a["ibuf"]), ctypes.c_double(ex.t0), ctypes.c_double(ex.h), ctypes.c_long(n0),
-                       ctypes.c_long(n_steps), ctypes.c_long(len(ex._rec_idx)), _ptr(a["rec_idx"]),
+                       ctypes.c_long(n_steps), ctypes.c_long(self.n_rec), _ptr(a["rec_idx"]),
                        _ptr(self.rows), ctypes.byref(self._done), ctypes.byref(self._fu), ctypes.byref(self._ff),
                        ctypes.byref(self._fs))
         return self._done.value, code

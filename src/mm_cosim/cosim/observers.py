@@ -23,7 +23,7 @@ give it. Manipulators run in the order given.
 
 Both may define ``attach(execution)``: the master calls it once, after initialization
 and before ``on_start``, handing over the loaded :class:`~.master.Execution` (public
-attributes only: ``signals``, ``output_names``, ``signal_index``, ``value``,
+attributes only: ``plan``, ``signals``, ``output_names``, ``signal_index``, ``value``,
 ``input_value``, ``t0``, ``h``, ``n_steps``, ``routes``).
 """
 from __future__ import annotations

@@ -1,12 +1,15 @@
-"""The loaded system as an immutable, typed record (what the loader decided).
+"""The loaded system as an immutable, typed record: what the loader decided.
 
-:func:`make_plan` turns a loaded :class:`~.master.Execution` and its checked parameters
-into a :class:`Plan`: the experiment (times, step count, algorithm and where it came
-from), the units (source FMU, step multiple, participant kind), the resolved routes
-with typed endpoints, every parameter value with its source, the recorded outputs,
-the Gauss-Seidel order and the typed metrics annotation. Nothing in it changes while the
-system runs; the manifest is written from it, and a caller that reuses a loaded system
-(sweeps) can compare plans.
+:func:`make_plan` turns a :class:`~.loader.SystemLoader` and its checked parameters into
+a :class:`Plan`: the experiment (times, integer step count, algorithm and where it came
+from), the units (source FMU, step multiple, participant kind, and their typed input and
+output groups in the signal vector), the resolved routes with typed endpoints, every
+parameter value with its source and value reference, the output layout, the recorded
+outputs, the Gauss-Seidel order and the typed metrics annotation.
+
+:class:`~.master.Execution` is built from a Plan and the participants the factory made
+for it, and reads nothing else from the loader. Nothing in a Plan changes while the
+system runs; the manifest is written from it.
 """
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ class Experiment:
     step: float
     n_steps: int
     algorithm: str
+    algorithm_source: str = "default"  # "argument" | "SSD" | "default"
 
 
 @dataclass(frozen=True)
@@ -43,6 +47,55 @@ class RoutePlan:
     offset: float
     via: str
 
+    # the flat names manipulators use (``execution.routes``)
+    @property
+    def src_unit(self) -> str:
+        return self.src.unit
+
+    @property
+    def src_var(self) -> str:
+        return self.src.variable
+
+    @property
+    def dst_unit(self) -> str:
+        return self.dst.unit
+
+    @property
+    def dst_var(self) -> str:
+        return self.dst.variable
+
+    @property
+    def type(self) -> str:
+        return self.dst.type
+
+
+@dataclass(frozen=True)
+class InputGroup:
+    """A unit's connected inputs of one type, set with one call:
+    ``value[i] = factor[i] * signals[src[i]] + offset[i]`` (sorted by value reference)."""
+
+    type: str  # Real | Integer | Boolean
+    value_references: tuple[int, ...]
+    variables: tuple[str, ...]
+    src: tuple[int, ...]  # indices into the signal vector
+    factor: tuple[float, ...]
+    offset: tuple[float, ...]
+
+    @property
+    def identity(self) -> bool:
+        return all(f == 1.0 for f in self.factor) and all(o == 0.0 for o in self.offset)
+
+
+@dataclass(frozen=True)
+class OutputGroup:
+    """A unit's outputs of one type, read with one call into ``signals[start:stop]``."""
+
+    type: str
+    value_references: tuple[int, ...]
+    variables: tuple[str, ...]
+    start: int
+    stop: int
+
 
 @dataclass(frozen=True)
 class UnitPlan:
@@ -50,6 +103,14 @@ class UnitPlan:
     fmu: str | None
     step_multiple: int
     participant: str  # class name of the participant (FMUParticipant, IsolatedParticipant, ...)
+    inputs: tuple[InputGroup, ...] = ()
+    outputs: tuple[OutputGroup, ...] = ()
+
+    def input_group(self, typ: str) -> InputGroup | None:
+        return next((g for g in self.inputs if g.type == typ), None)
+
+    def output_group(self, typ: str) -> OutputGroup | None:
+        return next((g for g in self.outputs if g.type == typ), None)
 
 
 @dataclass(frozen=True)
@@ -58,6 +119,8 @@ class ParameterRecord:
     value: Any
     type: str
     source: str  # the file (SSD, SSV) or "--param"
+    unit: str = ""  # the unit (component path) it is set on
+    value_reference: int = -1
 
 
 @dataclass(frozen=True)
@@ -68,29 +131,58 @@ class Plan:
     routes: tuple[RoutePlan, ...]
     parameters: tuple[ParameterRecord, ...]
     recorded: tuple[str, ...]
-    order: tuple[str, ...]
+    order: tuple[str, ...]  # the stepping order (Gauss-Seidel order, else declaration order)
     metrics: tuple[MetricSpec, ...]
+    #: every output in the signal vector (Real, then Integer, then Boolean), and its unit
+    outputs: tuple[str, ...] = ()
+    output_units: tuple[str, ...] = ()
+    record_index: tuple[int, ...] = ()  # signal index of every recorded output
+    init_order: tuple[str, ...] = ()  # the Gauss-Seidel order (initialization uses it)
+
+    def unit(self, name: str) -> UnitPlan:
+        return next(u for u in self.units if u.name == name)
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def make_plan(ex, checked=()) -> Plan:
-    """The :class:`Plan` of a loaded execution; ``checked``: the result of
-    ``ex.check_parameters(...)`` (unit, variable, value, name, source)."""
+def make_plan(ld, checked=()) -> Plan:
+    """The :class:`Plan` of a :class:`~.loader.SystemLoader`; ``checked``: the result of
+    ``ld.check_parameters(...)`` (unit, variable, value, name, source)."""
     def ep(unit: str, var: str) -> Endpoint:
-        v = ex.by_name[unit].participant.variables[var]
+        v = ld.by_name[unit].participant.variables[var]
         return Endpoint(unit, var, v.type, v.unit)
 
+    def unit_plan(u) -> UnitPlan:
+        vs = u.participant.variables
+        by_vr = {}
+        for v in vs.values():
+            by_vr.setdefault((v.type, v.value_reference), v.name)
+        ins = tuple(InputGroup(typ, tuple(int(x) for x in vrs), tuple(names), tuple(int(i) for i in src),
+                               tuple(float(x) for x in f), tuple(float(x) for x in o))
+                    for (typ, vrs, src, f, o, _ident), names in zip(u.in_groups, u.in_group_names))
+        outs = tuple(OutputGroup(typ, tuple(int(x) for x in vrs), tuple(by_vr[(typ, vr)] for vr in vrs),
+                                 sl.start, sl.stop) for typ, vrs, sl in u.out_groups)
+        return UnitPlan(u.name, str(u.fmu_path) if u.fmu_path else None, u.step_multiple,
+                        type(u.participant).__name__, ins, outs)
+
+    owner = [""] * ld.n_signals
+    for u in ld.units:
+        for _, _, sl in u.out_groups:
+            owner[sl] = [u.name] * (sl.stop - sl.start)
     return Plan(
-        system=ex.pkg.name,
-        experiment=Experiment(ex.t0, ex.t_stop, ex.h, ex.n_steps, ex.algorithm),
-        units=tuple(UnitPlan(u.name, str(u.fmu_path) if u.fmu_path else None, u.step_multiple,
-                             type(u.participant).__name__) for u in ex.units),
+        system=ld.pkg.name,
+        experiment=Experiment(ld.t0, ld.t_stop, ld.h, ld.n_steps, ld.algorithm, ld.algorithm_source),
+        units=tuple(unit_plan(u) for u in ld.units),
         routes=tuple(RoutePlan(ep(r.src_unit, r.src_var), ep(r.dst_unit, r.dst_var), r.factor, r.offset, r.via)
-                     for r in ex.routes),
-        parameters=tuple(ParameterRecord(name, val, vi.type, source) for _, vi, val, name, source in checked),
-        recorded=tuple(ex.recorded),
-        order=tuple(ex.order) if ex.algorithm == "gauss-seidel" else tuple(u.name for u in ex.units),
-        metrics=tuple(ex.pkg.ssd.system.metrics),
+                     for r in ld.routes),
+        parameters=tuple(ParameterRecord(name, val, vi.type, source, u.name, vi.value_reference)
+                         for u, vi, val, name, source in checked),
+        recorded=tuple(ld.recorded),
+        order=tuple(ld.order) if ld.algorithm == "gauss-seidel" else tuple(u.name for u in ld.units),
+        metrics=tuple(ld.pkg.ssd.system.metrics),
+        outputs=tuple(ld.output_names),
+        output_units=tuple(owner),
+        record_index=tuple(int(i) for i in ld.record_index),
+        init_order=tuple(ld.order),
     )

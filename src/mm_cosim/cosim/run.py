@@ -160,15 +160,17 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
          raise_on_error, factory, flush_s) -> RunResult:
     if stop_time is None and ssv is not None:  # a parameter set may carry its condition's stop time
         stop_time = ssv_stop_time(pkg, ssv)
-    ex = load(pkg, step=step, stop_time=stop_time, start_time=start_time, algorithm=algorithm,
-              replace=replace, step_multiples=step_multiples, record=record, factory=factory)
+    loader = load(pkg, step=step, stop_time=stop_time, start_time=start_time, algorithm=algorithm,
+                  replace=replace, step_multiples=step_multiples, record=record, factory=factory)
     try:
-        checked = ex.check_parameters(ex.collect_parameters(ssv, params))
+        checked = loader.check_parameters(loader.collect_parameters(ssv, params))
         if record is not None:  # metrics need their signals whatever the selection
-            ex.select_record(record, also=metric_signals(pkg))
+            loader.select_record(record, also=metric_signals(pkg))
+        ex = loader.execution(checked)
     except BaseException:
-        ex.shutdown()
+        loader.close()
         raise
+    del loader, checked  # the execution has everything it needs in ex.plan
     obs = list(observers)
     if progress:
         from .observers import ProgressBar
@@ -182,7 +184,7 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
 
     def sink(cols: dict[str, np.ndarray]) -> None:
         folder.write_part(cols, units)
-        folder.write_manifest(_manifest(ex, pkg, "running", None, checked, t_wall, 0.0, recorder.rows,
+        folder.write_manifest(_manifest(ex, pkg, "running", None, t_wall, 0.0, recorder.rows,
                                         pacer, step_rejection=step_rejection))
 
     from .recorder import Recorder
@@ -191,11 +193,11 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
     ex.rows = 0
     try:
         if folder is not None:
-            folder.write_manifest(_manifest(ex, pkg, "running", None, checked, t_wall, 0.0, 0, pacer,
+            folder.write_manifest(_manifest(ex, pkg, "running", None, t_wall, 0.0, 0, pacer,
                                             step_rejection=step_rejection))
         stop.check(ex.t0)
         ex.instantiate()
-        ex.initialize(checked)
+        ex.initialize()
         stop.check(ex.t0)
         if pacer is not None:
             pacer.start()
@@ -229,7 +231,7 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
     mets = {}
     if status == "complete":
         mets = system_metrics(pkg, columns)
-    manifest = _manifest(ex, pkg, status, err, checked, t_wall, t_loop, rows, pacer,
+    manifest = _manifest(ex, pkg, status, err, t_wall, t_loop, rows, pacer,
                          step_rejection=step_rejection)
     if shutdown_problems:
         manifest["shutdown_problems"] = shutdown_problems
@@ -279,7 +281,7 @@ def _column_units(ex: Execution) -> dict[str, str]:
     return units
 
 
-def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_loop, rows, pacer,
+def _manifest(ex: Execution, pkg: SspPackage, status, err, t_wall, t_loop, rows, pacer,
               step_rejection=False) -> dict:
     params = {}
     for u in ex.units:
@@ -289,7 +291,7 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
     for name, d in ex.applied.items():
         params[name] = d["value"]
     seeds = {k: v for k, v in params.items() if k.lower().endswith("seed")}
-    plan = ex.plan(checked)
+    plan = ex.plan
     m = {
         "status": status,
         "error": None if err is None else {"type": type(err).__name__, "message": str(err) or repr(err),
@@ -312,6 +314,7 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, checked, t_wall, t_lo
         "step_timeout_s": getattr(ex.factory, "step_timeout", None),
         "connections": len(plan.routes),
         "stepper": getattr(ex, "stepper", None),
+        "native_fallback": getattr(ex, "native_fallback", None),
         "parameters_applied": ex.applied,
         "parameters": params,
         "seeds": seeds,
