@@ -1,30 +1,23 @@
-"""A C FMU (not made by pythonfmu), compiled here with gcc against FMPy's FMI 2.0 headers,
+"""A C FMU (not made by pythonfmu), compiled here with gcc against FMPy's FMI 2.0 headers
+(on the shared FMI functions of :mod:`mm_cosim.cosim.testfmu`),
 run in one master with pythonfmu FMUs: unit conversion (m -> mm), step rejection
 (the C FMU returns fmi2Discard for steps longer than its ``hmax``) and get/setFMUstate."""
 import shutil
-import subprocess
-import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mm_cosim.cosim import run_ssp
+from mm_cosim.cosim.testfmu import FMI2_COMMON, FMI2_HEADERS, build_c_fmu
 from mm_cosim.cosim.writer import SsdWriter
 from mm_cosim.errors import FMUCallError
 
-C_SOURCE = r"""
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
-#include "fmi2Functions.h"
-
+C_SOURCE = FMI2_HEADERS + r"""
 /* first-order lag y' = (u - y)/tau, exact ZOH step; u, y in mm. vr: 0 u, 1 y, 2 tau, 3 hmax, 4 fail_at */
 typedef struct { double v[5]; double t; int init; int mode; int steps; } Inst;  /* Integer vr 0 mode (in), 1 count (out) */
+#define HAVE_SETUP
+#define HAVE_EXIT_INIT
 
-FMI2_Export const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-FMI2_Export const char* fmi2GetVersion(void) { return fmi2Version; }
-FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean l, size_t n, const fmi2String cat[]) { return fmi2OK; }
 FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String res,
         const fmi2CallbackFunctions* cb, fmi2Boolean visible, fmi2Boolean logging) {
     if (strcmp(guid, "{c-lag-0001}") != 0) return NULL;
@@ -32,13 +25,9 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2St
     s->v[2] = 0.1; s->v[3] = 1.0; s->v[4] = -1.0;
     return s;
 }
-FMI2_Export void fmi2FreeInstance(fmi2Component c) { free(c); }
 FMI2_Export fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd, fmi2Real t1) {
     ((Inst*)c)->t = t0; return fmi2OK; }
-FMI2_Export fmi2Status fmi2EnterInitializationMode(fmi2Component c) { return fmi2OK; }
 FMI2_Export fmi2Status fmi2ExitInitializationMode(fmi2Component c) { ((Inst*)c)->init = 1; return fmi2OK; }
-FMI2_Export fmi2Status fmi2Terminate(fmi2Component c) { return fmi2OK; }
-FMI2_Export fmi2Status fmi2Reset(fmi2Component c) { return fmi2OK; }
 FMI2_Export fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     Inst* s = (Inst*)c;
     for (size_t i = 0; i < n; i++) { if (vr[i] > 4) return fmi2Error; v[i] = s->v[vr[i]]; }
@@ -52,23 +41,10 @@ FMI2_Export fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference 
     for (size_t i = 0; i < n; i++) { if (vr[i] > 1) return fmi2Error; v[i] = vr[i] ? s->steps + 1000 * s->mode : s->mode; }
     return fmi2OK; }
 FMI2_Export fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
-FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
 FMI2_Export fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
     for (size_t i = 0; i < n; i++) { if (vr[i] != 0) return fmi2Error; ((Inst*)c)->mode = v[i]; }
     return fmi2OK; }
 FMI2_Export fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) { return n ? fmi2Error : fmi2OK; }
-FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) { return n ? fmi2Error : fmi2OK; }
-FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate* st) {
-    Inst* copy = (Inst*)malloc(sizeof(Inst)); memcpy(copy, c, sizeof(Inst)); *st = copy; return fmi2OK; }
-FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate st) { memcpy(c, st, sizeof(Inst)); return fmi2OK; }
-FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate* st) { free(*st); *st = NULL; return fmi2OK; }
-FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate st, size_t* n) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate st, fmi2Byte b[], size_t n) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate* st) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
-        const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real d[]) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], const fmi2Real v[]) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]) { return fmi2Error; }
 FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSet) {
     Inst* s = (Inst*)c;
     if (h > s->v[3] * (1.0 + 1e-12)) return fmi2Discard;   /* step too long: ask for a shorter one */
@@ -78,13 +54,7 @@ FMI2_Export fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2B
     s->t = t + h;
     s->steps++;
     return fmi2OK; }
-FMI2_Export fmi2Status fmi2CancelStep(fmi2Component c) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind k, fmi2Status* v) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind k, fmi2Real* v) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind k, fmi2Integer* v) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind k, fmi2Boolean* v) { return fmi2Error; }
-FMI2_Export fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind k, fmi2String* v) { return fmi2Error; }
-"""
+""" + FMI2_COMMON
 
 MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="CLag" guid="{c-lag-0001}" generationTool="gcc (test)"
@@ -117,19 +87,7 @@ MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
 def c_fmu(tmp_path_factory):
     if shutil.which("gcc") is None:
         pytest.fail("gcc is required for the C FMU test (install build-essential)")
-    import fmpy
-
-    inc = Path(fmpy.__file__).parent / "c-code"
-    d = tmp_path_factory.mktemp("cfmu")
-    (d / "lag.c").write_text(C_SOURCE)
-    so = d / "CLag.so"
-    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-I", str(inc), "-o", str(so), str(d / "lag.c"), "-lm"],
-                   check=True, capture_output=True)
-    fmu = d / "CLag.fmu"
-    with zipfile.ZipFile(fmu, "w") as zf:
-        zf.writestr("modelDescription.xml", MODEL_DESCRIPTION)
-        zf.write(so, "binaries/linux64/CLag.so")
-    return fmu
+    return build_c_fmu(tmp_path_factory.mktemp("cfmu"), "CLag", C_SOURCE, MODEL_DESCRIPTION)
 
 
 def _system(tmp_path, c_fmu, *, hmax=1.0, step=0.01, stop=0.5):
@@ -267,15 +225,7 @@ def c_fmu3(tmp_path_factory):
     # FMPy resolves every FMI 3 function at load time: the rest are stubs returning fmi3Error
     stubs = "".join(f'EXPORT int {n}(void) {{ return 3; }}\n' for n in dir(FMU3Slave)
                     if n.startswith("fmi3") and n not in done)
-    (d / "lag3.c").write_text(C3_SOURCE + stubs)
-    so = d / "Lag3.so"
-    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-o", str(so), str(d / "lag3.c"), "-lm"],
-                   check=True, capture_output=True)
-    fmu = d / "Lag3.fmu"
-    with zipfile.ZipFile(fmu, "w") as zf:
-        zf.writestr("modelDescription.xml", MODEL_DESCRIPTION3)
-        zf.write(so, f"binaries/{fmpy.platform_tuple}/Lag3.so")
-    return fmu
+    return build_c_fmu(d, "Lag3", C3_SOURCE + stubs, MODEL_DESCRIPTION3, binaries=fmpy.platform_tuple)
 
 
 def test_fmi3_fmu_in_the_master(tmp_path, c_fmu3):
