@@ -243,3 +243,8 @@ def test_fmi3_fmu_in_the_master(tmp_path, c_fmu3):
     np.testing.assert_allclose(r.columns["lag.y"], 1000.0 * (1.0 - np.exp(-t / 0.05)), atol=1e-9)
     assert r.manifest["units"]["lag"]["participant"] == "FMU3Participant"
     assert r.manifest["parameters_applied"]["lag.tau"]["value"] == 0.05
+    # the same FMI 3.0 unit in a worker process (--isolate) gives the same values
+    iso = run_ssp(tmp_path, algorithm="gauss-seidel", isolate=["lag"])
+    assert iso.manifest["units"]["lag"]["participant"] == "IsolatedParticipant"
+    for k, v in r.columns.items():
+        np.testing.assert_array_equal(iso.columns[k], v)

@@ -84,7 +84,29 @@ def test_isolation_per_component_in_the_ssd(tmp_path, cfmu):
     res = e.value.result
     assert res.manifest["units"]["a1"]["participant"] == "IsolatedParticipant"
     assert res.manifest["units"]["a0"]["participant"] == "FMUParticipant"
+    assert res.manifest["isolation"] == {"a0": "in-process: not selected for isolation", "a1": "worker process"}
     assert len(res.columns["time"]) == 31
+
+
+def test_isolate_names_are_checked_and_replaced_units_stay_in_process(tmp_path, cfmu):
+    """An unknown name is refused at load; a replace= participant (how a HIL adapter
+    joins) stays in-process, and the manifest says so."""
+    from mm_cosim.cosim.fmu_unit import make_fmu_participant
+    from mm_cosim.errors import ConfigError
+
+    d = ring_ssp(tmp_path / "r", cfmu, n=2, stop_time=0.05, step=0.01)
+    with pytest.raises(ConfigError, match=r"isolate names unknown component\(s\) nope; components: a0, a1"):
+        run_ssp(d, isolate=["nope"])
+    other = make_fmu_participant("a0", d / "resources" / "CTest.fmu")
+    with pytest.raises(ConfigError, match=r"a0 are given with replace="):
+        run_ssp(d, isolate=["a0"], replace={"a0": other})
+    ref = run_ssp(d)
+    r = run_ssp(d, isolate=True, replace={"a0": make_fmu_participant("a0", d / "resources" / "CTest.fmu")})
+    assert r.manifest["isolation"]["a1"] == "worker process"
+    assert r.manifest["isolation"]["a0"].startswith("in-process: a replace= participant")
+    assert ref.manifest["isolation"] is None
+    for k, v in ref.columns.items():
+        np.testing.assert_array_equal(r.columns[k], v)
 
 
 def test_sigterm_while_an_isolated_unit_blocks(tmp_path, cfmu):

@@ -119,10 +119,7 @@ class IsolatedParticipant(Participant):
 
         self.name = name
         self.path = Path(fmu_path)
-        self.md = model_description or read_description(self.path)
-        if str(self.md.fmiVersion) != "2.0":
-            raise ConfigError(f"isolation supports FMI 2.0 units; '{name}' is FMI {self.md.fmiVersion}",
-                              source=str(self.path), element=name)
+        self.md = model_description or read_description(self.path)  # FMI 2.0 or 3.0 (the worker's unit)
         self._vars = variables_of(self.md)
         self.unit_definitions = unit_definitions(self.md)
         self.can_get_set_state = bool(self.md.coSimulation.canGetAndSetFMUstate)
@@ -363,9 +360,11 @@ class IsolatedParticipant(Participant):
 
 
 class IsolatingFactory:
-    """Isolated FMU units for ``names`` (True: every unit; components whose SSD annotation
-    asks for isolation always), the ``inner`` factory for the others. Shares the inner
-    FMU factory's extracted folders."""
+    """Isolated FMU units (FMI 2.0 and 3.0) for ``names`` (True: every unit; components
+    whose SSD annotation asks for isolation always), the ``inner`` factory for the
+    others. Shares the inner FMU factory's extracted folders. Participants given with
+    ``replace=`` (a HIL adapter) never reach this factory: they stay in-process (they own
+    a bus and real-time state), and the manifest's ``isolation`` section says so."""
 
     def __init__(self, inner, names=True, step_timeout: float | None = None):
         self.inner, self.names, self.step_timeout = inner, names, step_timeout

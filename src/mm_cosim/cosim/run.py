@@ -141,7 +141,7 @@ def run_ssp(ssp, *, stop_time: float | None = None, step: float | None = None, a
         with StopGuard(install=handle_signals) as stop:
             tempdirs.sweep_stale()
             pkg = ssp if not own_pkg else load_ssp(ssp)
-            factory = _isolating(pkg, factory, isolate, step_timeout)
+            factory = _isolating(pkg, factory, isolate, step_timeout, replace)
             return _run(pkg, folder, stop, t_wall, stop_time=stop_time, step=step, algorithm=algorithm,
                         ssv=ssv, params=params, replace=replace, observers=observers,
                         manipulators=manipulators, real_time=real_time, progress=progress,
@@ -250,16 +250,20 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
     return res
 
 
-def _isolating(pkg: SspPackage, factory, isolate, step_timeout):
+def _isolating(pkg: SspPackage, factory, isolate, step_timeout, replace=None):
     from .ssp import System
 
-    def comps(system):
+    def comps(system, prefix=""):
         for el in system.elements:
-            yield from comps(el) if isinstance(el, System) else (el,)
+            if isinstance(el, System):
+                yield from comps(el, prefix + el.name + ".")
+            else:
+                yield prefix + el.name, el
 
     if step_timeout is not None and not (step_timeout > 0):
         raise ConfigError(f"step timeout must be > 0 s, got {step_timeout}", element="--step-timeout")
-    if not (isolate or step_timeout is not None or any(c.isolate for c in comps(pkg.ssd.system))):
+    all_comps = dict(comps(pkg.ssd.system))
+    if not (isolate or step_timeout is not None or any(c.isolate for c in all_comps.values())):
         return factory
     if factory is not None:
         raise ConfigError("isolation and a custom participant factory cannot be combined", element="isolate")
@@ -267,7 +271,39 @@ def _isolating(pkg: SspPackage, factory, isolate, step_timeout):
     from .isolation import IsolatingFactory
 
     names = True if isolate is True or (not isolate and step_timeout is not None) else set(isolate or ())
+    if names is not True:
+        unknown = sorted(names - set(all_comps))
+        if unknown:
+            raise ConfigError(f"isolate names unknown component(s) {', '.join(unknown)}; components: "
+                              f"{', '.join(all_comps)}", source=pkg.ssd.path, element="isolate")
+        replaced = sorted(names & set(replace or ()))
+        if replaced:
+            raise ConfigError(f"component(s) {', '.join(replaced)} are given with replace= (a HIL adapter) "
+                              "and stay in-process; they cannot be isolated", element="isolate")
     return IsolatingFactory(FMUFactory(), names, step_timeout)
+
+
+def _isolation_info(ex: Execution) -> dict | None:
+    """The manifest's ``isolation`` section: per unit where it runs and why (None when
+    nothing was asked to be isolated)."""
+    from .factory import ReplacingFactory
+    from .isolation import IsolatingFactory
+
+    f = ex.factory
+    replaced = set(f.replace) if isinstance(f, ReplacingFactory) else set()
+    if isinstance(f, ReplacingFactory):
+        f = f.inner
+    if not isinstance(f, IsolatingFactory):
+        return None
+    out = {}
+    for u in ex.plan.units:
+        if u.participant == "IsolatedParticipant":
+            out[u.name] = "worker process"
+        elif u.name in replaced:
+            out[u.name] = "in-process: a replace= participant (HIL adapter) owns its bus and real-time state"
+        else:
+            out[u.name] = "in-process: not selected for isolation"
+    return out
 
 
 def _column_units(ex: Execution) -> dict[str, str]:
@@ -312,6 +348,7 @@ def _manifest(ex: Execution, pkg: SspPackage, status, err, t_wall, t_loop, rows,
         "terminated_by": getattr(ex, "terminated_by", None),
         "units": {u.name: {"fmu": u.fmu, "participant": u.participant} for u in plan.units},
         "step_timeout_s": getattr(ex.factory, "step_timeout", None),
+        "isolation": _isolation_info(ex),
         "connections": len(plan.routes),
         "stepper": getattr(ex, "stepper", None),
         "native_fallback": getattr(ex, "native_fallback", None),
