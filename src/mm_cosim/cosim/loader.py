@@ -464,14 +464,7 @@ class SystemLoader:
 
     # -- parameters -----------------------------------------------------------------------------
     def _split(self, name: str, source: str) -> tuple[Unit, str]:
-        best = None
-        for u in self.units:
-            if name.startswith(u.name + ".") and (best is None or len(u.name) > len(best.name)):
-                best = u
-        if best is None:
-            raise ConfigError(f"parameter '{name}': no component of that name; components: "
-                              f"{', '.join(u.name for u in self.units)}", source=source, element=name)
-        return best, name[len(best.name) + 1:]
+        return split_unit_name(self.units, name, source, "parameter")
 
     def collect_parameters(self, ssv=None, params: Mapping[str, Any] | None = None) -> list[tuple[str, Any, str]]:
         """Every parameter value to apply, in order (later wins): component bindings,
@@ -539,6 +532,19 @@ class SystemLoader:
                                   source=source, element=name)
             out.append((u, vi, _coerce(vi, val, name, source), name, source))
         return out
+
+
+def split_unit_name(units, name: str, source: str | None = None, what: str = "name"):
+    """``"sub.plant.x"`` -> (the unit with the longest matching dotted name, ``"x"``);
+    ConfigError naming the components when none matches."""
+    best = None
+    for u in units:
+        if name.startswith(u.name + ".") and (best is None or len(u.name) > len(best.name)):
+            best = u
+    if best is None:
+        raise ConfigError(f"{what} '{name}': no component of that name; components: "
+                          f"{', '.join(u.name for u in units)}", source=source, element=name)
+    return best, name[len(best.name) + 1:]
 
 
 def _declared_unit(u: Unit, var: str) -> str | None:

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..errors import ConfigError, FMUCallError, SimulationError, UnitTerminated
 from .loader import (MAX_STEPS, Route, SystemLoader, Unit, max_step_count,  # noqa: F401 - re-exported
-                     parse_param_args)
+                     parse_param_args, split_unit_name)
 from .observers import Overrides, as_observer
 from .participant import Participant
 from .plan import Plan, UnitPlan
@@ -115,14 +115,7 @@ class Execution:
         return float(self.signals[self.signal_index(name)])
 
     def _split(self, name: str) -> tuple[RunUnit, str]:
-        best = None
-        for u in self.units:
-            if name.startswith(u.name + ".") and (best is None or len(u.name) > len(best.name)):
-                best = u
-        if best is None:
-            raise ConfigError(f"'{name}': no component of that name; components: "
-                              f"{', '.join(u.name for u in self.units)}", element=name)
-        return best, name[len(best.name) + 1:]
+        return split_unit_name(self.units, name, what="override")
 
     # -- running -------------------------------------------------------------------------------
     def instantiate(self) -> None:
