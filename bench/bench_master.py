@@ -9,7 +9,8 @@
    Integer and Boolean ports, all recorded), h = 1 ms, 2 s: our master vs libcosim (with a
    last-value observer, so it reads every variable each step too); target <= 0.7.
 5. ``--isolate`` overhead: the same C ring with every unit in a worker process, per unit
-   and step.
+   and step; and how soon a ``doStep`` that never returns ends the run with
+   ``--step-timeout 2`` (issue 14: within 3 s).
 
     python bench/bench_master.py [--quick] [--skip-fmpy] [--skip-libcosim] [--only-native]
 
@@ -176,6 +177,24 @@ def native_ring(tmp: Path, stop: float, repeat: int, skip_libcosim: bool) -> Non
     print(f"\n## --isolate (4 units in worker processes, {steps_iso} steps)")
     print(f"  in-process {us(min(plain)) * n_steps / steps_iso:8.1f} us/step, isolated "
           f"{min(iso) / steps_iso * 1e6:8.1f} us/step: overhead {over:.1f} us per unit and step")
+    # a doStep that never returns (block_at) with --step-timeout 2: how soon the run ends
+    from mm_cosim.errors import UnitCrashed
+
+    db = c_ring(tmp / "cring_block", fmu, n=4, stop_time=1.0, step=0.01, params={"a2": {"block_at": 0.2}})
+
+    class Started:  # when stepping starts (after load, worker start-up and initialization)
+        def on_start(self, ex):
+            self.t = time.perf_counter()
+
+    st = Started()
+    t = time.perf_counter()
+    try:
+        run_ssp(db, step_timeout=2.0, observers=[st])
+        print("  step timeout: the blocking run did not fail (unexpected)")
+    except UnitCrashed:
+        end = time.perf_counter()
+        print(f"  step timeout 2 s, doStep blocking from t=0.2 s: the call returned {end - st.t:.2f} s after "
+              f"the first step (target: within 3 s); {st.t - t:.2f} s of load and worker start-up before")
 
 
 def fit_linear(x, y) -> tuple[float, float, float]:

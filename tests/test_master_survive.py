@@ -226,7 +226,7 @@ def test_unusable_out_is_refused_before_loading(tmp_path, kind):
 
 
 def test_concurrent_runs_into_one_out(tmp_path, cfmu):
-    """Two runs started together into one --out (3 times here; bench/concurrent_out.py
+    """Two runs started together into one --out (3 times here; bench/bench_master_concurrency.py
     does 20): at most one runs at a time, a refused one exits 2, and the folder always
     holds one run's consistent results."""
     d = ring_ssp(tmp_path / "r", cfmu, stop_time=4.0, step=0.001)
