@@ -118,8 +118,9 @@ def test_manifest_says_why_a_run_left_the_native_loop(tmp_path, cfmu):
 
     m = run_ssp(d, manipulators=[Nop()]).manifest
     assert m["stepper"] == "python" and m["native_fallback"] == "manipulators"
-    m = run_ssp(d, step_multiples={"a1": 5}).manifest
-    assert m["stepper"] == "python" and m["native_fallback"] == "unit 'a1' has step multiple 5"
+    m = run_ssp(d, isolate=["a1"]).manifest
+    assert m["stepper"] == "python"
+    assert m["native_fallback"] == "unit 'a1' is a IsolatedParticipant (not an in-process FMI 2.0 FMU)"
     m = run_ssp(d, observers=[lambda t, v: None]).manifest
     assert m["native_fallback"] == "per-step observers (on_step)"
 
@@ -135,3 +136,29 @@ def test_cli_debug_prints_the_stepper_and_the_fallback_reason(tmp_path, cfmu):
                         "-q"], capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "stepper: python (MM_COSIM_NATIVE=0)" in r.stderr
+
+
+@pytest.mark.parametrize("algorithm", ["jacobi", "gauss-seidel"])
+def test_multi_rate_on_the_native_loop_equals_the_python_loop(tmp_path, cfmu, algorithm):
+    """Step multiples run in C too, bit for bit like the Python MultiRate wrapper (a no-op
+    manipulator keeps the reference on the Python loop)."""
+    from mm_cosim.cosim import native
+
+    if native.kernel() is None:
+        pytest.skip(f"native kernel unavailable: {native.unavailable()}")
+
+    class Nop:
+        def before_step(self, n, t, overrides):
+            pass
+
+    d = ring_ssp(tmp_path / "r", cfmu, n=3, stop_time=0.3, step=0.01, algorithm=algorithm)
+    mults = {"a0": 3, "a2": 4}
+    fast = run_ssp(d, step_multiples=mults)
+    ref = run_ssp(d, step_multiples=mults, manipulators=[Nop()])
+    assert fast.manifest["stepper"] == "native" and ref.manifest["stepper"] == "python"
+    assert fast.manifest["step_multiples"] == mults
+    for k, v in ref.columns.items():
+        np.testing.assert_array_equal(fast.columns[k], v, err_msg=k)
+    # a0 (k = 3) publishes after steps 2, 5, ...: its output is held between
+    y = fast.columns["a0.y"]
+    assert y[1] == y[2] == y[0] and y[3] != y[2]

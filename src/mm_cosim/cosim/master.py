@@ -5,7 +5,7 @@ parameters) produces an immutable :class:`~.plan.Plan` (:mod:`.plan`); an
 :class:`Execution` is built from a Plan and the participants the factory
 (:mod:`.factory`, :mod:`.isolation`) made for it, and holds no load-time logic. The
 stepping core is :mod:`.algorithm` (Jacobi / Gauss-Seidel, multi-rate and step rejection
-wrappers) and :mod:`.native` (the plain loop in C); the recorder is :mod:`.recorder`,
+wrappers) and :mod:`.native` (the loop in C, multi-rate included); the recorder is :mod:`.recorder`,
 observers and manipulators :mod:`.observers`, pacing :mod:`.pacing`, stop requests
 :mod:`.interrupt`. The master knows units, variables and connections, not robots.
 
@@ -301,17 +301,15 @@ class Execution:
         return rec
 
     def _native_stepper(self):
-        """``(stepper, None)``: the C kernel for the plain loop when every unit is an
-        in-process FMI 2.0 FMU with step multiple 1 (see :mod:`.native`); else
-        ``(None, why)``, the reason the run stays on the Python loop."""
+        """``(stepper, None)``: the C kernel (plain and multi-rate loop) when every unit
+        is an in-process FMI 2.0 FMU (see :mod:`.native`); else ``(None, why)``, the
+        reason the run stays on the Python loop."""
         from . import native
         from .fmu_unit import FMUParticipant
 
         for u in self.units:
             if type(u.participant) is not FMUParticipant:
                 return None, f"unit '{u.name}' is a {type(u.participant).__name__} (not an in-process FMI 2.0 FMU)"
-            if u.step_multiple != 1:
-                return None, f"unit '{u.name}' has step multiple {u.step_multiple}"
         fn = native.kernel()
         if fn is None:
             return None, native.unavailable() or "native kernel unavailable"

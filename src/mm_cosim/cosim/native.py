@@ -1,12 +1,13 @@
-"""The native stepping kernel: the plain Jacobi / Gauss-Seidel loop in C for FMI 2.0 units.
+"""The native stepping kernel: the Jacobi / Gauss-Seidel loop in C for FMI 2.0 units.
 
 When every unit is an in-process FMI 2.0 FMU (:class:`.fmu_unit.FMUParticipant`) and the
 run needs nothing per step from Python (no manipulators, no per-step observers, no
-pacing, no step multiples, no step rejection), :class:`NativeStepper` runs batches of
-steps in one C call: per unit and step the typed ``fmi2Set*`` calls of its connected
-inputs (gathered from the signal vector with the route's ``factor*x + offset``), one
-``fmi2DoStep`` and the typed ``fmi2Get*`` calls of its outputs straight into the signal
-vector, then the recorded row. No allocation per step, no Python in the loop. The
+pacing, no step rejection), :class:`NativeStepper` runs batches of steps in one C call:
+per unit and step the typed ``fmi2Set*`` calls of its connected inputs (gathered from
+the signal vector with the route's ``factor*x + offset``), one ``fmi2DoStep`` and the
+typed ``fmi2Get*`` calls of its outputs straight into the signal vector, then the
+recorded row. Step multiples follow :class:`~.algorithm.MultiRate` exactly (a unit with
+multiple ``k`` steps at ``n % k == 0`` with ``k*h`` and publishes after ``(n+1) % k == 0``). No allocation per step, no Python in the loop. The
 kernel is compiled once with gcc into the user cache; without gcc the master uses its
 Python loop (the manifest records which: ``stepper``). Between batches (256 steps) the
 master checks stop requests and lets the recorder flush. A failing call stops the batch
@@ -76,7 +77,9 @@ static int read_unit(int u, void** comp, void** fn, const long* n_out, const lon
 }
 
 /* returns 0 done, 1 a call failed (fail_*), 2 a Real output is not finite; *done = steps completed */
-int mm_steps(int n_units, const int* order, int gauss, void** comp, void** fn,
+/* mult[u]: the unit's step multiple k: it steps at n % k == 0 with k*h and publishes its
+   outputs after master step n with (n + 1) % k == 0 */
+int mm_steps(int n_units, const int* order, int gauss, const long* mult, void** comp, void** fn,
              const long* n_in, const long* in_start, const unsigned* vr_in, const long* src,
              const double* fac, const double* off,
              const long* n_out, const long* out_start, const unsigned* vr_out, const long* out_off,
@@ -85,32 +88,41 @@ int mm_steps(int n_units, const int* order, int gauss, void** comp, void** fn,
              long n_rec, const long* rec_idx, double* rec,
              long* done, int* fail_unit, int* fail_fn, int* fail_status) {
     for (long i = 0; i < n_steps; i++) {
-        double t = t0 + (double)(n0 + i) * h;
+        long n = n0 + i;
+        double t = t0 + (double)n * h;
         int st;
         *done = i;
         if (gauss) {
             for (int q = 0; q < n_units; q++) {
                 int u = order[q];
-                st = write_unit(u, comp, fn, n_in, in_start, vr_in, src, fac, off, sig, dbuf, ibuf, fail_fn);
-                if (st) { *fail_unit = u; *fail_status = st; return 1; }
-                st = ((step_t)fn[u * 7 + 3])(comp[u], t, h, 1);
-                if (st > 1) { *fail_unit = u; *fail_fn = 3; *fail_status = st; return 1; }
-                st = read_unit(u, comp, fn, n_out, out_start, vr_out, out_off, sig, ibuf, fail_fn);
-                if (st) { *fail_unit = u; *fail_status = st; return 1; }
+                long k = mult[u];
+                if (n % k == 0) {
+                    st = write_unit(u, comp, fn, n_in, in_start, vr_in, src, fac, off, sig, dbuf, ibuf, fail_fn);
+                    if (st) { *fail_unit = u; *fail_status = st; return 1; }
+                    st = ((step_t)fn[u * 7 + 3])(comp[u], t, (double)k * h, 1);
+                    if (st > 1) { *fail_unit = u; *fail_fn = 3; *fail_status = st; return 1; }
+                }
+                if ((n + 1) % k == 0) {
+                    st = read_unit(u, comp, fn, n_out, out_start, vr_out, out_off, sig, ibuf, fail_fn);
+                    if (st) { *fail_unit = u; *fail_status = st; return 1; }
+                }
             }
         } else {
             for (int q = 0; q < n_units; q++) {
                 int u = order[q];
+                if (n % mult[u]) continue;
                 st = write_unit(u, comp, fn, n_in, in_start, vr_in, src, fac, off, sig, dbuf, ibuf, fail_fn);
                 if (st) { *fail_unit = u; *fail_status = st; return 1; }
             }
             for (int q = 0; q < n_units; q++) {
                 int u = order[q];
-                st = ((step_t)fn[u * 7 + 3])(comp[u], t, h, 1);
+                if (n % mult[u]) continue;
+                st = ((step_t)fn[u * 7 + 3])(comp[u], t, (double)mult[u] * h, 1);
                 if (st > 1) { *fail_unit = u; *fail_fn = 3; *fail_status = st; return 1; }
             }
             for (int q = 0; q < n_units; q++) {
                 int u = order[q];
+                if ((n + 1) % mult[u]) continue;
                 st = read_unit(u, comp, fn, n_out, out_start, vr_out, out_off, sig, ibuf, fail_fn);
                 if (st) { *fail_unit = u; *fail_status = st; return 1; }
             }
@@ -186,7 +198,7 @@ def _ptr(a: np.ndarray):
 
 
 class NativeStepper:
-    """Runs the plain loop of ``ex`` (an initialized :class:`~.master.Execution`) in C."""
+    """Runs the loop of ``ex`` (an initialized :class:`~.master.Execution`) in C."""
 
     BATCH = 256
 
@@ -234,6 +246,7 @@ class NativeStepper:
             "vr_out": np.array(vr_out or [0], dtype=np.uintc), "out_off": np.array(out_off, dtype=L),
             "dbuf": np.zeros(biggest), "ibuf": np.zeros(biggest, dtype=np.intc),
             "rec_idx": np.array(ex.plan.record_index or [0], dtype=L),
+            "mult": np.array([u.step_multiple for u in units], dtype=L),
         }
         self.n_real = sum(len(g.value_references) for u in units for g in u.plan.outputs if g.type == "Real")
         self.n_rec = len(ex.plan.record_index)
@@ -245,7 +258,8 @@ class NativeStepper:
         """Step ``n0 .. n0+n_steps-1`` (at most BATCH); rows land in ``self.rows``.
         Returns (steps done, code: 0 ok, 1 call failed, 2 not finite)."""
         a, ex = self.arrays, self.ex
-        code = self.fn(ctypes.c_int(len(ex.units)), _ptr(self.order), ctypes.c_int(self.gauss), a["comp"], a["fn"],
+        code = self.fn(ctypes.c_int(len(ex.units)), _ptr(self.order), ctypes.c_int(self.gauss), _ptr(a["mult"]),
+                       a["comp"], a["fn"],
                        _ptr(a["n_in"]), _ptr(a["in_start"]), _ptr(a["vr_in"]), _ptr(a["src"]), _ptr(a["fac"]),
                        _ptr(a["off"]), _ptr(a["n_out"]), _ptr(a["out_start"]), _ptr(a["vr_out"]),
                        _ptr(a["out_off"]), _ptr(ex.signals), ctypes.c_long(self.n_real), _ptr(a["dbuf"]),
