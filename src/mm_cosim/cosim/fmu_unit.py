@@ -470,6 +470,16 @@ class FMUParticipant(Participant):
     def free_state(self, state) -> None:
         self._call("freeFMUstate", state)
 
+    def reset(self) -> None:
+        """Back to the state after :meth:`instantiate` (``fmi2Reset`` / ``fmi3Reset``), for
+        reusing an instance across runs; the log is cleared. Raises when the FMU cannot."""
+        if self.fmu is None:
+            raise FMUCallError(self.name, "fmi2Reset", "error", detail="not instantiated")
+        self.fmu.reset()
+        self.log.clear()
+        self._t = None
+        self._state = "instantiated"
+
     # -- shutdown -----------------------------------------------------------------------
     def terminate(self) -> None:
         if self._state in ("stepping", "initialization"):

@@ -23,8 +23,8 @@ Integer/boolean/string variables use ``set_integer/set_boolean/set_string`` and 
 matching getters; ``typed_reader``/``typed_writer`` prepare Integer/Boolean access like
 ``real_reader``/``real_writer``. ``do_step`` raises :class:`~mm_cosim.errors.UnitTerminated`
 when the unit asks to end the simulation (the run ends ``complete``). A participant
-owns its private state; the master uses only the methods listed here. (A future
-``reset()`` hook, back to the state after ``instantiate``, fits here for reuse.) Parameters are set at initialization only; Integer/Boolean
+owns its private state; the master uses only the methods listed here. (FMU units also
+have ``reset()``, back to the state after ``instantiate``: the sweep's reuse calls it.) Parameters are set at initialization only; Integer/Boolean
 connections are routed every step (one typed set/get call per unit and type).
 """
 from __future__ import annotations

@@ -58,9 +58,7 @@ class ReusedFMU(Participant):
     def instantiate(self) -> None:
         if self.runs and self.inner.fmu is not None:
             try:
-                self.inner.fmu.reset()  # fmi2Reset / fmi3Reset
-                self.inner.log.clear()
-                self.inner._t = None
+                self.inner.reset()  # fmi2Reset / fmi3Reset
                 self.resets += 1
                 self.runs += 1
                 return
