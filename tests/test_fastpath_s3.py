@@ -4,7 +4,9 @@
   :class:`~mm_cosim.kinematics.RobotKinematics`: tool pose, whole-body J in ξ, J̇ ξ, arm alone.
 * :func:`~mm_cosim.control.jplus.damped_solve` (LAPACK solves) vs ``damped_pinv`` (SVD).
 * J⁺ law and resolved-motion law (both headings): ``fast=True`` vs ``fast=False`` outputs and
-  internal state after one step, from the same random state.
+  internal state after one step, from the same random state; the fast law both with the C
+  kernels (:mod:`mm_cosim.kinematics.native`, ``native=True``) and on Pinocchio alone.
+* The C kernels' arm/whole-body FK and J and damped solve vs the references.
 * Shape trajectories: ``sample_into`` (scalar) vs ``sample`` (numpy).
 
 1000 random states each, 1e-9 (absolute on O(1) quantities, relative where scaled).
@@ -20,12 +22,17 @@ from mm_cosim.control.jplus import (JPlusLaw, damped_pinv, damped_solve, jr2_kin
                                     so3_error_scalar)
 from mm_cosim.control.resolved_motion import ResolvedMotionController, ResolvedMotionLaw
 from mm_cosim.kinematics import RobotKinematics
+from mm_cosim.kinematics import native as nat
 from mm_cosim.kinematics.fast import PinKinematics
 from mm_cosim.robots import load_robot
 from mm_cosim.trajectories.shapes import SHAPES, ShapePath
 
 N = 1000
 TOL = 1e-9
+HAVE_C = nat.lib() is not None
+#: the fast law with the C kernels and without (Pinocchio); the kernels need gcc
+NATIVE = [pytest.param(True, id="C", marks=pytest.mark.skipif(not HAVE_C, reason="no C compiler")),
+          pytest.param(False, id="pinocchio")]
 
 
 def _eta(rng, rd):
@@ -110,8 +117,10 @@ def _pair(make):
     return make(k1, True), make(k2, False), rd
 
 
-def test_jplus_fast_equals_reference():
-    fast, ref, rd = _pair(lambda kin, f: JPlusLaw(kin, k=5.0, fast=f))
+@pytest.mark.parametrize("native", NATIVE)
+def test_jplus_fast_equals_reference(native):
+    fast, ref, rd = _pair(lambda kin, f: JPlusLaw(kin, k=5.0, fast=f, native=native if f else False))
+    assert fast.native is native and not ref.native
     rng = np.random.default_rng(21)
     n_damped = 0
     for k in range(N):
@@ -157,10 +166,13 @@ def _resolved_states(heading, rd, rng, n):
     return out
 
 
+@pytest.mark.parametrize("native", NATIVE)
 @pytest.mark.parametrize("heading", [0, 1])
-def test_resolved_motion_fast_equals_reference(heading):
-    mk = lambda kin, f: ResolvedMotionLaw(kin, lam=3.0, R_min=0.705, heading=heading, fast=f)  # noqa: E731
+def test_resolved_motion_fast_equals_reference(heading, native):
+    mk = lambda kin, f: ResolvedMotionLaw(kin, lam=3.0, R_min=0.705, heading=heading, fast=f,  # noqa: E731
+                                          native=native if f else False)
     fast, ref, rd = _pair(mk)
+    assert fast.native is native and not ref.native
     rng = np.random.default_rng(34 + heading)
     states = _resolved_states(heading, rd, rng, N)
     assert len(states) == N
@@ -189,17 +201,24 @@ def test_resolved_motion_fast_equals_reference(heading):
     assert n_cold > 0  # the branch-switch guard was exercised too
 
 
-def test_resolved_controller_block_fast_equals_reference():
-    """Block level (ports, ee_vehicle_dist from the compiled FK) on a short eight."""
+@pytest.mark.parametrize("law", ["resolved", "jplus"])
+def test_controller_block_fast_equals_reference(law):
+    """Block level (ports, ee_vehicle_dist from the compiled FK) on a short eight: the C
+    kernels, the Pinocchio path and the reference law, driven by the reference's commands."""
+    from mm_cosim.control.jplus import JPlusController
+
     blocks = []
-    for fast in (True, False):
-        c = ResolvedMotionController(R_min=0.705)
+    for fast, native in ((False, False), (True, False)) + (((True, True),) if HAVE_C else ()):
+        c = ResolvedMotionController(R_min=0.705) if law == "resolved" else JPlusController()
         c.initialize(0.0)
         c.law.fast = fast
+        if not native:
+            c.law.native = False
+        assert c.law.native is native
         blocks.append(c)
     _, _, rd = jr2_kinematics("jr2")
-    eta = np.r_[0.0, 0.0, 0.0, rd.arm.home]
-    home = blocks[1].kin.pose(eta)
+    eta = eta0 = np.r_[0.0, 0.0, 0.0, rd.arm.home]
+    home = blocks[0].kin.pose(eta)
     path = ShapePath("eight", duration=4.0, t_start=0.1, size=(0.8, 0.6, 0.1), rot_amp=(0.05, 0.05, 0.1), home=home)
     h = 0.01
     for k in range(450):
@@ -207,12 +226,65 @@ def test_resolved_controller_block_fast_equals_reference():
         for c in blocks:
             c.u["pose_d"][:], c.u["vel_d"][:], c.u["eta"][:] = pd, vd, eta
             c.do_step(k * h, h)
-        for name in blocks[0].y:
-            _close(blocks[0].y[name], blocks[1].y[name])
-        xi = blocks[1].y["xi_cmd"]
+        for c in blocks[1:]:
+            for name in blocks[0].y:
+                _close(c.y[name], blocks[0].y[name])
+        xi = blocks[0].y["xi_cmd"]
         c_, s_ = np.cos(eta[2]), np.sin(eta[2])
         eta = eta + h * np.r_[c_ * xi[0] - s_ * xi[1], s_ * xi[0] + c_ * xi[1], xi[2:]]
-    assert np.linalg.norm(eta[:2]) > 0.05  # the vehicle moved
+    assert np.linalg.norm(eta - eta0) > 0.02  # the robot moved
+
+
+@pytest.mark.skipif(not HAVE_C, reason="no C compiler")
+@pytest.mark.parametrize("robot,yaw", [("jr2", None), ("jr2_3r", None), ("jr2", 0.7)])
+def test_c_kernel_kinematics_and_solve_agree_with_reference(robot, yaw):
+    """The kernels' arm FK/J (chain read from Pinocchio), whole-body FK/J and damped solve."""
+    rd = load_robot(robot)
+    if yaw is not None:
+        tool = np.eye(4)
+        tool[:3, 3] = [0.01, -0.02, 0.05]
+        rd = dataclasses.replace(rd, arm=dataclasses.replace(rd.arm, mount_yaw=yaw, tool=tool))
+    rk = RobotKinematics(rd)
+    L = nat.lib()
+    ch = nat.chain_of(PinKinematics(rd, base=False))
+    geo = np.array([rd.arm.L_v, rd.arm.d_1, rd.d_v, rd.arm.mount_yaw])
+    n = rd.arm.n
+    R, p, Ja, Jw = np.zeros(9), np.zeros(3), np.zeros((6, n)), np.zeros((6, 3 + n))
+    ptr = lambda a: a.ctypes.data  # noqa: E731
+    rng = np.random.default_rng(17)
+    for _ in range(N):
+        eta = _eta(rng, rd)
+        q = np.ascontiguousarray(eta[3:])
+        L.mm_arm_fkj(ptr(ch), ptr(q), ptr(R), ptr(p), ptr(Ja))
+        Ta = rk.arm_fk(q)
+        _close(p, Ta[:3, 3])
+        _close(R.reshape(3, 3), Ta[:3, :3])
+        F = rk.arm_frames(q)
+        z = np.array([f[:3, 2] for f in F[1:-1]])
+        o = np.array([f[:3, 3] for f in F[1:-1]])
+        _close(Ja, np.vstack([np.cross(z, Ta[:3, 3] - o).T, z.T]))
+        L.mm_wb_fkj(ptr(ch), ptr(geo), ptr(eta), ptr(R), ptr(p), ptr(Jw))
+        T = rk.ee_transform(eta)
+        _close(p, T[:3, 3])
+        _close(R.reshape(3, 3), T[:3, :3])
+        _close(Jw, rk.geometric_jacobian(eta) @ rk.J1(eta))
+    x, lam = np.zeros(9), np.zeros(1)
+    n_damped = 0
+    for k in range(N):
+        J = np.ascontiguousarray(rng.normal(size=(6, 9) if k % 2 else (6, 6)))
+        if k % 3 == 0:  # σ_min in the damping band
+            U, S, Vt = np.linalg.svd(J, full_matrices=False)
+            S[-1] = rng.uniform(1e-6, 0.06)
+            J = np.ascontiguousarray((U * S) @ Vt)
+        b = rng.normal(size=6)
+        for eps, lam_max in ((0.04, 0.04), (0.02, 0.02), (0.05, 0.02)):
+            rc = L.mm_dsolve(ptr(J), J.shape[1], ptr(b), eps, lam_max, ptr(x), ptr(lam))
+            assert rc == 0
+            Jp, lam_ref = damped_pinv(J, eps, lam_max)
+            _close(x[:J.shape[1]], Jp @ b)
+            assert abs(lam[0] - lam_ref) <= TOL
+            n_damped += lam_ref > 0
+    assert n_damped > 300
 
 
 def test_heading_parameter_is_an_integer_enumeration():

@@ -34,6 +34,7 @@ from ..errors import ConfigError
 
 
 _potrf, _posv, _syev, _gesv = _lapack.dpotrf, _lapack.dposv, _lapack.dsyev, _lapack.dgesv
+_B0 = np.zeros((4, 3))  # the wheel map when a law runs without its block (outputs unused)
 _EYE = {}
 
 
@@ -178,6 +179,7 @@ class WholeBodyKinematics:
         self.L_v, self.d_1, self.d_v, self.mount_yaw = float(L_v), float(d_1), float(d_v), float(mount_yaw)
         self.n = 3 + arm.n
         self._pk = None
+        self._chain = None
 
     def compiled(self):
         """The same body as a :class:`~mm_cosim.kinematics.fast.PinKinematics` (Pinocchio,
@@ -188,6 +190,29 @@ class WholeBodyKinematics:
             self._pk = PinKinematics(self.arm.rk.desc, L_v=self.L_v, d_1=self.d_1, d_v=self.d_v,
                                      mount_yaw=self.mount_yaw)
         return self._pk
+
+    def native_ctx(self, n_slots: int, extra, native: bool | None):
+        """A kernel argument block (:class:`~mm_cosim.kinematics.native.Ctx`) with slot 0 the
+        arm chain and slot 1 ``[L_v, d_1, d_v, mount_yaw, *extra]``; None when the kernels are
+        off (``native=False``, or ``None`` and no compiler). ``native=True`` and no kernels:
+        ConfigError."""
+        if native is False:
+            return None
+        from ..kinematics import native as nat
+
+        L = nat.lib()
+        if L is None:
+            if native:
+                raise ConfigError("native=True but the C kernels cannot be built (gcc missing or "
+                                  "MM_COSIM_NATIVE_LAWS=0)", element="native")
+            return None
+        if self._chain is None:
+            self._chain = nat.chain_of(self.arm.compiled())
+        self._native = L
+        c = nat.Ctx(n_slots)
+        c.set(0, self._chain)
+        c.set(1, np.array([self.L_v, self.d_1, self.d_v, self.mount_yaw, *extra], dtype=float))
+        return c
 
     def arm_base(self, eta) -> tuple[np.ndarray, np.ndarray]:
         x, y, psi = eta[0], eta[1], eta[2]
@@ -252,15 +277,57 @@ class JPlusLaw:
     """
 
     def __init__(self, kin: WholeBodyKinematics, k: float = 5.0, eps: float = 0.04, lam_max: float = 0.04,
-                 fast: bool = True):
+                 fast: bool = True, native: bool | None = None):
         if not k > 0:
             raise ConfigError(f"gain k must be > 0, got {k}", element="k")
         self.kin, self.k, self.eps, self.lam_max = kin, float(k), float(eps), float(lam_max)
         self.last_lambda = 0.0
         self.fast = bool(fast)
+        self._ctx = None
         if self.fast:
             self._pk = kin.compiled()
             self._b = np.empty(6)
+            self._ctx = kin.native_ctx(11, [self.k, self.eps, self.lam_max], native)
+            if self._ctx is not None:
+                n = kin.n
+                self._wk = np.zeros(13 + 6 * n)
+                self._xi, self._wheel, self._joint, self._dist = np.zeros(n), np.zeros(4), np.zeros(n - 3), np.zeros(1)
+                self._ctx.set(10, self._wk)
+                self._run = kin._native.mm_jplus_step
+
+    @property
+    def native(self) -> bool:
+        """True when the step runs in the C kernel (:mod:`mm_cosim.kinematics.native`);
+        setting False keeps the law on its Pinocchio path from then on."""
+        return self.fast and self._ctx is not None
+
+    @native.setter
+    def native(self, on: bool) -> None:
+        if on and self._ctx is None:
+            raise ValueError("the C kernels were not set up for this law (native=False or no compiler)")
+        if not on:
+            self._ctx = None
+
+    def step_native(self, pose_d, vel_d, eta, xi, wheel, joint, dist, B) -> bool:
+        """One step in the C kernel, outputs written into ``xi`` (n), ``wheel`` (4, ``B @ ξ_b``),
+        ``joint`` (n - 3), ``dist`` (1, horizontal vehicle-EE distance); float64 arrays.
+        False (nothing written) where the kernel leaves the step to Python (the SO(3) error
+        near π, a singular damped system): call the law instead."""
+        c = self._ctx
+        c.bind(2, pose_d)
+        c.bind(3, vel_d)
+        c.bind(4, eta)
+        c.set(5, xi)
+        c.set(6, wheel)
+        c.set(7, joint)
+        c.set(8, dist)
+        c.set(9, B)
+        if self._run(c.addr):
+            return False
+        wk = self._wk
+        self.p_ee = wk[:3]
+        self.last_lambda = float(wk[3])
+        return True
 
     def error(self, pose_d, eta) -> np.ndarray:
         p, R = self.kin.fk(eta)
@@ -269,6 +336,13 @@ class JPlusLaw:
     def __call__(self, pose_d, vel_d, eta) -> np.ndarray:
         if not self.fast:
             return self.reference(pose_d, vel_d, eta)
+        if self._ctx is not None and self.step_native(pose_d, vel_d, eta, self._xi, self._wheel, self._joint,
+                                                      self._dist, _B0):
+            return self._xi.copy()
+        return self.pinocchio(pose_d, vel_d, eta)
+
+    def pinocchio(self, pose_d, vel_d, eta) -> np.ndarray:
+        """The law on the compiled Pinocchio model in scalar math (the path without gcc)."""
         p, R, J = self._pk.fk_jacobian(eta)
         self.p_ee = p
         xd, yd, zd, ro, pi, ya = np.asarray(pose_d, dtype=float).tolist()[:6]
@@ -470,6 +544,8 @@ class KinematicControllerBase(Block):
 
     def _setup_kin(self):
         self.kin, self.B, self.robot = jr2_kinematics(self.p["robot"])
+        # the kernels' wheel map (4 wheels; any other count keeps the Python outputs)
+        self._Bc = np.ascontiguousarray(self.B, dtype=float) if np.shape(self.B) == (4, 3) else None
 
     def _emit(self, xi: np.ndarray, eta: np.ndarray, p=None) -> None:
         self.y["xi_cmd"][:] = xi
@@ -502,9 +578,14 @@ class JPlusController(KinematicControllerBase):
             self.y[k][:] = 0.0
 
     def do_step(self, t: float, h: float) -> None:
-        eta = self.u["eta"].copy()
-        xi = self.law(self.u["pose_d"], self.u["vel_d"], eta)
-        self._emit(xi, eta, self.law.p_ee)
+        u, y, law = self.u, self.y, self.law
+        if law.native and self._Bc is not None and law.step_native(
+                u["pose_d"], u["vel_d"], u["eta"], y["xi_cmd"], y["wheel_cmd"], y["joint_cmd"], y["ee_vehicle_dist"],
+                self._Bc):
+            return
+        eta = u["eta"].copy()
+        xi = law(u["pose_d"], u["vel_d"], eta)
+        self._emit(xi, eta, law.p_ee)
 
     def set_state(self, state) -> None:
         super().set_state(state)

@@ -52,7 +52,7 @@ import numpy as np
 
 from ..blocks import Param, Port, config_units
 from ..errors import ConfigError
-from .jplus import (KinematicControllerBase, WholeBodyKinematics, cross, damped_pinv, damped_solve,
+from .jplus import (_B0, KinematicControllerBase, WholeBodyKinematics, cross, damped_pinv, damped_solve,
                     jr2_kinematics, rotz, rpy_matrix, rpy_matrix_scalar, wrap)
 
 
@@ -108,7 +108,7 @@ class ResolvedMotionLaw:
 
     def __init__(self, kin: WholeBodyKinematics, lam: float = 3.0, R_min: float = 0.7,
                  max_branch_step: float = 0.2, eps: float = 0.02, lam_max: float = 0.02,
-                 heading: int = 0, fast: bool = True):
+                 heading: int = 0, fast: bool = True, native: bool | None = None):
         if not lam > 0:
             raise ConfigError(f"gain Lambda must be > 0, got {lam}", element="lam")
         if not R_min > kin.L_v:
@@ -121,14 +121,95 @@ class ResolvedMotionLaw:
         self.eps, self.lam_max = float(eps), float(lam_max)
         self.heading = int(heading)
         self.fast = bool(fast)
+        n = kin.n - 3
+        self._n = n
+        # the state [pv (2), th, qd (n), qd_dot (n), moved]: one array the C kernel updates
+        self._st = np.zeros(4 + 2 * n)
+        self._ctx = None
         if self.fast:
             self._pk = kin.compiled()
             kin.arm.compiled()
             self._v = np.empty(6)
+            arm = kin.arm
+            self._ctx = kin.native_ctx(13, [self.R_min, self.lam, self.eps, self.lam_max, arm.max_branch_step,
+                                            V_REST, *arm._lo, *arm._hi], native)
+            if self._ctx is not None:
+                self._wk = np.zeros(24 + 6 * n)
+                self._wkJ = self._wk[24:].reshape(6, n)
+                self._xi, self._wheel, self._joint = np.zeros(kin.n), np.zeros(4), np.zeros(n)
+                self._eta_d, self._dist = np.zeros(kin.n), np.zeros(1)
+                self._ctx.set(2, self._st)
+                self._ctx.set(12, self._wk)
+                lib = kin._native
+                self._target, self._finish = lib.mm_rm_target, lib.mm_rm_finish
         self.started = False
+
+    # the law state, views into ``_st``
+    pv = property(lambda self: self._st[0:2], lambda self, v: self._st.__setitem__(slice(0, 2), v))
+    th = property(lambda self: float(self._st[2]), lambda self, v: self._st.__setitem__(2, v))
+    qd = property(lambda self: self._st[3:3 + self._n],
+                  lambda self, v: self._st.__setitem__(slice(3, 3 + self._n), v))
+    qd_dot = property(lambda self: self._st[3 + self._n:3 + 2 * self._n],
+                      lambda self, v: self._st.__setitem__(slice(3 + self._n, 3 + 2 * self._n), v))
+    moved = property(lambda self: bool(self._st[3 + 2 * self._n]),
+                     lambda self, v: self._st.__setitem__(3 + 2 * self._n, 1.0 if v else 0.0))
+
+    @property
+    def native(self) -> bool:
+        """True when the step runs in the C kernel (:mod:`mm_cosim.kinematics.native`);
+        setting False keeps the law on its Pinocchio path from then on."""
+        return self.fast and self._ctx is not None
+
+    @native.setter
+    def native(self, on: bool) -> None:
+        if on and self._ctx is None:
+            raise ValueError("the C kernels were not set up for this law (native=False or no compiler)")
+        if not on:
+            self._ctx = None
 
     def reset(self) -> None:
         self.started = False
+
+    def step_native(self, pose_d, vel_d, eta, h: float, xi, wheel, joint, eta_d, dist, B) -> None:
+        """One step in the C kernel, outputs written into float64 arrays ``xi`` (n), ``wheel``
+        (4, ``B @ ξ_b``), ``joint``, ``eta_d`` (n) and ``dist`` (1, horizontal vehicle-EE
+        distance). The closed-form IK (cold start, branch guard) and a singular damped system
+        stay in Python, with the same methods as :meth:`desired`."""
+        c = self._ctx
+        if not self.started:
+            self._start(eta)
+        c.bind(3, pose_d)
+        c.bind(4, vel_d)
+        c.bind(5, eta)
+        c.set(6, xi)
+        c.set(7, wheel)
+        c.set(8, joint)
+        c.set(9, eta_d)
+        c.set(10, dist)
+        c.set(11, B)
+        rc = self._target(c.addr, h, self.heading, self.started)
+        have_j = 1
+        if rc == 4:
+            self.kin.arm.switch_refused += 1  # accepted outside the limits (ik_warm_fast)
+        elif rc:
+            wk, arm = self._wk, self.kin.arm
+            Rt, pt = wk[6:15].reshape(3, 3).tolist(), wk[15:18].tolist()
+            if rc == 1:
+                self.qd, J = arm.ik_warm_fast(Rt, pt, self.qd)
+                if J is None:
+                    have_j = 0
+                else:
+                    self._wkJ[:] = J
+            else:
+                T_rel = np.eye(4)
+                T_rel[:3, :3] = Rt
+                T_rel[:3, 3] = pt
+                self.qd, have_j = arm.closed_form_step(T_rel, self.qd, False, fast=True), 0
+        if self._finish(c.addr, have_j, 0):  # singular: J is in the work array now
+            self.qd_dot, _ = damped_solve(self._wkJ, self._wk[18:24], self.eps, self.lam_max)
+            self._finish(c.addr, 1, 1)
+        self.started = True
+        self.eta_d = eta_d
 
     def _start(self, eta) -> None:
         self.pv, self.th = np.array(eta[:2], dtype=float), float(eta[2])
@@ -264,6 +345,11 @@ class ResolvedMotionLaw:
         return eta_d, eta_d_dot
 
     def __call__(self, pose_d, vel_d, eta, h: float) -> np.ndarray:
+        if self.native:
+            self.step_native(pose_d, vel_d, eta, h, self._xi, self._wheel, self._joint, self._eta_d, self._dist,
+                             _B0)
+            self.eta_d = self._eta_d.copy()
+            return self._xi.copy()
         eta = np.asarray(eta, dtype=float)
         eta_d, eta_d_dot = self.desired(pose_d, vel_d, eta, h)
         self.eta_d = eta_d
@@ -312,6 +398,11 @@ class ResolvedMotionController(KinematicControllerBase):
             self.y[k][:] = 0.0
 
     def do_step(self, t: float, h: float) -> None:
+        law, u, y = self.law, self.u, self.y
+        if law.native and self._Bc is not None:
+            law.step_native(u["pose_d"], u["vel_d"], u["eta"], h, y["xi_cmd"], y["wheel_cmd"], y["joint_cmd"],
+                            y["eta_d"], y["ee_vehicle_dist"], self._Bc)
+            return
         eta = self.u["eta"].copy()
         xi = self.law(self.u["pose_d"], self.u["vel_d"], eta, h)
         self.y["eta_d"][:] = self.law.eta_d

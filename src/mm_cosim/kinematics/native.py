@@ -1,0 +1,491 @@
+"""C kernels of the S3 kinematic laws (compiled once with gcc, cached; ctypes).
+
+One C call per control step does what the Pinocchio fast path does in ~100 Python
+operations: the serial-arm FK and geometric Jacobian (the chain of fixed placements read
+from :class:`~mm_cosim.kinematics.fast.PinKinematics`, so the same model), the whole-body
+pose and J of the planar base, the SO(3) error, the warm damped-Newton IK steps, the damped
+solve of :func:`~mm_cosim.control.jplus.damped_solve` (Cholesky certificate of
+``J Jᵀ - ε² I``, smallest eigenvalue by Jacobi rotations, Cholesky solve) and the
+controller outputs. The rare cases return a code and stay in Python (closed-form IK, the
+SO(3) error near π, a singular damped system), so the laws keep one behaviour.
+
+``MM_COSIM_NATIVE_LAWS=0`` (or no gcc) turns the kernels off: :func:`lib` returns None and
+the laws use their Pinocchio path. The kernels are compiled with ``-O2 -ffp-contract=off``
+(no fused multiply-add) into ``$MM_COSIM_CACHE/native`` (default ``~/.cache/mm-cosim``),
+keyed by a hash of the source. The fast paths and the numpy references agree to 1e-9
+(tests/test_fastpath_s3.py).
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+C_SOURCE = r"""
+#include <math.h>
+#include <string.h>
+
+#define NMAX 8
+
+/* Python's float modulo (floored; sign of the divisor) */
+static double pymod(double a, double m) {
+    double r = fmod(a, m);
+    if (r != 0.0) { if ((m < 0) != (r < 0)) r += m; }
+    else r = copysign(0.0, m);
+    return r;
+}
+static double wrap_pi(double a) { return pymod(a + M_PI, 2 * M_PI) - M_PI; }
+
+/* chain: ch[0] = n; then n placements and the tool, 12 doubles each (R row-major, p). */
+static void tf_mul(const double* A, const double* B, double* C) {
+    for (int r = 0; r < 3; r++) {
+        for (int c = 0; c < 3; c++)
+            C[r * 3 + c] = A[r * 3] * B[c] + A[r * 3 + 1] * B[3 + c] + A[r * 3 + 2] * B[6 + c];
+        C[9 + r] = A[r * 3] * B[9] + A[r * 3 + 1] * B[10] + A[r * 3 + 2] * B[11] + A[9 + r];
+    }
+}
+
+/* tool rotation R (9), position p (3) and, if J, the geometric Jacobian (6 x n, row-major) */
+static void arm_fkj(const double* ch, const double* q, double* R, double* p, double* J) {
+    int n = (int)ch[0];
+    double F[12] = {1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0}, G[12], T[12];
+    double z[NMAX][3], o[NMAX][3];
+    for (int i = 0; i < n; i++) {
+        tf_mul(F, ch + 1 + 12 * i, G);
+        double c = cos(q[i]), s = sin(q[i]);
+        for (int r = 0; r < 3; r++) {
+            double a = G[r * 3], b = G[r * 3 + 1];
+            G[r * 3] = c * a + s * b;
+            G[r * 3 + 1] = -s * a + c * b;
+        }
+        memcpy(F, G, sizeof F);
+        z[i][0] = F[2]; z[i][1] = F[5]; z[i][2] = F[8];
+        o[i][0] = F[9]; o[i][1] = F[10]; o[i][2] = F[11];
+    }
+    tf_mul(F, ch + 1 + 12 * n, T);
+    memcpy(R, T, 9 * sizeof(double));
+    memcpy(p, T + 9, 3 * sizeof(double));
+    if (!J) return;
+    for (int i = 0; i < n; i++) {
+        double dx = p[0] - o[i][0], dy = p[1] - o[i][1], dz = p[2] - o[i][2];
+        J[0 * n + i] = z[i][1] * dz - z[i][2] * dy;
+        J[1 * n + i] = z[i][2] * dx - z[i][0] * dz;
+        J[2 * n + i] = z[i][0] * dy - z[i][1] * dx;
+        J[3 * n + i] = z[i][0];
+        J[4 * n + i] = z[i][1];
+        J[5 * n + i] = z[i][2];
+    }
+}
+
+/* whole body: geo = [L_v, d_1, d_v, mount_yaw]; eta = [x, y, psi, q]; J 6 x (3+n) or NULL */
+static void wb_fkj(const double* ch, const double* geo, const double* eta, double* R, double* p, double* J) {
+    int n = (int)ch[0], nc = 3 + n;
+    double Ra[9], pa[3], Ja[6 * NMAX];
+    arm_fkj(ch, eta + 3, Ra, pa, J ? Ja : 0);
+    double cv = cos(eta[2]), sv = sin(eta[2]);
+    double ca = cos(eta[2] + geo[3]), sa = sin(eta[2] + geo[3]);
+    double ab[3] = {eta[0] + cv * geo[0], eta[1] + sv * geo[0], geo[2] + geo[1]};
+    double Rab[9] = {ca, -sa, 0, sa, ca, 0, 0, 0, 1};
+    for (int r = 0; r < 3; r++) {
+        p[r] = ab[r] + Rab[r * 3] * pa[0] + Rab[r * 3 + 1] * pa[1] + Rab[r * 3 + 2] * pa[2];
+        for (int c = 0; c < 3; c++)
+            R[r * 3 + c] = Rab[r * 3] * Ra[c] + Rab[r * 3 + 1] * Ra[3 + c] + Rab[r * 3 + 2] * Ra[6 + c];
+    }
+    if (!J) return;
+    memset(J, 0, 6 * nc * sizeof(double));
+    J[0] = cv; J[nc] = sv;
+    J[1] = -sv; J[nc + 1] = cv;
+    J[2] = -(p[1] - eta[1]); J[nc + 2] = p[0] - eta[0];
+    J[5 * nc + 2] = 1.0;
+    for (int i = 0; i < n; i++)
+        for (int r = 0; r < 3; r++) {
+            J[r * nc + 3 + i] = Rab[r * 3] * Ja[i] + Rab[r * 3 + 1] * Ja[n + i] + Rab[r * 3 + 2] * Ja[2 * n + i];
+            J[(3 + r) * nc + 3 + i] = Rab[r * 3] * Ja[3 * n + i] + Rab[r * 3 + 1] * Ja[4 * n + i]
+                                      + Rab[r * 3 + 2] * Ja[5 * n + i];
+        }
+}
+
+static void rpy_mat(double ro, double pi, double ya, double* M) {
+    double cr = cos(ro), sr = sin(ro), cp = cos(pi), sp = sin(pi), cy = cos(ya), sy = sin(ya);
+    M[0] = cy * cp; M[1] = cy * sp * sr - sy * cr; M[2] = cy * sp * cr + sy * sr;
+    M[3] = sy * cp; M[4] = sy * sp * sr + cy * cr; M[5] = sy * sp * cr - cy * sr;
+    M[6] = -sp;     M[7] = cp * sr;                M[8] = cp * cr;
+}
+
+/* rotation vector of Rd R^T (so3_error_scalar); -1 near pi (Python decides) */
+static int so3_err(const double* a, const double* b, double* w) {
+    double e00 = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    double e11 = a[3] * b[3] + a[4] * b[4] + a[5] * b[5];
+    double e22 = a[6] * b[6] + a[7] * b[7] + a[8] * b[8];
+    double e21 = a[6] * b[3] + a[7] * b[4] + a[8] * b[5];
+    double e12 = a[3] * b[6] + a[4] * b[7] + a[5] * b[8];
+    double e02 = a[0] * b[6] + a[1] * b[7] + a[2] * b[8];
+    double e20 = a[6] * b[0] + a[7] * b[1] + a[8] * b[2];
+    double e10 = a[3] * b[0] + a[4] * b[1] + a[5] * b[2];
+    double e01 = a[0] * b[3] + a[1] * b[4] + a[2] * b[5];
+    double c = 0.5 * (e00 + e11 + e22 - 1.0), f;
+    if (c > 1.0 - 1e-8) f = 1.0 + (1.0 - c) / 3.0;
+    else if (c > -0.99) { double th = acos(fmax(-1.0, fmin(1.0, c))); f = th / sin(th); }
+    else return -1;
+    w[0] = 0.5 * (e21 - e12) * f; w[1] = 0.5 * (e02 - e20) * f; w[2] = 0.5 * (e10 - e01) * f;
+    return 0;
+}
+
+/* in-place Cholesky (lower) of the m x m matrix A; 0 ok, else the failing pivot (LAPACK potrf) */
+static int chol(double* A, int m) {
+    for (int j = 0; j < m; j++) {
+        double d = A[j * m + j];
+        for (int k = 0; k < j; k++) d -= A[j * m + k] * A[j * m + k];
+        if (!(d > 0.0)) return j + 1;
+        d = sqrt(d);
+        A[j * m + j] = d;
+        for (int i = j + 1; i < m; i++) {
+            double s = A[i * m + j];
+            for (int k = 0; k < j; k++) s -= A[i * m + k] * A[j * m + k];
+            A[i * m + j] = s / d;
+        }
+    }
+    return 0;
+}
+
+static double min_eig(const double* A0, int m) {  /* cyclic Jacobi, symmetric m x m */
+    double A[36];
+    memcpy(A, A0, m * m * sizeof(double));
+    for (int sweep = 0; sweep < 60; sweep++) {
+        double off = 0.0, dia = 0.0;
+        for (int i = 0; i < m; i++) {
+            dia += A[i * m + i] * A[i * m + i];
+            for (int j = i + 1; j < m; j++) off += A[i * m + j] * A[i * m + j];
+        }
+        if (off <= 1e-32 * dia || off == 0.0) break;
+        for (int p = 0; p < m; p++)
+            for (int q = p + 1; q < m; q++) {
+                double apq = A[p * m + q];
+                if (apq == 0.0) continue;
+                double theta = (A[q * m + q] - A[p * m + p]) / (2.0 * apq);
+                double t = (theta >= 0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < m; k++) {
+                    double akp = A[k * m + p], akq = A[k * m + q];
+                    A[k * m + p] = c * akp - s * akq;
+                    A[k * m + q] = s * akp + c * akq;
+                }
+                for (int k = 0; k < m; k++) {
+                    double apk = A[p * m + k], aqk = A[q * m + k];
+                    A[p * m + k] = c * apk - s * aqk;
+                    A[q * m + k] = s * apk + c * aqk;
+                }
+            }
+    }
+    double w = A[0];
+    for (int i = 1; i < m; i++) if (A[i * m + i] < w) w = A[i * m + i];
+    return w;
+}
+
+/* x = J^+_lambda b (damped_solve), J 6 x nc row-major; 0 ok, 1 singular (Python decides) */
+static int dsolve(const double* J, int nc, const double* b, double eps, double lam_max, double* x, double* lam) {
+    double A[36], L[36], y[6];
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j <= i; j++) {
+            double s = 0.0;
+            for (int k = 0; k < nc; k++) s += J[i * nc + k] * J[j * nc + k];
+            A[i * 6 + j] = A[j * 6 + i] = s;
+        }
+    memcpy(L, A, sizeof L);
+    for (int i = 0; i < 6; i++) L[i * 6 + i] -= eps * eps;
+    double lam2 = 0.0;
+    if (chol(L, 6)) {
+        double w = min_eig(A, 6);
+        double smin = sqrt(w > 0.0 ? w : 0.0);
+        lam2 = smin < eps ? lam_max * lam_max * (1.0 - (smin / eps) * (smin / eps)) : 0.0;
+        if (lam2 > 0.0) for (int i = 0; i < 6; i++) A[i * 6 + i] += lam2;
+    }
+    memcpy(L, A, sizeof L);
+    if (chol(L, 6)) return 1;
+    for (int i = 0; i < 6; i++) {      /* L y = b, then L^T y = y */
+        double s = b[i];
+        for (int k = 0; k < i; k++) s -= L[i * 6 + k] * y[k];
+        y[i] = s / L[i * 6 + i];
+    }
+    for (int i = 5; i >= 0; i--) {
+        double s = y[i];
+        for (int k = i + 1; k < 6; k++) s -= L[k * 6 + i] * y[k];
+        y[i] = s / L[i * 6 + i];
+    }
+    for (int k = 0; k < nc; k++) {
+        double s = 0.0;
+        for (int i = 0; i < 6; i++) s += y[i] * J[i * nc + k];
+        x[k] = s;
+    }
+    *lam = sqrt(lam2);
+    return 0;
+}
+
+/* solve the n x n system A x = b by LU with partial pivoting (LAPACK gesv); 1 if singular */
+static int lu_solve(const double* A0, const double* b0, int n, double* x) {
+    double A[NMAX * NMAX], b[NMAX];
+    memcpy(A, A0, n * n * sizeof(double));
+    memcpy(b, b0, n * sizeof(double));
+    for (int k = 0; k < n; k++) {
+        int p = k;
+        for (int i = k + 1; i < n; i++) if (fabs(A[i * n + k]) > fabs(A[p * n + k])) p = i;
+        if (A[p * n + k] == 0.0) return 1;
+        if (p != k) {
+            for (int j = 0; j < n; j++) { double t = A[k * n + j]; A[k * n + j] = A[p * n + j]; A[p * n + j] = t; }
+            double t = b[k]; b[k] = b[p]; b[p] = t;
+        }
+        for (int i = k + 1; i < n; i++) {
+            double f = A[i * n + k] / A[k * n + k];
+            for (int j = k + 1; j < n; j++) A[i * n + j] -= f * A[k * n + j];
+            b[i] -= f * b[k];
+        }
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        double s = b[i];
+        for (int j = i + 1; j < n; j++) s -= A[i * n + j] * x[j];
+        x[i] = s / A[i * n + i];
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------- J+ law
+   c: 0 chain, 1 prm [L_v d_1 d_v mount_yaw k eps lam_max], 2 pose_d, 3 vel_d, 4 eta,
+      5 xi (3+n), 6 wheel (4), 7 joint (n), 8 dist (1), 9 B (4x3), 10 wk [p 3, lam 1, R 9, J 6(3+n)]
+   returns 0 done, 1 the SO(3) error is near pi or the damped system singular (Python decides) */
+int mm_jplus_step(void** c) {
+    const double* ch = c[0]; const double* prm = c[1];
+    const double* pd = c[2]; const double* vd = c[3]; const double* eta = c[4];
+    double* xi = c[5]; double* wh = c[6]; double* jo = c[7]; double* dist = c[8];
+    const double* B = c[9]; double* wk = c[10];
+    int n = (int)ch[0], nc = 3 + n;
+    double *p = wk, *R = wk + 4, *J = wk + 13;
+    wb_fkj(ch, prm, eta, R, p, J);
+    double Rd[9], w[3], b[6], x[3 + NMAX], lam;
+    rpy_mat(pd[3], pd[4], pd[5], Rd);
+    if (so3_err(Rd, R, w)) return 1;
+    double k = prm[4];
+    b[0] = vd[0] + k * (pd[0] - p[0]); b[1] = vd[1] + k * (pd[1] - p[1]); b[2] = vd[2] + k * (pd[2] - p[2]);
+    b[3] = vd[3] + k * w[0]; b[4] = vd[4] + k * w[1]; b[5] = vd[5] + k * w[2];
+    if (dsolve(J, nc, b, prm[5], prm[6], x, &lam)) return 1;
+    wk[3] = lam;
+    for (int i = 0; i < nc; i++) xi[i] = x[i];
+    for (int i = 0; i < n; i++) jo[i] = x[3 + i];
+    for (int r = 0; r < 4; r++) wh[r] = B[r * 3] * x[0] + B[r * 3 + 1] * x[1] + B[r * 3 + 2] * x[2];
+    dist[0] = hypot(p[0] - eta[0], p[1] - eta[1]);
+    return 0;
+}
+
+/* ---------------------------------------------------------------- resolved-motion law
+   c: 0 chain, 1 prm [L_v d_1 d_v mount_yaw R_min lam eps lam_max max_branch_step V_REST lo(n) hi(n)],
+      2 st [pv 2, th, qd n, qd_dot n, moved], 3 pose_d, 4 vel_d, 5 eta, 6 xi (3+n), 7 wheel (4),
+      8 joint (n), 9 eta_d (3+n), 10 dist (1), 11 B (4x3),
+      12 wk [last 6 (pvx pvy th pvdx pvdy th_dot), Rt 9, pt 3, v 6, J 6n]               */
+#define WK_RT 6
+#define WK_PT 15
+#define WK_V 18
+#define WK_J 24
+
+/* heading, arm target and the warm Newton IK. Returns 0: IK accepted (J in wk), 4: accepted
+   outside the joint limits (Python counts it), 1: Python solves the IK (closed form), 2: not
+   started (Python: cold closed form). */
+int mm_rm_target(void** c, double h, int heading, int started) {
+    const double* ch = c[0]; const double* prm = c[1]; double* st = c[2];
+    const double* pd = c[3]; const double* vd = c[4]; double* wk = c[12];
+    int n = (int)ch[0];
+    double L = prm[0], d1 = prm[1], dv = prm[2], my = prm[3], Rm = prm[4];
+    double pdx = pd[0], pdy = pd[1], pdz = pd[2], vdx = vd[0], vdy = vd[1], vdz = vd[2];
+    double pvx, pvy, th, pvdx, pvdy, th_dot;
+    if (heading == 0) {
+        double lx = pdx - st[0], ly = pdy - st[1], ux, uy;
+        double dd = sqrt(lx * lx + ly * ly);
+        if (dd > 1e-9) { ux = lx / dd; uy = ly / dd; } else { ux = cos(st[2]); uy = sin(st[2]); }
+        th = st[2] + (pymod(atan2(uy, ux) - st[2] + M_PI, 2 * M_PI) - M_PI);
+        double a = vdx * ux + vdy * uy;
+        pvx = pdx - Rm * ux; pvy = pdy - Rm * uy; pvdx = a * ux; pvdy = a * uy;
+        th_dot = (-vdx * uy + vdy * ux) / Rm;
+    } else {
+        double th0 = st[2];
+        th = th0; th_dot = 0.0;
+        if (hypot(vdx, vdy) >= prm[9]) {
+            double cand = atan2(vdy, vdx);
+            double dth = pymod(cand - th0 + M_PI, 2 * M_PI) - M_PI;
+            int moved = st[3 + 2 * n] != 0.0;
+            if (moved && fabs(dth) > 0.5 * M_PI) dth = pymod(dth + 2 * M_PI, 2 * M_PI) - M_PI;
+            th = th0 + dth;
+            th_dot = (moved && h > 0) ? dth / h : 0.0;
+            st[3 + 2 * n] = 1.0;
+        }
+        double cc = cos(th), ss = sin(th);
+        pvx = pdx - Rm * cc; pvy = pdy - Rm * ss;
+        pvdx = vdx + Rm * th_dot * ss; pvdy = vdy - Rm * th_dot * cc;
+    }
+    st[0] = pvx; st[1] = pvy; st[2] = th;
+    wk[0] = pvx; wk[1] = pvy; wk[2] = th; wk[3] = pvdx; wk[4] = pvdy; wk[5] = th_dot;
+    double cv = cos(th), sv = sin(th);
+    double abx = pvx + cv * L, aby = pvy + sv * L, abz = dv + d1;
+    double ca = cos(th + my), sa = sin(th + my);
+    double Rd[9];
+    rpy_mat(pd[3], pd[4], pd[5], Rd);
+    double* Rt = wk + WK_RT; double* pt = wk + WK_PT; double* v = wk + WK_V;
+    for (int j = 0; j < 3; j++) {
+        Rt[j] = ca * Rd[j] + sa * Rd[3 + j];
+        Rt[3 + j] = -sa * Rd[j] + ca * Rd[3 + j];
+        Rt[6 + j] = Rd[6 + j];
+    }
+    double dx = pdx - abx, dy = pdy - aby, dz = pdz - abz;
+    pt[0] = ca * dx + sa * dy; pt[1] = -sa * dx + ca * dy; pt[2] = dz;
+    double rx = abx - pvx, ry = aby - pvy;
+    double pabx = pvdx - th_dot * ry, paby = pvdy + th_dot * rx;
+    double ax = vdx - pabx + th_dot * dy, ay = vdy - paby - th_dot * dx;
+    v[0] = ca * ax + sa * ay; v[1] = -sa * ax + ca * ay; v[2] = vdz;
+    v[3] = ca * vd[3] + sa * vd[4]; v[4] = -sa * vd[3] + ca * vd[4]; v[5] = vd[5] - th_dot;
+    if (!started) return 2;
+    /* warm Newton steps from the previous q (ArmKinematics.ik_warm_fast) */
+    double* qd = st + 3; double* J = wk + WK_J;
+    double q[NMAX], R[9], p[3], e[6], x[NMAX], ee = INFINITY;
+    for (int i = 0; i < n; i++) q[i] = qd[i];
+    for (int it = 0; it < 4; it++) {
+        arm_fkj(ch, q, R, p, J);
+        e[0] = pt[0] - p[0]; e[1] = pt[1] - p[1]; e[2] = pt[2] - p[2];
+        if (so3_err(Rt, R, e + 3)) return 1;
+        ee = e[0] * e[0] + e[1] * e[1] + e[2] * e[2] + e[3] * e[3] + e[4] * e[4] + e[5] * e[5];
+        if (ee < 1e-20) break;
+        if (n != 6 || lu_solve(J, e, 6, x)) break;
+        for (int i = 0; i < n; i++) q[i] = q[i] + x[i];
+    }
+    if (!(ee < 1e-20)) return 1;
+    int inside = 1;
+    for (int i = 0; i < n; i++) {
+        if (fabs(q[i] - qd[i]) > prm[8]) return 1;
+        inside = inside && prm[10 + i] <= q[i] && q[i] <= prm[10 + n + i];
+    }
+    for (int i = 0; i < n; i++) qd[i] = q[i];
+    return inside ? 0 : 4;
+}
+
+/* the rest of the step: J at qd (unless have_j), qd_dot = J^+ v (unless have_qdot), xi, the
+   outputs. Returns 0, or 1 when the damped system is singular (Python solves, have_qdot = 1). */
+int mm_rm_finish(void** c, int have_j, int have_qdot) {
+    const double* ch = c[0]; const double* prm = c[1]; double* st = c[2];
+    const double* eta = c[5]; double* xi = c[6]; double* wh = c[7]; double* jo = c[8];
+    double* eta_d = c[9]; double* dist = c[10]; const double* B = c[11]; double* wk = c[12];
+    int n = (int)ch[0];
+    double* qd = st + 3; double* qdd = st + 3 + n; double* J = wk + WK_J;
+    double R[9], p[3], lam_used;
+    if (!have_j) arm_fkj(ch, qd, R, p, J);
+    if (!have_qdot && dsolve(J, n, wk + WK_V, prm[6], prm[7], qdd, &lam_used)) return 1;
+    double lam = prm[5];
+    double pvx = wk[0], pvy = wk[1], th = wk[2], pvdx = wk[3], pvdy = wk[4], th_dot = wk[5];
+    double psi = eta[2];
+    double bx = pvdx + lam * (pvx - eta[0]), by = pvdy + lam * (pvy - eta[1]);
+    double epsi = pymod(th - psi + M_PI, 2 * M_PI) - M_PI;
+    double cc = cos(psi), ss = sin(psi);
+    xi[0] = cc * bx + ss * by; xi[1] = -ss * bx + cc * by; xi[2] = th_dot + lam * epsi;
+    for (int i = 0; i < n; i++) { xi[3 + i] = qdd[i] + lam * (qd[i] - eta[3 + i]); jo[i] = xi[3 + i]; }
+    for (int r = 0; r < 4; r++) wh[r] = B[r * 3] * xi[0] + B[r * 3 + 1] * xi[1] + B[r * 3 + 2] * xi[2];
+    eta_d[0] = pvx; eta_d[1] = pvy; eta_d[2] = th;
+    for (int i = 0; i < n; i++) eta_d[3 + i] = qd[i];
+    wb_fkj(ch, prm, eta, R, p, 0);
+    dist[0] = hypot(p[0] - eta[0], p[1] - eta[1]);
+    return 0;
+}
+
+/* test hooks: the arm and whole-body kinematics and the damped solve alone */
+void mm_arm_fkj(const double* ch, const double* q, double* R, double* p, double* J) { arm_fkj(ch, q, R, p, J); }
+void mm_wb_fkj(const double* ch, const double* geo, const double* eta, double* R, double* p, double* J) {
+    wb_fkj(ch, geo, eta, R, p, J);
+}
+int mm_dsolve(const double* J, int nc, const double* b, double eps, double lam_max, double* x, double* lam) {
+    return dsolve(J, nc, b, eps, lam_max, x, lam);
+}
+"""
+
+_LIB = None
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("MM_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mm-cosim")
+    return Path(base) / "native"
+
+
+def lib():
+    """The compiled kernels (a ctypes CDLL with argtypes set), or None (no gcc, or
+    ``MM_COSIM_NATIVE_LAWS=0``)."""
+    global _LIB
+    if _LIB is not None:
+        return _LIB or None
+    if os.environ.get("MM_COSIM_NATIVE_LAWS", "1") == "0" or shutil.which("gcc") is None:
+        _LIB = False
+        return None
+    key = hashlib.sha256(C_SOURCE.encode()).hexdigest()[:16]
+    d = _cache_dir()
+    so = d / f"mm_laws_{key}.so"
+    try:
+        if not so.is_file():
+            d.mkdir(parents=True, exist_ok=True)
+            src = d / f".mm_laws_{key}.{os.getpid()}.c"
+            tmp = d / f".mm_laws_{key}.{os.getpid()}.so"
+            src.write_text(C_SOURCE)
+            try:
+                subprocess.run(["gcc", "-O2", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC",
+                                "-o", str(tmp), str(src), "-lm"], check=True, capture_output=True, timeout=120)
+                os.replace(tmp, so)
+            finally:
+                src.unlink(missing_ok=True)
+                tmp.unlink(missing_ok=True)
+        L = ctypes.CDLL(str(so))
+    except (OSError, subprocess.SubprocessError):
+        _LIB = False
+        return None
+    vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    for name, args, res in (("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci),
+                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_arm_fkj", (vp,) * 5, None),
+                            ("mm_wb_fkj", (vp,) * 6, None),
+                            ("mm_dsolve", (vp, ci, vp, cd, cd, vp, vp), ci)):
+        f = getattr(L, name)
+        f.argtypes, f.restype = args, res
+    _LIB = L
+    return L
+
+
+def chain_of(pk) -> np.ndarray:
+    """The kernels' chain array of an arm-only :class:`~.fast.PinKinematics`: ``[n, n joint
+    placements, tool]``, each placement 12 doubles (rotation row-major, translation)."""
+    if pk.base:
+        raise ValueError("chain_of needs the arm alone (PinKinematics(base=False))")
+    m = pk.model
+    out = [float(pk.n)]
+    for j in range(1, pk.n + 1):
+        M = m.jointPlacements[j]
+        out += M.rotation.ravel().tolist() + M.translation.tolist()
+    M = m.frames[pk.fid].placement
+    out += M.rotation.ravel().tolist() + M.translation.tolist()
+    return np.array(out, dtype=float)
+
+
+class Ctx:
+    """A ``void*`` argument block for one kernel: slots hold numpy arrays (kept alive here)."""
+
+    def __init__(self, n: int):
+        self.arr = (ctypes.c_void_p * n)()
+        self.keep: list = [None] * n
+        self.addr = ctypes.addressof(self.arr)
+
+    def set(self, i: int, a: np.ndarray) -> None:
+        if self.keep[i] is not a:
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
+                raise TypeError(f"kernel argument {i} must be a C-contiguous float64 array")
+            self.keep[i] = a
+            self.arr[i] = a.ctypes.data
+
+    def bind(self, i: int, a) -> np.ndarray:
+        """``set`` after converting ``a`` to float64 if needed (returns the bound array)."""
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
+            a = np.ascontiguousarray(a, dtype=float)
+        self.set(i, a)
+        return a
