@@ -6,8 +6,10 @@
 The cases (CASES below): S3 eight (resolved, J+), S2 both laws ideal/uncertain, S1 each law
 (pick-and-place and circle), S4 ideal/uncertain, S5 onefault_wpi_a1, the PID demo.
 ``compare`` prints one line per case with the largest relative difference and the metric it
-is in, and exits 1 when any case differs by more than ``--rtol`` (relative to
-max(|a|, |b|, 1e-300); non-finite values must be equal) or a metric is missing.
+is in, and exits 1 when any metric differs by more than ``--rtol`` (relative to
+max(|a|, |b|)) *and* by more than ``--atol`` absolute (default 1e-15: metrics at the
+round-off floor, e.g. a final position error of 4e-12 m, carry no relative digits; such
+metrics are listed), when non-finite values differ, or when a metric is missing.
 """
 from __future__ import annotations
 
@@ -86,7 +88,14 @@ def _rel(a, b) -> float:
     return 0.0 if a == b else math.inf
 
 
-def compare(a: Path, b: Path, rtol: float, only: list[str] | None = None) -> int:
+def _abs(a, b) -> float:
+    try:
+        return abs(float(a) - float(b))
+    except (TypeError, ValueError):
+        return math.inf
+
+
+def compare(a: Path, b: Path, rtol: float, atol: float = 1e-15, only: list[str] | None = None) -> int:
     rc = 0
     for name in CASES:
         if only and name not in only:
@@ -99,15 +108,22 @@ def compare(a: Path, b: Path, rtol: float, only: list[str] | None = None) -> int
             rc = 1
             continue
         ma, mb = dict(_flat(json.loads(fa.read_text()))), dict(_flat(json.loads(fb.read_text())))
-        worst, where = 0.0, "-"
+        worst, where, ok, floor = 0.0, "-", True, []
         for k in sorted(set(ma) | set(mb)):
             r = _rel(ma.get(k), mb.get(k)) if (k in ma and k in mb) else math.inf
             if r > worst:
                 worst, where = r, k
-        ok = worst <= rtol
+            if r > rtol:
+                d = _abs(ma.get(k), mb.get(k))
+                if d <= atol:
+                    floor.append(f"{k} ({ma[k]:.3g} vs {mb[k]:.3g}, |diff| {d:.1e})")
+                else:
+                    ok = False
         rc |= 0 if ok else 1
         print(f"{name:30s} {len(ma):4d} metrics  max rel diff {worst:.3e}  {'ok' if ok else 'DIFFERS'}"
               f"{'' if worst == 0 else '  (' + where + ')'}")
+        for f in floor:
+            print(f"{'':32s}within --atol: {f}")
     return rc
 
 
@@ -121,10 +137,11 @@ def main() -> int:
     c.add_argument("a", type=Path)
     c.add_argument("b", type=Path)
     c.add_argument("--rtol", type=float, default=1e-9)
+    c.add_argument("--atol", type=float, default=1e-15, help="absolute floor (default 1e-15)")
     c.add_argument("--only", nargs="*", help="case names (default all)")
     a = ap.parse_args()
     os.chdir(ROOT)
-    return run(a.dir, a.only) if a.cmd == "run" else compare(a.a, a.b, a.rtol, a.only)
+    return run(a.dir, a.only) if a.cmd == "run" else compare(a.a, a.b, a.rtol, a.atol, a.only)
 
 
 if __name__ == "__main__":

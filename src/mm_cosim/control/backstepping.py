@@ -49,18 +49,24 @@ class BacksteppingLaw(TaskSpaceLaw):
         self._Z[2, 6] = 1.0
         self._Zf = self._Z.reshape(-1)  # flat view
 
+        self._ctx = None
+        self._c_state = False  # the observer state lives in the kernel's buffer (after native steps)
+
     def reset(self) -> None:
         if self.observer is not None:
             self.observer.reset()
         self._pending = None
+        self._c_state = False
 
     def state(self) -> dict:
+        self._pull()
         o = self.observer
         if o is None or o.x3 is None:
             return {}
         return {"x3": list(o.x3), "M_prev": o.M_prev.tolist()}
 
     def set_state(self, state: dict) -> None:
+        self._c_state = False
         if self.observer is not None:
             self.observer.reset()
             if state:
@@ -68,7 +74,90 @@ class BacksteppingLaw(TaskSpaceLaw):
                 self.observer.M_prev = np.array(state["M_prev"], dtype=float)
         self._pending = None
 
+    # -- the C kernel (mm_cosim.kinematics.native: mm_bs_step) -----------------------------
+    def bind_native(self, alloc, native: bool | None = None) -> bool:
+        """Set up the one-call step (:meth:`step_native`) for the allocation ``alloc`` (a
+        :class:`~.dynctrl.MecanumAllocation`); False when the kernels are off (``native``
+        False, or None and no compiler) or the model has no Pinocchio terms."""
+        from ..dynamics import FastTerms
+        from ..kinematics import native as nat
+
+        self._ctx = None
+        L = nat.lib() if native is not False else None
+        if L is None or not isinstance(self.terms, FastTerms) or alloc.B.shape != (4, 3):
+            if native:
+                raise ValueError("native=True but the C kernels cannot be used here (no compiler, "
+                                 "no Pinocchio terms or not 4 wheels)")
+            return False
+        nv = self.terms.dof
+        c = self._ctx = nat.Ctx(14)
+        self._alloc = alloc
+        self._G, self._Mb, self._hb = np.zeros((7, nv)), np.zeros((nv, nv)), np.zeros(nv)
+        self._prm = np.zeros(6)
+        self._obs = np.zeros(1 + nv + nv * nv)
+        c.set(0, self._G)
+        c.set(1, self._Mb)
+        c.set(2, self._hb)
+        c.set(3, self._prm)
+        c.set(8, self._obs)
+        self.native_params()
+        self._bs = L.mm_bs_step
+        return True
+
+    def native_params(self) -> None:
+        """Re-read the gains and the allocation's limits into the kernel's parameters."""
+        c, a = self._ctx, self._alloc
+        if c is None:
+            return
+        o = self.observer
+        self._prm[:] = (self.K1, self.K2, o.K3 if o is not None else 0.0, a.tau_wheel_max,
+                        1.0 if (o is None or o.use_e2) else 0.0, self.terms.dof)
+        c.bind(9, a.Bt_pinv)
+        c.bind(10, a.B.T)
+        self._lj = np.ascontiguousarray(a.tau_joint_max, dtype=float)
+        c.set(11, self._lj)
+
+    def _pull(self) -> None:
+        """The observer state from the kernel's buffer into :attr:`observer`."""
+        if self._c_state:
+            o, b, nv = self.observer, self._obs, self.terms.dof
+            if b[0]:
+                o.x3, o.M_prev = b[1:1 + nv].tolist(), b[1 + nv:].reshape(nv, nv).copy()
+            else:
+                o.x3 = o.M_prev = None
+            self._c_state = False
+
+    def step_native(self, x_d, v_d, a_d, q, qd, mu, h: float, wheel, joint) -> bool:
+        """One step (law, allocation, observer update with the applied force) in the C kernel,
+        the torques written into ``wheel`` (4) and ``joint``. Inputs are float64 arrays (``mu``
+        the EE position first). False (nothing done) when ``J Jᵀ`` or ``M̂`` is singular: call
+        :meth:`sigma_list` then."""
+        c = self._ctx
+        o = self.observer
+        if o is not None and not self._c_state:  # the Python observer state into the buffer
+            b, nv = self._obs, self.terms.dof
+            if o.x3 is None:
+                b[0] = 0.0
+            else:
+                b[0] = 1.0
+                b[1:1 + nv] = o.x3
+                b[1 + nv:] = np.asarray(o.M_prev, dtype=float).ravel()
+            self._c_state = True
+        T = self.terms
+        T.update(q, qd)
+        np.concatenate((T.J, T.Jd, qd[None, :]), out=self._G)
+        np.copyto(self._Mb, T.M)
+        np.copyto(self._hb, T.h)
+        c.set(4, x_d)
+        c.set(5, v_d)
+        c.set(6, a_d)
+        c.set(7, mu)
+        c.set(12, wheel)
+        c.set(13, joint)
+        return self._bs(c.addr, h) == 0
+
     def sigma_list(self, x_d, v_d, a_d, q, qd, mu, h) -> list:
+        self._pull()
         K1, K2 = self.K1, self.K2
         G, P = self.stacked(q, qd)
         p0, p1, p2, p3, p4, p5 = P[0], P[1], P[2], P[3], P[4], P[5]
@@ -174,6 +263,16 @@ S2_GAINS = (
 
 
 class _S2Block(DynamicControllerBlock):
+    """The S2 blocks: one C-kernel call per step (:meth:`BacksteppingLaw.step_native`) when
+    the kernels are available, else the Python fast law (same outputs to 1e-9,
+    tests/test_fastpath_dyn.py). ``native = False`` before ``initialize`` keeps Python."""
+
+    native: bool | None = None
+
+    def initialize(self, t0: float) -> None:
+        super().initialize(t0)
+        self._nat = self.law.bind_native(self.alloc, self.native)
+
     def set_param(self, name, value):
         super().set_param(name, value)
         law = getattr(self, "law", None)
@@ -181,6 +280,16 @@ class _S2Block(DynamicControllerBlock):
             setattr(law, name, float(self.p[name]))
         if law is not None and name == "K3" and law.observer is not None:
             law.observer.K3 = float(self.p[name])
+        if law is not None and getattr(self, "_nat", False):
+            law.native_params()
+
+    def do_step(self, t: float, h: float) -> None:
+        if self._nat:
+            u, y = self.u, self.y
+            if self.law.step_native(u["pose_d"], u["vel_d"], u["acc_d"], u["eta"], u["xi"], u["ee_pose"], h,
+                                    y["wheel_cmd"], y["joint_cmd"]):
+                return
+        super().do_step(t, h)
 
 
 class BacksteppingController(_S2Block):

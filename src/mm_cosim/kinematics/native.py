@@ -395,6 +395,121 @@ int mm_rm_finish(void** c, int have_j, int have_qdot) {
     return 0;
 }
 
+/* ---------------------------------------------------------------- S2 backstepping (+ observer)
+   c: 0 G (7 x nv: J, Jd position rows, qd), 1 M (nv x nv), 2 hv = n + g (nv),
+      3 prm [K1 K2 K3 tau_wheel_max use_e2 nv], 4 x_d, 5 v_d, 6 a_d, 7 mu (3 each used),
+      8 obs [have, x3 (nv), M_prev (nv x nv)], 9 Bt_pinv (4x3), 10 Bt (3x4), 11 joint limits (nv-3),
+      12 wheel (4), 13 joint (nv-3). BacksteppingLaw.sigma_list + the allocation + applied_list in
+   one call. Returns 0, 1 when J J^T is singular, 2 when M_hat is not positive definite (nothing
+   written: Python decides). */
+static double clampd(double x, double l) { return x > l ? l : (x < -l ? -l : x); }
+
+int mm_bs_step(void** c, double h) {
+    const double* G = c[0]; const double* M = c[1]; const double* hv = c[2]; const double* prm = c[3];
+    const double* xd = c[4]; const double* vd = c[5]; const double* ad = c[6]; const double* mu = c[7];
+    double* obs = c[8]; const double* Btp = c[9]; const double* Bt = c[10]; const double* lj = c[11];
+    double* wh = c[12]; double* jo = c[13];
+    double K1 = prm[0], K2 = prm[1], K3 = prm[2], lw = prm[3];
+    int use_e2 = prm[4] != 0.0, nv = (int)prm[5], na = nv - 3;
+    if (nv > 3 + NMAX) return 2;
+    double P[6][7];
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 7; j++) {
+            double s = 0.0;
+            for (int k = 0; k < nv; k++) s += G[i * nv + k] * G[j * nv + k];
+            P[i][j] = s;
+        }
+    double a = P[0][0], b = P[0][1], cc = P[0][2], d = P[1][0], e = P[1][1], f = P[1][2];
+    double g = P[2][0], hh = P[2][1], k = P[2][2];
+    double A = e * k - f * hh, B = f * g - d * k, C = d * hh - e * g;
+    double det = a * A + b * B + cc * C;
+    if (det == 0.0) return 1;
+    double q = 1.0 / det;
+    double i00 = A * q, i01 = (cc * hh - b * k) * q, i02 = (b * f - cc * e) * q;
+    double i10 = B * q, i11 = (a * k - cc * g) * q, i12 = (cc * d - a * f) * q;
+    double i20 = C * q, i21 = (b * g - a * hh) * q, i22 = (a * e - b * d) * q;
+    double e10 = xd[0] - mu[0], e11 = xd[1] - mu[1], e12 = xd[2] - mu[2];
+    double w0 = vd[0] + K1 * e10, w1 = vd[1] + K1 * e11, w2 = vd[2] + K1 * e12;
+    double y0 = i00 * w0 + i01 * w1 + i02 * w2;
+    double y1 = i10 * w0 + i11 * w1 + i12 * w2;
+    double y2 = i20 * w0 + i21 * w1 + i22 * w2;
+    double b0 = ad[0] + K1 * (vd[0] - P[0][6]) - ((P[3][0] + P[0][3]) * y0 + (P[3][1] + P[0][4]) * y1 + (P[3][2] + P[0][5]) * y2);
+    double b1 = ad[1] + K1 * (vd[1] - P[1][6]) - ((P[4][0] + P[1][3]) * y0 + (P[4][1] + P[1][4]) * y1 + (P[4][2] + P[1][5]) * y2);
+    double b2 = ad[2] + K1 * (vd[2] - P[2][6]) - ((P[5][0] + P[2][3]) * y0 + (P[5][1] + P[2][4]) * y1 + (P[5][2] + P[2][5]) * y2);
+    double z0 = i00 * b0 + i01 * b1 + i02 * b2 + K2 * y0 + e10;
+    double z1 = i10 * b0 + i11 * b1 + i12 * b2 + K2 * y1 + e11;
+    double z2 = i20 * b0 + i21 * b1 + i22 * b2 + K2 * y2 + e12;
+    double X0[3 + NMAX], X1[3 + NMAX], sig[3 + NMAX], Mqd[3 + NMAX], Mpq[3 + NMAX], Me2[3 + NMAX];
+    const double* qd = G + 6 * nv;
+    for (int j = 0; j < nv; j++) {
+        X0[j] = z0 * G[j] + z1 * G[nv + j] + z2 * G[2 * nv + j] + y0 * G[3 * nv + j] + y1 * G[4 * nv + j]
+                + y2 * G[5 * nv + j] + (-K2) * qd[j];
+        X1[j] = y0 * G[j] + y1 * G[nv + j] + y2 * G[2 * nv + j] - qd[j];
+    }
+    int have_obs = K3 > 0.0;
+    if (!have_obs) {
+        for (int i = 0; i < nv; i++) {
+            double s = 0.0;
+            for (int j = 0; j < nv; j++) s += M[i * nv + j] * X0[j];
+            sig[i] = s + hv[i];
+        }
+    } else {
+        double* x3 = obs + 1; double* Mprev = obs + 1 + nv;
+        for (int kk = 0; kk < nv; kk++) {
+            double s = 0.0, t = 0.0;
+            for (int j = 0; j < nv; j++) { s += X0[j] * M[j * nv + kk]; t += qd[j] * M[j * nv + kk]; }
+            sig[kk] = s;
+            Mqd[kk] = t;
+        }
+        if (use_e2) {  /* M^-1 e2 by Cholesky (before anything is written) */
+            double L[(3 + NMAX) * (3 + NMAX)];
+            memcpy(L, M, nv * nv * sizeof(double));
+            if (chol(L, nv)) return 2;
+            for (int i = 0; i < nv; i++) {
+                double s = X1[i];
+                for (int kk = 0; kk < i; kk++) s -= L[i * nv + kk] * Me2[kk];
+                Me2[i] = s / L[i * nv + i];
+            }
+            for (int i = nv - 1; i >= 0; i--) {
+                double s = Me2[i];
+                for (int kk = i + 1; kk < nv; kk++) s -= L[kk * nv + i] * Me2[kk];
+                Me2[i] = s / L[i * nv + i];
+            }
+        }
+        if (obs[0] == 0.0) {
+            for (int i = 0; i < nv; i++) { x3[i] = -K3 * Mqd[i]; Mpq[i] = Mqd[i]; }
+            obs[0] = 1.0;
+        } else {
+            for (int i = 0; i < nv; i++) {
+                double s = 0.0;
+                for (int j = 0; j < nv; j++) s += Mprev[i * nv + j] * qd[j];
+                Mpq[i] = s;
+            }
+        }
+        double tau[3 + NMAX];
+        for (int i = 0; i < nv; i++) {
+            tau[i] = x3[i] + K3 * Mqd[i];
+            sig[i] = sig[i] + hv[i] - tau[i];
+        }
+        double tw[4], app[3 + NMAX];
+        for (int r = 0; r < 4; r++) tw[r] = clampd(Btp[r * 3] * sig[0] + Btp[r * 3 + 1] * sig[1] + Btp[r * 3 + 2] * sig[2], lw);
+        for (int r = 0; r < 3; r++) app[r] = Bt[r * 4] * tw[0] + Bt[r * 4 + 1] * tw[1] + Bt[r * 4 + 2] * tw[2] + Bt[r * 4 + 3] * tw[3];
+        for (int i = 0; i < na; i++) app[3 + i] = clampd(sig[3 + i], lj[i]);
+        double hK3 = h * K3;
+        for (int i = 0; i < nv; i++) {
+            double r = use_e2 ? app[i] - hv[i] + tau[i] + Me2[i] : app[i] - hv[i] + tau[i];
+            x3[i] = x3[i] - hK3 * r - K3 * (Mqd[i] - Mpq[i]);
+        }
+        memcpy(Mprev, M, nv * nv * sizeof(double));
+        for (int r = 0; r < 4; r++) wh[r] = tw[r];
+        for (int i = 0; i < na; i++) jo[i] = app[3 + i];
+        return 0;
+    }
+    for (int r = 0; r < 4; r++) wh[r] = clampd(Btp[r * 3] * sig[0] + Btp[r * 3 + 1] * sig[1] + Btp[r * 3 + 2] * sig[2], lw);
+    for (int i = 0; i < na; i++) jo[i] = clampd(sig[3 + i], lj[i]);
+    return 0;
+}
+
 /* test hooks: the arm and whole-body kinematics and the damped solve alone */
 void mm_arm_fkj(const double* ch, const double* q, double* R, double* p, double* J) { arm_fkj(ch, q, R, p, J); }
 void mm_wb_fkj(const double* ch, const double* geo, const double* eta, double* R, double* p, double* J) {
@@ -444,7 +559,7 @@ def lib():
         return None
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     for name, args, res in (("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci),
-                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_arm_fkj", (vp,) * 5, None),
+                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci), ("mm_arm_fkj", (vp,) * 5, None),
                             ("mm_wb_fkj", (vp,) * 6, None),
                             ("mm_dsolve", (vp, ci, vp, cd, cd, vp, vp), ci)):
         f = getattr(L, name)
