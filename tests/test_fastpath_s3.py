@@ -305,7 +305,32 @@ def test_shape_sample_into_equals_sample(shape):
                   home=home, corner_radius=0.25)
     rng = np.random.default_rng(55)
     out = np.empty((3, 6))
+    outc = [np.empty(6) for _ in range(3)]
+    use_c = P.native() is not None
+    assert use_c == (HAVE_C and shape != "square")
     for t in rng.uniform(-1.0, 23.0, N):
         P.sample_into(t, out[0], out[1], out[2])
         for got, ref in zip(out, P.sample(t)):
             _close(got, ref, 1e-12)
+        if use_c:  # the C kernel: the same operations as sample_into
+            P.sample_c(t, *outc)
+            for got, ref in zip(outc, out):
+                _close(got, ref, 1e-12)
+
+
+@pytest.mark.skipif(not HAVE_C, reason="no C compiler")
+def test_s2_eight_trajectory_block_c_equals_python():
+    from mm_cosim.trajectories.s1s2 import S2Trajectory
+
+    kw = dict(home=(0.9, 0.05, 0.8, 0.3, 1.2, -0.4), size=(0.6, 0.4, 0.1), duration=20.0, t_start=1.0)
+    fast, py = S2Trajectory(**kw), S2Trajectory(**kw)
+    py.native = False
+    fast.initialize(0.0)
+    py.initialize(0.0)
+    assert fast._ctx is not None and py._ctx is None
+    rng = np.random.default_rng(56)
+    for t in rng.uniform(-1.0, 23.0, N):
+        fast.do_step(t, 1e-3)
+        py.do_step(t, 1e-3)
+        for name in py.y:
+            _close(fast.y[name], py.y[name], 1e-12)

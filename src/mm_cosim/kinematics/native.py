@@ -510,6 +510,103 @@ int mm_bs_step(void** c, double h) {
     return 0;
 }
 
+/* ---------------------------------------------------------------- trajectories
+   the scalar paths of mm_cosim.trajectories (same operations, same libm calls; pow where
+   Python writes **). Shapes: prm [shape (0 eight, 1 infinity, 2 circle, 4 cubic), duration,
+   t_start, a, b, c, roll/pitch/yaw amplitudes, home (6)]; c: 0 prm, 1 pose, 2 vel, 3 acc. */
+static void shape_sigma(const double* prm, double t, double* sg) {
+    double tau = (t - prm[2]) / prm[1];
+    if (tau <= 0.0) { sg[0] = sg[1] = sg[2] = 0.0; return; }
+    if (tau >= 1.0) { sg[0] = 1.0; sg[1] = sg[2] = 0.0; return; }
+    if ((int)prm[0] == 4) { sg[0] = tau; sg[1] = 1.0 / prm[1]; sg[2] = 0.0; return; }
+    double t2 = tau * tau;
+    double s = t2 * tau * (10 - 15 * tau + 6 * t2), ds = 30 * t2 * pow(1 - tau, 2),
+           dds = 60 * tau * (1 - tau) * (1 - 2 * tau);
+    sg[0] = s; sg[1] = ds / prm[1]; sg[2] = dds / pow(prm[1], 2);
+}
+
+void mm_shape_sample(void** c, double t) {
+    const double* prm = c[0]; double* pose = c[1]; double* vel = c[2]; double* acc = c[3];
+    double sg[3];
+    shape_sigma(prm, t, sg);
+    double sig = sg[0], sd = sg[1], sdd = sg[2];
+    double a = prm[3], b = prm[4], cc = prm[5];
+    double d[9], g0, g1, g2;
+    int shape = (int)prm[0];
+    if (shape == 4) {
+        double u, du;
+        if (sig <= 0.5) { u = 2 * sig; du = 2.0; } else { u = 2 * (1 - sig); du = -2.0; }
+        g0 = 3 * u * u - 2 * pow(u, 3); g1 = (6 * u - 6 * u * u) * du; g2 = (6 - 12 * u) * du * du;
+        d[0] = a * g0; d[1] = b * g0; d[2] = cc * g0; d[3] = a * g1; d[4] = b * g1; d[5] = cc * g1;
+        d[6] = a * g2; d[7] = b * g2; d[8] = cc * g2;
+    } else {
+        double tp = 2.0 * M_PI, ph = tp * sig, sn = sin(ph), co = cos(ph), t2 = tp * tp;
+        g0 = sn; g1 = tp * co; g2 = -tp * tp * sn;
+        if (shape == 2) {
+            d[0] = a * sn; d[1] = a * (1 - co); d[2] = cc * sn; d[3] = a * co * tp; d[4] = a * sn * tp;
+            d[5] = cc * co * tp; d[6] = -a * sn * t2; d[7] = a * co * t2; d[8] = -cc * sn * t2;
+        } else {
+            double s2 = sin(2 * ph), c2 = cos(2 * ph);
+            if (shape == 0) {
+                d[0] = 0.5 * a * s2; d[1] = b * sn; d[2] = cc * sn; d[3] = a * c2 * tp; d[4] = b * co * tp;
+                d[5] = cc * co * tp; d[6] = -2 * a * s2 * t2; d[7] = -b * sn * t2; d[8] = -cc * sn * t2;
+            } else {
+                double q = 1 + co * co, dq = -2 * co * sn, ddq = -2 * c2;
+                double f0 = sn / q, f1 = (co - f0 * dq) / q, f2 = (-sn - 2 * f1 * dq - f0 * ddq) / q;
+                double h0 = 0.5 * s2 / q, h1 = (c2 - h0 * dq) / q, h2 = (-2 * s2 - 2 * h1 * dq - h0 * ddq) / q;
+                d[0] = a * f0; d[1] = b * h0; d[2] = cc * s2; d[3] = a * f1 * tp; d[4] = b * h1 * tp;
+                d[5] = 2 * cc * c2 * tp; d[6] = a * f2 * t2; d[7] = b * h2 * t2; d[8] = -4 * cc * s2 * t2;
+            }
+        }
+    }
+    const double* hm = prm + 9;
+    double ar = prm[6], ap = prm[7], aw = prm[8];
+    double sd2 = sd * sd;
+    double phr = hm[3] + ar * g0, th = hm[4] + ap * g0, ps = hm[5] + aw * g0;
+    double gd = g1 * sd, gdd = g2 * sd2 + g1 * sdd;
+    double phd = ar * gd, thd = ap * gd, psd = aw * gd;
+    double phdd = ar * gdd, thdd = ap * gdd, psdd = aw * gdd;
+    double sps = sin(ps), cps = cos(ps), sth = sin(th), cth = cos(th);
+    double ayx = -sps, ayy = cps;
+    double axx = cps * cth, axy = sps * cth, axz = -sth;
+    double aydx = -psd * ayy, aydy = psd * ayx;
+    double wx = thd * ayx, wy = thd * ayy, wz = psd;
+    double axdx = wy * axz - wz * axy, axdy = wz * axx - wx * axz, axdz = wx * axy - wy * axx;
+    pose[0] = hm[0] + d[0]; pose[1] = hm[1] + d[1]; pose[2] = hm[2] + d[2];
+    pose[3] = phr; pose[4] = th; pose[5] = ps;
+    vel[0] = d[3] * sd; vel[1] = d[4] * sd; vel[2] = d[5] * sd;
+    vel[3] = wx + phd * axx; vel[4] = wy + phd * axy; vel[5] = wz + phd * axz;
+    acc[0] = d[6] * sd2 + d[3] * sdd; acc[1] = d[7] * sd2 + d[4] * sdd; acc[2] = d[8] * sd2 + d[5] * sdd;
+    acc[3] = thdd * ayx + thd * aydx + phdd * axx + phd * axdx;
+    acc[4] = thdd * ayy + thd * aydy + phdd * axy + phd * axdy;
+    acc[5] = psdd + phdd * axz + phd * axdz;
+}
+
+/* S2 eight (trajectories.s1s2.Eight): prm [T, t0, a, b, c, home (6)]; c: 0 prm, 1 pose, 2 vel, 3 acc
+   (orientation = home, angular rates 0) */
+void mm_eight_sample(void** c, double t) {
+    const double* prm = c[0]; double* pose = c[1]; double* vel = c[2]; double* acc = c[3];
+    double T = prm[0], tau = (t - prm[1]) / T, s, sd, sdd;
+    if (tau <= 0.0) { s = sd = sdd = 0.0; }
+    else if (tau >= 1.0) { s = 1.0; sd = sdd = 0.0; }
+    else {
+        double t2 = tau * tau;
+        s = t2 * tau * (10 - 15 * tau + 6 * t2); sd = 30 * t2 * pow(1 - tau, 2);
+        sdd = 60 * tau * (1 - tau) * (1 - 2 * tau);
+    }
+    double w = 2 * M_PI;
+    double ph = w * s, phd = w * sd / T, phdd = w * sdd / pow(T, 2);
+    double s1 = sin(ph), c1 = cos(ph), s2 = sin(2 * ph), c2 = cos(2 * ph);
+    double a = prm[2], b = prm[3], cc = prm[4];
+    const double* hm = prm + 5;
+    double d1x = a * c2, d1y = b * c1, d1z = cc * c1, p2 = phd * phd;
+    pose[0] = hm[0] + 0.5 * a * s2; pose[1] = hm[1] + b * s1; pose[2] = hm[2] + cc * s1;
+    pose[3] = hm[3]; pose[4] = hm[4]; pose[5] = hm[5];
+    vel[0] = d1x * phd; vel[1] = d1y * phd; vel[2] = d1z * phd; vel[3] = vel[4] = vel[5] = 0.0;
+    acc[0] = -2 * a * s2 * p2 + d1x * phdd; acc[1] = -b * s1 * p2 + d1y * phdd; acc[2] = -cc * s1 * p2 + d1z * phdd;
+    acc[3] = acc[4] = acc[5] = 0.0;
+}
+
 /* test hooks: the arm and whole-body kinematics and the damped solve alone */
 void mm_arm_fkj(const double* ch, const double* q, double* R, double* p, double* J) { arm_fkj(ch, q, R, p, J); }
 void mm_wb_fkj(const double* ch, const double* geo, const double* eta, double* R, double* p, double* J) {
@@ -559,7 +656,8 @@ def lib():
         return None
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     for name, args, res in (("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci),
-                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci), ("mm_arm_fkj", (vp,) * 5, None),
+                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci),
+                            ("mm_shape_sample", (vp, cd), None), ("mm_eight_sample", (vp, cd), None), ("mm_arm_fkj", (vp,) * 5, None),
                             ("mm_wb_fkj", (vp,) * 6, None),
                             ("mm_dsolve", (vp, ci, vp, cd, cd, vp, vp), ci)):
         f = getattr(L, name)

@@ -270,6 +270,10 @@ class S1S2Trajectory(Block):
         Param("dist_omega", 0.0, "rad/s", "disturbance frequency wd (eq. 5.2)", tunable=True),
     )
 
+    #: False before ``initialize`` keeps the Python evaluation (the eight uses the C kernel
+    #: when it is built; pick-and-place and circle are Python)
+    native: bool | None = None
+
     def _make(self) -> None:
         p = self.p
         home = np.asarray(p["home"], float)
@@ -289,6 +293,16 @@ class S1S2Trajectory(Block):
             self.t_off = np.inf
         self.home = home
         self._home_rpy = tuple(home[3:].tolist())
+        self._ctx = None
+        if isinstance(self.path, Eight) and self.native is not False:
+            from ..kinematics import native as nat
+
+            L = nat.lib()
+            if L is not None:  # the eight in C (mm_eight_sample): pose, vel, acc in one call
+                c = nat.Ctx(4)
+                c.set(0, np.array([self.path.T, self.path.t0, self.path.a, self.path.b, self.path.c,
+                                   *home.tolist()], dtype=float))
+                self._ctx, self._fn = c, L.mm_eight_sample
 
     def sample(self, t: float):
         """(pose (6,), vel (6,), acc (6,)) at ``t``."""
@@ -301,12 +315,18 @@ class S1S2Trajectory(Block):
         self._write(t0)
 
     def _write(self, t: float) -> None:
-        # scalar evaluation, one slice assignment per output (no per-step arrays)
-        px, py, pz, vx, vy, vz, ax, ay, az = self.path.sample9(t)
         y, p = self.y, self.p
-        y["pose_d"][:] = (px, py, pz) + self._home_rpy
-        y["vel_d"][:] = (vx, vy, vz, 0.0, 0.0, 0.0)
-        y["acc_d"][:] = (ax, ay, az, 0.0, 0.0, 0.0)
+        c = self._ctx
+        if c is not None:
+            c.set(1, y["pose_d"])
+            c.set(2, y["vel_d"])
+            c.set(3, y["acc_d"])
+            self._fn(c.addr, t)
+        else:  # scalar evaluation, one slice assignment per output (no per-step arrays)
+            px, py, pz, vx, vy, vz, ax, ay, az = self.path.sample9(t)
+            y["pose_d"][:] = (px, py, pz) + self._home_rpy
+            y["vel_d"][:] = (vx, vy, vz, 0.0, 0.0, 0.0)
+            y["acc_d"][:] = (ax, ay, az, 0.0, 0.0, 0.0)
         on = self.t_on >= 0 and self.t_on <= t < self.t_off
         y["payload"][0] = p["payload_mass"] if on else 0.0
         A, wd = p["dist_amp"], p["dist_omega"]

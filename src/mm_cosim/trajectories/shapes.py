@@ -47,6 +47,7 @@ from ..blocks import POSE_UNITS, TWIST_RATE_UNITS, TWIST_UNITS, Block, Param, Po
 from ..errors import ConfigError
 
 SHAPES = ("eight", "infinity", "circle", "square", "cubic")
+_SHAPE_ID = {"eight": 0, "infinity": 1, "circle": 2, "cubic": 4}  # the C kernel's shape codes
 TWO_PI = 2.0 * np.pi
 
 
@@ -200,6 +201,33 @@ class ShapePath:
         self._size_s = tuple(self.size.tolist())
         self._rot_s = tuple(self.rot_amp.tolist())
         self._home_s = tuple(self.home.tolist())
+        self._ctx = None
+
+    def native(self, on: bool | None = None):
+        """The C kernel of :meth:`sample_into` (``mm_shape_sample`` in
+        :mod:`mm_cosim.kinematics.native`) as ``(ctx, fn)``, or None: off (``on`` False, or
+        None and no compiler) or the square (its blends stay in Python)."""
+        if on is False or self.shape == "square":
+            return None
+        if self._ctx is None:
+            from ..kinematics import native as nat
+
+            L = nat.lib()
+            if L is None:
+                return None
+            c = nat.Ctx(4)
+            c.set(0, np.array([_SHAPE_ID[self.shape], self.duration, self.t_start, *self._size_s, *self._rot_s,
+                               *self._home_s], dtype=float))
+            self._ctx = (c, L.mm_shape_sample)
+        return self._ctx
+
+    def sample_c(self, t: float, pose: np.ndarray, vel: np.ndarray, acc: np.ndarray) -> None:
+        """:meth:`sample_into` by the C kernel (float64 arrays; needs :meth:`native`)."""
+        c, fn = self._ctx
+        c.set(1, pose)
+        c.set(2, vel)
+        c.set(3, acc)
+        fn(c.addr, t)
 
     # σ(t) and its derivatives
     def _sigma(self, t: float) -> tuple[float, float, float]:
@@ -355,13 +383,20 @@ class ShapeTrajectory(Block):
         return ShapePath(p["shape"], duration=p["duration"], t_start=p["t_start"], size=p["size"],
                          rot_amp=p["rot_amp"], home=p["home"], corner_radius=p["corner_radius"])
 
+    #: False before ``initialize`` keeps the Python evaluation (the C kernel is used when built)
+    native: bool | None = None
+
     def initialize(self, t0: float) -> None:
         self.path = self._make()
+        self._c = self.path.native(self.native) is not None
         self._write(t0)
 
     def _write(self, t: float) -> None:
         y = self.y
-        self.path.sample_into(t, y["pose_d"], y["vel_d"], y["acc_d"])
+        if self._c:
+            self.path.sample_c(t, y["pose_d"], y["vel_d"], y["acc_d"])
+        else:
+            self.path.sample_into(t, y["pose_d"], y["vel_d"], y["acc_d"])
 
     def do_step(self, t: float, h: float) -> None:
         self._write(t + h)
@@ -369,3 +404,4 @@ class ShapeTrajectory(Block):
     def set_state(self, state) -> None:
         super().set_state(state)
         self.path = self._make()
+        self._c = self.path.native(self.native) is not None
