@@ -215,15 +215,33 @@ def test_demo_pid_scalar_clamp_equals_the_numpy_form():
     assert 0 < saturated < N
 
 
-@pytest.mark.parametrize("adaptive", [False, True])
-def test_s2_blocks_c_kernel_equal_python_and_reference(adaptive):
-    """The S2 blocks' one-call C step (law, allocation, observer update with the applied
-    force) against the same block on the Python fast law and the reference law + array
-    allocation, over 1000 random steps with the observer state carried (saturation hit)."""
+def _block_cases():
     from mm_cosim.control.backstepping import AdaptiveBacksteppingController, BacksteppingController
+    from mm_cosim.control.ctc import CTCController
+    from mm_cosim.control.lpid import LPIDController
+    from mm_cosim.control.npid import NPIDController, NPIDEstimatorController
+
+    return {
+        "backstepping": (BacksteppingController, lambda m, p: ReferenceBacksteppingLaw(m, p["K1"], p["K2"], 0.0)),
+        "adaptive_backstepping": (AdaptiveBacksteppingController,
+                                  lambda m, p: ReferenceBacksteppingLaw(m, p["K1"], p["K2"], p["K3"])),
+        "ctc": (CTCController, lambda m, p: ReferenceCTCLaw(m, p["Gamma"], p["k_null"])),
+        "lpid": (LPIDController, lambda m, p: ReferenceLPIDLaw(m, p["Gamma"], p["Kc"], p["k_null"])),
+        "npid": (NPIDController, lambda m, p: ReferenceNPIDLaw(m, p["Gamma"], p["Kc"], p["gamma"], 0.0, p["k_null"])),
+        "npid_estimator": (NPIDEstimatorController,
+                           lambda m, p: ReferenceNPIDLaw(m, p["Gamma"], p["Kc"], p["gamma"], p["Ko"], p["k_null"])),
+    }
+
+
+@pytest.mark.parametrize("name", ["backstepping", "adaptive_backstepping", "ctc", "lpid", "npid", "npid_estimator"])
+def test_dynamic_blocks_c_kernel_equal_python_and_reference(name):
+    """The S1/S2 blocks' one-call C step (law, allocation and, adaptive, the observer update
+    with the applied force) against the same block on the Python fast law and against the
+    reference law + array allocation, over 1000 random steps with the integrator / observer
+    state carried (saturation hit); the states equal at the end."""
     from mm_cosim.kinematics import native as nat
 
-    cls = AdaptiveBacksteppingController if adaptive else BacksteppingController
+    cls, make_ref = _block_cases()[name]
     blocks = []
     for native in ((True, False) if nat.lib() is not None else (False,)):
         b = cls(tau_wheel_max=15.0)
@@ -231,30 +249,31 @@ def test_s2_blocks_c_kernel_equal_python_and_reference(adaptive):
         b.initialize(0.0)
         assert b._nat is native
         blocks.append(b)
-    ref_b = cls(tau_wheel_max=15.0)
-    ref_b.native = False
-    ref_b.initialize(0.0)
-    p = ref_b.p
-    ref = ReferenceBacksteppingLaw(ref_b.law.model, p["K1"], p["K2"], p["K3"] if adaptive else 0.0)
+    ref_b = blocks[-1]
+    model = ref_b.law.model
+    ref = make_ref(model, ref_b.p)
+    ref.reset()
     al = ref_b.alloc
-    kin = RobotKinematics(ref_b.law.model.desc)
+    observer = getattr(ref, "observer", None) is not None
+    kin = RobotKinematics(model.desc)
     rng = np.random.default_rng(23)
     sat = 0
     for k in range(N):
-        eta, xi = _state(rng, ref_b.law.model.desc)
+        eta, xi = _state(rng, model.desc)
         mu = kin.mu(eta)
         pose_d = np.r_[mu + rng.uniform(-0.05, 0.05, 3), np.zeros(3)]
         vel_d = np.r_[rng.uniform(-0.3, 0.3, 3), np.zeros(3)]
         acc_d = np.r_[rng.uniform(-1, 1, 3), np.zeros(3)]
         ee = np.r_[mu, np.zeros(3)]
         for b in blocks:
-            for name, v in (("pose_d", pose_d), ("vel_d", vel_d), ("acc_d", acc_d), ("eta", eta), ("xi", xi),
+            for port, v in (("pose_d", pose_d), ("vel_d", vel_d), ("acc_d", acc_d), ("eta", eta), ("xi", xi),
                             ("ee_pose", ee)):
-                b.u[name][:] = v
+                b.u[port][:] = v
             b.do_step(k * 1e-3, 1e-3)
         s = ref.sigma(pose_d[:3], vel_d[:3], acc_d[:3], eta, xi, mu, 1e-3)
         tw, tj = al.wheel_joint(s)
-        ref.applied(al.applied(tw, tj))
+        if observer:
+            ref.applied(al.applied(tw, tj))
         sat += bool(np.any(np.abs(tw) >= 15.0))
         for b in blocks:
             _close(b.y["wheel_cmd"], tw, f"wheel torques at step {k}")
@@ -266,5 +285,5 @@ def test_s2_blocks_c_kernel_equal_python_and_reference(adaptive):
         assert st.keys() == st_r.keys()
         for key in st_r:
             _close(st[key], st_r[key], f"state {key}")
-    if adaptive:
-        assert np.abs(st_r["x3"]).max() > 0
+    if st_r:
+        assert max(np.abs(np.asarray(v)).max() for v in st_r.values()) > 0

@@ -263,15 +263,9 @@ S2_GAINS = (
 
 
 class _S2Block(DynamicControllerBlock):
-    """The S2 blocks: one C-kernel call per step (:meth:`BacksteppingLaw.step_native`) when
-    the kernels are available, else the Python fast law (same outputs to 1e-9,
-    tests/test_fastpath_dyn.py). ``native = False`` before ``initialize`` keeps Python."""
-
-    native: bool | None = None
-
-    def initialize(self, t0: float) -> None:
-        super().initialize(t0)
-        self._nat = self.law.bind_native(self.alloc, self.native)
+    """The S2 blocks: one C-kernel call per step (:meth:`BacksteppingLaw.step_native`, via
+    :class:`~.dynctrl.DynamicControllerBlock`) when the kernels are built, else the Python
+    fast law (same outputs to 1e-9, tests/test_fastpath_dyn.py)."""
 
     def set_param(self, name, value):
         super().set_param(name, value)
@@ -280,16 +274,7 @@ class _S2Block(DynamicControllerBlock):
             setattr(law, name, float(self.p[name]))
         if law is not None and name == "K3" and law.observer is not None:
             law.observer.K3 = float(self.p[name])
-        if law is not None and getattr(self, "_nat", False):
-            law.native_params()
-
-    def do_step(self, t: float, h: float) -> None:
-        if self._nat:
-            u, y = self.u, self.y
-            if self.law.step_native(u["pose_d"], u["vel_d"], u["acc_d"], u["eta"], u["xi"], u["ee_pose"], h,
-                                    y["wheel_cmd"], y["joint_cmd"]):
-                return
-        super().do_step(t, h)
+        self._native_params()
 
 
 class BacksteppingController(_S2Block):

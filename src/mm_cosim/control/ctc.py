@@ -17,6 +17,8 @@ from .dynctrl import (COMMON_PARAMS, ComputedTorqueBase, DynamicControllerBlock,
 class CTCLaw(ComputedTorqueBase):
     """Task-space CTC (fast path: scalar 3-vectors, one Pinocchio pass per sample)."""
 
+    NATIVE_MODE = 1
+
     def __init__(self, model, Gamma=3.0, k_null=5.0):
         super().__init__(model, k_null)
         self.Gamma = float(Gamma)
@@ -59,3 +61,4 @@ class CTCController(DynamicControllerBlock):
         super().set_param(name, value)
         if getattr(self, "law", None) is not None and name in ("Gamma", "k_null"):
             setattr(self.law, name, float(self.p[name]))
+        self._native_params()

@@ -226,11 +226,83 @@ class ComputedTorqueBase(TaskSpaceLaw):
     - k_null qd``. Subclasses give ``accel_list(x_d, v_d, a_d, mu, J qd, h)`` (3 floats).
     """
 
+    #: the C kernel's accel: 0 NPID/LPID (Gamma Kc gamma Ko, integrators), 1 CTC, None: no kernel
+    NATIVE_MODE: int | None = None
+
     def __init__(self, model: NominalModelLike, k_null: float = 5.0):
+        self._ctx = None
+        self._c_state = False  # the integrators live in the kernel's buffer (after native steps)
         super().__init__(model)
         self.k_null = float(k_null)
 
+    # -- the C kernel (mm_cosim.kinematics.native: mm_ct_step) -----------------------------
+    def bind_native(self, alloc, native: bool | None = None) -> bool:
+        """Set up the one-call step (:meth:`step_native`: law + allocation) for ``alloc``;
+        False when the kernels are off (``native`` False, or None and no compiler), the law has
+        no kernel (``NATIVE_MODE``) or the model no Pinocchio terms."""
+        from ..dynamics import FastTerms
+        from ..kinematics import native as nat
+
+        self._ctx = None
+        L = nat.lib() if (native is not False and self.NATIVE_MODE is not None) else None
+        if L is None or not isinstance(self.terms, FastTerms) or alloc.B.shape != (4, 3):
+            if native:
+                raise ValueError("native=True but the C kernels cannot be used here")
+            return False
+        nv = self.terms.dof
+        c = self._ctx = nat.Ctx(14)
+        self._alloc = alloc
+        self._Gb, self._Mb, self._hb = np.zeros((7, nv)), np.zeros((nv, nv)), np.zeros(nv)
+        self._prm, self._integ = np.zeros(8), np.zeros(6)
+        for i, a in ((0, self._Gb), (1, self._Mb), (2, self._hb), (3, self._prm), (8, self._integ)):
+            c.set(i, a)
+        self.native_params()
+        self._ct = L.mm_ct_step
+        return True
+
+    def native_params(self) -> None:
+        """Re-read the gains and the allocation's limits into the kernel's parameters."""
+        c, a = self._ctx, getattr(self, "_alloc", None)
+        if c is None:
+            return
+        g = lambda n, d=0.0: float(getattr(self, n, d))  # noqa: E731
+        self._prm[:] = (self.NATIVE_MODE, g("Gamma"), g("Kc"), g("gamma", 1.0), g("Ko"), self.k_null,
+                        a.tau_wheel_max, self.terms.dof)
+        c.bind(9, a.Bt_pinv)
+        self._lj = np.ascontiguousarray(a.tau_joint_max, dtype=float)
+        c.set(11, self._lj)
+
+    def _push(self, buf) -> None:
+        """The law's integrators into the kernel buffer (6 floats); none by default."""
+
+    def _pull(self) -> None:
+        """The kernel buffer's integrators back into the law (after native steps)."""
+        self._c_state = False
+
+    def step_native(self, x_d, v_d, a_d, q, qd, mu, h: float, wheel, joint) -> bool:
+        """One step (law and allocation) in the C kernel, torques written into ``wheel`` (4)
+        and ``joint``; inputs float64 arrays (``mu`` the EE position first). False (nothing
+        done) when ``J Jᵀ`` is singular: the Python law decides then."""
+        c = self._ctx
+        if not self._c_state:
+            self._push(self._integ)
+            self._c_state = True
+        T = self.terms
+        T.update(q, qd)
+        np.concatenate((T.J, T.Jd, qd[None, :]), out=self._Gb)
+        np.copyto(self._Mb, T.M)
+        np.copyto(self._hb, T.h)
+        c.set(4, x_d)
+        c.set(5, v_d)
+        c.set(6, a_d)
+        c.set(7, mu)
+        c.set(12, wheel)
+        c.set(13, joint)
+        return self._ct(c.addr, h) == 0
+
     def sigma_list(self, x_d, v_d, a_d, q, qd, mu, h) -> list:
+        if self._c_state:
+            self._pull()
         G, P = self.stacked(q, qd)
         Jqd = [P[0][6], P[1][6], P[2][6]]
         a = self.accel_list(x_d, v_d, a_d, mu, Jqd, h)
@@ -307,6 +379,10 @@ class DynamicControllerBlock(Block):
 
     INPUTS = TRAJ_INPUTS + MEAS_INPUTS
     OUTPUTS = CMD_OUTPUTS
+    #: the C kernel of the law (``bind_native``) is used when built; False before
+    #: ``initialize`` keeps the Python fast law (same outputs to 1e-9, tests/test_fastpath_dyn.py)
+    native: bool | None = None
+    _nat = False
 
     def make_law(self, model: NominalModelLike) -> TaskSpaceLaw:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -346,6 +422,8 @@ class DynamicControllerBlock(Block):
                               element="wheel_health") from e
         self.law = self.make_law(model)
         self.law.reset()
+        bind = getattr(self.law, "bind_native", None)
+        self._nat = bool(bind(self.alloc, self.native)) if bind is not None else False
         self.y["wheel_cmd"][:] = 0.0
         self.y["joint_cmd"][:] = 0.0
 
@@ -354,6 +432,12 @@ class DynamicControllerBlock(Block):
         if getattr(self, "alloc", None) is not None and name in ("tau_wheel_max", "tau_joint_max"):
             self.alloc.tau_wheel_max = float(self.p["tau_wheel_max"])
             self.alloc.tau_joint_max = self._joint_limits()
+        self._native_params()
+
+    def _native_params(self) -> None:
+        """After a parameter change: the kernel re-reads the law's gains and the limits."""
+        if getattr(self, "_nat", False):
+            self.law.native_params()
 
     def _joint_limits(self) -> np.ndarray:
         lim = float(self.p["tau_joint_max"])
@@ -376,6 +460,11 @@ class DynamicControllerBlock(Block):
 
     def do_step(self, t: float, h: float) -> None:
         u, law, alloc = self.u, self.law, self.alloc
+        if self._nat:  # the law + allocation (+ observer) in one C call
+            y = self.y
+            if law.step_native(u["pose_d"], u["vel_d"], u["acc_d"], u["eta"], u["xi"], u["ee_pose"], h,
+                               y["wheel_cmd"], y["joint_cmd"]):
+                return
         sigma = law.sigma_list(u["pose_d"].tolist(), u["vel_d"].tolist(), u["acc_d"].tolist(),
                                u["eta"], u["xi"], u["ee_pose"].tolist(), h)
         tw, tj = alloc.wheel_joint_list(sigma)

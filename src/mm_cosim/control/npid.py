@@ -39,16 +39,31 @@ class NPIDLaw(ComputedTorqueBase):
         self.Gamma, self.Kc, self.gamma, self.Ko = float(Gamma), float(Kc), float(gamma), float(Ko)
         self.reset()
 
+    NATIVE_MODE = 0
+
     def reset(self) -> None:
         self.int_e = [0.0, 0.0, 0.0]     # int mu_tilde dt (m s)
         self.int_chi = [0.0, 0.0, 0.0]   # int chi dt (m)
+        self._c_state = False
 
     def state(self) -> dict:
+        if self._c_state:
+            self._pull()
         return {"int_e": list(self.int_e), "int_chi": list(self.int_chi)}
 
     def set_state(self, state: dict) -> None:
+        self._c_state = False
         self.int_e = [float(x) for x in state["int_e"]]
         self.int_chi = [float(x) for x in state["int_chi"]]
+
+    def _push(self, buf) -> None:
+        buf[:3] = self.int_e
+        buf[3:] = self.int_chi
+
+    def _pull(self) -> None:
+        b = self._integ.tolist()
+        self.int_e, self.int_chi = b[:3], b[3:]
+        self._c_state = False
 
     def accel_list(self, x_d, v_d, a_d, mu, Jqd, h) -> list:
         G = self.Gamma
@@ -115,6 +130,7 @@ class _S1Block(DynamicControllerBlock):
         law = getattr(self, "law", None)
         if law is not None and hasattr(law, name):
             setattr(law, name, float(self.p[name]))
+        self._native_params()
 
 
 class NPIDEstimatorController(_S1Block):

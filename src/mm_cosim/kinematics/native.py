@@ -510,6 +510,66 @@ int mm_bs_step(void** c, double h) {
     return 0;
 }
 
+/* ---------------------------------------------------------------- S1 computed-torque laws
+   ComputedTorqueBase.sigma_list with the NPID/LPID accel (mode 0) or the CTC accel (mode 1),
+   then the allocation. c: 0 G (7 x nv), 1 M, 2 hv, 3 prm [mode Gamma Kc gamma Ko k_null
+   tau_wheel_max nv], 4 x_d, 5 v_d, 6 a_d, 7 mu, 8 integ [int_e 3, int_chi 3], 9 Bt_pinv (4x3),
+   10 -, 11 joint limits, 12 wheel (4), 13 joint. Returns 0, 1 when J J^T is singular (nothing
+   changed: Python decides). */
+int mm_ct_step(void** c, double h) {
+    const double* G = c[0]; const double* M = c[1]; const double* hv = c[2]; const double* prm = c[3];
+    const double* xd = c[4]; const double* vd = c[5]; const double* ad = c[6]; const double* mu = c[7];
+    double* ig = c[8]; const double* Btp = c[9]; const double* lj = c[11];
+    double* wh = c[12]; double* jo = c[13];
+    int mode = (int)prm[0], nv = (int)prm[7], na = nv - 3;
+    double Gm = prm[1], Kc = prm[2], gam = prm[3], Ko = prm[4], kn = prm[5], lw = prm[6];
+    if (nv > 3 + NMAX) return 1;
+    double P[6][7];
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 7; j++) {
+            double s = 0.0;
+            for (int k = 0; k < nv; k++) s += G[i * nv + k] * G[j * nv + k];
+            P[i][j] = s;
+        }
+    double a = P[0][0], b = P[0][1], cc = P[0][2], d = P[1][0], e = P[1][1], f = P[1][2];
+    double g = P[2][0], hh = P[2][1], k = P[2][2];
+    double A = e * k - f * hh, B = f * g - d * k, C = d * hh - e * g;
+    double det = a * A + b * B + cc * C;
+    if (det == 0.0) return 1;
+    double Jqd[3] = {P[0][6], P[1][6], P[2][6]}, acc[3];
+    if (mode == 1) {
+        double G_2 = 2 * Gm, G2 = pow(Gm, 2);
+        for (int i = 0; i < 3; i++) acc[i] = ad[i] + G_2 * (vd[i] - Jqd[i]) + G2 * (xd[i] - mu[i]);
+    } else {
+        double G2 = Gm * Gm, G_2 = 2 * Gm;
+        for (int i = 0; i < 3; i++) {
+            double ei = xd[i] - mu[i], ed = vd[i] - Jqd[i];
+            double chi = ed + G_2 * ei + G2 * ig[i];
+            double sp = pow(fabs(chi), gam) * (chi > 0 ? 1.0 : (chi < 0 ? -1.0 : 0.0));
+            acc[i] = ad[i] + G_2 * ed + G2 * ei + Kc * sp + Ko * ig[3 + i];
+            ig[i] += ei * h;
+            ig[3 + i] += chi * h;
+        }
+    }
+    double r0 = acc[0] - P[3][6] + kn * Jqd[0], r1 = acc[1] - P[4][6] + kn * Jqd[1], r2 = acc[2] - P[5][6] + kn * Jqd[2];
+    double q = 1.0 / det;
+    double i00 = A * q, i01 = (cc * hh - b * k) * q, i02 = (b * f - cc * e) * q;
+    double i10 = B * q, i11 = (a * k - cc * g) * q, i12 = (cc * d - a * f) * q;
+    double i20 = C * q, i21 = (b * g - a * hh) * q, i22 = (a * e - b * d) * q;
+    double y0 = i00 * r0 + i01 * r1 + i02 * r2, y1 = i10 * r0 + i11 * r1 + i12 * r2, y2 = i20 * r0 + i21 * r1 + i22 * r2;
+    double X[3 + NMAX], sig[3 + NMAX];
+    const double* qd = G + 6 * nv;
+    for (int j = 0; j < nv; j++) X[j] = y0 * G[j] + y1 * G[nv + j] + y2 * G[2 * nv + j] + (-kn) * qd[j];
+    for (int i = 0; i < nv; i++) {
+        double s = 0.0;
+        for (int j = 0; j < nv; j++) s += M[i * nv + j] * X[j];
+        sig[i] = s + hv[i];
+    }
+    for (int r = 0; r < 4; r++) wh[r] = clampd(Btp[r * 3] * sig[0] + Btp[r * 3 + 1] * sig[1] + Btp[r * 3 + 2] * sig[2], lw);
+    for (int i = 0; i < na; i++) jo[i] = clampd(sig[3 + i], lj[i]);
+    return 0;
+}
+
 /* ---------------------------------------------------------------- trajectories
    the scalar paths of mm_cosim.trajectories (same operations, same libm calls; pow where
    Python writes **). Shapes: prm [shape (0 eight, 1 infinity, 2 circle, 4 cubic), duration,
@@ -656,7 +716,7 @@ def lib():
         return None
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     for name, args, res in (("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci),
-                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci),
+                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci), ("mm_ct_step", (vp, cd), ci),
                             ("mm_shape_sample", (vp, cd), None), ("mm_eight_sample", (vp, cd), None), ("mm_arm_fkj", (vp,) * 5, None),
                             ("mm_wb_fkj", (vp,) * 6, None),
                             ("mm_dsolve", (vp, ci, vp, cd, cd, vp, vp), ci)):
