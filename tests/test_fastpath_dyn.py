@@ -287,3 +287,48 @@ def test_dynamic_blocks_c_kernel_equal_python_and_reference(name):
             _close(st[key], st_r[key], f"state {key}")
     if st_r:
         assert max(np.abs(np.asarray(v)).max() for v in st_r.values()) > 0
+
+
+def test_s4_double_loop_block_c_kernel_equals_python_and_reference():
+    """The S4 block's one-call C step (law, allocation, observer update) against the block on
+    the Python fast law and the reference law + array allocation, 1000 random steps."""
+    from mm_cosim.control.double_loop import DoubleLoopController
+    from mm_cosim.kinematics import native as nat
+
+    blocks = []
+    for native in ((True, False) if nat.lib() is not None else (False,)):
+        b = DoubleLoopController(param_error=0.1, wheel_torque_max=20.0)
+        b.native = native
+        b.initialize(0.0)
+        assert b._nat is native
+        blocks.append(b)
+    p = blocks[-1].p
+    kin, _, rd = jr2_kinematics("jr2")
+    ref = ReferenceDoubleLoopLaw(kin, blocks[-1].law.model, p["K1"], p["K2"], p["K3"], p["inertia_floor"])
+    al = blocks[-1].alloc
+    rng = np.random.default_rng(29)
+    sat = 0
+    for k in range(N):
+        eta, xi = _state(rng, rd)
+        pose = kin.pose(eta)
+        pose_d = pose + np.r_[rng.uniform(-0.05, 0.05, 3), rng.uniform(-0.1, 0.1, 3)]
+        vel_d, acc_d = rng.uniform(-0.3, 0.3, 6), rng.uniform(-1, 1, 6)
+        for b in blocks:
+            for port, v in (("pose_d", pose_d), ("vel_d", vel_d), ("acc_d", acc_d), ("eta", eta), ("xi", xi)):
+                b.u[port][:] = v
+            b.do_step(k * 0.01, 0.01)
+        s = ref.sigma(pose_d, vel_d, acc_d, eta, xi)
+        tw, tj = al.wheel_joint(s)
+        ref.observe(al.applied(tw, tj), 0.01)
+        sat += bool(np.any(np.abs(tw) >= 20.0))
+        for b in blocks:
+            _close(b.y["wheel_cmd"], tw, f"wheel torques at step {k}")
+            _close(b.y["joint_cmd"], tj, f"joint torques at step {k}")
+            _close(b.y["dist_est"], ref.d_hat, f"d_hat at step {k}")
+            _close(b.y["e1_norm"], [np.linalg.norm(ref.e1)], f"e1 norm at step {k}")
+    assert 0 < sat < N
+    for b in blocks:
+        st = b.get_state()["_law"]
+        _close(st["z"], ref.z, "observer z")
+        _close(st["M_prev"], ref.M_prev, "M_prev")
+        _close(b.law.e2, ref.e2, "e2")

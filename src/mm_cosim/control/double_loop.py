@@ -121,12 +121,106 @@ class DoubleLoopLaw(ReferenceDoubleLoopLaw):
 
     def __init__(self, kin, model, K1: float = 3.0, K2: float = 10.0, K3: float = 10.0,
                  inertia_floor: float = 0.0):
+        self._ctx = None
+        self._c_state = False  # the observer state lives in the kernel's buffer (after native steps)
         super().__init__(kin, model, K1, K2, K3, inertia_floor)
         fast = getattr(model, "fast", None)
         self._T = fast("twist") if fast is not None else None
         self._jidx = np.arange(3, kin.n)
 
+    def reset(self) -> None:
+        super().reset()
+        self._c_state = False
+
+    # -- the C kernel (mm_cosim.kinematics.native: mm_dl_step) -----------------------------
+    def bind_native(self, alloc, native: bool | None = None) -> bool:
+        """Set up the one-call step (:meth:`step_native`: law, allocation, observer update)
+        for ``alloc``; False when the kernels are off or the model has no Pinocchio terms."""
+        from ..kinematics import native as nat
+
+        self._ctx = None
+        L = nat.lib() if native is not False else None
+        if L is None or self._T is None or alloc.B.shape != (4, 3):
+            if native:
+                raise ValueError("native=True but the C kernels cannot be used here")
+            return False
+        n = self.kin.n
+        c = self._ctx = nat.Ctx(19)
+        self._b = [np.zeros((6, n)), np.zeros((6, n)), np.zeros((n, n)), np.zeros(n), np.zeros(3), np.zeros((3, 3))]
+        for i, a in enumerate(self._b):
+            c.set(i, a)
+        self._prm = np.zeros(6)
+        self._st = np.zeros(1 + 4 * n + n * n + 6)
+        c.set(6, self._prm)
+        c.set(11, self._st)
+        self._alloc = alloc
+        self.native_params()
+        self._dl = L.mm_dl_step
+        return True
+
+    def native_params(self) -> None:
+        """Re-read the gains and the allocation's limits into the kernel's parameters."""
+        c, a = self._ctx, getattr(self, "_alloc", None)
+        if c is None:
+            return
+        self._prm[:] = (self.K1, self.K2, self.K3, self.inertia_floor, a.tau_wheel_max, self.kin.n)
+        c.bind(12, a.Bt_pinv)
+        c.bind(13, a.B.T)
+        self._lj = np.ascontiguousarray(a.tau_joint_max, dtype=float)
+        c.set(14, self._lj)
+
+    def _pull(self) -> None:
+        """The observer state (z, M_prev, xi_prev, d̂, e1, e2) from the kernel's buffer."""
+        if self._c_state:
+            n, b = self.kin.n, self._st
+            if b[0]:
+                self.z, self.M_prev = b[1:1 + n].copy(), b[1 + n:1 + n + n * n].reshape(n, n).copy()
+                o = 1 + n + n * n
+                self.xi_prev, self.d_hat = b[o:o + n].copy(), b[o + n:o + 2 * n].copy()
+                self.e1, self.e2 = b[o + 2 * n:o + 2 * n + 6].copy(), b[o + 2 * n + 6:].copy()
+            self._c_state = False
+
+    def step_native(self, pose_d, vel_d, acc_d, eta, xi, h: float, wheel, joint, dist, e1_norm) -> bool:
+        """One step (law, allocation, observer update with the applied force) in the C kernel,
+        outputs written into ``wheel`` (4), ``joint``, ``dist`` (d̂) and ``e1_norm`` (1);
+        float64 inputs. False (nothing done) when the SO(3) error is near π or ``J Jᵀ`` is not
+        positive definite: :meth:`sigma` + :meth:`observe` then."""
+        c = self._ctx
+        if not self._c_state:  # the Python observer state into the buffer
+            n, b = self.kin.n, self._st
+            if self.z is None:
+                b[0] = 0.0
+            else:
+                o = 1 + n + n * n
+                b[0] = 1.0
+                b[1:1 + n], b[1 + n:o] = self.z, np.asarray(self.M_prev, float).ravel()
+                b[o:o + n] = self.xi_prev
+            self._c_state = True
+        T = self._T
+        T.update(eta, xi, pose=True)
+        bJ, bJd, bM, bh, bp, bR = self._b
+        np.copyto(bJ, T.J)
+        np.copyto(bJd, T.Jd)
+        np.copyto(bM, T.M)
+        np.copyto(bh, T.h)
+        np.copyto(bp, T.p)
+        np.copyto(bR, T.R)
+        c.set(7, pose_d)
+        c.set(8, vel_d)
+        c.set(9, acc_d)
+        c.set(10, xi)
+        c.set(15, wheel)
+        c.set(16, joint)
+        c.set(17, dist)
+        c.set(18, e1_norm)
+        return self._dl(c.addr, h) == 0
+
+    def observe(self, sigma_applied: np.ndarray, h: float) -> None:
+        self._pull()
+        super().observe(sigma_applied, h)
+
     def sigma(self, pose_d, vel_d, acc_d, eta, xi) -> np.ndarray:
+        self._pull()
         T = self._T
         if T is None:
             return super().sigma(pose_d, vel_d, acc_d, eta, xi)
@@ -191,6 +285,11 @@ class DoubleLoopController(Block):
         model = nominal_model(self.p["robot"], self.p["param_error"])
         self.law = DoubleLoopLaw(kin, model, self.p["K1"], self.p["K2"], self.p["K3"], self.p["inertia_floor"])
         self.alloc = MecanumAllocation(B, self.p["wheel_torque_max"], self.p["joint_torque_max"])
+        self._nat = self.law.bind_native(self.alloc, self.native)
+
+    #: the C kernel (:meth:`DoubleLoopLaw.step_native`) is used when built; False before
+    #: ``initialize`` keeps the Python fast law (same outputs to 1e-9, tests/test_fastpath_dyn.py)
+    native: bool | None = None
 
     def initialize(self, t0: float) -> None:
         self._build()
@@ -199,6 +298,11 @@ class DoubleLoopController(Block):
 
     def do_step(self, t: float, h: float) -> None:
         u = self.u
+        if self._nat:
+            y = self.y
+            if self.law.step_native(u["pose_d"], u["vel_d"], u["acc_d"], u["eta"], u["xi"], h, y["wheel_cmd"],
+                                    y["joint_cmd"], y["dist_est"], y["e1_norm"]):
+                return
         s = self.law.sigma(u["pose_d"], u["vel_d"], u["acc_d"], u["eta"], u["xi"])
         tw, tj = self.alloc.wheel_joint(s)
         self.law.observe(self.alloc.applied(tw, tj), h)
@@ -210,6 +314,7 @@ class DoubleLoopController(Block):
     def get_state(self):
         st = super().get_state()
         L = self.law
+        L._pull()
         st["_law"] = None if L.z is None else {"z": L.z.tolist(), "M_prev": L.M_prev.tolist(),
                                                "xi_prev": L.xi_prev.tolist()}
         return st

@@ -570,6 +570,107 @@ int mm_ct_step(void** c, double h) {
     return 0;
 }
 
+/* ---------------------------------------------------------------- S4 double loop
+   DoubleLoopLaw.sigma + allocation + observe. c: 0 J (6 x nv), 1 Jd, 2 M (nv x nv), 3 ng (nv),
+   4 p (3), 5 R (9), 6 prm [K1 K2 K3 inertia_floor tau_wheel_max nv], 7 pose_d, 8 vel_d, 9 acc_d,
+   10 xi, 11 st [have, z (nv), M_prev (nv^2), xi_prev (nv), d_hat (nv), e1 (6), e2 (nv)],
+   12 Bt_pinv (4x3), 13 Bt (3x4), 14 joint limits (nv-3), 15 wheel, 16 joint, 17 dist_est (nv),
+   18 e1_norm (1). Returns 0; 1 (nothing changed: Python decides) when the SO(3) error is near
+   pi or J J^T is not positive definite. */
+int mm_dl_step(void** c, double h) {
+    const double* J = c[0]; const double* Jd = c[1]; const double* M0 = c[2]; const double* ng = c[3];
+    const double* p = c[4]; const double* R = c[5]; const double* prm = c[6];
+    const double* pd = c[7]; const double* vd = c[8]; const double* ad = c[9]; const double* xi = c[10];
+    double* st = c[11]; const double* Btp = c[12]; const double* Bt = c[13]; const double* lj = c[14];
+    double* wh = c[15]; double* jo = c[16]; double* de = c[17]; double* en = c[18];
+    double K1 = prm[0], K2 = prm[1], K3 = prm[2], fl = prm[3], lw = prm[4];
+    int nv = (int)prm[5], na = nv - 3;
+    if (nv > 3 + NMAX) return 1;
+    double Rd[9], e1[6], A[36], L[36], r1[6], y[6], b[6], t6[6];
+    double JTy[3 + NMAX], JdTy[3 + NMAX], v[3 + NMAX], M[(3 + NMAX) * (3 + NMAX)];
+    rpy_mat(pd[3], pd[4], pd[5], Rd);
+    e1[0] = pd[0] - p[0]; e1[1] = pd[1] - p[1]; e1[2] = pd[2] - p[2];
+    if (so3_err(Rd, R, e1 + 3)) return 1;
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j <= i; j++) {
+            double s = 0.0;
+            for (int k = 0; k < nv; k++) s += J[i * nv + k] * J[j * nv + k];
+            A[i * 6 + j] = A[j * 6 + i] = s;
+        }
+    memcpy(L, A, sizeof L);
+    if (chol(L, 6)) return 1;
+#define CHOLSOLVE(rhs, out) do { \
+        for (int i_ = 0; i_ < 6; i_++) { double s_ = rhs[i_]; \
+            for (int k_ = 0; k_ < i_; k_++) s_ -= L[i_ * 6 + k_] * out[k_]; out[i_] = s_ / L[i_ * 6 + i_]; } \
+        for (int i_ = 5; i_ >= 0; i_--) { double s_ = out[i_]; \
+            for (int k_ = i_ + 1; k_ < 6; k_++) s_ -= L[k_ * 6 + i_] * out[k_]; out[i_] = s_ / L[i_ * 6 + i_]; } \
+    } while (0)
+    for (int i = 0; i < 6; i++) r1[i] = vd[i] + K1 * e1[i];
+    CHOLSOLVE(r1, y);
+    for (int k = 0; k < nv; k++) {
+        double s = 0.0, t = 0.0;
+        for (int i = 0; i < 6; i++) { s += J[i * nv + k] * y[i]; t += Jd[i * nv + k] * y[i]; }
+        JTy[k] = s; JdTy[k] = t;
+    }
+    for (int i = 0; i < 6; i++) {
+        double jx = 0.0, a1 = 0.0, a2 = 0.0;
+        for (int k = 0; k < nv; k++) {
+            jx += J[i * nv + k] * xi[k];
+            a1 += Jd[i * nv + k] * JTy[k];
+            a2 += J[i * nv + k] * JdTy[k];
+        }
+        b[i] = ad[i] + K1 * (vd[i] - jx) - (a1 + a2);
+    }
+    CHOLSOLVE(b, t6);
+    double* z = st + 1; double* Mp = st + 1 + nv; double* xp = st + 1 + nv + nv * nv;
+    double* dh = xp + nv; double* se1 = dh + nv; double* se2 = se1 + 6;
+    memcpy(M, M0, nv * nv * sizeof(double));
+    for (int i = 3; i < nv; i++) { double m = M[i * nv + i]; double add = fl - m; M[i * nv + i] = m + (add > 0.0 ? add : 0.0); }
+    for (int k = 0; k < nv; k++) {
+        double s = 0.0, je = 0.0;
+        for (int i = 0; i < 6; i++) { s += J[i * nv + k] * t6[i]; je += J[i * nv + k] * e1[i]; }
+        double e2 = JTy[k] - xi[k];
+        se2[k] = e2;
+        v[k] = (s + JdTy[k]) + K2 * e2 + je;
+    }
+    if (st[0] == 0.0) {
+        for (int i = 0; i < nv; i++) {
+            double s = 0.0;
+            for (int j = 0; j < nv; j++) s += M[i * nv + j] * xi[j];
+            z[i] = -K3 * s;
+        }
+        st[0] = 1.0;
+    } else {
+        for (int i = 0; i < nv; i++) {
+            double s = 0.0;
+            for (int j = 0; j < nv; j++) s += (M[i * nv + j] - Mp[i * nv + j]) * xp[j];
+            z[i] -= K3 * s;
+        }
+    }
+    double sig[3 + NMAX];
+    for (int i = 0; i < nv; i++) {
+        double mx = 0.0, mv = 0.0;
+        for (int j = 0; j < nv; j++) { mx += M[i * nv + j] * xi[j]; mv += M[i * nv + j] * v[j]; }
+        dh[i] = z[i] + K3 * mx;
+        sig[i] = mv + ng[i] - dh[i];
+    }
+    memcpy(Mp, M, nv * nv * sizeof(double));
+    memcpy(xp, xi, nv * sizeof(double));
+    for (int i = 0; i < 6; i++) se1[i] = e1[i];
+    double tw[4], app[3 + NMAX];
+    for (int r = 0; r < 4; r++) tw[r] = clampd(Btp[r * 3] * sig[0] + Btp[r * 3 + 1] * sig[1] + Btp[r * 3 + 2] * sig[2], lw);
+    for (int r = 0; r < 3; r++) app[r] = Bt[r * 4] * tw[0] + Bt[r * 4 + 1] * tw[1] + Bt[r * 4 + 2] * tw[2] + Bt[r * 4 + 3] * tw[3];
+    for (int i = 0; i < na; i++) app[3 + i] = clampd(sig[3 + i], lj[i]);
+    for (int i = 0; i < nv; i++) z[i] += h * K3 * (ng[i] - app[i] - dh[i]);
+    for (int r = 0; r < 4; r++) wh[r] = tw[r];
+    for (int i = 0; i < na; i++) jo[i] = app[3 + i];
+    for (int i = 0; i < nv; i++) de[i] = dh[i];
+    double nn = 0.0;
+    for (int i = 0; i < 6; i++) nn += e1[i] * e1[i];
+    en[0] = sqrt(nn);
+    return 0;
+}
+
 /* ---------------------------------------------------------------- trajectories
    the scalar paths of mm_cosim.trajectories (same operations, same libm calls; pow where
    Python writes **). Shapes: prm [shape (0 eight, 1 infinity, 2 circle, 4 cubic), duration,
@@ -716,7 +817,7 @@ def lib():
         return None
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     for name, args, res in (("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci),
-                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci), ("mm_ct_step", (vp, cd), ci),
+                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci), ("mm_ct_step", (vp, cd), ci), ("mm_dl_step", (vp, cd), ci),
                             ("mm_shape_sample", (vp, cd), None), ("mm_eight_sample", (vp, cd), None), ("mm_arm_fkj", (vp,) * 5, None),
                             ("mm_wb_fkj", (vp,) * 6, None),
                             ("mm_dsolve", (vp, ci, vp, cd, cd, vp, vp), ci)):
