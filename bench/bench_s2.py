@@ -15,13 +15,16 @@ Prints:
   best batch (what a block costs when the
   machine's other jobs do not interrupt it);
 * with ``--reference``: the controller block with the plain reference law
-  (:class:`~mm_cosim.control.backstepping.ReferenceBacksteppingLaw`), alone and on the loop.
+  (:class:`~mm_cosim.control.backstepping.ReferenceBacksteppingLaw`), alone and on the loop;
+* with ``--laws`` (instead of the runs above): every shipped controller and trajectory block
+  alone, us per step with the C kernels (:mod:`mm_cosim.kinematics.native`) and with the
+  Python fast path (``native = False``), on seeded random states near the robot's home.
 
 The load average (``os.getloadavg``) is printed before and after: the machine may be
 shared, the numbers that matter are those of an idle machine. ``--repeat`` runs both
 loops alternately and keeps the best (minimum) wall time of each.
 
-    python bench/bench_s2.py [--stop 32] [--ssv uncertain] [--repeat 1] [--reference]
+    python bench/bench_s2.py [--stop 32] [--ssv uncertain] [--repeat 1] [--reference] [--laws]
 """
 from __future__ import annotations
 
@@ -144,6 +147,108 @@ def alone(block, inputs: list | None, steps: int, h: float, batch: int = 20) -> 
     return best / batch * 1e6
 
 
+def _law_blocks():
+    """(name, factory(native) -> initialized block, input generator(rng) -> {port: values})."""
+    from mm_cosim.control.backstepping import AdaptiveBacksteppingController, BacksteppingController
+    from mm_cosim.control.ctc import CTCController
+    from mm_cosim.control.double_loop import DoubleLoopController
+    from mm_cosim.control.ftc import FTCController, FTCTrajectory
+    from mm_cosim.control.jplus import JPlusController, jr2_kinematics
+    from mm_cosim.control.lpid import LPIDController
+    from mm_cosim.control.npid import NPIDController, NPIDEstimatorController
+    from mm_cosim.control.pid import PID
+    from mm_cosim.control.resolved_motion import ResolvedMotionController
+    from mm_cosim.kinematics.robot import RobotKinematics
+    from mm_cosim.robots import load_robot
+    from mm_cosim.trajectories.s1s2 import S1S2Trajectory, S2Trajectory
+    from mm_cosim.trajectories.shapes import ShapeTrajectory
+
+    kin9, _, rd9 = jr2_kinematics("jr2")
+    rd3 = load_robot("jr2_3r")
+    rk3 = RobotKinematics(rd3)
+    home9 = np.r_[0.0, 0.0, 0.0, rd9.arm.home]
+    home3 = np.r_[0.0, 0.0, 0.0, np.asarray(rd3.arm.home)[:3]]
+    pose9 = kin9.pose(home9)
+
+    def s3_inputs(rng):
+        eta = home9 + rng.normal(scale=0.02, size=9)
+        return {"pose_d": pose9 + rng.normal(scale=0.01, size=6), "vel_d": rng.normal(scale=0.05, size=6),
+                "eta": eta}
+
+    def s4_inputs(rng):
+        d = s3_inputs(rng)
+        d.update(acc_d=rng.normal(scale=0.1, size=6), xi=rng.normal(scale=0.05, size=9))
+        return d
+
+    def s12_inputs(rng):
+        eta = home3 + rng.normal(scale=0.02, size=6)
+        mu = rk3.mu(eta)
+        return {"pose_d": np.r_[mu + rng.normal(scale=0.01, size=3), 0, 0, 0],
+                "vel_d": np.r_[rng.normal(scale=0.05, size=3), 0, 0, 0],
+                "acc_d": np.r_[rng.normal(scale=0.1, size=3), 0, 0, 0], "eta": eta,
+                "xi": rng.normal(scale=0.05, size=6), "ee_pose": np.r_[mu, 0, 0, 0]}
+
+    def ftc_inputs(rng):
+        return {"eta_d": rng.normal(scale=0.5, size=3), "eta_d_dot": rng.normal(scale=0.1, size=3),
+                "eta": rng.normal(scale=0.5, size=3)}
+
+    def none(rng):
+        return {}
+
+    def mk(cls, **kw):
+        def f(native):
+            b = cls(**kw)
+            b.native = native
+            b.initialize(0.0)
+            return b
+        return f
+
+    return [("resolved_motion (S3)", mk(ResolvedMotionController, R_min=0.705), s3_inputs),
+            ("jplus (S3)", mk(JPlusController), s3_inputs),
+            ("double_loop (S4)", mk(DoubleLoopController), s4_inputs),
+            ("backstepping (S2)", mk(BacksteppingController), s12_inputs),
+            ("adaptive_backstepping (S2)", mk(AdaptiveBacksteppingController), s12_inputs),
+            ("ctc (S1)", mk(CTCController), s12_inputs),
+            ("lpid (S1)", mk(LPIDController), s12_inputs),
+            ("npid (S1)", mk(NPIDController), s12_inputs),
+            ("npid_estimator (S1)", mk(NPIDEstimatorController), s12_inputs),
+            ("ftc (S5)", mk(FTCController), ftc_inputs),
+            ("pid (demo)", mk(PID), lambda rng: {"r": rng.normal(size=1), "y": rng.normal(size=1)}),
+            ("shape_trajectory eight (S3)", mk(ShapeTrajectory, shape="eight", duration=24.0, t_start=1.0,
+                                              size=(0.8, 0.6, 0.1), home=tuple(pose9)), none),
+            ("s2_trajectory eight (S2)", mk(S2Trajectory, home=tuple(rk3.mu(home3).tolist()) + (0, 0, 0)), none),
+            ("s1_trajectory pickplace (S1)", mk(S1S2Trajectory), none),
+            ("ftc_trajectory circle (S5)", mk(FTCTrajectory), none)]
+
+
+def laws_alone(steps: int = 2000, batch: int = 20) -> None:
+    """Every controller / trajectory block alone: us per step, C kernels vs Python fast path."""
+    print(f"every block alone, {steps} steps on seeded random inputs, best batch of {batch}; {_load()}")
+    print(f"  {'block':32s} {'C kernel':>10s} {'Python':>10s}")
+    clock = time.perf_counter
+    for name, make, gen in _law_blocks():
+        rng = np.random.default_rng(1)
+        rows = [gen(rng) for _ in range(steps)]
+        res = []
+        for native in (None, False):
+            b = make(native)
+            best = best_copy = float("inf")
+            for k0 in range(0, steps - batch + 1, batch):
+                t0 = clock()
+                for k in range(k0, k0 + batch):
+                    for port, v in rows[k].items():
+                        b.u[port][:] = v
+                    b.do_step(k * 1e-3, 1e-3)
+                t1 = clock()
+                for k in range(k0, k0 + batch):  # the port copies alone (the master's work): subtracted
+                    for port, v in rows[k].items():
+                        b.u[port][:] = v
+                best, best_copy = min(best, t1 - t0), min(best_copy, clock() - t1)
+            res.append(max(best - best_copy, 0.0) / batch * 1e6)
+        print(f"  {name:32s} {res[0]:8.1f} us {res[1]:8.1f} us")
+    print(f"  {_load()} (after)")
+
+
 def cosim(system: str, ssv: str, stop: float, h: float):
     from mm_cosim.cosim import run_ssp
 
@@ -163,7 +268,12 @@ def main() -> None:
     ap.add_argument("--system", default="ssp/s2_adaptive_backstepping")
     ap.add_argument("--repeat", type=int, default=1, help="alternate runs, keep the best wall time")
     ap.add_argument("--reference", action="store_true", help="also time the plain reference controller law")
+    ap.add_argument("--laws", action="store_true",
+                    help="only: every controller and trajectory block alone, C kernels vs Python")
     args = ap.parse_args()
+    if args.laws:
+        laws_alone()
+        return
 
     from mm_cosim.fmi.build import build_fmu
 

@@ -542,6 +542,10 @@ class KinematicControllerBase(Block):
                Port("xi_cmd", 9, description="commanded body twist [u v m/s, r rad/s, joint rates rad/s]", units=rate_units(9)),
                Port("ee_vehicle_dist", 1, "m", "horizontal vehicle-frame to EE distance"))
 
+    #: the C kernels (:mod:`mm_cosim.kinematics.native`) are used when built; False before
+    #: ``initialize`` keeps the law on its Pinocchio path (same outputs to 1e-9)
+    native: bool | None = None
+
     def _setup_kin(self):
         self.kin, self.B, self.robot = jr2_kinematics(self.p["robot"])
         # the kernels' wheel map (4 wheels; any other count keeps the Python outputs)
@@ -570,7 +574,7 @@ class JPlusController(KinematicControllerBase):
 
     def _build(self) -> None:
         self._setup_kin()
-        self.law = JPlusLaw(self.kin, self.p["k"], self.p["eps"], self.p["lam_max"])
+        self.law = JPlusLaw(self.kin, self.p["k"], self.p["eps"], self.p["lam_max"], native=self.native)
 
     def initialize(self, t0: float) -> None:
         self._build()

@@ -390,7 +390,7 @@ class ResolvedMotionController(KinematicControllerBase):
         self._setup_kin()
         r = self.p["R_min"] or dexterous_r_min(self.robot, self.kin)
         self.law = ResolvedMotionLaw(self.kin, self.p["lam"], r, self.p["max_branch_step"],
-                                     heading=int(self.p["heading"]))
+                                     heading=int(self.p["heading"]), native=self.native)
 
     def initialize(self, t0: float) -> None:
         self._build()
