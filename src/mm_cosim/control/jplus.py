@@ -272,8 +272,10 @@ class JPlusLaw:
 
     ``fast=True`` (default): FK and J from the compiled model
     (:meth:`WholeBodyKinematics.compiled`), pose error in scalar math, ``J⁺_λ b`` by
-    :func:`damped_solve`. ``fast=False``: the plain numpy reference (:meth:`reference`,
-    WholeBodyKinematics + SVD); the two agree to 1e-9 (tests/test_fastpath_s3.py).
+    :func:`damped_solve`; with ``native`` (None: when gcc is there) the step is one call of
+    the C kernel (:meth:`step_native`, :mod:`mm_cosim.kinematics.native`). ``fast=False``: the
+    plain numpy reference (:meth:`reference`, WholeBodyKinematics + SVD); all agree to 1e-9
+    (tests/test_fastpath_s3.py).
     """
 
     def __init__(self, kin: WholeBodyKinematics, k: float = 5.0, eps: float = 0.04, lam_max: float = 0.04,

@@ -102,8 +102,12 @@ class ResolvedMotionLaw:
 
     ``fast=True`` (default): scalar math for the vehicle target and frames, the IK Newton
     steps and the arm Jacobian on the compiled arm (:meth:`ArmKinematics.compiled`),
-    ``J⁺_λ v`` by :func:`~mm_cosim.control.jplus.damped_solve`. ``fast=False``: the plain numpy
-    reference (:meth:`desired_reference`); the two agree to 1e-9 (tests/test_fastpath_s3.py).
+    ``J⁺_λ v`` by :func:`~mm_cosim.control.jplus.damped_solve`; with ``native`` (None: when
+    gcc is there) the whole step is one call of the C kernel (:meth:`step_native`,
+    :mod:`mm_cosim.kinematics.native`), the closed-form IK staying in Python.
+    ``fast=False``: the plain numpy reference (:meth:`desired_reference`); all agree to 1e-9
+    (tests/test_fastpath_s3.py). The state ``pv``, ``th``, ``qd``, ``qd_dot``, ``moved`` are
+    views of one array the kernel updates.
     """
 
     def __init__(self, kin: WholeBodyKinematics, lam: float = 3.0, R_min: float = 0.7,

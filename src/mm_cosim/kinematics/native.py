@@ -1,19 +1,31 @@
-"""C kernels of the S3 kinematic laws (compiled once with gcc, cached; ctypes).
+"""C kernels of the control laws and trajectories (compiled once with gcc, cached; ctypes).
 
-One C call per control step does what the Pinocchio fast path does in ~100 Python
-operations: the serial-arm FK and geometric Jacobian (the chain of fixed placements read
-from :class:`~mm_cosim.kinematics.fast.PinKinematics`, so the same model), the whole-body
-pose and J of the planar base, the SO(3) error, the warm damped-Newton IK steps, the damped
-solve of :func:`~mm_cosim.control.jplus.damped_solve` (Cholesky certificate of
-``J Jᵀ - ε² I``, smallest eigenvalue by Jacobi rotations, Cholesky solve) and the
-controller outputs. The rare cases return a code and stay in Python (closed-form IK, the
-SO(3) error near π, a singular damped system), so the laws keep one behaviour.
+One C call per control step replaces the Python of a law's fast path; the kernels hold
+no Python objects and allocate nothing (argument blocks of pointers, :class:`Ctx`, set up
+once per law and refreshed only when a port array is rebound):
+
+* ``mm_jplus_step``, ``mm_rm_target`` + ``mm_rm_finish`` (S3 J⁺ and resolved motion): the
+  serial-arm FK and geometric Jacobian (the chain of fixed placements read from
+  :class:`~mm_cosim.kinematics.fast.PinKinematics`, so the same model), the whole-body pose
+  and J of the planar base, the SO(3) error, the warm damped-Newton IK steps, the damped
+  solve of :func:`~mm_cosim.control.jplus.damped_solve` (Cholesky certificate of
+  ``J Jᵀ - ε² I``, smallest eigenvalue by Jacobi rotations, Cholesky solve), the outputs;
+* ``mm_bs_step`` (S2 backstepping + observer), ``mm_ct_step`` (S1 CTC / LPID / NPID),
+  ``mm_dl_step`` (S4 double loop): the law's algebra on the Pinocchio terms of
+  :class:`~mm_cosim.dynamics.FastTerms` (Pinocchio stays for M, n + g, J, J̇), the
+  allocation with saturation and the observer / integrator update;
+* ``mm_shape_sample``, ``mm_eight_sample``: the shape paths and the S2 eight.
+
+The rare cases return a code and stay in Python (closed-form IK, the SO(3) error near π,
+a singular system), so each law keeps one behaviour. The operations follow the Python fast
+paths (same libm calls, ``pow`` where Python writes ``**``); sums may be ordered
+differently, so results agree to rounding, not bit for bit.
 
 ``MM_COSIM_NATIVE_LAWS=0`` (or no gcc) turns the kernels off: :func:`lib` returns None and
-the laws use their Pinocchio path. The kernels are compiled with ``-O2 -ffp-contract=off``
-(no fused multiply-add) into ``$MM_COSIM_CACHE/native`` (default ``~/.cache/mm-cosim``),
-keyed by a hash of the source. The fast paths and the numpy references agree to 1e-9
-(tests/test_fastpath_s3.py).
+the laws use their Python fast paths. The kernels are compiled with ``-O2
+-ffp-contract=off`` (no fused multiply-add) into ``$MM_COSIM_CACHE/native`` (default
+``~/.cache/mm-cosim``), keyed by a hash of the source. Kernel, fast path and numpy
+reference agree to 1e-9 (tests/test_fastpath_s3.py, tests/test_fastpath_dyn.py).
 """
 from __future__ import annotations
 
