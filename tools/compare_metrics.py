@@ -48,7 +48,9 @@ CASES = {
 
 def _cli() -> list[str]:
     exe = Path(sys.executable).with_name("mm-cosim")
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "mm_cosim.cli"]
+    return [str(exe)] if exe.exists() else [sys.executable, "-c",
+                                            "import sys; from mm_cosim.cli.main import console_main; "
+                                            "sys.exit(console_main())"]
 
 
 def run(out: Path, only: list[str] | None) -> int:
