@@ -34,6 +34,7 @@ import hashlib
 import os
 import shutil
 import subprocess
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -791,6 +792,7 @@ int mm_dsolve(const double* J, int nc, const double* b, double eps, double lam_m
 """
 
 _LIB = None
+_LOCK = threading.Lock()
 
 
 def _cache_dir() -> Path:
@@ -800,7 +802,14 @@ def _cache_dir() -> Path:
 
 def lib():
     """The compiled kernels (a ctypes CDLL with argtypes set), or None (no gcc, or
-    ``MM_COSIM_NATIVE_LAWS=0``)."""
+    ``MM_COSIM_NATIVE_LAWS=0``). Thread-safe; processes build into their own temp names."""
+    if _LIB is not None:
+        return _LIB or None
+    with _LOCK:
+        return _load()
+
+
+def _load():
     global _LIB
     if _LIB is not None:
         return _LIB or None
