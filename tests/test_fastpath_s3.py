@@ -334,3 +334,23 @@ def test_s2_eight_trajectory_block_c_equals_python():
         py.do_step(t, 1e-3)
         for name in py.y:
             _close(fast.y[name], py.y[name], 1e-12)
+
+
+def test_native_laws_switch_off_by_environment():
+    """MM_COSIM_NATIVE_LAWS=0: no kernels, every law on its Python fast path (same ports)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from mm_cosim.kinematics import native as n\n"
+            "from mm_cosim.control.resolved_motion import ResolvedMotionController\n"
+            "from mm_cosim.control.backstepping import AdaptiveBacksteppingController\n"
+            "from mm_cosim.trajectories.shapes import ShapeTrajectory\n"
+            "c = ResolvedMotionController(R_min=0.705); c.initialize(0.0); c.do_step(0.0, 0.01)\n"
+            "a = AdaptiveBacksteppingController(); a.initialize(0.0); a.do_step(0.0, 0.01)\n"
+            "s = ShapeTrajectory(); s.initialize(0.0)\n"
+            "print(n.lib() is None, c.law.native, a._nat, s._c)\n")
+    env = dict(os.environ, MM_COSIM_NATIVE_LAWS="0")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "False", "False", "False"]
