@@ -196,7 +196,9 @@ class WholeBodyKinematics:
         arm chain and slot 1 ``[L_v, d_1, d_v, mount_yaw, *extra]``; None when the kernels are
         off (``native=False``, or ``None`` and no compiler). ``native=True`` and no kernels:
         ConfigError."""
-        if native is False:
+        if native is False or self.arm.n > 8:  # the kernels' fixed buffers: at most 8 arm joints
+            if native:
+                raise ConfigError("native=True: the C kernels take at most 8 arm joints", element="native")
             return None
         from ..kinematics import native as nat
 
