@@ -233,6 +233,9 @@ class MobileManipulatorPlant(Block):
         self._rng = np.random.default_rng(int(p["noise_seed"]))
         # actuator/joint-limit hook (plant_models.actuators); None when every act_* stage is off
         self._act = ActuatorModel.from_plant(p, s, n, self._tmax, self._vmax, self.velocity_mode)
+        self._k = None
+        if not self.exact_wheel_angle and self._act is None:
+            self._kernel_init()
         self._update_outputs()
         self.y["wheel_angle"][:] = self.wheel_angle
         self._add_noise()
@@ -261,6 +264,75 @@ class MobileManipulatorPlant(Block):
         """Inertias for the automatic drive gains: actuator apparent inertias (wheels) and
         the joint diagonal of M."""
         return Mapp, np.diag(M)[self.model.arm_slice].copy()
+
+    # -- the C kernel (plant_models.kernel) --------------------------------------------------
+    def _kernel_init(self) -> None:
+        """Buffers and pointers of the compiled step (no kernel: the Python loop below)."""
+        from .kernel import library
+
+        lib = library()
+        if lib is None:
+            return
+        n, nq = self._n, self.model.nq
+        m = 4 + n
+        S = self._S = np.zeros(16 + 8 * m + 4)
+        S[0] = m
+        S[1] = 1.0 if self.velocity_mode else 0.0
+        S[4:16] = self.B.ravel()
+        self._Sv = {k: S[16 + i * m:16 + (i + 1) * m] for i, k in enumerate(
+            ("cmd", "kp", "kidt", "tmax", "Md", "fc", "fb", "vmax"))}
+        for k, v in (("kp", self._kp), ("tmax", self._tmax), ("fc", self._fc), ("fb", self._fb),
+                     ("vmax", self._vmax)):
+            self._Sv[k][:] = v
+        self._qb, self._qdb, self._Qb = np.zeros(nq), np.zeros(nq), np.zeros(nq)
+        self._integ_b = np.array(self.integ, dtype=float)
+        self.integ = self._integ_b  # get_state/set_state keep it in place
+        self._k = lib
+        self._kf, self._kc, self._ko = lib.mm_forces, lib.mm_commands, lib.mm_outputs
+        self._kp_ptr = tuple(a.ctypes.data for a in (S, self._qb, self._qdb, self._integ_b, self._Qb,
+                                                     self.wheel_angle))
+        self._io = None
+
+    def _kernel_io(self) -> tuple:
+        """Pointers of the port arrays, re-taken whenever a port array was replaced (the
+        FMU adapter gives the block views of its own buffer)."""
+        u, y, io = self.u, self.y, self._io
+        if io is not None:
+            a = io[0]
+            if (u["wheel_cmd"] is a[0] and u["joint_cmd"] is a[1] and y["eta"] is a[2] and y["xi"] is a[3]
+                    and y["wheel_speed"] is a[4] and y["wheel_angle"] is a[5]):
+                return io[1]
+        arrs = (u["wheel_cmd"], u["joint_cmd"], y["eta"], y["xi"], y["wheel_speed"], y["wheel_angle"])
+        for a in arrs:
+            if not (a.flags.c_contiguous and a.dtype == np.float64):
+                raise RuntimeError("plant port arrays must be contiguous float64")
+        self._io = (arrs, tuple(a.ctypes.data for a in arrs))
+        return self._io[1]
+
+    def _kernel_read(self) -> None:
+        m = self.model
+        self._qb[:] = m.q()
+        self._qdb[:] = m.qd()
+
+    def _kernel_step(self, h: float, nsub: int, dt: float) -> None:
+        """``do_step`` on the compiled kernel: same operations as the Python loop."""
+        pS, pq, pqd, pint, pQ, pwa = self._kp_ptr
+        pwc, pjc, peta, pxi, pws, pwa_out = self._kernel_io()
+        m = self.model
+        self._kc(pS, pwc, pjc)
+        forces, Qb, step = self._kf, self._Qb, m.step
+        forces(pS, pq, pqd, pint, pQ, 1)
+        m.set_forces(Qb)
+        step(dt)
+        for _ in range(nsub - 1):
+            self._kernel_read()
+            forces(pS, pq, pqd, pint, pQ, 0)
+            m.set_forces(Qb)
+            step(dt)
+        self._kernel_read()
+        self._ko(pS, pq, pqd, peta, pxi, pws, pwa, pwa_out, dt)
+        m.tip_pose_rpy(self.y["ee_pose"])
+        self._add_noise()
 
     # -- helpers -----------------------------------------------------------------------------
     def _vec(self, name: str) -> np.ndarray:
@@ -338,6 +410,12 @@ class MobileManipulatorPlant(Block):
             self._Mhalf_dt = self._Mhalf / dt
             self._kidt = self._ki * dt
             self._dt_sub = dt
+            if self._k is not None:
+                self._Sv["Md"][:] = self._Md_l
+                self._Sv["kidt"][:] = self._kidt_l
+        if self._k is not None:
+            self._kernel_step(h, nsub, dt)
+            return
         if self.exact_wheel_angle:
             cmd = self._cmd
             cmd[:4] = u["wheel_cmd"]
@@ -376,6 +454,12 @@ class MobileManipulatorPlant(Block):
     def _update_outputs(self) -> list:
         """True outputs from the model state; returns the wheel speeds."""
         m = self.model
+        if self._k is not None:
+            self._kernel_read()
+            y = self.y
+            self._ko(self._kp_ptr[0], self._kp_ptr[1], self._kp_ptr[2], *self._kernel_io()[2:5], 0, 0, 0.0)
+            m.tip_pose_rpy(y["ee_pose"])
+            return y["wheel_speed"].tolist()
         q = m.q()
         y = self.y
         y["eta"][:] = q
@@ -434,8 +518,12 @@ class MobileManipulatorPlant(Block):
             self.payload = state["payload"]
             self.model.set_state(state["q"], state["qd"])
             self._cs = None
-            self.integ = list(state["integ"])
-            self.wheel_angle = np.array(state["wheel_angle"])
+            self.wheel_angle[:] = state["wheel_angle"]  # in place: the kernel holds its pointer
+            if self._k is not None:
+                self._integ_b[:] = state["integ"]
+                self._kernel_read()
+            else:
+                self.integ = list(state["integ"])
             self._rng.bit_generator.state = state["rng"]
             if self._act is not None and state.get("act"):
                 self._act.set_state(state["act"])

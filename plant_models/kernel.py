@@ -1,0 +1,169 @@
+"""The reduced plant's per-step arithmetic in C (drives, friction, allocation, outputs).
+
+:class:`plant_models.mobile_manipulator.MobileManipulatorPlant` does, per internal step,
+about 150 scalar operations on 10-element vectors (command saturation, drive PI loops,
+stick-slip Coulomb and viscous friction, wheel torques to base forces) and, per
+communication step, the body twist, wheel speeds and wheel-angle trapezoid. In Python
+these cost about as much as the Exudyn step itself; here they are two C calls on
+preallocated buffers (ctypes, pointers taken once).
+
+The C code performs the same IEEE double operations in the same order as the Python loop
+(``-ffp-contract=off``: no fused multiply-add), so both paths give bit-identical results
+(tests/test_plants_kernel.py). It is compiled once with gcc into the user cache
+(``$MM_COSIM_CACHE`` or ``~/.cache/mm-cosim``, ``plant/``); without gcc, or with
+``MM_COSIM_PLANT_KERNEL=0``, the plant uses its Python loop.
+
+Layout of the parameter/state vector ``S`` (m = 4 + n actuator coordinates, n arm joints)
+is given by :data:`OFFSETS`; ``mm_forces`` and ``mm_outputs`` document their arguments.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+C_SOURCE = r"""
+#include <math.h>
+/* S layout (doubles): [0] m, [1] velocity mode (0/1), [2] c, [3] s (cos/sin of theta_v at the
+   last forces call), the allocation B (4 x 3, row major) at 4, then per actuator (m each): cmd, kp, kidt,
+   tmax, Md, fc, fb, vmax, and acc[4] (wheel-speed accumulator of the trapezoid). */
+#define OFF_B 4
+#define V(k) (S + 16 + (k) * m)
+
+/* command saturation: cmd = min(max(x, -lim), lim) (NaN passes), lim = vmax (velocity) or tmax */
+void mm_commands(double *S, const double *wc, const double *jc) {
+    int m = (int)S[0];
+    double *cmd = V(0), *lim = S[1] != 0.0 ? V(7) : V(3);
+    for (int i = 0; i < m; i++) {
+        double x = i < 4 ? wc[i] : jc[i - 4], l = lim[i];
+        cmd[i] = x < -l ? -l : (x > l ? l : x);
+    }
+}
+
+/* one internal step's generalized forces Q (3 + n) from the state q, qd; integ (m) is the
+   drive integrator (velocity mode); first != 0 starts the wheel-speed accumulator */
+void mm_forces(double *S, const double *q, const double *qd, double *integ, double *Q, int first) {
+    int m = (int)S[0];
+    const double *B = S + OFF_B;
+    double *cmd = V(0), *kp = V(1), *kd = V(2), *tmax = V(3), *md = V(4), *fc = V(5), *fb = V(6);
+    double *acc = S + 16 + 8 * m;
+    double c = cos(q[2]), s = sin(q[2]);
+    double x0 = qd[0], x1 = qd[1], x2 = qd[2];
+    double u = c * x0 + s * x1, v = (-s) * x0 + c * x1;
+    double tau[64];
+    int vel = S[1] != 0.0;
+    for (int i = 0; i < m; i++) {
+        double ai;
+        if (i < 4) {
+            ai = B[3 * i] * u + B[3 * i + 1] * v + B[3 * i + 2] * x2;
+            acc[i] = first ? ai : acc[i] + 2.0 * ai;
+        } else {
+            ai = qd[3 + i - 4];
+        }
+        double t;
+        if (vel) {
+            double e = cmd[i] - ai, tm = tmax[i];
+            double ii = integ[i] + kd[i] * e;
+            ii = ii > tm ? tm : (ii < -tm ? -tm : ii);
+            integ[i] = ii;
+            t = kp[i] * e + ii;
+            t = t > tm ? tm : (t < -tm ? -tm : t);
+        } else {
+            t = cmd[i];
+        }
+        double f = md[i] * ai, cc = fc[i];
+        f = f > cc ? cc : (f < -cc ? -cc : f);
+        tau[i] = t - fb[i] * ai - f;
+    }
+    /* F_b = B^T tau_w; B^T row j = column j of B */
+    double f0 = B[0] * tau[0] + B[3] * tau[1] + B[6] * tau[2] + B[9] * tau[3];
+    double f1 = B[1] * tau[0] + B[4] * tau[1] + B[7] * tau[2] + B[10] * tau[3];
+    double f2 = B[2] * tau[0] + B[5] * tau[1] + B[8] * tau[2] + B[11] * tau[3];
+    Q[0] = c * f0 - s * f1;
+    Q[1] = s * f0 + c * f1;
+    Q[2] = f2;
+    for (int i = 4; i < m; i++) Q[i - 1] = tau[i];
+    S[2] = c;
+    S[3] = s;
+}
+
+/* outputs from the state: eta = q, xi = body twist + joint rates, wheel speeds; the wheel
+   angles wa (state) and wa_out advance by the trapezoid 0.5 dt (acc + w_end) when dt > 0 */
+void mm_outputs(double *S, const double *q, const double *qd, double *eta, double *xi, double *ws,
+                double *wa, double *wa_out, double dt) {
+    int m = (int)S[0], nq = m - 1;
+    const double *B = S + OFF_B;
+    double *acc = S + 16 + 8 * m;
+    double c = cos(q[2]), s = sin(q[2]);
+    double x0 = qd[0], x1 = qd[1], x2 = qd[2];
+    double u = c * x0 + s * x1, v = (-s) * x0 + c * x1;
+    for (int i = 0; i < nq; i++) eta[i] = q[i];
+    xi[0] = u;
+    xi[1] = v;
+    xi[2] = x2;
+    for (int i = 3; i < nq; i++) xi[i] = qd[i];
+    double hd = 0.5 * dt;
+    for (int i = 0; i < 4; i++) {
+        double w = B[3 * i] * u + B[3 * i + 1] * v + B[3 * i + 2] * x2;
+        ws[i] = w;
+        if (dt > 0.0) {
+            wa[i] = wa[i] + hd * (acc[i] + w);
+            wa_out[i] = wa[i];
+        }
+    }
+}
+"""
+
+#: the per-actuator vectors of S, in order: vector k starts at 16 + k m (then acc[4])
+VECTORS = ("cmd", "kp", "kidt", "tmax", "Md", "fc", "fb", "vmax")
+
+_LIB = None
+
+
+def _cache_dir() -> Path:
+    base = os.environ.get("MM_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mm-cosim")
+    return Path(base) / "plant"
+
+
+def library():
+    """The compiled kernel (a ctypes CDLL with argument types set), or None when it cannot
+    be built here or ``MM_COSIM_PLANT_KERNEL=0``."""
+    global _LIB
+    if _LIB is not None:
+        return _LIB or None
+    if os.environ.get("MM_COSIM_PLANT_KERNEL", "1") == "0" or shutil.which("gcc") is None:
+        _LIB = False
+        return None
+    flags = ["-O2", "-fno-fast-math", "-ffp-contract=off", "-shared", "-fPIC"]
+    key = hashlib.sha256((C_SOURCE + " ".join(flags)).encode()).hexdigest()[:16]
+    d = _cache_dir()
+    so = d / f"mm_plant_{key}.so"
+    try:
+        if not so.is_file():
+            d.mkdir(parents=True, exist_ok=True)
+            src = d / f".mm_plant_{key}.{os.getpid()}.c"
+            tmp = d / f".mm_plant_{key}.{os.getpid()}.so"
+            src.write_text(C_SOURCE)
+            try:
+                subprocess.run(["gcc", *flags, "-o", str(tmp), str(src), "-lm"], check=True,
+                               capture_output=True, timeout=120)
+                os.replace(tmp, so)
+            finally:
+                src.unlink(missing_ok=True)
+                tmp.unlink(missing_ok=True)
+        lib = ctypes.CDLL(str(so))
+    except (OSError, subprocess.SubprocessError):
+        _LIB = False
+        return None
+    vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+    lib.mm_commands.argtypes = (vp, vp, vp)
+    lib.mm_commands.restype = None
+    lib.mm_forces.argtypes = (vp, vp, vp, vp, vp, ci)
+    lib.mm_forces.restype = None
+    lib.mm_outputs.argtypes = (vp, vp, vp, vp, vp, vp, vp, vp, cd)
+    lib.mm_outputs.restype = None
+    _LIB = lib
+    return lib

@@ -1,0 +1,72 @@
+"""The reduced plant's compiled step (plant_models.kernel) against its Python loop: the
+same IEEE operations in the same order, so every output and state bit for bit."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plant_models import kernel
+from plant_models.jr2 import JR2Plant
+from plant_models.jr2_3r import JR23RPlant
+from plant_models.prototype import PrototypePlant
+
+pytestmark = pytest.mark.skipif(kernel.library() is None, reason="no gcc: the plant runs its Python loop")
+
+CASES = [
+    (JR2Plant, {"actuator_mode": "velocity"}),
+    (JR2Plant, {"actuator_mode": "torque", "substeps": 3}),
+    (JR23RPlant, {"actuator_mode": "velocity", "noise_sigma": 0.01, "noise_seed": 4}),
+    (PrototypePlant, {"actuator_mode": "velocity", "max_internal_step": 4e-4, "friction_factor": 3.0}),
+]
+
+
+def _run(cls, kw, steps: int = 400) -> np.ndarray:
+    b = cls(**kw)
+    b.initialize(0.0)
+    s = b.spec()
+    rng = np.random.default_rng(7)
+    w = s.allocation() @ np.array([0.3, -0.2, 0.4])
+    j = np.linspace(0.3, -0.3, s.n)
+    if kw["actuator_mode"] == "torque":
+        w, j = np.full(4, 1.5), 4.0 * j
+    rows, saved = [], None
+    for k in range(steps):
+        # large commands hit the saturations and the stick-slip branch
+        scale = 40.0 if 150 <= k < 170 else 1.0
+        b.u["wheel_cmd"][:] = scale * w * np.sin(0.01 * k) + 0.01 * rng.standard_normal(4)
+        b.u["joint_cmd"][:] = scale * j * np.cos(0.02 * k)
+        if k == 100:
+            b.u["payload_mass"][:] = 1.5
+        if k == 200:
+            b.u["wrench"][:] = [2.0, -1.0, 3.0, 0.1, 0.2, -0.3]
+        if k == 250:
+            saved = b.get_state()
+        if k == 300:
+            b.set_state(saved)
+        h = 1e-3 if k < 120 else 2e-3
+        b.do_step(k * 1e-3, h)
+        rows.append(np.concatenate([b.y[n] for n in sorted(b.y)] + [np.asarray(b.integ, dtype=float),
+                                                                      b.model.qd()]))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("cls,kw", CASES, ids=lambda c: getattr(c, "__name__", None) or c.get("actuator_mode"))
+def test_kernel_equals_python_loop(cls, kw, monkeypatch):
+    fast = _run(cls, kw)
+    b = cls(**kw)
+    b.initialize(0.0)
+    assert b._k is not None  # the compiled path ran above
+    monkeypatch.setattr(kernel, "_LIB", False)
+    ref_block = cls(**kw)
+    ref_block.initialize(0.0)
+    assert ref_block._k is None
+    ref = _run(cls, kw)
+    assert np.isfinite(ref).all()
+    assert np.array_equal(fast, ref), float(np.abs(fast - ref).max())
+
+
+def test_kernel_off_with_actuator_model():
+    """The actuator hook changes commands between saturation and stepping: Python loop."""
+    b = JR2Plant(actuator_mode="velocity", act_torque_lag=0.01)
+    b.initialize(0.0)
+    assert b._k is None
