@@ -16,10 +16,35 @@ run executes. Functions and arguments must be picklable (top-level functions).
 from __future__ import annotations
 
 import concurrent.futures as cf
-import multiprocessing as mp
+import os
+from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any, Callable, Iterable
 
 from ..errors import ConfigError
+
+#: set in every worker process unless the user's environment says otherwise: one BLAS /
+#: OpenMP thread per worker (a run is single-threaded; with n workers on n cores, extra
+#: BLAS threads only compete for them). Dask's nanny sets the same by default
+#: (``distributed.nanny.pre-spawn-environ``).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class _WorkerProcess(SpawnProcess):
+    """A spawned worker that starts with :data:`WORKER_ENV` (read by numpy's BLAS at import,
+    so it must be in the environment before the child starts; the parent's is restored)."""
+
+    def start(self):
+        added = {k: v for k, v in WORKER_ENV.items() if k not in os.environ}
+        os.environ.update(added)
+        try:
+            super().start()
+        finally:
+            for k in added:
+                os.environ.pop(k, None)
+
+
+class _WorkerContext(SpawnContext):
+    Process = _WorkerProcess
 
 
 class PoolExecutor:
@@ -32,7 +57,7 @@ class PoolExecutor:
         self._pool = self._new()
 
     def _new(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"))
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_WorkerContext())
 
     def submit(self, fn: Callable, arg: Any):
         return self._pool.submit(fn, arg)
@@ -69,7 +94,8 @@ class PoolExecutor:
         return list(self._pool.map(fn, list(items)))
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "workers": self.workers, "start_method": "spawn"}
+        return {"kind": self.kind, "workers": self.workers, "start_method": "spawn",
+                "worker_env": {k: os.environ.get(k, v) for k, v in WORKER_ENV.items()}}
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
