@@ -6,12 +6,14 @@ run executes. Functions and arguments must be picklable (top-level functions).
 
 * :class:`PoolExecutor` — ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn``
   start method: a worker never inherits FMU modules, threads or locks from the parent
-  (pythonfmu slave modules are imported by name: the same module cannot be imported twice under one name). A worker that dies
+  (pythonfmu slave modules are imported by name: the same module cannot be imported twice
+  under one name). Workers start with the pool, with one BLAS/OpenMP thread
+  (:data:`WORKER_ENV`), and import what a run needs right away (:func:`warm_up`). A worker that dies
   (segfault, an abrupt process exit) breaks the pool; :meth:`PoolExecutor.restart` makes a new one
   and the sweep resubmits the runs that were in flight.
 * :class:`DaskExecutor` — ``distributed.Client(address)``; ``address="local"`` starts a
   ``LocalCluster`` on 127.0.0.1 (one single-threaded worker process per run slot, no
-  dashboard) and closes it with the executor.
+  dashboard, the same warm-up) and closes it with the executor.
 """
 from __future__ import annotations
 
@@ -47,6 +49,30 @@ class _WorkerContext(SpawnContext):
     Process = _WorkerProcess
 
 
+#: imported by every worker as soon as it starts (see :func:`warm_up`)
+WARM_MODULES = ("numpy", "mm_cosim.cosim", "mm_cosim.sweep.runner", "mm_cosim.metrics", "mm_cosim.results",
+                "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "pandas", "exudyn", "pinocchio")
+
+
+def warm_up() -> None:
+    """Worker initializer: import what every run needs (the master, results and metrics
+    modules, the FMU host, pyarrow/pandas for the results file, Exudyn and Pinocchio for
+    the FMUs' blocks). A fresh worker spends about 2 s of its first run on these imports;
+    done at start-up they overlap with the parent's preparation (FMU builds, task list)
+    instead of delaying the first run. A module that is not installed is skipped."""
+    import importlib
+
+    for m in WARM_MODULES:
+        try:
+            importlib.import_module(m)
+        except Exception:  # noqa: BLE001 - optional modules; a run that needs one reports it
+            pass
+
+
+def _noop() -> None:
+    """A task that only makes the pool start a worker."""
+
+
 class PoolExecutor:
     kind = "pool"
 
@@ -56,8 +82,13 @@ class PoolExecutor:
         self.workers = workers
         self._pool = self._new()
 
-    def _new(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_WorkerContext())
+    def _new(self, eager: bool = True) -> cf.ProcessPoolExecutor:
+        pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_WorkerContext(),
+                                      initializer=warm_up)
+        if eager:  # start every worker now: its warm-up overlaps the parent's work
+            for _ in range(self.workers):
+                pool.submit(_noop)
+        return pool
 
     def submit(self, fn: Callable, arg: Any):
         return self._pool.submit(fn, arg)
@@ -88,7 +119,7 @@ class PoolExecutor:
                 p.terminate()
         for p in procs:
             p.join(timeout=10)
-        self._pool = self._new()
+        self._pool = self._new(eager=False)
 
     def map(self, fn: Callable, items: Iterable) -> list:
         return list(self._pool.map(fn, list(items)))
@@ -127,6 +158,11 @@ class DaskExecutor:
                                          host="127.0.0.1", dashboard_address="127.0.0.1:0",
                                          silence_logs=40)
             self._client = Client(self._cluster)
+            from distributed import fire_and_forget
+
+            for addr in self._client.scheduler_info().get("workers", {}):  # the pool's warm-up, as a task
+                fire_and_forget(self._client.submit(warm_up, pure=False, workers=[addr],
+                                                    allow_other_workers=False))
         else:
             try:
                 self._client = Client(address, timeout=10)
