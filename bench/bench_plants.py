@@ -7,7 +7,9 @@ master (``mm_cosim.cosim.run_ssp``, one plant component, FMU built on demand).
 Prints, per plant and measured in this one run: microseconds per 1 ms step and the ratio
 to real time (1 ms / cost; > 1 is faster than real time), the bare Exudyn step (model
 only, no drives/outputs) for the reduced plants and the Python part (in-process minus
-bare). Velocity mode with a moving command, so the drive loops and friction work.
+bare). Velocity mode with a moving command, so the drive loops and friction work. The JR2
+reduced plant is also measured on its Python loop (the plant without its compiled kernel,
+``plant_models.kernel``), in the same run.
 Targets (issue 13 / 16): JR2 reduced <= 30 us per step in-process (>= 33x real time);
 rolling-disc JR2 (hifi) >= 5x real time. The load average is printed with the numbers.
 Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
@@ -36,6 +38,7 @@ PLANTS = (  # block name, module, class, is_hifi
     ("jr2_plant_hifi", "plant_models.jr2_hifi", "JR2HifiPlant", True),
 )
 H = 1e-3
+PLANT_JR2 = None  # set in main (the JR2 reduced plant class)
 
 
 def commands(block):
@@ -43,9 +46,17 @@ def commands(block):
     return s.allocation() @ np.array([0.2, -0.1, 0.2]) * (s.wheel_radius / 0.127), np.linspace(0.2, -0.2, s.n)
 
 
-def bench_block(cls, steps: int) -> tuple[float, float | None]:
-    b = cls(actuator_mode="velocity")
-    b.initialize(0.0)
+def bench_block(cls, steps: int, python_loop: bool = False) -> tuple[float, float | None]:
+    from plant_models import kernel
+
+    saved = kernel._LIB
+    if python_loop:  # the plant's Python loop instead of its compiled kernel (plant_models.kernel)
+        kernel._LIB = False
+    try:
+        b = cls(actuator_mode="velocity")
+        b.initialize(0.0)
+    finally:
+        kernel._LIB = saved
     w, j = commands(b)
     b.u["wheel_cmd"][:] = w
     b.u["joint_cmd"][:] = j
@@ -125,6 +136,8 @@ def main(argv=None) -> int:
     print(f"{'plant':18s} {'in-process us':>14s} {'x real time':>11s} {'bare Exudyn us':>15s}"
           f" {'Python us':>10s} {'FMU+master us':>14s} {'x real time':>11s}")
     out = {}
+    global PLANT_JR2
+    PLANT_JR2 = getattr(import_module("plant_models.jr2"), "JR2Plant")
     for name, mod, clsname, hifi in PLANTS:
         cls = getattr(import_module(mod), clsname)
         n = a.hifi_steps if hifi else a.steps
@@ -134,7 +147,14 @@ def main(argv=None) -> int:
         bare_s = f"{bare * 1e6:15.1f} {(c - bare) * 1e6:10.1f}" if bare is not None else f"{'-':>15s} {'-':>10s}"
         f_s = f"{f * 1e6:14.1f} {H / f:11.1f}" if f else f"{'-':>14s} {'-':>11s}"
         print(f"{name:18s} {c * 1e6:14.1f} {H / c:11.1f} {bare_s} {f_s}", flush=True)
+    c_py, _ = bench_block(PLANT_JR2, a.steps, python_loop=True)
+    from plant_models import kernel
+
+    print(f"{'jr2_plant, Python':18s} {c_py * 1e6:14.1f} {H / c_py:11.1f}   (the plant's Python loop, "
+          f"MM_COSIM_PLANT_KERNEL=0; compiled kernel {'on' if kernel.library() else 'unavailable'} above)")
     c = out["jr2_plant"][0]
+    print(f"compiled kernel vs Python loop, JR2 reduced, same run: {c * 1e6:.1f} vs {c_py * 1e6:.1f} us per step "
+          f"({c_py / c:.2f}x)")
     print(f"\nJR2 reduced in-process: {c * 1e6:.1f} us per step, {H / c:.1f}x real time (target <= 30 us, "
           f">= 33x): {'met' if c <= 30e-6 else 'NOT met'}")
     ch = out["jr2_plant_hifi"][0]

@@ -70,3 +70,46 @@ def test_kernel_off_with_actuator_model():
     b = JR2Plant(actuator_mode="velocity", act_torque_lag=0.01)
     b.initialize(0.0)
     assert b._k is None
+
+
+def test_fmu_state_restore_keeps_kernel_results(tmp_path):
+    """Through FMPy: the FMU adapter gives the block views of its buffer and replaces them on
+    fmi2SetFMUstate; the kernel re-takes its pointers, so a restored run repeats bit for bit."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from mm_cosim.fmi.build import build_fmu
+
+    fmu = build_fmu("jr2_plant")
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    d = extract(str(fmu), unzipdir=str(tmp_path / "u"))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="plant")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.setInteger([vr["actuator_mode"]], [1])  # velocity (Integer enumeration 1 = velocity)
+    s.exitInitializationMode()
+    outs = [vr[f"eta[{i}]"] for i in range(1, 10)] + [vr[f"wheel_angle[{i}]"] for i in range(1, 5)] \
+        + [vr[f"ee_pose[{i}]"] for i in range(1, 7)]
+    cmd = [vr[f"wheel_cmd[{i}]"] for i in range(1, 5)] + [vr[f"joint_cmd[{i}]"] for i in range(1, 7)]
+
+    def steps(k0: int, n: int) -> list:
+        rows = []
+        for k in range(k0, k0 + n):
+            s.setReal(cmd, [2.0, -1.0, 2.0, -1.0] + [0.3 * (-1) ** i for i in range(6)])
+            s.doStep(k * 1e-3, 1e-3)
+            rows.append(s.getReal(outs))
+        return rows
+
+    steps(0, 20)
+    state = s.getFMUstate()
+    ref = steps(20, 30)
+    s.setFMUstate(state)
+    again = steps(20, 30)
+    s.freeFMUstate(state)
+    s.terminate()
+    s.freeInstance()
+    assert np.isfinite(ref).all() and np.abs(np.array(ref)[-1, :3]).max() > 0  # the base moved
+    assert again == ref
