@@ -9,7 +9,9 @@ to real time (1 ms / cost; > 1 is faster than real time), the bare Exudyn step (
 only, no drives/outputs) for the reduced plants and the Python part (in-process minus
 bare). Velocity mode with a moving command, so the drive loops and friction work. The JR2
 reduced plant is also measured on its Python loop (the plant without its compiled kernel,
-``plant_models.kernel``), in the same run.
+``plant_models.kernel``), in the same run, and inside the S3 loop of bench/bench_s3.py
+(median wall time per step with the trajectory and controller stepped in between, against
+the same commands replayed to the plant alone).
 Targets (issue 13 / 16): JR2 reduced <= 30 us per step in-process (>= 33x real time);
 rolling-disc JR2 (hifi) >= 5x real time. The load average is printed with the numbers.
 Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
@@ -78,6 +80,50 @@ def bench_block(cls, steps: int, python_loop: bool = False) -> tuple[float, floa
     return best, bare
 
 
+def in_context(steps: int, reps: int = 3) -> tuple[float, float]:
+    """The JR2 plant's median wall time per step (s) in the S3 loop of bench/bench_s3.py
+    (trajectory, resolved-motion controller and plant stepped in turn, in-process) and with
+    the same commands replayed to a fresh plant alone; best of ``reps``. The plant does the
+    same work in both (its final outputs are asserted equal), only its neighbours differ."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    from bench_s3 import _blocks
+
+    clk = time.perf_counter
+    inter, alone = [], []
+    for _ in range(reps):
+        traj, ctrl, plant = _blocks("resolved")
+        for b in (traj, ctrl, plant):
+            b.initialize(0.0)
+        cu, cy, pu, py, ty = ctrl.u, ctrl.y, plant.u, plant.y, traj.y
+        tp, cmds = [], []
+        for k in range(steps):
+            cu["pose_d"][:] = ty["pose_d"]
+            cu["vel_d"][:] = ty["vel_d"]
+            cu["eta"][:] = py["eta_meas"]
+            pu["wheel_cmd"][:] = cy["wheel_cmd"]
+            pu["joint_cmd"][:] = cy["joint_cmd"]
+            cmds.append((cy["wheel_cmd"].copy(), cy["joint_cmd"].copy()))
+            traj.do_step(k * H, H)
+            ctrl.do_step(k * H, H)
+            t0 = clk()
+            plant.do_step(k * H, H)
+            tp.append(clk() - t0)
+        ee = py["ee_pose"].copy()
+        _, _, p2 = _blocks("resolved")
+        p2.initialize(0.0)
+        ta = []
+        for k, (w, j) in enumerate(cmds):
+            p2.u["wheel_cmd"][:] = w
+            p2.u["joint_cmd"][:] = j
+            t0 = clk()
+            p2.do_step(k * H, H)
+            ta.append(clk() - t0)
+        assert np.array_equal(ee, p2.y["ee_pose"]), "replayed plant differs"
+        inter.append(float(np.median(tp)))
+        alone.append(float(np.median(ta)))
+    return min(inter), min(alone)
+
+
 SSD = """\
 <?xml version="1.0" encoding="UTF-8"?>
 <ssd:SystemStructureDescription version="1.0" name="bench_{name}"
@@ -125,6 +171,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=2000, help="steps per reduced-plant measurement")
     ap.add_argument("--hifi-steps", type=int, default=500, help="steps per hifi measurement")
     ap.add_argument("--skip-fmu", action="store_true", help="in-process only")
+    ap.add_argument("--skip-context", action="store_true", help="skip the plant-in-the-S3-loop measurement")
     a = ap.parse_args(argv)
     import os
 
@@ -161,6 +208,11 @@ def main(argv=None) -> int:
     print(f"JR2 hifi in-process: {H / ch:.1f}x real time (target >= 5x): {'met' if H / ch >= 5 else 'NOT met'}")
     if out["jr2_plant"][2]:
         print(f"FMI + master overhead on JR2: {out['jr2_plant'][2] / c:.2f}x the in-process cost")
+    if not a.skip_context:
+        ti, ta = in_context(a.steps)
+        print(f"JR2 plant inside the S3 loop (with trajectory + controller, in-process): {ti * 1e6:.1f} us per "
+              f"step (median), the same commands replayed alone: {ta * 1e6:.1f} us ({ti / ta:.2f}x: the "
+              f"neighbours evict the plant's code and data from the caches)")
     print(f"hifi / reduced JR2 cost: {out['jr2_plant_hifi'][0] / c:.0f}x; load average now {os.getloadavg()[0]:.1f}")
     return 0
 
