@@ -13,6 +13,9 @@ workers and on a Dask LocalCluster (127.0.0.1) with 2 workers, and prints the ra
 The horizon is shortened (``--stop-time``, default 3 s of the 32 s path) so that the
 whole benchmark takes a few minutes; per-run cost is ~2.6 ms per 1 ms step here. FMUs are
 built before timing; worker start-up (spawn + imports + FMU load) is part of each time.
+Because the 2 cores are shared, it also prints the CPU time of the worker processes and of
+the parent per case, and the speed-ups these project for 2 free cores (work that grows
+with the worker count, e.g. a per-worker warm-up, shows as worker CPU 2 vs 1 above 1).
 The tables of the three sweeps are compared (wall times aside); with S2 they can differ in
 the last bits between worker processes (first seen in the trajectory FMU's ``vel_d`` at
 t = 1.001 s, for 1 vs 2 pool workers alike), so the largest relative difference is printed.
@@ -60,10 +63,17 @@ def main() -> int:
              ("dask LocalCluster, 2 workers", dict(workers=2, scheduler="local"))]
     from mm_cosim.sweep.executors import make_executor
 
-    times, exec_times, tables = {}, {}, {}
+    import resource
+
+    def cpu_children() -> float:
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)  # workers, once they have exited
+        return r.ru_utime + r.ru_stime
+
+    times, exec_times, tables, cpu_w, cpu_p = {}, {}, {}, {}, {}
     print(f"S2 sweep: {len(pts)} runs x {args.stop_time:g} s (h = 1 ms), {os.cpu_count()} CPUs, "
           f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio)", flush=True)
     for i, (name, kw) in enumerate(cases):
+        c0, p0 = cpu_children(), time.process_time()
         t0 = time.perf_counter()
         ex = make_executor(kw["workers"], kw.get("scheduler"))
         ex.map(abs, range(kw["workers"]))  # worker processes up (start-up is in the total only)
@@ -74,6 +84,7 @@ def main() -> int:
             t2 = time.perf_counter()
             ex.close()
         times[name], exec_times[name] = time.perf_counter() - t0, t2 - t1
+        cpu_w[name], cpu_p[name] = cpu_children() - c0, time.process_time() - p0
         tab = read_table(res.out_dir)
         tables[name] = tab
         runs = sum(tab["wall_time_s"])
@@ -88,6 +99,18 @@ def main() -> int:
     for label, t in (("total", times), ("after executor start-up", exec_times)):
         print(f"{label}: speed-up 2 workers vs 1 {t[names[0]] / t[names[1]]:.2f}x (target >= 1.85x); "
               f"Dask / pool (2 workers) {t[names[2]] / t[names[1]]:.3f} (target 0.95..1.05)")
+    # load-independent view: CPU seconds of the worker processes (and of the parent). On n
+    # free cores the n workers share the work, so the wall time would be about
+    # max(workers' CPU / n, ...) + the parent's serial part: the projected speed-up compares
+    # (worker CPU + parent CPU) of 1 worker with (worker CPU / 2 + parent CPU) of 2.
+    for name in names:
+        print(f"  CPU {name:30s} workers {cpu_w[name]:6.1f} s, parent {cpu_p[name]:5.1f} s")
+    w1, w2, wd = (cpu_w[n] for n in names)
+    p1, p2, pd = (cpu_p[n] for n in names)
+    if w1 > 0 and w2 > 0:
+        print(f"projected on 2 free cores (from CPU time, load-independent): speed-up 2 workers vs 1 "
+              f"{(w1 + p1) / (w2 / 2 + p2):.2f}x; Dask / pool {(wd / 2 + pd) / (w2 / 2 + p2):.3f}"
+              f" (worker CPU 2 vs 1: {w2 / w1:.3f}x)")
     first = tables[names[0]]
     exact, worst = True, 0.0
     for tab in tables.values():
