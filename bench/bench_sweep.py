@@ -99,7 +99,7 @@ def main() -> int:
     for label, t in (("total", times), ("after executor start-up", exec_times)):
         print(f"{label}: speed-up 2 workers vs 1 {t[names[0]] / t[names[1]]:.2f}x (target >= 1.85x); "
               f"Dask / pool (2 workers) {t[names[2]] / t[names[1]]:.3f} (target 0.95..1.05)")
-    # load-independent view: CPU seconds of the worker processes (and of the parent). On n
+    # less load-dependent view: CPU seconds of the worker processes (and of the parent). On n
     # free cores the n workers share the work, so the wall time would be about
     # max(workers' CPU / n, ...) + the parent's serial part: the projected speed-up compares
     # (worker CPU + parent CPU) of 1 worker with (worker CPU / 2 + parent CPU) of 2.
@@ -108,7 +108,7 @@ def main() -> int:
     w1, w2, wd = (cpu_w[n] for n in names)
     p1, p2, pd = (cpu_p[n] for n in names)
     if w1 > 0 and w2 > 0:
-        print(f"projected on 2 free cores (from CPU time, load-independent): speed-up 2 workers vs 1 "
+        print(f"projected on 2 free cores (from CPU time; contention inflates CPU time too): speed-up 2 workers vs 1 "
               f"{(w1 + p1) / (w2 / 2 + p2):.2f}x; Dask / pool {(wd / 2 + pd) / (w2 / 2 + p2):.3f}"
               f" (worker CPU 2 vs 1: {w2 / w1:.3f}x)")
     first = tables[names[0]]
