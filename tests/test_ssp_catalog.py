@@ -34,3 +34,17 @@ def test_system_validates_and_every_parameter_set_resolves(folder):
             comp, _, var = p.name.partition(".")  # system-level sets: component.variable
             assert comp in variables, f"{ssv.name}: no component '{comp}' for {p.name}"
             assert var in variables[comp], f"{ssv.name}: {p.name} does not exist"
+
+
+def test_hifi_copies_are_in_step_with_their_reduced_systems():
+    """ssp/*_hifi are written by ssp/hifi_generate.py: the reduced system with the plant
+    source jr2_plant_hifi.fmu, the same parameter sets."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("hifi_generate", ROOT / "hifi_generate.py")
+    gen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gen)
+    assert gen.stale() == []
+    for src in gen.SYSTEMS:
+        text = (ROOT / f"{src}_hifi" / "SystemStructure.ssd").read_text()
+        assert "jr2_plant_hifi.fmu" in text and 'source="resources/jr2_plant.fmu"' not in text

@@ -1,0 +1,86 @@
+"""Writes the high-fidelity copies ssp/*_hifi of the JR2 systems (S3 both laws, S4).
+
+    python ssp/hifi_generate.py          # rewrite them
+    python ssp/hifi_generate.py --check  # exit 1 naming the copies that are out of step
+
+Each copy is its reduced-plant system with the plant source `jr2_plant.fmu` replaced by
+`jr2_plant_hifi.fmu` (the JR2 base on four rolling-disc mecanum wheels; same ports and drive
+parameters), the system renamed and the leading comment replaced; the parameter sets are
+copied unchanged. Edit the reduced system, then rerun this script: the two cannot drift
+(tests/test_ssp_catalog.py runs --check).
+"""
+from __future__ import annotations
+
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+SYSTEMS = {
+    "s3_jplus": "S3 (thesis 4.2.3, 5.3), J+ operational-space control",
+    "s3_resolved": "S3 (thesis 4.2.3, 5.3), resolved-motion control",
+    "s4_double_loop": "S4 (thesis 4.2.4, 5.4), robust double loop",
+}
+COMMENT = """<!-- {what} on the high-fidelity plant: ssp/{src} with the JR2 base on four
+     rolling-disc mecanum wheels (jr2_plant_hifi: wheel slip, load transfer, pitch/roll; same ports
+     and drive parameters as jr2_plant). Written by ssp/hifi_generate.py from ssp/{src}: edit that
+     system and rerun the script. Parameter sets: those of ssp/{src}.
+     The plant takes max(1, h / 1 ms) internal steps per communication step. FMUs are built on demand from fmus/. -->"""
+
+
+def hifi_text(src: str, what: str) -> str:
+    text = (ROOT / src / "SystemStructure.ssd").read_text()
+    head, sep, rest = text.partition("<ssd:SystemStructureDescription")
+    if not sep or "<!--" not in head:
+        raise SystemExit(f"ssp/{src}/SystemStructure.ssd: no leading comment before the SystemStructureDescription")
+    head = head[:head.index("<!--")] + COMMENT.format(what=what, src=src) + "\n"
+    body = sep + rest
+    n_plant = body.count('source="resources/jr2_plant.fmu"')
+    if n_plant != 1:
+        raise SystemExit(f"ssp/{src}/SystemStructure.ssd: {n_plant} jr2_plant components, expected 1")
+    body = body.replace('source="resources/jr2_plant.fmu"', 'source="resources/jr2_plant_hifi.fmu"')
+    body = re.sub(rf'(<ssd:SystemStructureDescription[^>]*name="){src}"', rf'\g<1>{src}_hifi"', body, count=1)
+    body = body.replace(f'<ssd:System name="{src}">', f'<ssd:System name="{src}_hifi">', 1)
+    return head + body
+
+
+def expected() -> dict[Path, str]:
+    """Every file of every copy: path -> text."""
+    out = {}
+    for src, what in SYSTEMS.items():
+        dst = ROOT / f"{src}_hifi"
+        out[dst / "SystemStructure.ssd"] = hifi_text(src, what)
+        for ssv in sorted((ROOT / src).glob("*.ssv")):
+            out[dst / ssv.name] = ssv.read_text()
+    return out
+
+
+def stale() -> list[str]:
+    """Files of the copies that differ from what this script writes, and extra .ssv files."""
+    exp = expected()
+    bad = [str(p.relative_to(ROOT.parent)) for p, t in exp.items() if not p.exists() or p.read_text() != t]
+    for src in SYSTEMS:
+        for p in (ROOT / f"{src}_hifi").glob("*.ssv"):
+            if p not in exp:
+                bad.append(str(p.relative_to(ROOT.parent)) + " (no such set in the reduced system)")
+    return bad
+
+
+def main(argv: list[str]) -> int:
+    if argv[1:] == ["--check"]:
+        bad = stale()
+        for b in bad:
+            print(f"out of step: {b}", file=sys.stderr)
+        return 1 if bad else 0
+    for p, t in expected().items():
+        p.parent.mkdir(exist_ok=True)
+        p.write_text(t)
+    for src in SYSTEMS:
+        for p in (ROOT / f"{src}_hifi").glob("*.ssv"):
+            if not (ROOT / src / p.name).exists():
+                p.unlink()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
