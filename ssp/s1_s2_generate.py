@@ -120,7 +120,7 @@ def ssv(name, comment, params):
             lines.append(f'    <ssv:Parameter name="{k}"><ssv:String value="{v}"/></ssv:Parameter>')
         elif isinstance(v, bool):
             lines.append(f'    <ssv:Parameter name="{k}"><ssv:Boolean value="{str(v).lower()}"/></ssv:Parameter>')
-        elif isinstance(v, int) and k.endswith("seed"):
+        elif isinstance(v, int) and (k.endswith("seed") or k.split(".")[-1].startswith("act_")):
             lines.append(f'    <ssv:Parameter name="{k}"><ssv:Integer value="{v}"/></ssv:Parameter>')
         elif isinstance(v, (list, tuple)):
             for i, x in enumerate(v, 1):
@@ -217,6 +217,21 @@ for name, (blk, what) in S1.items():
          ("traj.omega", 0.5), ("traj.laps", 1.0), ("traj.ramp_time", 2.0), ("traj.approach_time", 3.0),
          ("traj.payload_mass", 1.0), ("traj.payload_t_on", 0.0),
          ("traj.dist_amp", 5.0), ("traj.dist_omega", 1.0)] + ctrl + common_plant(1.0, 1e-4)))
+
+#: S1 with an embedded controller's actuators (docs/results.md, "Actuators"): only plant.act_* values,
+#: so `--ssv realistic_actuators` runs the default set (pickplace) with them and a test merges
+#: them into another set's run
+S1_ACTUATORS = [("plant.act_sample_time", 0.02), ("plant.act_delay_samples", 1), ("plant.act_torque_lag", 0.002),
+                ("plant.act_speed_derating", True), ("plant.act_joint_limits", True),
+                ("plant.act_encoder_cpr", 16384)]
+for name in S1:
+    (ROOT / name / "realistic_actuators.ssv").write_text(ssv("realistic_actuators",
+        "Realistic actuators for S1 (JR2-3R, torque mode): the control law on an embedded loop of 20 ms "
+        "(zero-order hold; an Arduino-class board computing the dynamics, as the thesis' prototype) with a "
+        "one-sample computation delay, a 2 ms first-order torque lag (current loop, motor inductance), the "
+        "DC-motor torque-speed line, the joint position limits (+-175 deg) and 14-bit joint encoders "
+        "(16384 counts per output revolution, rates by differencing). Only plant.act_* values: merge them "
+        "into a run of another set (tests/test_s1.py does for the circle).", S1_ACTUATORS))
 
 for name, (blk, what) in S2.items():
   for variant in ("", "_k3"):

@@ -101,6 +101,34 @@ def test_gamma_above_the_range_degrades(gamma_runs):
     assert gamma_runs[10.0] > gamma_runs[3.0], gamma_runs
 
 
+def _actuators(system):
+    """The plant.act_* values of the system's realistic_actuators.ssv (an embedded 20 ms loop)."""
+    from mm_cosim.cosim.ssp import load_ssv
+
+    return {p.name: p.value for p in load_ssv(f"ssp/{system}/realistic_actuators.ssv").parameters}
+
+
+@pytest.fixture(scope="module")
+def gamma_runs_actuators(build):
+    """As gamma_runs, Gamma = 3 and 10, with the realistic actuator set (20 ms zero-order hold,
+    one-sample delay, 2 ms torque lag, derating, joint limits, 14-bit encoders)."""
+    out = {}
+    for G in (3.0, 10.0):
+        res = run_ssp("ssp/s1_npid_estimator", ssv="circle", step=H, stop_time=16.0, record=REC,
+                      params={**_actuators("s1_npid_estimator"), "traj.omega": 1.0, "ctrl.Gamma": G})
+        assert res.status == "complete"
+        t, e = _err(res)
+        out[G] = float(np.sqrt(np.mean(e[t >= 3.0] ** 2)))
+    return out
+
+
+@pytest.mark.slow
+def test_gamma_above_the_range_degrades_with_realistic_actuators(gamma_runs_actuators):
+    """Thesis 5.1 'Gamma above ~6 degrades or destabilises', with the actuators on: measured RMS
+    8.5 mm at Gamma = 3, 26.2 mm at Gamma = 10 (tools: Gamma = 6 and 20 in docs/results_s1_s2.md)."""
+    assert gamma_runs_actuators[10.0] > 2.0 * gamma_runs_actuators[3.0], gamma_runs_actuators
+
+
 @pytest.mark.parametrize("block,gains", [
     ("npid_estimator_controller", {"Ko", "Kc", "gamma", "Gamma"}),
     ("npid_controller", {"Kc", "gamma", "Gamma"}),

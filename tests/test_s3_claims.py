@@ -109,3 +109,62 @@ def test_lambda_sweep_2_to_8_faster_convergence_higher_peak_speeds(sweep):
 def test_lambda_sweep_2_to_10_monotone(sweep):
     t_conv, peak_w, peak_q = sweep
     assert np.all(np.diff(t_conv) < 0) and np.all(np.diff(peak_w) > 0) and np.all(np.diff(peak_q) > 0)
+
+
+# --- the same laws and gains on the rolling-disc plant (ssp/*_hifi, written by ssp/hifi_generate.py)
+# and with the realistic actuator set: the eight only, first 8 s (1 s hold, the initial transient,
+# 4 s of the path), the claims such a run can check. The full set on both plants:
+# tools/fid_claims.py (docs/results_s3_s4.md).
+SHORT = 8.0
+
+
+def _actuators(system):
+    from mm_cosim.cosim.ssp import load_ssv
+
+    return {p.name: p.value for p in load_ssv(f"ssp/{system}/realistic_actuators.ssv").parameters}
+
+
+@pytest.fixture(scope="module")
+def short_runs():
+    out = {}
+    for variant in ("hifi", "actuators"):
+        for ctrl in ("jplus", "resolved"):
+            system = f"s3_{ctrl}_hifi" if variant == "hifi" else f"s3_{ctrl}"
+            params = _actuators(system) if variant == "actuators" else None
+            r = run_ssp(f"ssp/{system}", ssv="eight", params=params, stop_time=SHORT)
+            assert r.status == "complete"
+            out[variant, ctrl] = r.metrics
+    return out
+
+
+@pytest.mark.parametrize("variant", ["hifi", "actuators"])
+@pytest.mark.parametrize("ctrl", ["jplus", "resolved"])
+def test_short_eight_within_design_limits_after_the_transient(short_runs, variant, ctrl):
+    # measured (full 27 s, four shapes, tools/fid_claims.py): hifi worst 9.0 mm / 9.2 mrad
+    at = short_runs[variant, ctrl]["tracking"]["after_transient"]
+    assert at["position"]["max_norm"] <= POS_LIMIT
+    assert at["orientation"]["max_norm"] <= ORI_LIMIT
+
+
+@pytest.mark.parametrize("variant", ["hifi", "actuators"])
+def test_short_eight_resolved_motion_has_the_larger_initial_transient(short_runs, variant):
+    j = short_runs[variant, "jplus"]["tracking"]["position"]["max_norm"]
+    r = short_runs[variant, "resolved"]["tracking"]["position"]["max_norm"]
+    assert r > 3 * j, (j, r)
+
+
+def test_hifi_resolved_motion_never_brings_the_ee_inside_r_min(short_runs):
+    """Holds on the rolling-disc plant (minimum 0.7057-0.7058 m on the four full shapes), not on
+    the reduced one (0.7049 m, the strict xfail above); the minimum falls in the first seconds."""
+    assert short_runs["hifi", "resolved"]["min_ee_vehicle_distance"] >= R_MIN
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured (27 s, h = 10 ms, realistic_actuators): "
+                   "resolved-motion orientation max after 3 s 0.63 rad on the circle (1.27 rad on the square; "
+                   "eight 9.1, infinity 8.4 mrad): its IK turns wrist 3 to 211 deg (square 248 deg), past the "
+                   "AUBO-i5's +-175 deg, and the drive's software limit stops it there; J+ stays within limits")
+def test_resolved_motion_within_design_limits_with_joint_limits_on_the_circle():
+    system = "s3_resolved"
+    r = run_ssp(f"ssp/{system}", ssv="circle", params=_actuators(system))
+    assert r.status == "complete"
+    assert r.metrics["tracking"]["after_transient"]["orientation"]["max_norm"] <= ORI_LIMIT

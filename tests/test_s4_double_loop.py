@@ -101,3 +101,41 @@ def test_s4_z_and_pitch_are_the_largest_error_components(s4):
     at = s4["uncertain"].metrics["tracking"]["after_transient"]
     assert np.argmax(at["position"]["rms"]) == 2, at["position"]["rms"]
     assert np.argmax(at["orientation"]["rms"]) == 1, at["orientation"]["rms"]
+
+
+@pytest.fixture(scope="module")
+def s4_hifi_short():
+    """ssp/s4_double_loop_hifi (rolling-disc plant, same gains), first 8 s of each set; the
+    full runs: tools/fid_claims.py --plant hifi (docs/results_s3_s4.md)."""
+    out = {}
+    for cond in ("ideal", "uncertain"):
+        r = run_ssp("ssp/s4_double_loop_hifi", ssv=cond, stop_time=8.0)
+        assert r.status == "complete"
+        out[cond] = r
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cond", ["ideal", "uncertain"])
+def test_s4_hifi_within_the_s3_design_limits(s4_hifi_short, cond):
+    # measured (full 27 s): ideal 5.9 mm / 0.044 rad, uncertain 7.3 mm / 0.041 rad after 3 s
+    at = s4_hifi_short[cond].metrics["tracking"]["after_transient"]
+    assert at["position"]["max_norm"] <= POS_LIMIT
+    assert at["orientation"]["max_norm"] <= ORI_LIMIT
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="measured (27 s eight, h = 10 ms, realistic_actuators: "
+                   "joint limits, derating, 2 ms torque lag, one-sample delay): ideal max after 3 s 61.4 mm / "
+                   "0.58 rad, beyond 0.15 m / 0.1 rad (uncertain 13.2 mm / 0.077 rad within); each stage alone "
+                   "keeps uncertain within 4.1 mm / 0.041 rad, delay + lag together give 17.2 mm / 0.081 rad "
+                   "there: the 10 ms delay with the torque lag, not one stage, takes the double loop out")
+def test_s4_ideal_within_the_s3_design_limits_with_realistic_actuators():
+    from mm_cosim.cosim.ssp import load_ssv
+
+    act = {p.name: p.value for p in load_ssv("ssp/s4_double_loop/realistic_actuators.ssv").parameters}
+    r = run_ssp("ssp/s4_double_loop", ssv="ideal", params=act)
+    assert r.status == "complete"
+    at = r.metrics["tracking"]["after_transient"]
+    assert at["position"]["max_norm"] <= POS_LIMIT
+    assert at["orientation"]["max_norm"] <= ORI_LIMIT

@@ -39,25 +39,22 @@ def act_params(system: Path, act: str | None) -> dict:
     return {p.name: p.value for p in load_ssv(system / f"{act}.ssv").parameters}
 
 
-def collect(plant: str, act: str | None, stop: float | None, lam_sweep: bool = True) -> dict:
+def collect(plant: str, act: str | None, stop: float | None, parts=("s3", "sweep", "s4")) -> dict:
     """Metrics of every run the claims need (plain JSON)."""
     from mm_cosim.cosim import run_ssp
 
     sfx = "_hifi" if plant == "hifi" else ""
     out: dict = {"plant": plant, "act": act, "stop": stop, "s3": {}, "s4": {}, "sweep": None}
-    for ctrl in ("jplus", "resolved"):
+    for ctrl in ("jplus", "resolved") if "s3" in parts else ():
         system = ROOT / "ssp" / f"s3_{ctrl}{sfx}"
         ap = act_params(system, act)
         for shape in SHAPES:
-            r = run_ssp(system, ssv=shape, params=ap, stop_time=stop)
-            if r.status != "complete":
-                raise SystemExit(f"{system.name} {shape}: {r.status}")
-            out["s3"][f"{ctrl}/{shape}"] = r.metrics
+            out["s3"][f"{ctrl}/{shape}"] = _run(run_ssp, system, shape, ap, stop)
             print(f"  {system.name} {shape}: done", file=sys.stderr, flush=True)
-    if lam_sweep:
+    if "sweep" in parts:
         system = ROOT / "ssp" / f"s3_resolved{sfx}"
         ap = act_params(system, act)
-        t_conv, peak_w, peak_q = [], [], []
+        t_conv, t_off, peak_w, peak_q = [], [], [], []
         for lam in LAMS:
             r = run_ssp(system, ssv="cubic", params={**ap, "ctrl.lam": lam},
                         stop_time=3.0)
@@ -66,22 +63,43 @@ def collect(plant: str, act: str | None, stop: float | None, lam_sweep: bool = T
                                axis=0)
             above = np.nonzero(e > 0.002)[0]
             t_conv.append(float(c["time"][above[-1]]) if len(above) else 0.0)
+            # the same, 2 mm above the error at 3 s (a plant with a static offset, e.g. the chassis'
+            # pitch on its wheels, never gets below 2 mm)
+            above = np.nonzero(e > e[-1] + 0.002)[0]
+            t_off.append(float(c["time"][above[-1]]) if len(above) else 0.0)
             peak_w.append(r.metrics["peak_wheel_speed"])
             peak_q.append(r.metrics["peak_joint_speed"])
-        out["sweep"] = {"lam": list(LAMS), "t_conv": t_conv, "peak_wheel": peak_w, "peak_joint": peak_q}
+        out["sweep"] = {"lam": list(LAMS), "t_conv": t_conv, "t_conv_offset": t_off, "peak_wheel": peak_w, "peak_joint": peak_q}
         print("  lambda sweep: done", file=sys.stderr, flush=True)
     system = ROOT / "ssp" / f"s4_double_loop{sfx}"
     ap = act_params(system, act)
-    for cond in ("ideal", "uncertain"):
-        r = run_ssp(system, ssv=cond, params=ap, stop_time=stop)
-        if r.status != "complete":
-            raise SystemExit(f"{system.name} {cond}: {r.status}")
-        out["s4"][cond] = r.metrics
+    for cond in ("ideal", "uncertain") if "s4" in parts else ():
+        out["s4"][cond] = _run(run_ssp, system, cond, ap, stop)
         print(f"  {system.name} {cond}: done", file=sys.stderr, flush=True)
     return out
 
 
+def _run(run_ssp, system, ssv, params, stop):
+    """The run's metrics; a run that fails (e.g. a diverging plant) gives {"failed": message}."""
+    r = run_ssp(system, ssv=ssv, params=params, stop_time=stop, raise_on_error=False)
+    if r.status != "complete":
+        msg = f"{system.name} {ssv}: {r.status}: {getattr(r, 'error', '') or ''}"
+        print("  " + msg, file=sys.stderr, flush=True)
+        return {"failed": msg}
+    return r.metrics
+
+
+def _get(m, *keys):
+    if "failed" in m:
+        return float("nan")
+    for k in keys:
+        m = m[k]
+    return m
+
+
 def _at(m, part, key):
+    if "failed" in m:
+        return [float("nan")] * 3 if key == "rms" else float("nan")
     return m["tracking"]["after_transient"][part][key]
 
 
@@ -102,16 +120,16 @@ def claims(d: dict) -> list[tuple[str, bool, str]]:
     ratio = [max(a, b) / min(a, b) for a, b in zip(ja, ra)]
     out.append(("S3 position RMS of both within 2.5x", max(ratio) <= 2.5,
                 f"RMS-norm after 3 s J+ {_mm(ja)} mm, resolved {_mm(ra)} mm (ratio up to {max(ratio):.2f})"))
-    jm = [s3[f"jplus/{s}"]["tracking"]["position"]["max_norm"] for s in SHAPES]
-    rm = [s3[f"resolved/{s}"]["tracking"]["position"]["max_norm"] for s in SHAPES]
+    jm = [_get(s3[f"jplus/{s}"], "tracking", "position", "max_norm") for s in SHAPES]
+    rm = [_get(s3[f"resolved/{s}"], "tracking", "position", "max_norm") for s in SHAPES]
     out.append(("S3 resolved has the larger initial transient (> 3x)", all(r > 3 * j for j, r in zip(jm, rm)),
                 f"whole-run max J+ {_mm(jm)} mm, resolved {_mm(rm)} mm"))
     jo = [_at(s3[f"jplus/{s}"], "orientation", "rms_norm") for s in SHAPES]
     ro = [_at(s3[f"resolved/{s}"], "orientation", "rms_norm") for s in SHAPES]
     out.append(("S3 resolved orientation RMS lower than J+'s", all(r < j for j, r in zip(jo, ro)),
                 f"orientation RMS-norm after 3 s resolved {_mrad(ro)} vs J+ {_mrad(jo)} mrad"))
-    jd = [s3[f"jplus/{s}"]["min_ee_vehicle_distance"] for s in SHAPES]
-    rd = [s3[f"resolved/{s}"]["min_ee_vehicle_distance"] for s in SHAPES]
+    jd = [_get(s3[f"jplus/{s}"], "min_ee_vehicle_distance") for s in SHAPES]
+    rd = [_get(s3[f"resolved/{s}"], "min_ee_vehicle_distance") for s in SHAPES]
     out.append(("S3 J+ brings the EE inside R_min on some trajectory", min(jd) < R_MIN,
                 f"J+ min EE-vehicle distance {_m(jd)} m (R_min {R_MIN})"))
     out.append(("S3 resolved never inside R_min", min(rd) >= R_MIN, f"resolved min distance {_m(rd)} m"))
@@ -126,10 +144,14 @@ def claims(d: dict) -> list[tuple[str, bool, str]]:
                 f"{', '.join(f'{x:.2f}' for x in w)}, joint {', '.join(f'{x:.3f}' for x in q)} rad/s (Λ = 2..10)")
         out.append(("S3 Λ = 2..8: faster convergence, higher peak speeds", mono(4), nums))
         out.append(("S3 Λ = 2..10 monotone", mono(5), "(same sweep)"))
+        to = np.array(sw["t_conv_offset"])
+        ok = bool(np.all(np.diff(to[:4]) < 0) and np.all(np.diff(w[:4]) > 0) and np.all(np.diff(q[:4]) > 0))
+        out.append(("S3 Λ = 2..8, convergence to 2 mm above the error at 3 s", ok,
+                    f"convergence {', '.join(f'{x:.2f}' for x in to)} s (Λ = 2..10)"))
     for cond in ("ideal", "uncertain"):
         p, o = _at(s4[cond], "position", "max_norm"), _at(s4[cond], "orientation", "max_norm")
         out.append((f"S4 {cond} within the S3 design limits", p <= POS_LIMIT and o <= ORI_LIMIT,
-                    f"max after 3 s {p * 1e3:.2f} mm / {o * 1e3:.1f} mrad"))
+                    s4[cond].get("failed") or f"max after 3 s {p * 1e3:.2f} mm / {o * 1e3:.1f} mrad"))
     gp = np.array(_at(s4["uncertain"], "position", "rms")) / np.array(_at(s4["ideal"], "position", "rms"))
     go = np.array(_at(s4["uncertain"], "orientation", "rms")) / np.array(_at(s4["ideal"], "orientation", "rms"))
     out.append(("S4 z and pitch grow most under uncertainty", int(np.argmax(gp)) == 2 and int(np.argmax(go)) == 1,
@@ -160,11 +182,15 @@ def main(argv=None) -> int:
     ap.add_argument("--plant", choices=("reduced", "hifi"), default="reduced")
     ap.add_argument("--act", help="actuator parameter set NAME.ssv of each system (e.g. realistic_actuators)")
     ap.add_argument("--stop", type=float, help="stop time of the S3/S4 runs (default: the SSD's 27 s)")
-    ap.add_argument("--no-sweep", action="store_true", help="skip the Λ sweep")
+    ap.add_argument("--parts", default="s3,sweep,s4", help="comma-separated subset of s3, sweep, s4")
     ap.add_argument("--json", help="write the collected metrics and verdicts here")
     a = ap.parse_args(argv)
-    d = collect(a.plant, a.act, a.stop, not a.no_sweep)
-    rows = claims(d)
+    d = collect(a.plant, a.act, a.stop, tuple(a.parts.split(",")))
+    if set(a.parts.split(",")) != {"s3", "sweep", "s4"}:  # a subset: the data, no verdicts
+        print(json.dumps({"sweep": d["sweep"], "s3": sorted(d["s3"]), "s4": sorted(d["s4"])}, default=float))
+        rows = []
+    else:
+        rows = claims(d)
     print(f"plant {a.plant}, actuators {a.act or 'off'}, stop {a.stop or 27.0} s, h = 10 ms")
     for name, ok, nums in rows:
         print(f"| {name} | {'holds' if ok else 'does not hold'} | {nums} |")
