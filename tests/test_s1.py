@@ -96,7 +96,8 @@ def test_gamma_below_the_range_degrades(gamma_runs):
     "measured (h = 2 ms, the other gains tuned): RMS error 7.43 mm at Gamma = 3 but 1.01 mm at "
     "Gamma = 10 (thesis gains: 14.4 and 2.1 mm); on our plant "
     "(1 kHz-class sampling, no actuator dynamics) a larger Gamma keeps improving tracking; the "
-    "thesis' 'above 6 destabilises' does not reproduce"))
+    "thesis' 'above 6 destabilises' does not reproduce here (it does with the 20 ms embedded loop of "
+    "realistic_actuators.ssv, the test below)"))
 def test_gamma_above_the_range_degrades(gamma_runs):
     assert gamma_runs[10.0] > gamma_runs[3.0], gamma_runs
 
