@@ -11,8 +11,9 @@ verdict and the numbers it rests on (the same checks as tests/test_s3_claims.py 
 tests/test_s4_double_loop.py, which run them on the reduced plant; the suite runs a few of
 them on the hifi plant and with actuators on, short). ``--act NAME`` merges the parameter set
 ``NAME.ssv`` of each system (``plant.act_*`` values) into every run. ``--stop T`` shortens the
-27 s runs (the claims then see part of the path). The runs take ~2 min (reduced) / ~4 min
-(hifi) of CPU on an idle core.
+27 s runs (the claims then see part of the path); ``--parts`` runs a subset (data only, no
+verdicts). A full set took 3-4 min (reduced) and 6-12 min (hifi) of wall time here at load
+average 2-11 on the shared 2-core machine.
 """
 from __future__ import annotations
 
@@ -56,8 +57,7 @@ def collect(plant: str, act: str | None, stop: float | None, parts=("s3", "sweep
         ap = act_params(system, act)
         t_conv, t_off, peak_w, peak_q = [], [], [], []
         for lam in LAMS:
-            r = run_ssp(system, ssv="cubic", params={**ap, "ctrl.lam": lam},
-                        stop_time=3.0)
+            r = run_ssp(system, ssv="cubic", params={**ap, "ctrl.lam": lam}, stop_time=3.0)
             c = r.columns
             e = np.linalg.norm(np.stack([c[f"traj.pose_d[{i}]"] - c[f"plant.ee_pose[{i}]"] for i in (1, 2, 3)]),
                                axis=0)
@@ -69,7 +69,8 @@ def collect(plant: str, act: str | None, stop: float | None, parts=("s3", "sweep
             t_off.append(float(c["time"][above[-1]]) if len(above) else 0.0)
             peak_w.append(r.metrics["peak_wheel_speed"])
             peak_q.append(r.metrics["peak_joint_speed"])
-        out["sweep"] = {"lam": list(LAMS), "t_conv": t_conv, "t_conv_offset": t_off, "peak_wheel": peak_w, "peak_joint": peak_q}
+        out["sweep"] = {"lam": list(LAMS), "t_conv": t_conv, "t_conv_offset": t_off, "peak_wheel": peak_w,
+                        "peak_joint": peak_q}
         print("  lambda sweep: done", file=sys.stderr, flush=True)
     system = ROOT / "ssp" / f"s4_double_loop{sfx}"
     ap = act_params(system, act)
