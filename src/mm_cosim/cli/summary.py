@@ -2,7 +2,7 @@
 
 ``brief`` (default)::
 
-    s3_resolved: complete, 2700 steps of 0.01 s (jacobi), wall 21.4 s, sim/wall 1.26
+    s3_resolved: complete, 2700 steps of 0.01 s (jacobi), wall 3.1 s (stepping 2.06 s, sim/wall 13.1)
     tracking plant.ee_pose vs traj.pose_d        x          y          z     max |e|
       position    RMS  [m]                 0.00528     0.0150    0.00379    0.0255
       position    ITAE [m.s2]              ...
@@ -75,7 +75,8 @@ def summary_lines(res, pkg=None, *, mode: str = "brief", units: dict | None = No
     wall = wall_s if wall_s is not None else m.get("wall_time_s")
     sim = max(0, m.get("steps_done", 0)) * (m.get("step") or 0.0)
     loop = m.get("loop_time_s") or 0.0
-    ratio = f", sim/wall {sim / loop:.3g}" if loop > 0 and sim > 0 else ""
+    # sim/wall is the stepping loop's: the wall time also holds FMU builds, load and writing
+    ratio = f" (stepping {_g(loop)} s, sim/wall {sim / loop:.3g})" if loop > 0 and sim > 0 else ""
     head = (f"{m.get('system', '?')}: {res.status}, {m.get('steps_done', 0)} steps of {m.get('step')} s "
             f"({m.get('algorithm')}), wall {_g(wall)} s{ratio}")
     lines = [head]
