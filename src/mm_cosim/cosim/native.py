@@ -7,8 +7,9 @@ per unit and step the typed ``fmi2Set*`` calls of its connected inputs (gathered
 the signal vector with the route's ``factor*x + offset``), one ``fmi2DoStep`` and the
 typed ``fmi2Get*`` calls of its outputs straight into the signal vector, then the
 recorded row. Step multiples follow :class:`~.algorithm.MultiRate` exactly (a unit with
-multiple ``k`` steps at ``n % k == 0`` with ``k*h`` and publishes after ``(n+1) % k == 0``). No allocation per step, no Python in the loop. The
-kernel is compiled once with gcc into the user cache; without gcc the master uses its
+multiple ``k`` steps at ``n % k == 0`` with ``k*h`` and publishes after ``(n+1) % k == 0``).
+No allocation per step, no Python in the loop. The kernel is compiled once
+(:mod:`mm_cosim.native_build`) into the user cache; without a C compiler the master uses its
 Python loop (the manifest records which: ``stepper``). Between batches (256 steps) the
 master checks stop requests and lets the recorder flush. A failing call stops the batch
 and is reported by the unit as usual (status, time, log; discard + ``fmi2Terminated``
@@ -17,13 +18,12 @@ is a termination request).
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
-from pathlib import Path
 
 import numpy as np
+
+from .. import native_build
+from ..errors import BuildError
 
 C_KERNEL = r"""
 #include <stddef.h>
@@ -145,13 +145,8 @@ _FN_NAMES = ("fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean", "fmi2DoStep",
              "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean")
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("MM_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mm-cosim")
-    return Path(base) / "native"
-
-
 def unavailable() -> str | None:
-    """Why :func:`kernel` returns None (``MM_COSIM_NATIVE=0``, no gcc, build failed), or None."""
+    """Why :func:`kernel` returns None (``MM_COSIM_NATIVE=0``, no C compiler, build failed), or None."""
     if os.environ.get("MM_COSIM_NATIVE", "1") == "0":
         return "MM_COSIM_NATIVE=0"
     return _WHY if _LIB is False else None
@@ -164,28 +159,10 @@ def kernel():
         return None
     if _LIB is not None:
         return _LIB or None
-    if shutil.which("gcc") is None:
-        _LIB, _WHY = False, "no gcc to build the native kernel"
-        return None
-    key = hashlib.sha256(C_KERNEL.encode()).hexdigest()[:16]
-    d = _cache_dir()
-    so = d / f"mm_kernel_{key}.so"
     try:
-        if not so.is_file():
-            d.mkdir(parents=True, exist_ok=True)
-            src = d / f".mm_kernel_{key}.{os.getpid()}.c"
-            tmp = d / f".mm_kernel_{key}.{os.getpid()}.so"
-            src.write_text(C_KERNEL)
-            try:
-                subprocess.run(["gcc", "-O2", "-shared", "-fPIC", "-o", str(tmp), str(src)], check=True,
-                               capture_output=True, timeout=120)
-                os.replace(tmp, so)
-            finally:
-                src.unlink(missing_ok=True)
-                tmp.unlink(missing_ok=True)
-        lib = ctypes.CDLL(str(so))
-    except (OSError, subprocess.SubprocessError) as e:
-        _LIB, _WHY = False, f"building the native kernel failed: {e}"
+        lib = native_build.load(C_KERNEL, "mm_kernel", libs=())
+    except BuildError as e:
+        _LIB, _WHY = False, f"the native kernel is not available: {e}"
         return None
     fn = lib.mm_steps
     fn.restype = ctypes.c_int

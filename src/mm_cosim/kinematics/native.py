@@ -1,4 +1,4 @@
-"""C kernels of the control laws and trajectories (compiled once with gcc, cached; ctypes).
+"""C kernels of the control laws and trajectories (compiled once, cached; ctypes).
 
 One C call per control step replaces the Python of a law's fast path; the kernels hold
 no Python objects and allocate nothing (argument blocks of pointers, :class:`Ctx`, set up
@@ -21,23 +21,22 @@ a singular system), so each law keeps one behaviour. The operations follow the P
 paths (same libm calls, ``pow`` where Python writes ``**``); sums may be ordered
 differently, so results agree to rounding, not bit for bit.
 
-``MM_COSIM_NATIVE_LAWS=0`` (or no gcc) turns the kernels off: :func:`lib` returns None and
-the laws use their Python fast paths. The kernels are compiled with ``-O2
--ffp-contract=off`` (no fused multiply-add) into ``$MM_COSIM_CACHE/native`` (default
-``~/.cache/mm-cosim``), keyed by a hash of the source. Kernel, fast path and numpy
+``MM_COSIM_NATIVE_LAWS=0`` (or no C compiler) turns the kernels off: :func:`lib` returns
+None and the laws use their Python fast paths. The kernels are compiled by
+:mod:`mm_cosim.native_build` with ``-O2 -ffp-contract=off`` (no fused multiply-add) into
+``<cache>/native``, keyed by a hash of the source. Kernel, fast path and numpy
 reference agree to 1e-9 (tests/test_fastpath_s3.py, tests/test_fastpath_dyn.py).
 """
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
 import threading
-from pathlib import Path
 
 import numpy as np
+
+from .. import native_build
+from ..errors import BuildError
 
 C_SOURCE = r"""
 #include <math.h>
@@ -795,13 +794,8 @@ _LIB = None
 _LOCK = threading.Lock()
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("MM_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mm-cosim")
-    return Path(base) / "native"
-
-
 def lib():
-    """The compiled kernels (a ctypes CDLL with argtypes set), or None (no gcc, or
+    """The compiled kernels (a ctypes CDLL with argtypes set), or None (no C compiler, or
     ``MM_COSIM_NATIVE_LAWS=0``). Thread-safe; processes build into their own temp names."""
     if _LIB is not None:
         return _LIB or None
@@ -813,28 +807,13 @@ def _load():
     global _LIB
     if _LIB is not None:
         return _LIB or None
-    if os.environ.get("MM_COSIM_NATIVE_LAWS", "1") == "0" or shutil.which("gcc") is None:
+    if os.environ.get("MM_COSIM_NATIVE_LAWS", "1") == "0":
         _LIB = False
         return None
-    key = hashlib.sha256(C_SOURCE.encode()).hexdigest()[:16]
-    d = _cache_dir()
-    so = d / f"mm_laws_{key}.so"
     try:
-        if not so.is_file():
-            d.mkdir(parents=True, exist_ok=True)
-            src = d / f".mm_laws_{key}.{os.getpid()}.c"
-            tmp = d / f".mm_laws_{key}.{os.getpid()}.so"
-            src.write_text(C_SOURCE)
-            try:
-                subprocess.run(["gcc", "-O2", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fPIC",
-                                "-o", str(tmp), str(src), "-lm"], check=True, capture_output=True, timeout=120)
-                os.replace(tmp, so)
-            finally:
-                src.unlink(missing_ok=True)
-                tmp.unlink(missing_ok=True)
-        L = ctypes.CDLL(str(so))
-    except (OSError, subprocess.SubprocessError):
-        _LIB = False
+        L = native_build.load(C_SOURCE, "mm_laws")
+    except BuildError:
+        _LIB = False  # the Python fast paths serve
         return None
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     for name, args, res in (("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci),
