@@ -143,17 +143,7 @@ class BacksteppingLaw(TaskSpaceLaw):
                 b[1:1 + nv] = o.x3
                 b[1 + nv:] = np.asarray(o.M_prev, dtype=float).ravel()
             self._c_state = True
-        T = self.terms
-        T.update(q, qd)
-        np.concatenate((T.J, T.Jd, qd[None, :]), out=self._G)
-        np.copyto(self._Mb, T.M)
-        np.copyto(self._hb, T.h)
-        c.set(4, x_d)
-        c.set(5, v_d)
-        c.set(6, a_d)
-        c.set(7, mu)
-        c.set(12, wheel)
-        c.set(13, joint)
+        self._native_inputs(self._G, x_d, v_d, a_d, q, qd, mu, wheel, joint)
         return self._bs(c.addr, h) == 0
 
     def sigma_list(self, x_d, v_d, a_d, q, qd, mu, h) -> list:

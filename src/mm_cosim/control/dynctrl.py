@@ -211,6 +211,23 @@ class TaskSpaceLaw:
         np.concatenate((T.J, T.Jd, qd[None, :]), out=G)
         return G, (G @ G.T).tolist()
 
+    def _native_inputs(self, G, x_d, v_d, a_d, q, qd, mu, wheel, joint) -> None:
+        """Load one step's inputs into the C context (slots as in ``kinematics/native.py``):
+        ``G = [J; J̇; qdᵀ]``, M and h into the law's buffers, targets, EE position and the
+        output buffers ``wheel`` / ``joint``."""
+        T = self.terms
+        T.update(q, qd)
+        np.concatenate((T.J, T.Jd, qd[None, :]), out=G)
+        np.copyto(self._Mb, T.M)
+        np.copyto(self._hb, T.h)
+        c = self._ctx
+        c.set(4, x_d)
+        c.set(5, v_d)
+        c.set(6, a_d)
+        c.set(7, mu)
+        c.set(12, wheel)
+        c.set(13, joint)
+
 
 class ComputedTorqueBase(TaskSpaceLaw):
     """Inverse-dynamics mapping of a task acceleration ``a`` (m/s^2) to ``sigma``::
@@ -287,17 +304,7 @@ class ComputedTorqueBase(TaskSpaceLaw):
         if not self._c_state:
             self._push(self._integ)
             self._c_state = True
-        T = self.terms
-        T.update(q, qd)
-        np.concatenate((T.J, T.Jd, qd[None, :]), out=self._Gb)
-        np.copyto(self._Mb, T.M)
-        np.copyto(self._hb, T.h)
-        c.set(4, x_d)
-        c.set(5, v_d)
-        c.set(6, a_d)
-        c.set(7, mu)
-        c.set(12, wheel)
-        c.set(13, joint)
+        self._native_inputs(self._Gb, x_d, v_d, a_d, q, qd, mu, wheel, joint)
         return self._ct(c.addr, h) == 0
 
     def sigma_list(self, x_d, v_d, a_d, q, qd, mu, h) -> list:

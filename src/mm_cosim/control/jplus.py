@@ -268,8 +268,26 @@ class WholeBodyKinematics:
         return Ji
 
 
+class NativeSwitch:
+    """The ``native`` switch of a law with a C-kernel step (``self._ctx``, None when the
+    kernels were not set up) and a ``fast`` path."""
+
+    @property
+    def native(self) -> bool:
+        """True when the step runs in the C kernel (:mod:`mm_cosim.kinematics.native`);
+        setting False keeps the law on its Pinocchio path from then on."""
+        return self.fast and self._ctx is not None
+
+    @native.setter
+    def native(self, on: bool) -> None:
+        if on and self._ctx is None:
+            raise ValueError("the C kernels were not set up for this law (native=False or no compiler)")
+        if not on:
+            self._ctx = None
+
+
 # -- the J+ law ---------------------------------------------------------------------------------
-class JPlusLaw:
+class JPlusLaw(NativeSwitch):
     """ξ = J⁺_λ(ρ̇_d + K ρ̃) (see module docstring). No FMI.
 
     ``fast=True`` (default): FK and J from the compiled model
@@ -298,19 +316,6 @@ class JPlusLaw:
                 self._xi, self._wheel, self._joint, self._dist = np.zeros(n), np.zeros(4), np.zeros(n - 3), np.zeros(1)
                 self._ctx.set(10, self._wk)
                 self._run = kin._native.mm_jplus_step
-
-    @property
-    def native(self) -> bool:
-        """True when the step runs in the C kernel (:mod:`mm_cosim.kinematics.native`);
-        setting False keeps the law on its Pinocchio path from then on."""
-        return self.fast and self._ctx is not None
-
-    @native.setter
-    def native(self, on: bool) -> None:
-        if on and self._ctx is None:
-            raise ValueError("the C kernels were not set up for this law (native=False or no compiler)")
-        if not on:
-            self._ctx = None
 
     def step_native(self, pose_d, vel_d, eta, xi, wheel, joint, dist, B) -> bool:
         """One step in the C kernel, outputs written into ``xi`` (n), ``wheel`` (4, ``B @ ξ_b``),

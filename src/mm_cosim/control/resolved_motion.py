@@ -52,8 +52,8 @@ import numpy as np
 
 from ..blocks import Param, Port, config_units
 from ..errors import ConfigError
-from .jplus import (_B0, KinematicControllerBase, WholeBodyKinematics, cross, damped_pinv, damped_solve,
-                    jr2_kinematics, rotz, rpy_matrix, rpy_matrix_scalar, wrap)
+from .jplus import (_B0, KinematicControllerBase, NativeSwitch, WholeBodyKinematics, cross, damped_pinv,
+                    damped_solve, jr2_kinematics, rotz, rpy_matrix, rpy_matrix_scalar, wrap)
 
 
 def dexterous_r_min(robot, kin: WholeBodyKinematics) -> float:
@@ -78,7 +78,7 @@ HEADINGS = {0: "tractrix", 1: "line_of_sight"}
 V_REST = 1e-3
 
 
-class ResolvedMotionLaw:
+class ResolvedMotionLaw(NativeSwitch):
     """Stateful resolved-motion law; ``__call__(pose_d, vel_d, eta, h) -> ξ`` (9,).
 
     ``heading`` (Integer, so that every tool can set it): ``0`` = tractrix (the module
@@ -157,19 +157,6 @@ class ResolvedMotionLaw:
                       lambda self, v: self._st.__setitem__(slice(3 + self._n, 3 + 2 * self._n), v))
     moved = property(lambda self: bool(self._st[3 + 2 * self._n]),
                      lambda self, v: self._st.__setitem__(3 + 2 * self._n, 1.0 if v else 0.0))
-
-    @property
-    def native(self) -> bool:
-        """True when the step runs in the C kernel (:mod:`mm_cosim.kinematics.native`);
-        setting False keeps the law on its Pinocchio path from then on."""
-        return self.fast and self._ctx is not None
-
-    @native.setter
-    def native(self, on: bool) -> None:
-        if on and self._ctx is None:
-            raise ValueError("the C kernels were not set up for this law (native=False or no compiler)")
-        if not on:
-            self._ctx = None
 
     def reset(self) -> None:
         self.started = False
