@@ -416,6 +416,16 @@ int mm_rm_finish(void** c, int have_j, int have_qdot) {
    written: Python decides). */
 static double clampd(double x, double l) { return x > l ? l : (x < -l ? -l : x); }
 
+/* P = G_6 G^T (rows 0-5 of G times all 7 rows), G = [J; J-dot; qd^T] (7 x nv, row-major) */
+static void gram67(const double* G, int nv, double P[6][7]) {
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 7; j++) {
+            double s = 0.0;
+            for (int k = 0; k < nv; k++) s += G[i * nv + k] * G[j * nv + k];
+            P[i][j] = s;
+        }
+}
+
 int mm_bs_step(void** c, double h) {
     const double* G = c[0]; const double* M = c[1]; const double* hv = c[2]; const double* prm = c[3];
     const double* xd = c[4]; const double* vd = c[5]; const double* ad = c[6]; const double* mu = c[7];
@@ -425,12 +435,7 @@ int mm_bs_step(void** c, double h) {
     int use_e2 = prm[4] != 0.0, nv = (int)prm[5], na = nv - 3;
     if (nv > 3 + NMAX) return 2;
     double P[6][7];
-    for (int i = 0; i < 6; i++)
-        for (int j = 0; j < 7; j++) {
-            double s = 0.0;
-            for (int k = 0; k < nv; k++) s += G[i * nv + k] * G[j * nv + k];
-            P[i][j] = s;
-        }
+    gram67(G, nv, P);
     double a = P[0][0], b = P[0][1], cc = P[0][2], d = P[1][0], e = P[1][1], f = P[1][2];
     double g = P[2][0], hh = P[2][1], k = P[2][2];
     double A = e * k - f * hh, B = f * g - d * k, C = d * hh - e * g;
@@ -537,12 +542,7 @@ int mm_ct_step(void** c, double h) {
     double Gm = prm[1], Kc = prm[2], gam = prm[3], Ko = prm[4], kn = prm[5], lw = prm[6];
     if (nv > 3 + NMAX) return 1;
     double P[6][7];
-    for (int i = 0; i < 6; i++)
-        for (int j = 0; j < 7; j++) {
-            double s = 0.0;
-            for (int k = 0; k < nv; k++) s += G[i * nv + k] * G[j * nv + k];
-            P[i][j] = s;
-        }
+    gram67(G, nv, P);
     double a = P[0][0], b = P[0][1], cc = P[0][2], d = P[1][0], e = P[1][1], f = P[1][2];
     double g = P[2][0], hh = P[2][1], k = P[2][2];
     double A = e * k - f * hh, B = f * g - d * k, C = d * hh - e * g;
