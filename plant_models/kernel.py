@@ -14,7 +14,11 @@ The C code performs the same IEEE double operations in the same order as the Pyt
 ``MM_COSIM_PLANT_KERNEL=0``, the plant uses its Python loop.
 
 Layout of the parameter/state vector ``S`` (m = 4 + n actuator coordinates, n arm joints)
-is given by :data:`OFFSETS`; ``mm_forces`` and ``mm_outputs`` document their arguments.
+is given in the C source; ``mm_forces`` and ``mm_outputs`` document their arguments. A
+communication step with one internal step is two calls, ``mm_begin`` and ``mm_end``, on a
+pointer table of the block's buffers and ports (:data:`PORTS`); ``mm_end`` also adds the
+sensor noise (standard normals drawn by the block in batches, the same stream as one
+draw per step).
 """
 from __future__ import annotations
 
@@ -115,7 +119,43 @@ void mm_outputs(double *S, const double *q, const double *qd, double *eta, doubl
         }
     }
 }
+
+/* the addresses of one plant's buffers and ports, in this order (PORTS in kernel.py) */
+enum { P_WC, P_JC, P_Q, P_QD, P_INTEG, P_QF, P_ETA, P_XI, P_WS, P_WA, P_WA_OUT, P_EE, P_ETA_M, P_XI_M,
+       P_EE_M, P_N };
+
+/* start of a communication step: command saturation, then the first internal step's forces */
+void mm_begin(double *S, double **P) {
+    mm_commands(S, P[P_WC], P[P_JC]);
+    mm_forces(S, P[P_Q], P[P_QD], P[P_INTEG], P[P_QF], 1);
+}
+
+/* end of a communication step (ee_pose already written): the outputs of mm_outputs, then the
+   measured outputs eta_meas = eta + sig z[0:nq], xi_meas = xi + sig_xi z[nq:2nq],
+   ee_pose_meas = ee_pose + sig z[2nq:2nq+6] (z: 2 nq + 6 standard normals), or plain copies
+   when z is NULL (no noise) */
+void mm_end(double *S, double **P, const double *z, double sig, double sig_xi, double dt) {
+    int nq = (int)S[0] - 1;
+    mm_outputs(S, P[P_Q], P[P_QD], P[P_ETA], P[P_XI], P[P_WS], P[P_WA], P[P_WA_OUT], dt);
+    const double *eta = P[P_ETA], *xi = P[P_XI], *ee = P[P_EE];
+    double *em = P[P_ETA_M], *xm = P[P_XI_M], *pm = P[P_EE_M];
+    if (z) {
+        for (int i = 0; i < nq; i++) em[i] = eta[i] + sig * z[i];
+        for (int i = 0; i < nq; i++) xm[i] = xi[i] + sig_xi * z[nq + i];
+        for (int i = 0; i < 6; i++) pm[i] = ee[i] + sig * z[2 * nq + i];
+    } else {
+        for (int i = 0; i < nq; i++) em[i] = eta[i];
+        for (int i = 0; i < nq; i++) xm[i] = xi[i];
+        for (int i = 0; i < 6; i++) pm[i] = ee[i];
+    }
+}
 """
+
+#: the addresses in the pointer table ``P`` of ``mm_begin``/``mm_end``, in order: the
+#: block's ports by name, or a kernel buffer (``q``, ``qd``, ``integ``, ``Q``, ``wa``: the
+#: wheel-angle state)
+PORTS = ("wheel_cmd", "joint_cmd", "q", "qd", "integ", "Q", "eta", "xi", "wheel_speed", "wa", "wheel_angle",
+         "ee_pose", "eta_meas", "xi_meas", "ee_pose_meas")
 
 #: the per-actuator vectors of S, in order: vector k starts at 16 + k m (then acc[4])
 VECTORS = ("cmd", "kp", "kidt", "tmax", "Md", "fc", "fb", "vmax")
@@ -165,5 +205,9 @@ def library():
     lib.mm_forces.restype = None
     lib.mm_outputs.argtypes = (vp, vp, vp, vp, vp, vp, vp, vp, cd)
     lib.mm_outputs.restype = None
+    lib.mm_begin.argtypes = (vp, vp)
+    lib.mm_begin.restype = None
+    lib.mm_end.argtypes = (vp, vp, vp, cd, cd, cd)
+    lib.mm_end.restype = None
     _LIB = lib
     return lib

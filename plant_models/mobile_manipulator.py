@@ -266,9 +266,12 @@ class MobileManipulatorPlant(Block):
         return Mapp, np.diag(M)[self.model.arm_slice].copy()
 
     # -- the C kernel (plant_models.kernel) --------------------------------------------------
+    #: communication steps of sensor noise drawn at once (kernel path)
+    NOISE_BATCH: ClassVar[int] = 256
+
     def _kernel_init(self) -> None:
         """Buffers and pointers of the compiled step (no kernel: the Python loop below)."""
-        from .kernel import library
+        from .kernel import PORTS, library
 
         lib = library()
         if lib is None:
@@ -289,9 +292,25 @@ class MobileManipulatorPlant(Block):
         self.integ = self._integ_b  # get_state/set_state keep it in place
         self._k = lib
         self._kf, self._kc, self._ko = lib.mm_forces, lib.mm_commands, lib.mm_outputs
+        self._kb, self._ke = lib.mm_begin, lib.mm_end
         self._kp_ptr = tuple(a.ctypes.data for a in (S, self._qb, self._qdb, self._integ_b, self._Qb,
                                                      self.wheel_angle))
+        # pointer table of mm_begin/mm_end: kernel buffers fixed here, ports in _kernel_io
+        self._bufs = {"q": self._qb, "qd": self._qdb, "integ": self._integ_b, "Q": self._Qb,
+                      "wa": self.wheel_angle}
+        self._port_names = [k for k in PORTS if k not in self._bufs]
+        self._P = np.zeros(len(PORTS), dtype=np.uintp)
+        self._Pslot = {k: i for i, k in enumerate(PORTS)}
+        for k, a in self._bufs.items():
+            self._P[self._Pslot[k]] = a.ctypes.data
+        self._pP = self._P.ctypes.data
         self._io = None
+        # sensor noise: standard normals of NOISE_BATCH steps drawn at once (the same
+        # stream as one draw per step); _zstate is the generator state at the batch start
+        self._nz = 2 * nq + 6
+        self._zbuf = None
+        self._zj = 0
+        self._zstate = None
 
     def _kernel_io(self) -> tuple:
         """Pointers of the port arrays, re-taken whenever a port array was replaced (the
@@ -300,39 +319,72 @@ class MobileManipulatorPlant(Block):
         if io is not None:
             a = io[0]
             if (u["wheel_cmd"] is a[0] and u["joint_cmd"] is a[1] and y["eta"] is a[2] and y["xi"] is a[3]
-                    and y["wheel_speed"] is a[4] and y["wheel_angle"] is a[5]):
+                    and y["wheel_speed"] is a[4] and y["wheel_angle"] is a[5] and y["ee_pose"] is a[6]
+                    and y["eta_meas"] is a[7] and y["xi_meas"] is a[8] and y["ee_pose_meas"] is a[9]):
                 return io[1]
-        arrs = (u["wheel_cmd"], u["joint_cmd"], y["eta"], y["xi"], y["wheel_speed"], y["wheel_angle"])
+        arrs = (u["wheel_cmd"], u["joint_cmd"], y["eta"], y["xi"], y["wheel_speed"], y["wheel_angle"],
+                y["ee_pose"], y["eta_meas"], y["xi_meas"], y["ee_pose_meas"])
         for a in arrs:
             if not (a.flags.c_contiguous and a.dtype == np.float64):
                 raise RuntimeError("plant port arrays must be contiguous float64")
-        self._io = (arrs, tuple(a.ctypes.data for a in arrs))
-        return self._io[1]
+        ptrs = tuple(a.ctypes.data for a in arrs)
+        for k in self._port_names:
+            self._P[self._Pslot[k]] = (u[k] if k in u else y[k]).ctypes.data
+        self._io = (arrs, ptrs)
+        return ptrs
 
     def _kernel_read(self) -> None:
         m = self.model
         self._qb[:] = m.q()
         self._qdb[:] = m.qd()
 
+    def _noise(self) -> tuple[int, float, float]:
+        """(address of this step's 2 nq + 6 standard normals or 0 without noise, sigma,
+        sigma_xi) for ``mm_end``; the same draws as :meth:`_add_noise`."""
+        p = self.p
+        sig = p["noise_sigma"]
+        sig_xi = p["noise_sigma_xi"]
+        if sig_xi < 0:
+            sig_xi = sig
+        if not (sig > 0 or sig_xi > 0):
+            return 0, 0.0, 0.0
+        j = self._zj
+        if self._zbuf is None or j >= self.NOISE_BATCH:
+            self._zstate = self._rng.bit_generator.state
+            self._zbuf = self._rng.standard_normal(self.NOISE_BATCH * self._nz)
+            self._zaddr = self._zbuf.ctypes.data
+            j = 0
+        self._zj = j + 1
+        return self._zaddr + 8 * self._nz * j, sig, sig_xi
+
+    def _rng_sync(self) -> None:
+        """Put the generator where one draw per step would have left it (drops the batch)."""
+        if self._k is not None and self._zbuf is not None:
+            self._rng.bit_generator.state = self._zstate
+            self._rng.standard_normal(self._zj * self._nz)
+            self._zbuf = None
+            self._zj = 0
+
     def _kernel_step(self, h: float, nsub: int, dt: float) -> None:
         """``do_step`` on the compiled kernel: same operations as the Python loop."""
-        pS, pq, pqd, pint, pQ, pwa = self._kp_ptr
-        pwc, pjc, peta, pxi, pws, pwa_out = self._kernel_io()
+        self._kernel_io()
+        pS, pP = self._kp_ptr[0], self._pP
         m = self.model
-        self._kc(pS, pwc, pjc)
-        forces, Qb, step = self._kf, self._Qb, m.step
-        forces(pS, pq, pqd, pint, pQ, 1)
+        Qb, step = self._Qb, m.step
+        self._kb(pS, pP)  # command saturation + the first internal step's forces
         m.set_forces(Qb)
         step(dt)
-        for _ in range(nsub - 1):
-            self._kernel_read()
-            forces(pS, pq, pqd, pint, pQ, 0)
-            m.set_forces(Qb)
-            step(dt)
+        if nsub > 1:
+            forces, (_, pq, pqd, pint, pQ, _) = self._kf, self._kp_ptr
+            for _ in range(nsub - 1):
+                self._kernel_read()
+                forces(pS, pq, pqd, pint, pQ, 0)
+                m.set_forces(Qb)
+                step(dt)
         self._kernel_read()
-        self._ko(pS, pq, pqd, peta, pxi, pws, pwa, pwa_out, dt)
         m.tip_pose_rpy(self.y["ee_pose"])
-        self._add_noise()
+        z, sig, sig_xi = self._noise()
+        self._ke(pS, pP, z, sig, sig_xi, dt)
 
     # -- helpers -----------------------------------------------------------------------------
     def _vec(self, name: str) -> np.ndarray:
@@ -476,6 +528,8 @@ class MobileManipulatorPlant(Block):
         return w
 
     def _add_noise(self) -> None:
+        if self._k is not None:
+            self._rng_sync()
         y = self.y
         p = self.p
         sig = p["noise_sigma"]
@@ -500,6 +554,7 @@ class MobileManipulatorPlant(Block):
         st = {"u": {k: v.tolist() for k, v in self.u.items()}, "y": {k: v.tolist() for k, v in self.y.items()},
               "p": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.p.items()}}
         if hasattr(self, "model"):
+            self._rng_sync()
             st.update(q=self.model.q().tolist(), qd=self.model.qd().tolist(),
                       integ=np.asarray(self.integ, dtype=float).tolist(),
                       wheel_angle=self.wheel_angle.tolist(), payload=self.payload,
@@ -525,6 +580,9 @@ class MobileManipulatorPlant(Block):
             else:
                 self.integ = list(state["integ"])
             self._rng.bit_generator.state = state["rng"]
+            if self._k is not None:
+                self._zbuf = None  # the next noise batch starts from the restored state
+                self._zj = 0
             if self._act is not None and state.get("act"):
                 self._act.set_state(state["act"])
 
