@@ -16,7 +16,9 @@ The C code performs the same IEEE double operations in the same order as the Pyt
 Layout of the parameter/state vector ``S`` (m = 4 + n actuator coordinates, n arm joints)
 is given in the C source; ``mm_forces`` and ``mm_outputs`` document their arguments. A
 communication step with one internal step is two calls, ``mm_begin`` and ``mm_end``, on a
-pointer table of the block's buffers and ports (:data:`PORTS`); ``mm_end`` also adds the
+pointer table of the block's buffers and ports (:data:`PORTS`); ``mm_end`` also computes
+the end-effector pose from the coordinates (``mm_fk``: the tree's frames composed in C, equal
+to Exudyn's sensors to rounding; two sensor reads cost ~4 us per step) and adds the
 sensor noise (standard normals drawn by the block in batches, the same stream as one
 draw per step).
 """
@@ -122,7 +124,51 @@ void mm_outputs(double *S, const double *q, const double *qd, double *eta, doubl
 
 /* the addresses of one plant's buffers and ports, in this order (PORTS in kernel.py) */
 enum { P_WC, P_JC, P_Q, P_QD, P_INTEG, P_QF, P_ETA, P_XI, P_WS, P_WA, P_WA_OUT, P_EE, P_ETA_M, P_XI_M,
-       P_EE_M, P_N };
+       P_EE_M, P_FK, P_N };
+
+/* end-effector pose ee = [x, y, z, roll, pitch, yaw] (R = Rz Ry Rx) of the kinematic tree at q.
+   K: [0] nq, [1..3] base offset, then per coordinate k: joint type (0 prismatic x, 1 prismatic y,
+   2 revolute z) and its joint frame in the parent link frame at q = 0 as [R | p] (3 x 4, row
+   major), then the tip point in the last link frame (3). The frames compose as Exudyn's tree does
+   (T_k = T_parent H_k J(q_k)); the operation order is not Exudyn's, so the pose agrees with its
+   sensors to rounding (~1e-16), not bit for bit. */
+void mm_fk(const double *K, const double *q, double *ee) {
+    int nq = (int)K[0];
+    double R[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0}, p[3] = {K[1], K[2], K[3]};
+    for (int k = 0; k < nq; k++) {
+        const double *H = K + 4 + 13 * k + 1;
+        int type = (int)K[4 + 13 * k];
+        double A[9], b[3];
+        for (int i = 0; i < 3; i++) {
+            const double *r = R + 3 * i;
+            b[i] = r[0] * H[3] + r[1] * H[7] + r[2] * H[11] + p[i];
+            for (int j = 0; j < 3; j++) A[3 * i + j] = r[0] * H[j] + r[1] * H[4 + j] + r[2] * H[8 + j];
+        }
+        double x = q[k];
+        if (type == 2) {
+            double c = cos(x), s = sin(x);
+            for (int i = 0; i < 3; i++) {
+                double a0 = A[3 * i], a1 = A[3 * i + 1];
+                R[3 * i] = c * a0 + s * a1;
+                R[3 * i + 1] = c * a1 - s * a0;
+                R[3 * i + 2] = A[3 * i + 2];
+                p[i] = b[i];
+            }
+        } else {
+            for (int i = 0; i < 3; i++) {
+                p[i] = b[i] + A[3 * i + type] * x;
+                R[3 * i] = A[3 * i];
+                R[3 * i + 1] = A[3 * i + 1];
+                R[3 * i + 2] = A[3 * i + 2];
+            }
+        }
+    }
+    const double *t = K + 4 + 13 * nq;
+    for (int i = 0; i < 3; i++) ee[i] = R[3 * i] * t[0] + R[3 * i + 1] * t[1] + R[3 * i + 2] * t[2] + p[i];
+    ee[3] = atan2(R[7], R[8]);
+    ee[4] = atan2(-R[6], hypot(R[0], R[3]));
+    ee[5] = atan2(R[3], R[0]);
+}
 
 /* start of a communication step: command saturation, then the first internal step's forces */
 void mm_begin(double *S, double **P) {
@@ -130,13 +176,15 @@ void mm_begin(double *S, double **P) {
     mm_forces(S, P[P_Q], P[P_QD], P[P_INTEG], P[P_QF], 1);
 }
 
-/* end of a communication step (ee_pose already written): the outputs of mm_outputs, then the
+/* end of a communication step: the outputs of mm_outputs, ee_pose by mm_fk when P[P_FK] is not
+   NULL (else the caller wrote it before), then the
    measured outputs eta_meas = eta + sig z[0:nq], xi_meas = xi + sig_xi z[nq:2nq],
    ee_pose_meas = ee_pose + sig z[2nq:2nq+6] (z: 2 nq + 6 standard normals), or plain copies
    when z is NULL (no noise) */
 void mm_end(double *S, double **P, const double *z, double sig, double sig_xi, double dt) {
     int nq = (int)S[0] - 1;
     mm_outputs(S, P[P_Q], P[P_QD], P[P_ETA], P[P_XI], P[P_WS], P[P_WA], P[P_WA_OUT], dt);
+    if (P[P_FK]) mm_fk(P[P_FK], P[P_Q], P[P_EE]);
     const double *eta = P[P_ETA], *xi = P[P_XI], *ee = P[P_EE];
     double *em = P[P_ETA_M], *xm = P[P_XI_M], *pm = P[P_EE_M];
     if (z) {
@@ -153,9 +201,10 @@ void mm_end(double *S, double **P, const double *z, double sig, double sig_xi, d
 
 #: the addresses in the pointer table ``P`` of ``mm_begin``/``mm_end``, in order: the
 #: block's ports by name, or a kernel buffer (``q``, ``qd``, ``integ``, ``Q``, ``wa``: the
-#: wheel-angle state)
+#: wheel-angle state; ``fk``: the tree data of ``mm_fk``, or 0 when the block reads the pose
+#: from Exudyn's sensors)
 PORTS = ("wheel_cmd", "joint_cmd", "q", "qd", "integ", "Q", "eta", "xi", "wheel_speed", "wa", "wheel_angle",
-         "ee_pose", "eta_meas", "xi_meas", "ee_pose_meas")
+         "ee_pose", "eta_meas", "xi_meas", "ee_pose_meas", "fk")
 
 #: the per-actuator vectors of S, in order: vector k starts at 16 + k m (then acc[4])
 VECTORS = ("cmd", "kp", "kidt", "tmax", "Md", "fc", "fb", "vmax")
@@ -205,9 +254,30 @@ def library():
     lib.mm_forces.restype = None
     lib.mm_outputs.argtypes = (vp, vp, vp, vp, vp, vp, vp, vp, cd)
     lib.mm_outputs.restype = None
+    lib.mm_fk.argtypes = (vp, vp, vp)
+    lib.mm_fk.restype = None
     lib.mm_begin.argtypes = (vp, vp)
     lib.mm_begin.restype = None
     lib.mm_end.argtypes = (vp, vp, vp, cd, cd, cd)
     lib.mm_end.restype = None
     _LIB = lib
     return lib
+
+
+def fk_data(model) -> "np.ndarray | None":
+    """The ``K`` vector of ``mm_fk`` for a built :class:`plant_models.tree.TreeModel`, or None
+    when the end-effector frame has a tool rotation (the block then reads Exudyn's sensors)."""
+    import numpy as np
+
+    if model._tool_rot is not None:
+        return None
+    s = model.spec
+    nq = model.nq
+    hts = [np.eye(4)] * 3 + [lk.joint_ht for lk in s.links]
+    types = [0.0, 1.0] + [2.0] * (nq - 2)
+    K = [float(nq), *model._base_offset.tolist()]
+    for t, H in zip(types, hts):
+        K.append(t)
+        K += np.asarray(H, dtype=float)[:3, :4].ravel().tolist()
+    K += s.tool_ht[:3, 3].astype(float).tolist()
+    return np.array(K)

@@ -296,9 +296,14 @@ class MobileManipulatorPlant(Block):
         self._kp_ptr = tuple(a.ctypes.data for a in (S, self._qb, self._qdb, self._integ_b, self._Qb,
                                                      self.wheel_angle))
         # pointer table of mm_begin/mm_end: kernel buffers fixed here, ports in _kernel_io
+        from .kernel import fk_data
+
+        self._fk = fk_data(self.model)  # None: ee_pose from Exudyn's sensors
         self._bufs = {"q": self._qb, "qd": self._qdb, "integ": self._integ_b, "Q": self._Qb,
                       "wa": self.wheel_angle}
-        self._port_names = [k for k in PORTS if k not in self._bufs]
+        if self._fk is not None:
+            self._bufs["fk"] = self._fk
+        self._port_names = [k for k in PORTS if k not in self._bufs and k != "fk"]
         self._P = np.zeros(len(PORTS), dtype=np.uintp)
         self._Pslot = {k: i for i, k in enumerate(PORTS)}
         for k, a in self._bufs.items():
@@ -382,7 +387,8 @@ class MobileManipulatorPlant(Block):
                 m.set_forces(Qb)
                 step(dt)
         self._kernel_read()
-        m.tip_pose_rpy(self.y["ee_pose"])
+        if self._fk is None:
+            m.tip_pose_rpy(self.y["ee_pose"])
         z, sig, sig_xi = self._noise()
         self._ke(pS, pP, z, sig, sig_xi, dt)
 
@@ -510,7 +516,10 @@ class MobileManipulatorPlant(Block):
             self._kernel_read()
             y = self.y
             self._ko(self._kp_ptr[0], self._kp_ptr[1], self._kp_ptr[2], *self._kernel_io()[2:5], 0, 0, 0.0)
-            m.tip_pose_rpy(y["ee_pose"])
+            if self._fk is None:
+                m.tip_pose_rpy(y["ee_pose"])
+            else:
+                self._k.mm_fk(self._fk.ctypes.data, self._kp_ptr[1], self._kernel_io()[6])
             return y["wheel_speed"].tolist()
         q = m.q()
         y = self.y

@@ -1,5 +1,7 @@
 """The reduced plant's compiled step (plant_models.kernel) against its Python loop: the
-same IEEE operations in the same order, so every output and state bit for bit."""
+same IEEE operations in the same order, so every output and state bit for bit, except the
+end-effector pose, which the kernel computes from the coordinates (``mm_fk``) instead of
+reading Exudyn's sensors: equal to rounding."""
 from __future__ import annotations
 
 import numpy as np
@@ -45,9 +47,13 @@ def _run(cls, kw, steps: int = 400) -> np.ndarray:
             b.set_state(saved)
         h = 1e-3 if k < 120 else 2e-3
         b.do_step(k * 1e-3, h)
-        rows.append(np.concatenate([b.y[n] for n in sorted(b.y)] + [np.asarray(b.integ, dtype=float),
-                                                                      b.model.qd()]))
+        rows.append(np.concatenate([b.y[n] for n in sorted(b.y) if n not in POSE]
+                                   + [np.asarray(b.integ, dtype=float), b.model.qd()]
+                                   + [b.y[n] for n in POSE]))
     return np.array(rows)
+
+
+POSE = ("ee_pose", "ee_pose_meas")  # the last 12 columns of _run's rows
 
 
 @pytest.mark.parametrize("cls,kw", CASES, ids=lambda c: getattr(c, "__name__", None) or c.get("actuator_mode"))
@@ -55,14 +61,32 @@ def test_kernel_equals_python_loop(cls, kw, monkeypatch):
     fast = _run(cls, kw)
     b = cls(**kw)
     b.initialize(0.0)
-    assert b._k is not None  # the compiled path ran above
+    assert b._k is not None and b._fk is not None  # the compiled path (and its FK) ran above
     monkeypatch.setattr(kernel, "_LIB", False)
     ref_block = cls(**kw)
     ref_block.initialize(0.0)
     assert ref_block._k is None
     ref = _run(cls, kw)
     assert np.isfinite(ref).all()
-    assert np.array_equal(fast, ref), float(np.abs(fast - ref).max())
+    assert np.array_equal(fast[:, :-12], ref[:, :-12]), float(np.abs(fast - ref)[:, :-12].max())
+    # pose: mm_fk composes the tree's frames in another order than Exudyn's sensor
+    assert np.abs(fast[:, -12:] - ref[:, -12:]).max() < 1e-13
+
+
+def test_kernel_pose_equals_exudyn_sensors():
+    """mm_fk against Exudyn's end-effector sensors on random configurations."""
+    rng = np.random.default_rng(3)
+    for cls in (JR2Plant, JR23RPlant, PrototypePlant):
+        b = cls()
+        b.initialize(0.0)
+        assert b._fk is not None
+        m, out, ref = b.model, np.zeros(6), np.zeros(6)
+        for _ in range(50):
+            q = rng.uniform(-3.0, 3.0, m.nq)
+            m.set_state(q, np.zeros(m.nq))
+            m.tip_pose_rpy(ref)
+            b._k.mm_fk(b._fk.ctypes.data, q.ctypes.data, out.ctypes.data)
+            assert np.abs(out - ref).max() < 1e-13, (cls.__name__, q)
 
 
 def test_kernel_off_with_actuator_model():
