@@ -17,8 +17,9 @@ Layout of the parameter/state vector ``S`` (m = 4 + n actuator coordinates, n ar
 is given in the C source; ``mm_forces`` and ``mm_outputs`` document their arguments. A
 communication step with one internal step is two calls, ``mm_begin`` and ``mm_end``, on a
 pointer table of the block's buffers and ports (:data:`PORTS`); ``mm_end`` also computes
-the end-effector pose from the coordinates (``mm_fk``: the tree's frames composed in C, equal
-to Exudyn's sensors to rounding; two sensor reads cost ~4 us per step) and adds the
+the end-effector pose from the coordinates (``mm_fk``: the tree's frames composed in C in
+the order Exudyn's sensors compose them, bit-identical to them, measured; two sensor reads
+cost ~4 us per step) and adds the
 sensor noise (standard normals drawn by the block in batches, the same stream as one
 draw per step).
 """
@@ -32,6 +33,7 @@ import subprocess
 from pathlib import Path
 
 C_SOURCE = r"""
+#include <float.h>
 #include <math.h>
 /* S layout (doubles): [0] m, [1] velocity mode (0/1), [2] c, [3] s (cos/sin of theta_v at the
    last forces call), the allocation B (4 x 3, row major) at 4, then per actuator (m each): cmd, kp, kidt,
@@ -126,48 +128,91 @@ void mm_outputs(double *S, const double *q, const double *qd, double *eta, doubl
 enum { P_WC, P_JC, P_Q, P_QD, P_INTEG, P_QF, P_ETA, P_XI, P_WS, P_WA, P_WA_OUT, P_EE, P_ETA_M, P_XI_M,
        P_EE_M, P_FK, P_N };
 
-/* end-effector pose ee = [x, y, z, roll, pitch, yaw] (R = Rz Ry Rx) of the kinematic tree at q.
-   K: [0] nq, [1..3] base offset, then per coordinate k: joint type (0 prismatic x, 1 prismatic y,
-   2 revolute z) and its joint frame in the parent link frame at q = 0 as [R | p] (3 x 4, row
-   major), then the tip point in the last link frame (3). The frames compose as Exudyn's tree does
-   (T_k = T_parent H_k J(q_k)); the operation order is not Exudyn's, so the pose agrees with its
-   sensors to rounding (~1e-16), not bit for bit. */
+/* CPython's math.atan2 (Modules/mathmodule.c m_atan2: its own zero/infinity cases, then libm) */
+static double py_atan2(double y, double x) {
+    if (isnan(x) || isnan(y)) return NAN;
+    if (isinf(y)) {
+        if (isinf(x)) return copysign(copysign(1.0, x) == 1.0 ? 0.25 * M_PI : 0.75 * M_PI, y);
+        return copysign(0.5 * M_PI, y);
+    }
+    if (isinf(x) || y == 0.0) return copysign(1.0, x) == 1.0 ? copysign(0.0, y) : copysign(M_PI, y);
+    return atan2(y, x);
+}
+
+/* CPython's math.hypot of two numbers (mathmodule.c vector_norm: exact squares, compensated sum,
+   corrected square root); libm's hypot differs in the last bit in ~0.6 % of cases */
+typedef struct { double hi, lo; } mm_dl;
+static mm_dl mm_fast_sum(double a, double b) { double x = a + b; mm_dl r = {x, (a - x) + b}; return r; }
+static mm_dl mm_mul(double x, double y) { double z = x * y; mm_dl r = {z, fma(x, y, -z)}; return r; }
+static double py_hypot(double a, double b) {
+    double v[2] = {fabs(a), fabs(b)}, max = 0.0, x, h, scale, csum = 1.0, frac1 = 0.0, frac2 = 0.0;
+    mm_dl pr, sm;
+    int e;
+    for (int i = 0; i < 2; i++) if (v[i] > max) max = v[i];
+    if (isinf(max)) return max;
+    if (isnan(a) || isnan(b)) return NAN;
+    if (max == 0.0) return max;
+    frexp(max, &e);
+    if (e < -1023) return DBL_MIN * py_hypot(v[0] / DBL_MIN, v[1] / DBL_MIN);
+    scale = ldexp(1.0, -e);
+    for (int i = 0; i < 2; i++) {
+        x = v[i] * scale;
+        pr = mm_mul(x, x);
+        sm = mm_fast_sum(csum, pr.hi);
+        csum = sm.hi;
+        frac1 += pr.lo;
+        frac2 += sm.lo;
+    }
+    h = sqrt(csum - 1.0 + (frac1 + frac2));
+    pr = mm_mul(-h, h);
+    sm = mm_fast_sum(csum, pr.hi);
+    csum = sm.hi;
+    frac1 += pr.lo;
+    frac2 += sm.lo;
+    x = csum - 1.0 + (frac1 + frac2);
+    h += x / (2.0 * h);
+    return h / scale;
+}
+
+/* end-effector pose ee = [x, y, z, roll, pitch, yaw] (R = Rz Ry Rx) of the kinematic tree at q,
+   as Exudyn's two sensors + TreeModel.tip_pose_rpy give it, bit for bit (measured): per
+   coordinate k the local frame L = H_k J(q_k) (full 3 x 3 products, zeros included), then
+   T = T L; the tip point t in the last frame: R t + p.
+   K: [0] nq, [1..3] base offset, then per coordinate: joint type (0 prismatic x, 1 prismatic y,
+   2 revolute z) and its joint frame H_k in the parent link frame at q = 0 as [R | p] (3 x 4, row
+   major), then t (3). */
 void mm_fk(const double *K, const double *q, double *ee) {
     int nq = (int)K[0];
     double R[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0}, p[3] = {K[1], K[2], K[3]};
     for (int k = 0; k < nq; k++) {
         const double *H = K + 4 + 13 * k + 1;
         int type = (int)K[4 + 13 * k];
-        double A[9], b[3];
+        double J[9] = {1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0}, Jp[3] = {0.0, 0.0, 0.0};
+        if (type == 2) {
+            double c = cos(q[k]), s = sin(q[k]);
+            J[0] = c; J[1] = -s; J[3] = s; J[4] = c;
+        } else {
+            Jp[type] = q[k];
+        }
+        double L[9], Lp[3], R2[9], p2[3];
+        for (int i = 0; i < 3; i++) {
+            const double *h = H + 4 * i;
+            for (int j = 0; j < 3; j++) L[3 * i + j] = h[0] * J[j] + h[1] * J[3 + j] + h[2] * J[6 + j];
+            Lp[i] = (h[0] * Jp[0] + h[1] * Jp[1] + h[2] * Jp[2]) + h[3];
+        }
         for (int i = 0; i < 3; i++) {
             const double *r = R + 3 * i;
-            b[i] = r[0] * H[3] + r[1] * H[7] + r[2] * H[11] + p[i];
-            for (int j = 0; j < 3; j++) A[3 * i + j] = r[0] * H[j] + r[1] * H[4 + j] + r[2] * H[8 + j];
+            p2[i] = (r[0] * Lp[0] + r[1] * Lp[1] + r[2] * Lp[2]) + p[i];
+            for (int j = 0; j < 3; j++) R2[3 * i + j] = r[0] * L[j] + r[1] * L[3 + j] + r[2] * L[6 + j];
         }
-        double x = q[k];
-        if (type == 2) {
-            double c = cos(x), s = sin(x);
-            for (int i = 0; i < 3; i++) {
-                double a0 = A[3 * i], a1 = A[3 * i + 1];
-                R[3 * i] = c * a0 + s * a1;
-                R[3 * i + 1] = c * a1 - s * a0;
-                R[3 * i + 2] = A[3 * i + 2];
-                p[i] = b[i];
-            }
-        } else {
-            for (int i = 0; i < 3; i++) {
-                p[i] = b[i] + A[3 * i + type] * x;
-                R[3 * i] = A[3 * i];
-                R[3 * i + 1] = A[3 * i + 1];
-                R[3 * i + 2] = A[3 * i + 2];
-            }
-        }
+        for (int i = 0; i < 9; i++) R[i] = R2[i];
+        for (int i = 0; i < 3; i++) p[i] = p2[i];
     }
     const double *t = K + 4 + 13 * nq;
-    for (int i = 0; i < 3; i++) ee[i] = R[3 * i] * t[0] + R[3 * i + 1] * t[1] + R[3 * i + 2] * t[2] + p[i];
-    ee[3] = atan2(R[7], R[8]);
-    ee[4] = atan2(-R[6], hypot(R[0], R[3]));
-    ee[5] = atan2(R[3], R[0]);
+    for (int i = 0; i < 3; i++) ee[i] = (R[3 * i] * t[0] + R[3 * i + 1] * t[1] + R[3 * i + 2] * t[2]) + p[i];
+    ee[3] = py_atan2(R[7], R[8]);
+    ee[4] = py_atan2(-R[6], py_hypot(R[0], R[3]));
+    ee[5] = py_atan2(R[3], R[0]);
 }
 
 /* start of a communication step: command saturation, then the first internal step's forces */

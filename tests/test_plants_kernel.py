@@ -1,7 +1,6 @@
 """The reduced plant's compiled step (plant_models.kernel) against its Python loop: the
-same IEEE operations in the same order, so every output and state bit for bit, except the
-end-effector pose, which the kernel computes from the coordinates (``mm_fk``) instead of
-reading Exudyn's sensors: equal to rounding."""
+same IEEE operations in the same order, so every output and state bit for bit (the
+end-effector pose too: the kernel composes the tree's frames as Exudyn's sensors do)."""
 from __future__ import annotations
 
 import numpy as np
@@ -47,13 +46,9 @@ def _run(cls, kw, steps: int = 400) -> np.ndarray:
             b.set_state(saved)
         h = 1e-3 if k < 120 else 2e-3
         b.do_step(k * 1e-3, h)
-        rows.append(np.concatenate([b.y[n] for n in sorted(b.y) if n not in POSE]
-                                   + [np.asarray(b.integ, dtype=float), b.model.qd()]
-                                   + [b.y[n] for n in POSE]))
+        rows.append(np.concatenate([b.y[n] for n in sorted(b.y)] + [np.asarray(b.integ, dtype=float),
+                                                                      b.model.qd()]))
     return np.array(rows)
-
-
-POSE = ("ee_pose", "ee_pose_meas")  # the last 12 columns of _run's rows
 
 
 @pytest.mark.parametrize("cls,kw", CASES, ids=lambda c: getattr(c, "__name__", None) or c.get("actuator_mode"))
@@ -68,25 +63,25 @@ def test_kernel_equals_python_loop(cls, kw, monkeypatch):
     assert ref_block._k is None
     ref = _run(cls, kw)
     assert np.isfinite(ref).all()
-    assert np.array_equal(fast[:, :-12], ref[:, :-12]), float(np.abs(fast - ref)[:, :-12].max())
-    # pose: mm_fk composes the tree's frames in another order than Exudyn's sensor
-    assert np.abs(fast[:, -12:] - ref[:, -12:]).max() < 1e-13
+    assert np.array_equal(fast, ref), float(np.abs(fast - ref).max())
 
 
 def test_kernel_pose_equals_exudyn_sensors():
-    """mm_fk against Exudyn's end-effector sensors on random configurations."""
+    """mm_fk against Exudyn's end-effector sensors (TreeModel.tip_pose_rpy) bit for bit, on
+    random configurations with exact zeros and tiny angles (signed zeros, atan2 branches)."""
     rng = np.random.default_rng(3)
     for cls in (JR2Plant, JR23RPlant, PrototypePlant):
         b = cls()
         b.initialize(0.0)
         assert b._fk is not None
         m, out, ref = b.model, np.zeros(6), np.zeros(6)
-        for _ in range(50):
-            q = rng.uniform(-3.0, 3.0, m.nq)
+        for _ in range(300):
+            q = rng.uniform(-4.0, 4.0, m.nq) * rng.choice([0.0, 1e-9, 1.0], m.nq)
             m.set_state(q, np.zeros(m.nq))
             m.tip_pose_rpy(ref)
             b._k.mm_fk(b._fk.ctypes.data, q.ctypes.data, out.ctypes.data)
-            assert np.abs(out - ref).max() < 1e-13, (cls.__name__, q)
+            assert np.array_equal(out, ref) and np.array_equal(np.signbit(out), np.signbit(ref)), \
+                (cls.__name__, q.tolist(), (out - ref).tolist())
 
 
 def test_kernel_off_with_actuator_model():
