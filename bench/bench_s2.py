@@ -8,12 +8,17 @@ Prints:
   parameters as the co-simulation applied): sim time / wall time, and the final EE pose
   difference to the co-simulation (a check that both ran the same system);
 * the split in us per communication step: controller, plant and trajectory (each block's
-  ``do_step`` timed in the in-process loop, wall and thread CPU time) and master + FMI
-  (co-simulation loop wall per step - in-process loop wall per step);
-* each block alone: the controller on the inputs recorded in the in-process loop and the
-  trajectory, the steps in order in batches of 20 (reference law: 3, also about 1 ms),
+  ``do_step`` timed in the in-process loop, wall and thread CPU time, less the measured cost
+  of the clock reads around it: ``time.thread_time`` is a 1-3 us system call on this
+  machine) and master + FMI (co-simulation loop wall per step - in-process loop wall per
+  step);
+* each block alone: the controller and the plant on the inputs recorded in the in-process
+  loop and the trajectory, the steps in order in batches of 20 (reference law: 3, also about 1 ms),
   best batch (what a block costs when the
   machine's other jobs do not interrupt it);
+* with ``--phases``: where the run's time outside the stepping loop goes (import, SSP load
+  and FMU build check, FMU unzip, instantiate, each block's initialize, shutdown, metrics),
+  from one short run in a fresh interpreter (first-run import costs, as ``mm-cosim run``);
 * with ``--reference``: the controller block with the plain reference law
   (:class:`~mm_cosim.control.backstepping.ReferenceBacksteppingLaw`), alone and on the loop;
 * with ``--laws`` (instead of the runs above): every shipped controller and trajectory block
@@ -24,7 +29,7 @@ The load average (``os.getloadavg``) is printed before and after: the machine ma
 shared, the numbers that matter are those of an idle machine. ``--repeat`` runs both
 loops alternately and keeps the best (minimum) wall time of each.
 
-    python bench/bench_s2.py [--stop 32] [--ssv uncertain] [--repeat 1] [--reference] [--laws]
+    python bench/bench_s2.py [--stop 32] [--ssv uncertain] [--repeat 1] [--reference] [--laws] [--phases]
 """
 from __future__ import annotations
 
@@ -72,10 +77,13 @@ def _blocks(applied: dict, reference: bool = False):
             JR23RPlant(**params("plant", JR23RPlant)))
 
 
-def in_process(applied: dict, steps: int, h: float, reference: bool = False, record: list | None = None):
+def in_process(applied: dict, steps: int, h: float, reference: bool = False, record: list | None = None,
+               precord: list | None = None):
     """(loop wall s, per-block wall s (traj, ctrl, plant), final EE pose, loop CPU s,
     per-block CPU s): Jacobi, every block reads the others' outputs at t, then all step to
-    t + h. ``record``: a list that receives the controller's inputs of every step."""
+    t + h. ``record``/``precord``: lists that receive the controller's/plant's inputs of
+    every step. The per-block times include the clock reads around each block
+    (:func:`bracket_cost`)."""
     traj, ctrl, plant = _blocks(applied, reference)
     for b in (traj, ctrl, plant):
         b.initialize(0.0)
@@ -99,6 +107,8 @@ def in_process(applied: dict, steps: int, h: float, reference: bool = False, rec
         pu["joint_cmd"][:] = cy["joint_cmd"]
         pu["payload_mass"][:] = ty["payload"]
         pu["wrench"][:] = ty["wrench"]
+        if precord is not None:
+            precord.append(np.concatenate([pu[n] for n in PLANT_INPUTS]))
         a, ca = clock(), cpu()
         traj.do_step(t, h)
         b, cb = clock(), cpu()
@@ -117,16 +127,31 @@ def in_process(applied: dict, steps: int, h: float, reference: bool = False, rec
 
 
 CTRL_INPUTS = ("pose_d", "vel_d", "acc_d", "eta", "xi", "ee_pose")
+PLANT_INPUTS = ("wheel_cmd", "joint_cmd", "payload_mass", "wrench")
 
 
-def alone(block, inputs: list | None, steps: int, h: float, batch: int = 20) -> float:
+def bracket_cost(n: int = 20000) -> tuple[float, float]:
+    """(wall, CPU) s that the clock reads around one block add to that block's time in
+    :func:`in_process`: ``time.thread_time`` is a system call here (~1-3 us)."""
+    clock, cpu = time.perf_counter, time.thread_time
+    w = c = 0.0
+    for _ in range(n):
+        a, ca = clock(), cpu()
+        b, cb = clock(), cpu()
+        w += b - a
+        c += cb - ca
+    return w / n, c / n
+
+
+def alone(block, inputs: list | None, steps: int, h: float, batch: int = 20, names=CTRL_INPUTS) -> float:
     """us per step of ``block.do_step`` alone: the steps in order (inputs replayed from
-    ``inputs``), timed in batches of ``batch`` steps, best batch (filters the other jobs of
-    a shared machine; the port copies are outside the timed batches)."""
+    ``inputs``, rows of the ports ``names``), timed in batches of ``batch`` steps, best
+    batch (filters the other jobs of a shared machine; the port copies are outside the
+    timed batches)."""
     block.initialize(0.0)
     clock = time.perf_counter
     best = float("inf")
-    names = [(n, len(block.u[n])) for n in CTRL_INPUTS] if inputs is not None else []
+    names = [(n, len(block.u[n])) for n in names] if inputs is not None else []
     for k0 in range(0, steps - batch + 1, batch):
         rows = []
         for k in range(k0, k0 + batch):
@@ -261,6 +286,80 @@ def cosim(system: str, ssv: str, stop: float, h: float):
     return wall, cpu, loop, ee, applied, res
 
 
+#: phases of a run timed by --phases: (label, module, attribute path); nested ones indented
+PHASES = (
+    ("load: parse SSP + parameter sets, FMU build check", "mm_cosim.cosim.run", "load"),
+    ("  FMU build check (block sources hashed)", "mm_cosim.cosim.factory", "fmu_file"),
+    ("  modelDescription.xml read", "mm_cosim.cosim.fmu_unit", "read_description"),
+    ("instantiate (FMU unzip, fmi2Instantiate)", "mm_cosim.cosim.master", "Execution.instantiate"),
+    ("  FMU unzip", "mm_cosim.cosim.ssp", "safe_extract"),
+    ("initialize (parameters, blocks' initialize)", "mm_cosim.cosim.master", "Execution.initialize"),
+    ("shutdown (fmi2Terminate, free, temp folders)", "mm_cosim.cosim.master", "Execution.shutdown"),
+    ("metrics (incl. their imports)", "mm_cosim.cosim.run", "system_metrics"),
+)
+
+
+def _phases_child(system: str, ssv: str, h: float) -> None:
+    """In a fresh interpreter (first-run import costs, as ``mm-cosim run``): wall time of
+    each phase of one short run, as JSON on stdout."""
+    import functools
+    import importlib
+    import json
+
+    T: dict[str, float] = {}
+
+    def wrap(label, obj, attr):
+        f = getattr(obj, attr)
+
+        @functools.wraps(f)
+        def g(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                key = label
+                if label == "block":
+                    key = f"  {type(a[0].block).__name__}.initialize (incl. its imports)"
+                T[key] = T.get(key, 0.0) + time.perf_counter() - t0
+        setattr(obj, attr, g)
+
+    t0 = time.perf_counter()
+    import mm_cosim.cosim.run as run  # noqa: F401
+
+    T["import mm_cosim.cosim"] = time.perf_counter() - t0
+    for label, mod, path in PHASES:
+        obj = importlib.import_module(mod)
+        *owner, attr = path.split(".")
+        for o in owner:
+            obj = getattr(obj, o)
+        wrap(label, obj, attr)
+    from mm_cosim.fmi.slave import BlockSlave
+
+    wrap("block", BlockSlave, "exit_initialization_mode")
+    t1 = time.perf_counter()
+    res = run.run_ssp(system, ssv=ssv, step=h, stop_time=10 * h)
+    T["run_ssp total (10 steps)"] = time.perf_counter() - t1
+    T["  stepping loop (10 steps)"] = float(res.manifest["loop_time_s"])
+    print(json.dumps(T))
+
+
+def phases(system: str, ssv: str, h: float) -> None:
+    """Print where a run's time outside the stepping loop goes (fresh interpreter)."""
+    import json
+    import subprocess
+
+    r = subprocess.run([sys.executable, __file__, "--system", system, "--ssv", ssv, "--phases-child"],
+                       capture_output=True, text=True, check=True)
+    T = json.loads(r.stdout.strip().splitlines()[-1])
+    print(f"outside the stepping loop ({system} --ssv {ssv}, fresh interpreter, 10 steps), wall s; {_load()}")
+    order = ["import mm_cosim.cosim"] + [lb for lb, _, _ in PHASES[:6]]
+    order += sorted(k for k in T if k.endswith("(incl. its imports)"))
+    order += [lb for lb, _, _ in PHASES[6:]] + ["  stepping loop (10 steps)", "run_ssp total (10 steps)"]
+    for k in order:
+        if k in T:
+            print(f"  {k:58s} {T[k]:6.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stop", type=float, default=32.0)
@@ -270,7 +369,13 @@ def main() -> None:
     ap.add_argument("--reference", action="store_true", help="also time the plain reference controller law")
     ap.add_argument("--laws", action="store_true",
                     help="only: every controller and trajectory block alone, C kernels vs Python")
+    ap.add_argument("--phases", action="store_true",
+                    help="also: where the run's time outside the stepping loop goes (fresh interpreter)")
+    ap.add_argument("--phases-child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.phases_child:
+        _phases_child(args.system, args.ssv, 0.001)
+        return
     if args.laws:
         laws_alone()
         return
@@ -289,39 +394,50 @@ def main() -> None:
         if best_co is None or co[2] < best_co[2]:
             best_co = co
         rec: list = []
-        ip = in_process(co[4], steps, h, record=rec)
+        prec: list = []
+        ip = in_process(co[4], steps, h, record=rec, precord=prec)
         if best_ip is None or ip[0] < best_ip[0]:
             best_ip = ip
     wall, cpu, loop, ee_co, applied, res = best_co
     ip_wall, (t_tr, t_ct, t_pl), ee_ip, ip_cpu, (c_tr, c_ct, c_pl) = best_ip
     us = 1e6 / steps
-    fmi = loop - ip_wall
-    print(f"  co-simulation: wall {wall:.2f} s (loop {loop:.2f} s), CPU {cpu:.2f} s -> sim/wall "
-          f"{args.stop / wall:.2f} (loop {args.stop / loop:.2f})")
-    print(f"  in-process:    wall {ip_wall:.2f} s -> sim/wall {args.stop / ip_wall:.2f}; "
-          f"co-simulation loop / in-process {loop / ip_wall:.2f}")
+    # the clock reads around each block (thread_time is a system call here): measured, subtracted
+    bw, bc = bracket_cost()
+    t_tr, t_ct, t_pl = (max(x - bw * steps, 0.0) for x in (t_tr, t_ct, t_pl))
+    c_tr, c_ct, c_pl = (max(x - bc * steps, 0.0) for x in (c_tr, c_ct, c_pl))
+    ip_net = ip_wall - 3 * bw * steps
+    fmi = loop - ip_net
+    print(f"  co-simulation: wall {wall:.2f} s (loop {loop:.2f} s, outside the loop {wall - loop:.2f} s), "
+          f"CPU {cpu:.2f} s -> sim/wall {args.stop / wall:.2f} (loop {args.stop / loop:.2f})")
+    print(f"  in-process:    wall {ip_net:.2f} s -> sim/wall {args.stop / ip_net:.2f}; "
+          f"co-simulation loop / in-process {loop / ip_net:.2f}")
     print(f"  per step: controller {t_ct * us:.1f} us, plant {t_pl * us:.1f} us, trajectory {t_tr * us:.1f} us, "
-          f"master + FMI {fmi * us:.1f} us (co-simulation loop {loop * us:.1f} us)")
+          f"master + FMI {fmi * us:.1f} us (co-simulation loop {loop * us:.1f} us); the clock reads around "
+          f"each block ({bw * 1e6:.1f} us wall, {bc * 1e6:.1f} us CPU) subtracted")
     print(f"  per step (CPU time): controller {c_ct * us:.1f} us, plant {c_pl * us:.1f} us, "
           f"trajectory {c_tr * us:.1f} us; in-process loop {ip_cpu * us:.1f} us, co-simulation run "
           f"{cpu * us:.1f} us")
     print(f"  shares of the co-simulation loop: controller {t_ct / loop:.0%}, plant {t_pl / loop:.0%}, "
           f"trajectory {t_tr / loop:.0%}, master + FMI {fmi / loop:.0%}")
     print(f"  final EE pose, in-process - co-simulation: max |diff| {np.abs(ee_ip - ee_co).max():.2e}")
-    traj, ctrl, _ = _blocks(applied)
+    traj, ctrl, plant = _blocks(applied)
     a_ctrl, a_traj = alone(ctrl, rec, steps, h), alone(traj, None, steps, h)
-    line = f"  alone (best batch of 20 steps (reference: 3), inputs replayed): controller {a_ctrl:.1f} us, trajectory {a_traj:.1f} us"
+    a_pl = alone(plant, prec, steps, h, names=PLANT_INPUTS)
+    line = (f"  alone (best batch of 20 steps (reference: 3), inputs replayed): controller {a_ctrl:.1f} us, "
+            f"plant {a_pl:.1f} us, trajectory {a_traj:.1f} us")
     if args.reference:
         a_ref = alone(_blocks(applied, reference=True)[1], rec, steps, h, batch=3)  # ~1 ms batches too
         line += f", reference controller law {a_ref:.1f} us (fast / reference {a_ctrl / a_ref:.3f})"
     print(line)
     if args.reference:
         r = in_process(applied, steps, h, reference=True)
-        t_ref, c_ref = r[1][1], r[4][1]
+        t_ref, c_ref = r[1][1] - bw * steps, r[4][1] - bc * steps
         print(f"  reference controller law: {t_ref * us:.1f} us per step wall, {c_ref * us:.1f} us CPU "
               f"(fast / reference: wall {t_ct / t_ref:.3f}, CPU {c_ct / c_ref:.3f})")
     itae = np.round(res.metrics["tracking"]["position"]["itae"], 3).tolist()
     print(f"  ITAE x/y/z {itae} (status {res.status}); {_load()} (after)")
+    if args.phases:
+        phases(args.system, args.ssv, h)
 
 
 if __name__ == "__main__":
