@@ -17,6 +17,8 @@ CASES = [
     (JR2Plant, {"actuator_mode": "velocity"}),
     (JR2Plant, {"actuator_mode": "torque", "substeps": 3}),
     (JR23RPlant, {"actuator_mode": "velocity", "noise_sigma": 0.01, "noise_seed": 4}),
+    # S2's condition: torque mode, noise (its own sigma on xi)
+    (JR23RPlant, {"actuator_mode": "torque", "noise_sigma": 0.002, "noise_sigma_xi": 0.01, "noise_seed": 2}),
     (PrototypePlant, {"actuator_mode": "velocity", "max_internal_step": 4e-4, "friction_factor": 3.0}),
 ]
 
@@ -64,6 +66,18 @@ def test_kernel_equals_python_loop(cls, kw, monkeypatch):
     ref = _run(cls, kw)
     assert np.isfinite(ref).all()
     assert np.array_equal(fast, ref), float(np.abs(fast - ref).max())
+
+
+def test_kernel_noise_batches(monkeypatch):
+    """The kernel draws the sensor noise NOISE_BATCH steps at a time: small batches (many
+    batch ends, state save/restore in the middle of one) give the Python loop's stream."""
+    from plant_models.mobile_manipulator import MobileManipulatorPlant
+
+    kw = {"actuator_mode": "torque", "noise_sigma": 0.002, "noise_sigma_xi": 0.01, "noise_seed": 5}
+    monkeypatch.setattr(MobileManipulatorPlant, "NOISE_BATCH", 7)
+    fast = _run(JR23RPlant, kw, steps=320)
+    monkeypatch.setattr(kernel, "_LIB", False)
+    assert np.array_equal(fast, _run(JR23RPlant, kw, steps=320))
 
 
 def test_kernel_pose_equals_exudyn_sensors():
