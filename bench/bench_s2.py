@@ -10,8 +10,8 @@ Prints:
 * the split in us per communication step: controller, plant and trajectory (each block's
   ``do_step`` timed in the in-process loop, wall and thread CPU time, less the measured cost
   of the clock reads around it: ``time.thread_time`` is a 1-3 us system call on this
-  machine) and master + FMI (co-simulation loop wall per step - in-process loop wall per
-  step);
+  machine) and master + FMI (co-simulation loop wall per step - the three blocks' time
+  per step);
 * each block alone: the controller and the plant on the inputs recorded in the in-process
   loop and the trajectory, the steps in order in batches of 20 (reference law: 3, also about 1 ms),
   best batch (what a block costs when the
@@ -406,11 +406,15 @@ def main() -> None:
     t_tr, t_ct, t_pl = (max(x - bw * steps, 0.0) for x in (t_tr, t_ct, t_pl))
     c_tr, c_ct, c_pl = (max(x - bc * steps, 0.0) for x in (c_tr, c_ct, c_pl))
     ip_net = ip_wall - 3 * bw * steps
-    fmi = loop - ip_net
+    blocks = t_tr + t_ct + t_pl
+    # master + FMI: the co-simulation loop less the blocks' own time (the in-process loop's
+    # port copies and input recording are not the master's work: printed apart)
+    fmi = loop - blocks
     print(f"  co-simulation: wall {wall:.2f} s (loop {loop:.2f} s, outside the loop {wall - loop:.2f} s), "
           f"CPU {cpu:.2f} s -> sim/wall {args.stop / wall:.2f} (loop {args.stop / loop:.2f})")
     print(f"  in-process:    wall {ip_net:.2f} s -> sim/wall {args.stop / ip_net:.2f}; "
-          f"co-simulation loop / in-process {loop / ip_net:.2f}")
+          f"co-simulation loop / in-process {loop / ip_net:.2f} (in-process port copies and input "
+          f"recording {(ip_net - blocks) * us:.1f} us per step)")
     print(f"  per step: controller {t_ct * us:.1f} us, plant {t_pl * us:.1f} us, trajectory {t_tr * us:.1f} us, "
           f"master + FMI {fmi * us:.1f} us (co-simulation loop {loop * us:.1f} us); the clock reads around "
           f"each block ({bw * 1e6:.1f} us wall, {bc * 1e6:.1f} us CPU) subtracted")
