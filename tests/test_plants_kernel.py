@@ -1,5 +1,6 @@
 """The reduced plant's compiled step (plant_models.kernel) against its Python loop: the
-same IEEE operations in the same order, so every output and state bit for bit."""
+same IEEE operations in the same order, so every output and state bit for bit (the
+end-effector pose too: the kernel composes the tree's frames as Exudyn's sensors do)."""
 from __future__ import annotations
 
 import numpy as np
@@ -16,6 +17,8 @@ CASES = [
     (JR2Plant, {"actuator_mode": "velocity"}),
     (JR2Plant, {"actuator_mode": "torque", "substeps": 3}),
     (JR23RPlant, {"actuator_mode": "velocity", "noise_sigma": 0.01, "noise_seed": 4}),
+    # S2's condition: torque mode, noise (its own sigma on xi)
+    (JR23RPlant, {"actuator_mode": "torque", "noise_sigma": 0.002, "noise_sigma_xi": 0.01, "noise_seed": 2}),
     (PrototypePlant, {"actuator_mode": "velocity", "max_internal_step": 4e-4, "friction_factor": 3.0}),
 ]
 
@@ -55,7 +58,7 @@ def test_kernel_equals_python_loop(cls, kw, monkeypatch):
     fast = _run(cls, kw)
     b = cls(**kw)
     b.initialize(0.0)
-    assert b._k is not None  # the compiled path ran above
+    assert b._k is not None and b._fk is not None  # the compiled path (and its FK) ran above
     monkeypatch.setattr(kernel, "_LIB", False)
     ref_block = cls(**kw)
     ref_block.initialize(0.0)
@@ -63,6 +66,36 @@ def test_kernel_equals_python_loop(cls, kw, monkeypatch):
     ref = _run(cls, kw)
     assert np.isfinite(ref).all()
     assert np.array_equal(fast, ref), float(np.abs(fast - ref).max())
+
+
+def test_kernel_noise_batches(monkeypatch):
+    """The kernel draws the sensor noise NOISE_BATCH steps at a time: small batches (many
+    batch ends, state save/restore in the middle of one) give the Python loop's stream."""
+    from plant_models.mobile_manipulator import MobileManipulatorPlant
+
+    kw = {"actuator_mode": "torque", "noise_sigma": 0.002, "noise_sigma_xi": 0.01, "noise_seed": 5}
+    monkeypatch.setattr(MobileManipulatorPlant, "NOISE_BATCH", 7)
+    fast = _run(JR23RPlant, kw, steps=320)
+    monkeypatch.setattr(kernel, "_LIB", False)
+    assert np.array_equal(fast, _run(JR23RPlant, kw, steps=320))
+
+
+def test_kernel_pose_equals_exudyn_sensors():
+    """mm_fk against Exudyn's end-effector sensors (TreeModel.tip_pose_rpy) bit for bit, on
+    random configurations with exact zeros and tiny angles (signed zeros, atan2 branches)."""
+    rng = np.random.default_rng(3)
+    for cls in (JR2Plant, JR23RPlant, PrototypePlant):
+        b = cls()
+        b.initialize(0.0)
+        assert b._fk is not None
+        m, out, ref = b.model, np.zeros(6), np.zeros(6)
+        for _ in range(300):
+            q = rng.uniform(-4.0, 4.0, m.nq) * rng.choice([0.0, 1e-9, 1.0], m.nq)
+            m.set_state(q, np.zeros(m.nq))
+            m.tip_pose_rpy(ref)
+            b._k.mm_fk(b._fk.ctypes.data, q.ctypes.data, out.ctypes.data)
+            assert np.array_equal(out, ref) and np.array_equal(np.signbit(out), np.signbit(ref)), \
+                (cls.__name__, q.tolist(), (out - ref).tolist())
 
 
 def test_kernel_off_with_actuator_model():
