@@ -9,8 +9,8 @@ preallocated buffers (ctypes, pointers taken once).
 
 The C code performs the same IEEE double operations in the same order as the Python loop
 (``-ffp-contract=off``: no fused multiply-add), so both paths give bit-identical results
-(tests/test_plants_kernel.py). It is compiled once with gcc into the user cache
-(``$MM_COSIM_CACHE`` or ``~/.cache/mm-cosim``, ``plant/``); without gcc, or with
+(tests/test_plants_kernel.py). It is compiled once (:mod:`mm_cosim.native_build`) into the user cache
+(``plant/``); without a C compiler, or with
 ``MM_COSIM_PLANT_KERNEL=0``, the plant uses its Python loop.
 
 Layout of the parameter/state vector ``S`` (m = 4 + n actuator coordinates, n arm joints)
@@ -26,11 +26,10 @@ draw per step).
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
-import shutil
-import subprocess
-from pathlib import Path
+
+from mm_cosim import native_build
+from mm_cosim.errors import BuildError
 
 C_SOURCE = r"""
 #include <float.h>
@@ -257,40 +256,19 @@ VECTORS = ("cmd", "kp", "kidt", "tmax", "Md", "fc", "fb", "vmax")
 _LIB = None
 
 
-def _cache_dir() -> Path:
-    base = os.environ.get("MM_COSIM_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mm-cosim")
-    return Path(base) / "plant"
-
-
 def library():
     """The compiled kernel (a ctypes CDLL with argument types set), or None when it cannot
-    be built here or ``MM_COSIM_PLANT_KERNEL=0``."""
+    be built here (no C compiler) or ``MM_COSIM_PLANT_KERNEL=0``."""
     global _LIB
     if _LIB is not None:
         return _LIB or None
-    if os.environ.get("MM_COSIM_PLANT_KERNEL", "1") == "0" or shutil.which("gcc") is None:
+    if os.environ.get("MM_COSIM_PLANT_KERNEL", "1") == "0":
         _LIB = False
         return None
-    flags = ["-O2", "-fno-fast-math", "-ffp-contract=off", "-shared", "-fPIC"]
-    key = hashlib.sha256((C_SOURCE + " ".join(flags)).encode()).hexdigest()[:16]
-    d = _cache_dir()
-    so = d / f"mm_plant_{key}.so"
     try:
-        if not so.is_file():
-            d.mkdir(parents=True, exist_ok=True)
-            src = d / f".mm_plant_{key}.{os.getpid()}.c"
-            tmp = d / f".mm_plant_{key}.{os.getpid()}.so"
-            src.write_text(C_SOURCE)
-            try:
-                subprocess.run(["gcc", *flags, "-o", str(tmp), str(src), "-lm"], check=True,
-                               capture_output=True, timeout=120)
-                os.replace(tmp, so)
-            finally:
-                src.unlink(missing_ok=True)
-                tmp.unlink(missing_ok=True)
-        lib = ctypes.CDLL(str(so))
-    except (OSError, subprocess.SubprocessError):
-        _LIB = False
+        lib = native_build.load(C_SOURCE, "mm_plant", subdir="plant")
+    except BuildError:
+        _LIB = False  # the plant's Python loop serves
         return None
     vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
     lib.mm_commands.argtypes = (vp, vp, vp)
