@@ -1,8 +1,9 @@
 """The rolling-disc plant's solver settings (plant_models/hifi.py): one Newton Jacobian
 serves many steps (Exudyn's SolveSteps would compute one per communication step) without
 changing the solution beyond the Newton tolerance; the faster defaults (newton_tolerance
-1e-5, contact_iterations 1) agree with the strict settings in steady motion; bad values
-are refused by name. Speed itself is measured by bench/bench_plants.py, not here."""
+1e-2, contact_iterations 1) agree with the strict settings in steady motion, and their
+Newton error is small against the 1 ms step's own error; bad values are refused by name.
+Speed itself is measured by bench/bench_plants.py, not here."""
 from __future__ import annotations
 
 
@@ -35,24 +36,50 @@ def _run(**params):
 
 
 @pytest.fixture(scope="module")
-def fresh():
-    return _run(jacobian_steps=1)
+def defaults():
+    return _run()
 
 
-def test_kept_jacobian_gives_the_solution_of_fresh_jacobians(fresh):
-    bf, yf = fresh
-    bk, yk = _run()  # default: one Jacobian for up to 50 steps
+@pytest.fixture(scope="module")
+def converged():
+    """Newton converged to 1e-8 with a fresh Jacobian at every step (contact iterations: default)."""
+    return _run(jacobian_steps=1, newton_tolerance=1e-8)
+
+
+def test_kept_jacobian_gives_the_solution_of_fresh_jacobians():
+    bf, yf = _run(jacobian_steps=1, newton_tolerance=1e-5)
+    bk, yk = _run(newton_tolerance=1e-5)  # one Jacobian for up to 100 steps (default)
     jf = bf.model.solver.it.newtonJacobiCount
     jk = bk.model.solver.it.newtonJacobiCount
     assert bk.model.jacobian_reuse and not bf.model.jacobian_reuse
     assert jf >= STEPS  # a new Jacobian at every SolveSteps call (Exudyn's default)
-    assert jk <= STEPS // 10, jk  # every 50 steps + the payload change + poor convergence
+    assert jk <= STEPS // 10, jk  # every 100 steps + the payload change + poor convergence
     # same equations, same tolerance: the solutions differ by the Newton tolerance only
     assert np.abs(yk - yf).max() < 1e-4, np.abs(yk - yf).max()
 
 
-def test_fast_defaults_agree_with_strict_settings_in_steady_motion(fresh):
-    _, y = fresh  # defaults for tolerance and contact iterations
+def test_default_newton_error_is_small_against_the_step_error(defaults, converged):
+    """newton_tolerance 1e-2 (relative to the predictor's residual, ~30 N here) with the
+    kept Jacobian: mostly one Newton iteration per step. Its difference to the converged
+    solution is measured against the 1 ms step's own error (converged vs h = 0.25 ms, strict)."""
+    b, y = defaults
+    _, yc = converged
+    _, yr = _run(jacobian_steps=1, newton_tolerance=1e-8, contact_iterations=5, max_internal_step=0.25e-3)
+
+    def rms(a):
+        return float(np.sqrt(np.mean(a ** 2)))
+
+    it = b.model.solver.it
+    assert it.newtonStepsCount < 1.3 * STEPS, it.newtonStepsCount / STEPS  # measured 1.18 per step
+    # measured: twist 2.9e-5 vs 3.0e-3 m/s, wheel speeds 3.5e-4 vs 8.2e-2 rad/s (RMS), pose 4e-6 m
+    for cols in (slice(9, 12), slice(18, 22)):  # twist u, v, r; wheel speeds
+        err, step_err = rms(y[:, cols] - yc[:, cols]), rms(yc[:, cols] - yr[:, cols])
+        assert err < 0.05 * step_err, (cols, err, step_err)
+    assert np.abs(y[:, :3] - yc[:, :3]).max() < 1e-4
+
+
+def test_fast_defaults_agree_with_strict_settings_in_steady_motion(defaults):
+    _, y = defaults  # defaults for Jacobian reuse, tolerance and contact iterations
     _, ys = _run(jacobian_steps=1, newton_tolerance=1e-8, contact_iterations=5)
     # steady parts of both motions: body twist within 1 % of its size, pose within 1 mm
     for win in (slice(100, 150), slice(330, 400)):
