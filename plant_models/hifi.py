@@ -43,7 +43,7 @@ HIFI_PARAMS = (
     Param("roller_friction", 0.8, "1", "dry friction coefficient along the roller axis (traction)"),
     Param("roller_free_friction", 0.0, "1", "dry friction across the roller axis (free rolling direction)"),
     Param("friction_zone", 0.01, "m/s", "slip velocity of full dry friction (regularisation)"),
-    Param("jacobian_steps", 100, description="internal steps one Newton Jacobian serves at most (1: a new one "
+    Param("jacobian_steps", 200, description="internal steps one Newton Jacobian serves at most (1: a new one "
           "every step, Exudyn's SolveSteps default; earlier when Newton converges poorly, the payload changes "
           "or a state is restored)"),
     Param("newton_tolerance", 1e-2, "1", "Newton tolerance of the implicit step, relative to the residual of "
@@ -56,7 +56,7 @@ class HifiTreeModel(TreeModel):
     """Floating-base tree with four rolling-disc wheels (see module docstring)."""
 
     def __init__(self, spec: MobileManipulatorSpec, *, contact_stiffness=2e5, contact_damping=4e3,
-                 roller_friction=0.8, roller_free_friction=0.0, friction_zone=0.01, jacobian_steps=100,
+                 roller_friction=0.8, roller_free_friction=0.0, friction_zone=0.01, jacobian_steps=200,
                  newton_tolerance=1e-2, contact_iterations=1, **kw):
         kw.pop("wheel_spin_inertia", None)  # the wheels are bodies here
         super().__init__(spec, **kw)

@@ -48,12 +48,12 @@ def converged():
 
 def test_kept_jacobian_gives_the_solution_of_fresh_jacobians():
     bf, yf = _run(jacobian_steps=1, newton_tolerance=1e-5)
-    bk, yk = _run(newton_tolerance=1e-5)  # one Jacobian for up to 100 steps (default)
+    bk, yk = _run(newton_tolerance=1e-5)  # one Jacobian for up to 200 steps (default)
     jf = bf.model.solver.it.newtonJacobiCount
     jk = bk.model.solver.it.newtonJacobiCount
     assert bk.model.jacobian_reuse and not bf.model.jacobian_reuse
     assert jf >= STEPS  # a new Jacobian at every SolveSteps call (Exudyn's default)
-    assert jk <= STEPS // 10, jk  # every 100 steps + the payload change + poor convergence
+    assert jk <= STEPS // 10, jk  # every 200 steps + the payload change + poor convergence
     # same equations, same tolerance: the solutions differ by the Newton tolerance only
     assert np.abs(yk - yf).max() < 1e-4, np.abs(yk - yf).max()
 
@@ -71,7 +71,7 @@ def test_default_newton_error_is_small_against_the_step_error(defaults, converge
 
     it = b.model.solver.it
     assert it.newtonStepsCount < 1.3 * STEPS, it.newtonStepsCount / STEPS  # measured 1.18 per step
-    # measured: twist 2.9e-5 vs 3.0e-3 m/s, wheel speeds 3.5e-4 vs 8.2e-2 rad/s (RMS), pose 4e-6 m
+    # measured: twist 3.1e-5 vs 3.0e-3 m/s, wheel speeds 3.5e-4 vs 8.2e-2 rad/s (RMS), pose 4e-6 m
     for cols in (slice(9, 12), slice(18, 22)):  # twist u, v, r; wheel speeds
         err, step_err = rms(y[:, cols] - yc[:, cols]), rms(yc[:, cols] - yr[:, cols])
         assert err < 0.05 * step_err, (cols, err, step_err)
