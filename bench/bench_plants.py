@@ -13,7 +13,9 @@ reduced plant is also measured on its Python loop (the plant without its compile
 (median wall time per step with the trajectory and controller stepped in between, against
 the same commands replayed to the plant alone).
 Targets (issue 13 / 16): JR2 reduced <= 30 us per step in-process (>= 33x real time);
-rolling-disc JR2 (hifi) >= 5x real time. The load average is printed with the numbers.
+rolling-disc JR2 (hifi) >= 5x real time. The hifi plant is also measured against its solver
+settings before issue 16 (``HIFI_BEFORE``), interleaved in the same run, with its Newton
+iterations and Jacobians per step. The load average is printed with the numbers.
 Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
 FMPy), best of three, so other processes on the 2 shared cores disturb them less than wall
 clock would; they still depend on the machine: compare the ratios of one run.
@@ -78,6 +80,39 @@ def bench_block(cls, steps: int, python_loop: bool = False) -> tuple[float, floa
             m.step(H)
         bare = (time.process_time() - t0) / steps
     return best, bare
+
+
+# issue 16 before: Newton to 1e-5 of the predictor residual, one Jacobian per <= 50 steps
+HIFI_BEFORE = {"newton_tolerance": 1e-5, "jacobian_steps": 50}
+
+
+def bench_hifi_settings(cls, steps: int) -> dict[str, tuple[float, float, float]]:
+    """The hifi plant with its defaults and with HIFI_BEFORE, interleaved in one run (best
+    of three each, same commands as bench_block): CPU time per step (s), Newton iterations
+    and Jacobians per timed step."""
+    blocks = {}
+    for name, params in (("defaults", {}), ("before", HIFI_BEFORE)):
+        b = cls(actuator_mode="velocity", **params)
+        b.initialize(0.0)
+        w, j = commands(b)
+        b.u["wheel_cmd"][:] = w
+        b.u["joint_cmd"][:] = j
+        for k in range(50):
+            b.do_step(k * H, H)
+        blocks[name] = b
+    best = dict.fromkeys(blocks, float("inf"))
+    counts = {name: [0, 0] for name in blocks}
+    for rep in range(3):
+        for name, b in blocks.items():
+            it = b.model.solver.it
+            n0, j0 = it.newtonStepsCount, it.newtonJacobiCount
+            t0 = time.process_time()
+            for k in range(steps):
+                b.do_step((50 + rep * steps + k) * H, H)
+            best[name] = min(best[name], (time.process_time() - t0) / steps)
+            counts[name][0] += it.newtonStepsCount - n0
+            counts[name][1] += it.newtonJacobiCount - j0
+    return {name: (best[name], counts[name][0] / (3 * steps), counts[name][1] / (3 * steps)) for name in blocks}
 
 
 def in_context(steps: int, reps: int = 3) -> tuple[float, float]:
@@ -206,6 +241,13 @@ def main(argv=None) -> int:
           f">= 33x): {'met' if c <= 30e-6 else 'NOT met'}")
     ch = out["jr2_plant_hifi"][0]
     print(f"JR2 hifi in-process: {H / ch:.1f}x real time (target >= 5x): {'met' if H / ch >= 5 else 'NOT met'}")
+    hs = bench_hifi_settings(getattr(import_module("plant_models.jr2_hifi"), "JR2HifiPlant"), a.hifi_steps)
+    for name, (c_h, nit, jac) in hs.items():
+        label = "defaults" if name == "defaults" else f"before issue 16 ({HIFI_BEFORE})"
+        print(f"  hifi, {label}: {c_h * 1e6:.1f} us per step, {H / c_h:.1f}x real time, {nit:.2f} Newton "
+              f"iterations and {jac:.3f} Jacobians per step")
+    print(f"  hifi defaults / before, same run: {hs['defaults'][0] / hs['before'][0]:.2f} of the CPU time; "
+          f"load average {os.getloadavg()[0]:.1f}")
     if out["jr2_plant"][2]:
         print(f"FMI + master overhead on JR2: {out['jr2_plant'][2] / c:.2f}x the in-process cost")
     if not a.skip_context:
