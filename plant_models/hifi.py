@@ -12,13 +12,14 @@ by the roller angle (``dryFrictionAngle = -gamma_i``, the convention of
 this is Exudyn's mecanum-wheel model, with wheel slip, load transfer and pitch/roll.
 
 Integration: implicit generalized-alpha (the contacts are stiff), fixed step ``<=
-max_internal_step``, modified Newton with relative tolerance ``newton_tolerance``, the
-contact/friction states updated ``contact_iterations`` times per step. One Newton Jacobian serves up to
-``jacobian_steps`` steps (Exudyn would recompute it at every ``SolveSteps`` call, i.e.
-every step): ~0.2 ms of CPU
-per 1 ms step for JR2 instead of ~1.2 ms (bench/bench_plants.py, docs/plants.md). The
-reuse is a Python pre-step user function; it runs in every host and thread (the FMU
-runtime takes the GIL per call), so results do not depend on who steps the plant.
+max_internal_step``, modified Newton with tolerance ``newton_tolerance`` relative to the
+step predictor's residual (1e-2: ~1 iteration per step, its error ~1 % of the 1 ms step's
+own), the contact/friction states updated ``contact_iterations`` times per step. One Newton
+Jacobian serves up to ``jacobian_steps`` steps (Exudyn would recompute it at every
+``SolveSteps`` call, i.e. every step): ~0.18 ms of CPU per 1 ms step for JR2 (issue 16;
+~1.2 ms with a Jacobian per step; bench/bench_plants.py, docs/plants.md). The reuse is a
+Python pre-step user function; it runs in every host and thread (the FMU runtime takes
+the GIL per call), so results do not depend on who steps the plant.
 
 Outputs follow the reduced plant's port scheme, with ``eta = [x, y, yaw, q_arm]``,
 ``xi = [u, v, r, qd_arm]`` (u, v: chassis-origin velocity in the yaw-rotated frame,
