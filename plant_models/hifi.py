@@ -12,13 +12,14 @@ by the roller angle (``dryFrictionAngle = -gamma_i``, the convention of
 this is Exudyn's mecanum-wheel model, with wheel slip, load transfer and pitch/roll.
 
 Integration: implicit generalized-alpha (the contacts are stiff), fixed step ``<=
-max_internal_step``, modified Newton with relative tolerance ``newton_tolerance``, the
-contact/friction states updated ``contact_iterations`` times per step. One Newton Jacobian serves up to
-``jacobian_steps`` steps (Exudyn would recompute it at every ``SolveSteps`` call, i.e.
-every step): ~0.2 ms of CPU
-per 1 ms step for JR2 instead of ~1.2 ms (bench/bench_plants.py, docs/plants.md). The
-reuse is a Python pre-step user function; it runs in every host and thread (the FMU
-runtime takes the GIL per call), so results do not depend on who steps the plant.
+max_internal_step``, modified Newton with tolerance ``newton_tolerance`` relative to the
+step predictor's residual (1e-2: ~1 iteration per step, its error ~1 % of the 1 ms step's
+own), the contact/friction states updated ``contact_iterations`` times per step. One Newton
+Jacobian serves up to ``jacobian_steps`` steps (Exudyn would recompute it at every
+``SolveSteps`` call, i.e. every step): ~0.18 ms of CPU per 1 ms step for JR2 (issue 16;
+~1.2 ms with a Jacobian per step; bench/bench_plants.py, docs/plants.md). The reuse is a
+Python pre-step user function; it runs in every host and thread (the FMU runtime takes
+the GIL per call), so results do not depend on who steps the plant.
 
 Outputs follow the reduced plant's port scheme, with ``eta = [x, y, yaw, q_arm]``,
 ``xi = [u, v, r, qd_arm]`` (u, v: chassis-origin velocity in the yaw-rotated frame,
@@ -43,10 +44,11 @@ HIFI_PARAMS = (
     Param("roller_friction", 0.8, "1", "dry friction coefficient along the roller axis (traction)"),
     Param("roller_free_friction", 0.0, "1", "dry friction across the roller axis (free rolling direction)"),
     Param("friction_zone", 0.01, "m/s", "slip velocity of full dry friction (regularisation)"),
-    Param("jacobian_steps", 50, description="internal steps one Newton Jacobian serves at most (1: a new one "
+    Param("jacobian_steps", 200, description="internal steps one Newton Jacobian serves at most (1: a new one "
           "every step, Exudyn's SolveSteps default; earlier when Newton converges poorly, the payload changes "
           "or a state is restored)"),
-    Param("newton_tolerance", 1e-5, "1", "relative Newton tolerance of the implicit step"),
+    Param("newton_tolerance", 1e-2, "1", "Newton tolerance of the implicit step, relative to the residual of "
+          "the step's predictor"),
     Param("contact_iterations", 1, description="discontinuous (contact/friction state) iterations per step"),
 )
 
@@ -55,8 +57,8 @@ class HifiTreeModel(TreeModel):
     """Floating-base tree with four rolling-disc wheels (see module docstring)."""
 
     def __init__(self, spec: MobileManipulatorSpec, *, contact_stiffness=2e5, contact_damping=4e3,
-                 roller_friction=0.8, roller_free_friction=0.0, friction_zone=0.01, jacobian_steps=50,
-                 newton_tolerance=1e-5, contact_iterations=1, **kw):
+                 roller_friction=0.8, roller_free_friction=0.0, friction_zone=0.01, jacobian_steps=200,
+                 newton_tolerance=1e-2, contact_iterations=1, **kw):
         kw.pop("wheel_spin_inertia", None)  # the wheels are bodies here
         super().__init__(spec, **kw)
         self.jacobian_steps = int(jacobian_steps)
