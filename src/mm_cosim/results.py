@@ -82,10 +82,23 @@ def write_json(path: Path, data: dict) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def float64_array(values):
+    """A pyarrow float64 array over the bytes of ``values`` (NaN stays a value, no nulls),
+    the same array as ``pa.array(np.asarray(values, dtype=float))``. Built from the buffer
+    because ``pa.array`` imports pandas (~0.5 s) when it is installed, in every process that
+    writes results (each sweep worker included), although nothing here uses pandas."""
+    import pyarrow as pa
+
+    a = np.ascontiguousarray(values, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"a column must be 1-D, got shape {a.shape}")
+    return pa.Array.from_buffers(pa.float64(), len(a), [None, pa.py_buffer(a)])
+
+
 def _table(columns: dict[str, np.ndarray], units: dict[str, str] | None, run_id: str | None = None):
     import pyarrow as pa
 
-    table = pa.table({k: pa.array(np.asarray(v, dtype=float)) for k, v in columns.items()})
+    table = pa.table({k: float64_array(v) for k, v in columns.items()})
     meta = {b"mm_cosim.units": json.dumps(units or {}).encode()}
     if run_id:
         meta[b"mm_cosim.run_id"] = run_id.encode()

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -16,15 +17,40 @@ FIXED = ("index", "run_id")
 TRAILING = ("status", "error", "wall_time_s", "out_dir")
 
 
+def _validity(values: list):
+    """Arrow validity bitmap (None -> null) or None when every value is present."""
+    if all(v is not None for v in values):
+        return None
+    bits = np.packbits(np.array([v is not None for v in values], dtype=bool), bitorder="little")
+    return pa.py_buffer(bits)
+
+
+def _array(values: list, typ: pa.DataType) -> pa.Array:
+    """``pa.array(values, type=typ)`` for bool, int64, float64 and string, built from buffers:
+    ``pa.array`` imports pandas (~0.5 s of the sweep's serial part) when it is installed."""
+    n, valid = len(values), _validity(values)
+    if typ == pa.string():
+        data = [b"" if v is None else v.encode("utf-8") for v in values]
+        offsets = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum([len(b) for b in data], out=offsets[1:])
+        return pa.Array.from_buffers(typ, n, [valid, pa.py_buffer(offsets), pa.py_buffer(b"".join(data))])
+    if typ == pa.bool_():
+        bits = np.packbits(np.array([bool(v) for v in values], dtype=bool), bitorder="little")
+        return pa.Array.from_buffers(typ, n, [valid, pa.py_buffer(bits)])
+    dtype = np.int64 if typ == pa.int64() else np.float64
+    vals = np.array([0 if v is None else v for v in values], dtype=dtype)
+    return pa.Array.from_buffers(typ, n, [valid, pa.py_buffer(vals)])
+
+
 def _column(values: list) -> pa.Array:
     present = [v for v in values if v is not None]
     if present and all(isinstance(v, bool) for v in present):
-        return pa.array(values, type=pa.bool_())
+        return _array(values, pa.bool_())
     if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
-        return pa.array(values, type=pa.int64())
+        return _array(values, pa.int64())
     if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
-        return pa.array([math.nan if v is None else float(v) for v in values], type=pa.float64())
-    return pa.array([None if v is None else str(v) for v in values], type=pa.string())
+        return _array([math.nan if v is None else float(v) for v in values], pa.float64())
+    return _array([None if v is None else str(v) for v in values], pa.string())
 
 
 def column_order(rows: list[dict]) -> list[str]:
@@ -43,8 +69,8 @@ def write_table(rows: list[dict], path: Path) -> Path:
     data = {}
     for c in cols:
         vals = [r.get(c) for r in rows]
-        data[c] = pa.array(vals, type=pa.float64()) if c == "wall_time_s" else (
-            pa.array([math.nan if v is None else float(v) for v in vals], type=pa.float64())
+        data[c] = _array(vals, pa.float64()) if c == "wall_time_s" else (
+            _array([math.nan if v is None else float(v) for v in vals], pa.float64())
             if c.startswith("metric:") else _column(vals))
     tmp = Path(path).with_suffix(".tmp")
     pq.write_table(pa.table(data), tmp)
