@@ -95,6 +95,30 @@ def prebuild(ssp: Path) -> list[str]:
     return built
 
 
+def _share_fmus(executor, spec: SweepSpec, todo: list[dict]) -> None:
+    """Find the system's FMU files once, here, and hand them to the workers in each task
+    (``task["fmus"]``, see :func:`mm_cosim.sweep.runner.fmu_units`) instead of every worker
+    loading the system first. Only for workers on this machine (pool, Dask LocalCluster):
+    a remote worker resolves its own paths. An SSP archive is left to the workers (its FMUs
+    live in a folder this process extracted). A system that does not load is left to the
+    runs, which report it."""
+    from .runner import DEFAULT_RUNNER, fmu_units
+
+    local = executor.kind == "pool" or getattr(executor, "address", None) == "local"
+    ssp = Path(spec.ssp)
+    if not local or not (ssp.is_dir() or ssp.suffix == ".ssd"):
+        return
+    tasks = [t for t in todo if t.get("reuse", True) and (t.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER]
+    if not tasks:
+        return
+    try:
+        fmus = fmu_units(str(ssp), spec.stop_time, spec.step)
+    except Exception:  # noqa: BLE001 - each run reports the problem with its location
+        return
+    for t in tasks:
+        t["fmus"] = fmus
+
+
 def _versions() -> dict:
     import numpy
 
@@ -190,6 +214,7 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 
     try:
         if todo:
             prebuild(spec.ssp)
+            _share_fmus(executor, spec, todo)
         _execute(executor, todo, done, progress, len(tasks))
         status = "complete"
     finally:

@@ -138,6 +138,19 @@ class PoolExecutor:
         self.close()
 
 
+#: Dask settings of the LocalCluster we start (a remote cluster keeps its own): a run holds
+#: the GIL in the worker's task thread for its whole length, so the worker's periodic
+#: Python work competes with it for the core and the GIL. The statistical profiler samples
+#: the task thread's stack every 10 ms, the event-loop tick runs every 20 ms and the memory
+#: monitor every 100 ms (worker and nanny); none of it is needed for a few long tasks.
+LOCAL_DASK_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+}
+
+
 class DaskExecutor:
     kind = "dask"
 
@@ -154,9 +167,12 @@ class DaskExecutor:
             # one single-threaded process per slot: FMUs and Exudyn are not thread-safe.
             # Everything listens on 127.0.0.1; the scheduler's HTTP server on a free port
             # (None would still try 8787 and warn when another cluster holds it).
-            self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                         host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                         silence_logs=40)
+            import dask
+
+            with dask.config.set(LOCAL_DASK_CONFIG):  # copied by each nanny for its worker
+                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                             silence_logs=40)
             self._client = Client(self._cluster)
             from distributed import fire_and_forget
 

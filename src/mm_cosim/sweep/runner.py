@@ -18,7 +18,8 @@ object), then the master sets the run's start values as for a fresh instance. Th
 run starts from a fresh load. A reset that fails falls back to a fresh instance too.
 Results are bit-identical to fresh runs (tests/test_sweep_reuse.py). The run's
 manifest.json still names each unit's FMU file, with ``"reused"`` = how many runs this
-instance served before.
+instance served before. Every run's manifest also gets ``sweep_worker`` (the worker's pid,
+the run's CPU time and the worker's CPU time so far, s).
 """
 from __future__ import annotations
 
@@ -151,19 +152,33 @@ def _fmu_key(path: Path) -> tuple[str, int, int]:
     return (str(path), st.st_size, st.st_mtime_ns)
 
 
-def kept_units(ssp: str, stop_time=None, step=None) -> dict[str, ReusedFMU]:
-    """The :class:`ReusedFMU` of every FMU component of ``ssp`` in this worker, made on the
-    first call (the system is loaded once with :func:`mm_cosim.cosim.load` to find them).
-    An FMU file that changed since gets a fresh instance."""
+def fmu_units(ssp: str, stop_time=None, step=None) -> dict[str, str]:
+    """Component path -> FMU file of every FMU component of ``ssp`` (the system is loaded
+    with :func:`mm_cosim.cosim.load`, which builds missing project FMUs; nothing is
+    extracted). The sweep's parent calls it once and passes the result in each task
+    (``task["fmus"]``), so workers do not each load the system (~0.2 s) to find them."""
     from ..cosim import load
     from ..cosim.fmu_unit import FMUParticipant
 
+    ex = load(ssp, stop_time=stop_time, step=step)
+    try:
+        return {u.name: str(u.fmu_path) for u in ex.units
+                if isinstance(u.participant, FMUParticipant) and u.fmu_path is not None}
+    finally:
+        close = getattr(ex, "close", None)
+        if close is not None:
+            close()
+
+
+def kept_units(ssp: str, stop_time=None, step=None, fmus: dict[str, str] | None = None) -> dict[str, ReusedFMU]:
+    """The :class:`ReusedFMU` of every FMU component of ``ssp`` in this worker, made on the
+    first call (``fmus`` as from :func:`fmu_units`, found with it when not given).
+    An FMU file that changed since gets a fresh instance."""
     key = str(Path(ssp).resolve())
     comps = _SYSTEMS.get(key)
     if comps is None:
-        ex = load(ssp, stop_time=stop_time, step=step)
-        comps = {u.name: _fmu_key(Path(u.fmu_path)) for u in ex.units
-                 if isinstance(u.participant, FMUParticipant) and u.fmu_path is not None}
+        found = fmus if fmus is not None else fmu_units(ssp, stop_time, step)
+        comps = {name: _fmu_key(Path(f)) for name, f in found.items()}
         _SYSTEMS[key] = comps
     out = {}
     for name, fk in comps.items():
@@ -194,9 +209,11 @@ def release(ssp: str | None = None) -> None:
 atexit.register(release)
 
 
-def _note_reuse(out_dir: Path, units: dict[str, ReusedFMU]) -> None:
+def _note_worker(out_dir: Path, units: dict[str, ReusedFMU], worker: dict) -> None:
     """Name the FMU files and the reuse count in the run's manifest.json (the master only
-    knows the replacement participants)."""
+    knows the replacement participants) and add ``sweep_worker``: this worker's pid, the
+    run's CPU time and the worker's CPU time so far (s, ``time.process_time``; what the
+    benchmark splits into per-worker start-up and per-run cost)."""
     f = out_dir / "manifest.json"
     try:
         man = json.loads(f.read_text(encoding="utf-8"))
@@ -205,6 +222,7 @@ def _note_reuse(out_dir: Path, units: dict[str, ReusedFMU]) -> None:
     for name, u in units.items():
         man.setdefault("units", {})[name] = {"fmu": str(u.fmu_path), "participant": type(u.inner).__name__,
                                              "reused": u.runs - 1}
+    man["sweep_worker"] = worker
     tmp = f.with_suffix(".tmp")
     tmp.write_text(json.dumps(man, indent=1, default=str), encoding="utf-8")
     os.replace(tmp, f)
@@ -261,8 +279,13 @@ def run_one(task: dict) -> dict:
     row: dict[str, Any] = {"run_id": task["run_id"], "index": task["index"],
                            "out_dir": task["rel_dir"], "status": "error", "error": ""}
     row.update({f"param:{k}": _jsonable(v) for k, v in task["point"].items()})
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     units: dict[str, ReusedFMU] = {}
+
+    def note() -> None:
+        c = time.process_time()
+        _note_worker(out_dir, units, {"pid": os.getpid(), "run_cpu_s": c - c0, "process_cpu_s": c})
+
     try:
         runner = resolve(task.get("runner") or DEFAULT_RUNNER)
         kw = {"stop_time": task["stop_time"], "step": task["step"], "ssv": task["ssv"],
@@ -270,18 +293,18 @@ def run_one(task: dict) -> dict:
         if task.get("algorithm") and task["algorithm"] != "jacobi":
             kw["algorithm"] = task["algorithm"]
         if task.get("reuse", True) and (task.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER:
-            units = kept_units(task["ssp"], task["stop_time"], task["step"])
+            units = kept_units(task["ssp"], task["stop_time"], task["step"], task.get("fmus"))
             kw["replace"] = units
         try:
             res = runner(task["ssp"], **kw)
         except BaseException:
+            note()
             if units:
-                _note_reuse(out_dir, units)
                 release(task["ssp"])  # the next run loads afresh
             raise
         row["status"] = str(getattr(res, "status", "complete"))
+        note()
         if units:
-            _note_reuse(out_dir, units)
             if row["status"] != "complete" or (getattr(res, "manifest", None) or {}).get("shutdown_problems"):
                 release(task["ssp"])
         metrics = getattr(res, "metrics", None) or {}
