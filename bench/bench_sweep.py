@@ -80,22 +80,24 @@ def run_case(spec, out: Path, workers: int, scheduler: str | None, barrier: bool
     t3 = time.perf_counter()
     cpu_w, cpu_p = cpu_children() - c0, time.process_time() - p0
     tab = read_table(res.out_dir)
-    over, run_cpu, first, pids = [], [], {}, set()
+    over, run_cpu, other, first, pids = [], [], [], {}, set()
     for rel, wall in zip(tab["out_dir"], tab["wall_time_s"]):
         man = json.loads((res.out_dir / rel / "manifest.json").read_text(encoding="utf-8"))
         w = man.get("sweep_worker") or {}
         o = wall - man["loop_time_s"]
         over.append(o)
         run_cpu.append(w.get("run_cpu_s", float("nan")))
+        other.append(w.get("run_cpu_s", float("nan")) - w.get("run_thread_cpu_s", float("nan")))
         pid = w.get("pid")
         pids.add(pid)
-        if pid not in first or w["process_cpu_s"] < first[pid][0]:
-            first[pid] = (w["process_cpu_s"], o)
+        key = w.get("process_cpu_s", len(over))  # (code without sweep_worker: one "worker")
+        if pid not in first or key < first[pid][0]:
+            first[pid] = (key, o)
     n_w = max(len(pids), 1)
     return {"total": t3 - t0, "import": t_import, "up": t1 - t0, "sweep": t2 - t1, "close": t3 - t2,
             "counts": res.counts, "sum_runs": float(sum(tab["wall_time_s"])),
             "over_median": float(np.median(over)), "over_first": float(np.median([v[1] for v in first.values()])),
-            "run_cpu": float(np.median(run_cpu)), "sum_run_cpu": float(np.nansum(run_cpu)),
+            "run_cpu": float(np.median(run_cpu)), "other_cpu": float(np.median(other)), "sum_run_cpu": float(np.nansum(run_cpu)),
             "cpu_w": cpu_w, "cpu_p": cpu_p, "fixed_cpu": (cpu_w - float(np.nansum(run_cpu))) / n_w,
             "n_workers_seen": len(pids), "table": tab, "load": os.getloadavg()[0]}
 
@@ -141,7 +143,7 @@ def main() -> int:
                   + (f", of which importing distributed {r['import']:.2f}" if sched else "")
                   + f", sweep {r['sweep']:.2f}, close {r['close']:.2f}) {r['counts']}; per-run overhead "
                   f"median {1e3 * r['over_median']:.0f} ms, first run of a worker {1e3 * r['over_first']:.0f} ms; "
-                  f"CPU: per run {r['run_cpu']:.3f} s, fixed per worker {r['fixed_cpu']:.2f} s "
+                  f"CPU: per run {r['run_cpu']:.3f} s (other threads {1e3 * r['other_cpu']:.0f} ms), fixed per worker {r['fixed_cpu']:.2f} s "
                   f"({r['n_workers_seen']} seen), workers {r['cpu_w']:.1f} s, parent {r['cpu_p']:.2f} s; "
                   f"load {r['load']:.1f}", flush=True)
 

@@ -291,6 +291,8 @@ def _isolating(pkg: SspPackage, factory, isolate, step_timeout, replace=None):
 def _isolation_info(ex: Execution) -> dict | None:
     """The manifest's ``isolation`` section: per unit where it runs and why (None when
     nothing was asked to be isolated)."""
+    if __package__ + ".isolation" not in sys.modules:  # never imported: nothing is isolated
+        return None  # (and importing it here would cost every run ~20 ms)
     from .factory import ReplacingFactory
     from .isolation import IsolatingFactory
 

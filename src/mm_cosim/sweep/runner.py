@@ -212,8 +212,9 @@ atexit.register(release)
 def _note_worker(out_dir: Path, units: dict[str, ReusedFMU], worker: dict) -> None:
     """Name the FMU files and the reuse count in the run's manifest.json (the master only
     knows the replacement participants) and add ``sweep_worker``: this worker's pid, the
-    run's CPU time and the worker's CPU time so far (s, ``time.process_time``; what the
-    benchmark splits into per-worker start-up and per-run cost)."""
+    run's CPU time (all threads, and the run's own thread: the rest is e.g. a Dask worker's
+    event loop) and the worker's CPU time so far (s; what the benchmark splits into
+    per-worker start-up and per-run cost)."""
     f = out_dir / "manifest.json"
     try:
         man = json.loads(f.read_text(encoding="utf-8"))
@@ -279,12 +280,13 @@ def run_one(task: dict) -> dict:
     row: dict[str, Any] = {"run_id": task["run_id"], "index": task["index"],
                            "out_dir": task["rel_dir"], "status": "error", "error": ""}
     row.update({f"param:{k}": _jsonable(v) for k, v in task["point"].items()})
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
     units: dict[str, ReusedFMU] = {}
 
     def note() -> None:
-        c = time.process_time()
-        _note_worker(out_dir, units, {"pid": os.getpid(), "run_cpu_s": c - c0, "process_cpu_s": c})
+        c, th = time.process_time(), time.thread_time()
+        _note_worker(out_dir, units, {"pid": os.getpid(), "run_cpu_s": c - c0, "run_thread_cpu_s": th - th0,
+                                      "process_cpu_s": c})
 
     try:
         runner = resolve(task.get("runner") or DEFAULT_RUNNER)
