@@ -28,7 +28,8 @@ The tables of the three sweeps are compared (wall times aside); with S2 they can
 the last bits between worker processes (first seen in the trajectory FMU's ``vel_d`` at
 t = 1.001 s, for 1 vs 2 pool workers alike), so the largest relative difference is printed.
 The demo-system test (tests/test_sweep.py) asserts bit-identical pool and Dask tables.
-``--repeat N`` runs the three cases N times (interleaved) and reports medians.
+``--repeat N`` runs the three cases N times (interleaved) and reports medians (a later
+Dask case is charged the parent's import of ``distributed`` measured in the first).
 
     python bench/bench_sweep.py [--stop-time 3] [--runs 16] [--repeat 1] [--barrier] [--no-reuse]
 """
@@ -146,6 +147,10 @@ def main() -> int:
                   f"CPU: per run {r['run_cpu']:.3f} s (other threads {1e3 * r['other_cpu']:.0f} ms), fixed per worker {r['fixed_cpu']:.2f} s "
                   f"({r['n_workers_seen']} seen), workers {r['cpu_w']:.1f} s, parent {r['cpu_p']:.2f} s; "
                   f"load {r['load']:.1f}", flush=True)
+
+    dask = results[names[2]]
+    for r in dask[1:]:  # later repeats find distributed imported: charge them the first import
+        r["total"] += dask[0]["import"] - r["import"]
 
     def med(name: str, key: str) -> float:
         return float(np.median([r[key] for r in results[name]]))
