@@ -9,16 +9,22 @@ errors. Poses are ``[x, y, z, roll, pitch, yaw]`` with ``R = Rz(yaw) Ry(pitch) R
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+# scipy.spatial (~0.4 s to import) is imported by the two functions that use Rotation:
+# the CLI and the report import this module for units and names only
 
 
 def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
     """(N,3) roll, pitch, yaw -> (N,3,3) with R = Rz Ry Rx."""
+    from scipy.spatial.transform import Rotation
+
     return Rotation.from_euler("ZYX", np.asarray(rpy)[:, ::-1]).as_matrix()
 
 
 def orientation_error(rpy_d: np.ndarray, rpy: np.ndarray) -> np.ndarray:
     """(N,3) rotation vector of R_d Rᵀ (rad)."""
+    from scipy.spatial.transform import Rotation
+
     rd = Rotation.from_euler("ZYX", np.asarray(rpy_d)[:, ::-1])
     r = Rotation.from_euler("ZYX", np.asarray(rpy)[:, ::-1])
     return (rd * r.inv()).as_rotvec()

@@ -51,12 +51,12 @@ class _WorkerContext(SpawnContext):
 
 #: imported by every worker as soon as it starts (see :func:`warm_up`)
 WARM_MODULES = ("numpy", "mm_cosim.cosim", "mm_cosim.sweep.runner", "mm_cosim.metrics", "mm_cosim.results",
-                "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "exudyn", "pinocchio")
+                "scipy.spatial.transform", "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "exudyn", "pinocchio")
 
 
 def warm_up() -> None:
     """Worker initializer: import what every run needs (the master, results and metrics
-    modules, the FMU host, pyarrow for the results file, Exudyn and Pinocchio for
+    modules, scipy's Rotation for the orientation metrics, the FMU host, pyarrow for the results file, Exudyn and Pinocchio for
     the FMUs' blocks). A fresh worker spends about 2 s of its first run on these imports;
     done at start-up they overlap with the parent's preparation (FMU builds, task list)
     instead of delaying the first run. A module that is not installed is skipped."""
