@@ -22,3 +22,21 @@ def test_metrics_json_tracking_blocks_stored_once(tmp_path):
     np.testing.assert_allclose(m["position"]["rms"], ref["position"]["rms"], rtol=1e-12)
     np.testing.assert_allclose(m["orientation"]["itae"], ref["orientation"]["itae"], rtol=1e-12)
     assert m["position"]["max_norm"] > 0
+
+
+def test_orientation_error_matches_scipy_rotation():
+    """The numpy quaternion path equals scipy's Rotation to round-off, from 1e-9 rad to
+    angles near π (the sign flip of the short way round), and R = Rz Ry Rx."""
+    from scipy.spatial.transform import Rotation
+
+    from mm_cosim.metrics import orientation_error, rpy_to_matrix
+
+    rng = np.random.default_rng(7)
+    for scale in (1e-9, 1e-4, 1e-2, 1.0, 3.0):
+        a = rng.uniform(-np.pi, np.pi, (2000, 3))
+        b = a + rng.normal(0.0, scale, (2000, 3))
+        ref = (Rotation.from_euler("ZYX", a[:, ::-1]) * Rotation.from_euler("ZYX", b[:, ::-1]).inv()).as_rotvec()
+        got = orientation_error(a, b)
+        assert np.abs(got - ref).max() < 1e-14
+        assert np.abs(np.linalg.norm(got, axis=1)).max() <= np.pi + 1e-12
+        assert np.abs(rpy_to_matrix(a) - Rotation.from_euler("ZYX", a[:, ::-1]).as_matrix()).max() < 1e-14

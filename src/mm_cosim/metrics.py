@@ -10,24 +10,47 @@ from __future__ import annotations
 
 import numpy as np
 
-# scipy.spatial (~0.4 s to import) is imported by the two functions that use Rotation:
-# the CLI and the report import this module for units and names only
+
+def _quat_rpy(rpy: np.ndarray) -> np.ndarray:
+    """(N,3) roll, pitch, yaw -> (N,4) unit quaternions ``[x, y, z, w]`` of Rz Ry Rx."""
+    h = 0.5 * np.asarray(rpy, dtype=float)
+    cr, sr = np.cos(h[:, 0]), np.sin(h[:, 0])
+    cp, sp = np.cos(h[:, 1]), np.sin(h[:, 1])
+    cy, sy = np.cos(h[:, 2]), np.sin(h[:, 2])
+    return np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=1)
 
 
 def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
     """(N,3) roll, pitch, yaw -> (N,3,3) with R = Rz Ry Rx."""
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_euler("ZYX", np.asarray(rpy)[:, ::-1]).as_matrix()
+    x, y, z, w = _quat_rpy(rpy).T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)],
+                    axis=1)
 
 
 def orientation_error(rpy_d: np.ndarray, rpy: np.ndarray) -> np.ndarray:
-    """(N,3) rotation vector of R_d Rᵀ (rad)."""
-    from scipy.spatial.transform import Rotation
+    """(N,3) rotation vector of R_d Rᵀ (rad), angle in [0, π].
 
-    rd = Rotation.from_euler("ZYX", np.asarray(rpy_d)[:, ::-1])
-    r = Rotation.from_euler("ZYX", np.asarray(rpy)[:, ::-1])
-    return (rd * r.inv()).as_rotvec()
+    Quaternions in numpy (not scipy's Rotation: importing scipy.spatial costs ~0.4 s per
+    process, paid by every sweep worker); the same formulas as scipy's ``as_rotvec``
+    (tests/test_metrics_json.py compares them).
+    """
+    a, b = _quat_rpy(rpy_d), _quat_rpy(rpy)
+    ax, ay, az, aw = a.T
+    bx, by, bz, bw = -b[:, 0], -b[:, 1], -b[:, 2], b[:, 3]  # conjugate: the inverse
+    q = np.stack([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                  aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], axis=1)
+    q[q[:, 3] < 0] *= -1.0  # the short way round
+    v = q[:, :3]
+    n = np.linalg.norm(v, axis=1)
+    angle = 2.0 * np.arctan2(n, q[:, 3])
+    small = angle <= 1e-3  # Taylor series of angle / sin(angle / 2) where the ratio is 0/0
+    a2 = angle * angle
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(small, 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0, angle / np.sin(angle / 2.0))
+    return v * scale[:, None]
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
