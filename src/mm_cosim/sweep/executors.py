@@ -51,13 +51,13 @@ class _WorkerContext(SpawnContext):
 
 #: imported by every worker as soon as it starts (see :func:`warm_up`)
 WARM_MODULES = ("numpy", "mm_cosim.cosim", "mm_cosim.sweep.runner", "mm_cosim.metrics", "mm_cosim.results",
-                "scipy.spatial.transform", "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "exudyn", "pinocchio")
+                "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "exudyn", "pinocchio")
 
 
 def warm_up() -> None:
     """Worker initializer: import what every run needs (the master, results and metrics
-    modules, scipy's Rotation for the orientation metrics, the FMU host, pyarrow for the results file, Exudyn and Pinocchio for
-    the FMUs' blocks). A fresh worker spends about 2 s of its first run on these imports;
+    modules, the FMU host, pyarrow for the results file, Exudyn and Pinocchio for the FMUs'
+    blocks; scipy only where a block needs it, e.g. the S3 laws). A fresh worker spends about 2 s of its first run on these imports;
     done at start-up they overlap with the parent's preparation (FMU builds, task list)
     instead of delaying the first run. A module that is not installed is skipped."""
     import importlib
