@@ -36,6 +36,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sys
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -226,8 +227,9 @@ def run_tune(spec: TuneSpec, out: str | Path | None = None, *, workers: int = 1,
             history.append({"generation": len(history) + 1, "best_gains": dict(zip(obj.names, map(float, r.x))),
                             "best_metric": float(r.fun)})
             if progress:
+                # progress, like the sweep's lines: stderr, so stdout keeps only the results
                 print(f"tune: generation {len(history)}/{spec.maxiter}: {spec.metric} = {history[-1]['best_metric']:.6g}",
-                      flush=True)
+                      file=sys.stderr, flush=True)
 
         kw = dict(strategy=spec.strategy, maxiter=spec.maxiter, popsize=spec.popsize, tol=spec.tol, x0=x0,
                   polish=False, updating="deferred", workers=executor.map, callback=callback,
