@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the checkout whose code the HIL runs use (``--baseline``: an older one, same bench)
+CODE = Path(os.environ.get("MM_COSIM_BENCH_CODE", ROOT))
 
 
 def frame_bits(dlc: int, remote: bool = False) -> tuple[int, int]:
@@ -294,7 +296,7 @@ def _emulator(cfg_path: Path, rt_priority: int = 0):
     cmd = [sys.executable, "-m", "mm_cosim.cli.main", "emulate-drives", str(cfg_path)]
     if rt_priority:
         cmd += ["--rt-priority", str(rt_priority)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(cmd, cwd=CODE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     line = proc.stdout.readline()
     if "emulating" not in line:
         proc.kill()
@@ -311,8 +313,21 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def s3_variant(workdir: Path, rate: float, duration: float, plant: str, rt_priority: int = 0) -> dict:
-    """S3 eight through the CLI (``mm-cosim run ... --hil``), emulator in its own process."""
+def _children_cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def s3_variant(workdir: Path, rate: float, duration: float, plant: str, rt_priority: int = 0,
+               short: float = 2.0) -> dict:
+    """S3 eight through the CLI (``mm-cosim run ... --hil``), emulator in its own process.
+
+    Three runs on one emulator: paced ``duration`` s, paced ``short`` s and unpaced 3 s.
+    CPU per cycle of the master process (every thread, start-up excluded) and of the
+    emulator process = (CPU of the long run - CPU of the short run) / (difference in steps):
+    the same for any version of the code (``--baseline``)."""
     import json
     import signal as _signal
     import subprocess
@@ -322,32 +337,36 @@ def s3_variant(workdir: Path, rate: float, duration: float, plant: str, rt_prior
     cfg = _bench_config(workdir, ch, plant=plant, rt_priority=rt_priority)
     emu = _emulator(cfg, rt_priority)
     out: dict = {"rate_hz": rate, "drives": 10, "rt": rt_priority}
+    cpu: dict = {}
     try:
-        for paced in (True, False):
-            od = workdir / f"s3-{int(rate)}-{'paced' if paced else 'unpaced'}"
+        for kind, stop in (("paced", duration), ("short", short), ("unpaced", min(duration, 3.0))):
+            od = workdir / f"s3-{int(rate)}-{kind}"
             cmd = [sys.executable, "-m", "mm_cosim.cli.main", "run", "ssp/s3_resolved", "--ssv", "eight",
-                   "--stop-time", str(duration if paced else min(duration, 3.0)), "--step", repr(h),
-                   "--hil", str(cfg), "--out", str(od)]
-            if not paced:
+                   "--stop-time", str(stop), "--step", repr(h), "--hil", str(cfg), "--out", str(od)]
+            if kind == "unpaced":
                 cmd.append("--no-real-time")
-            c0 = _cpu_s(emu.pid)
-            r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
-            emu_cpu = _cpu_s(emu.pid) - c0
+            c0, m0 = _cpu_s(emu.pid), _children_cpu_s()
+            r = subprocess.run(cmd, cwd=CODE, capture_output=True, text=True, timeout=600)
+            emu_cpu, master_cpu = _cpu_s(emu.pid) - c0, _children_cpu_s() - m0
             man = json.loads((od / "manifest.json").read_text())
             st = man.get("hil", {}).get("plant", {})
-            if paced:
+            cpu[kind] = (st.get("steps") or 0, emu_cpu, master_cpu)
+            if kind == "paced":
                 out.update(status=man["status"], steps=st.get("steps"), misses=st.get("deadline_misses"),
                            late_p50=st.get("lateness_p50_s"), late_p99=st.get("lateness_p99_s"),
                            bus_p50=st.get("bus_p50_s"), bus_p99=st.get("bus_p99_s"),
                            real_time=st.get("real_time"), rc=r.returncode,
                            compute_adapter=st.get("compute_p50_s"),
-                           emu_cpu=emu_cpu / max(1, st.get("steps") or 1))
-            else:
+                           master_loop_cpu=st.get("cpu_per_step_s"))
+            elif kind == "unpaced":
                 per = man["loop_time_s"] / max(1, man["steps_done"])
                 out.update(cycle_unpaced=per, compute_master=per - (st.get("bus_p50_s") or 0.0))
     finally:
         emu.send_signal(_signal.SIGTERM)
         emu.wait(10)
+    (n1, e1, m1), (n2, e2, m2) = cpu["paced"], cpu["short"]
+    if n1 > n2:
+        out.update(emu_cpu=(e1 - e2) / (n1 - n2), master_cpu=(m1 - m2) / (n1 - n2))
     return out
 
 
@@ -375,11 +394,11 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
     n = int(duration * rate)
     comp = np.empty(n)
     busrt = np.empty(n)
-    c0 = _cpu_s(emu.pid)
     try:
         proto.open()
         proto.arm()
         pacer = Pacer(h)
+        c0, p0 = _cpu_s(emu.pid), time.process_time()
         pacer.start()
         for k in range(n):
             pacer.wait(k)
@@ -389,8 +408,8 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
             fb = proto.cycle(u)
             busrt[k] = fb.bus_s
             comp[k] = time.perf_counter() - t0 - fb.bus_s
+        emu_cpu, master_cpu = _cpu_s(emu.pid) - c0, time.process_time() - p0
     finally:
-        emu_cpu = _cpu_s(emu.pid) - c0
         proto.shutdown()
         bus.shutdown()
         emu.send_signal(_signal.SIGTERM)
@@ -401,33 +420,68 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
     return {"rate_hz": rate, "drives": 4, "steps": n, "misses": int(np.sum(lat > h)),
             "late_p50": float(np.percentile(lat, 50)), "late_p99": float(np.percentile(lat, 99)),
             "bus_p50": float(np.percentile(busrt, 50)), "bus_p99": float(np.percentile(busrt, 99)),
-            "compute_master": float(np.percentile(comp, 50)), "rt": rt_priority, "emu_cpu": emu_cpu / n}
+            "compute_master": float(np.percentile(comp, 50)), "rt": rt_priority, "emu_cpu": emu_cpu / n,
+            "master_cpu": master_cpu / n}
 
 
 def _us(v) -> str:
     return "-" if v is None else f"{v * 1e6:.0f} us"
 
 
-def s3_bench(duration: float, plant: str, rt_priorities=(0,), rates=("100", "250", "500")) -> int:
+def one_variant(rate: str, duration: float, plant: str, rt_priority: int) -> dict:
+    """One row of the S3 table, in this process (the code under test is on ``sys.path``)."""
     import tempfile
 
     work = Path(tempfile.mkdtemp(prefix="mm-cosim-bench-hil-"))
+    return (wheels_500(work, duration, plant, rt_priority=rt_priority) if rate == "500" else
+            s3_variant(work, float(rate), duration, plant, rt_priority=rt_priority))
+
+
+def _variant_in(code: Path, rate: str, duration: float, plant: str, rt_priority: int) -> dict:
+    """:func:`one_variant` in a child process running the checkout ``code`` (its ``src``
+    and root first on ``PYTHONPATH``, its root as working folder): before/after rows of one
+    bench run come from the same script and the same machine state."""
+    import json
+    import subprocess
+
+    env = dict(os.environ, MM_COSIM_BENCH_CODE=str(code),
+               PYTHONPATH=os.pathsep.join([str(code / "src"), str(code)]))
+    r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--one", rate, "--duration",
+                        str(duration), "--plant", plant, "--rt-priority", str(rt_priority)],
+                       cwd=code, env=env, capture_output=True, text=True, timeout=1200)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    if r.returncode or not lines:
+        raise RuntimeError(f"bench variant {rate} Hz in {code} failed: {r.stderr[-2000:]}")
+    return json.loads(lines[-1])
+
+
+def s3_bench(duration: float, plant: str, rt_priorities=(0,), rates=("100", "250", "500"),
+             baseline: Path | None = None) -> int:
     print(f"# HIL S3 bench: CiA 402, emulator (plant {plant}) in a separate process over the uds link; "
           f"{duration:.0f} s per rate; {os.cpu_count()} CPUs, load average {os.getloadavg()}", flush=True)
+    if baseline is not None:
+        print(f"# each row twice, back to back: 'before' = code of {baseline}, 'after' = code of {ROOT}")
     rt = link_round_trip()
     print(f"uds link, one frame there and back (2 processes): p50 {np.percentile(rt, 50) * 1e6:.0f} us, "
           f"p99 {np.percentile(rt, 99) * 1e6:.0f} us, max {rt.max() * 1e6:.0f} us", flush=True)
-    print("| rate | drives | SCHED_FIFO | steps | misses | lateness p50 | lateness p99 | bus p50 | bus p99 | "
-          "master compute/cycle | adapter compute p50 | emulator CPU/cycle | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("# master CPU/cycle, emulator CPU/cycle: process CPU (all threads) per step, start-up excluded; "
+          "master loop CPU: the adapter's own count from its first to its last step")
+    print("| code | rate | drives | SCHED_FIFO | steps | misses | lateness p50 | lateness p99 | bus p50 | bus p99 | "
+          "master CPU/cycle | master loop CPU | master compute/cycle | adapter compute p50 | "
+          "emulator CPU/cycle | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    codes = [("before", Path(baseline)), ("after", ROOT)] if baseline is not None else [("this", None)]
     for prio in rt_priorities:
         for rate in rates:
-            r = (wheels_500(work, duration, plant, rt_priority=prio) if rate == "500" else
-                 s3_variant(work, float(rate), duration, plant, rt_priority=prio))
-            print(f"| {r['rate_hz']:.0f} Hz | {r['drives']} | {prio or 'off'} | {r.get('steps')} | {r.get('misses')} | "
-                  f"{_us(r.get('late_p50'))} | {_us(r.get('late_p99'))} | {_us(r.get('bus_p50'))} | "
-                  f"{_us(r.get('bus_p99'))} | {_us(r.get('compute_master'))} | {_us(r.get('compute_adapter'))} | "
-                  f"{_us(r.get('emu_cpu'))} | {os.getloadavg()[0]:.1f} |", flush=True)
+            for label, code in codes:
+                r = (one_variant(rate, duration, plant, prio) if code is None
+                     else _variant_in(code, rate, duration, plant, prio))
+                print(f"| {label} | {r['rate_hz']:.0f} Hz | {r['drives']} | {prio or 'off'} | {r.get('steps')} | "
+                      f"{r.get('misses')} | {_us(r.get('late_p50'))} | {_us(r.get('late_p99'))} | "
+                      f"{_us(r.get('bus_p50'))} | {_us(r.get('bus_p99'))} | {_us(r.get('master_cpu'))} | "
+                      f"{_us(r.get('master_loop_cpu'))} | {_us(r.get('compute_master'))} | "
+                      f"{_us(r.get('compute_adapter'))} | {_us(r.get('emu_cpu'))} | {os.getloadavg()[0]:.1f} |",
+                      flush=True)
     print(f"# load average after: {os.getloadavg()}")
     return 0
 
@@ -448,11 +502,21 @@ def main(argv=None) -> int:
                     help="--s3: also run master and emulator under SCHED_FIFO at this priority "
                          "(repeatable; 0 = default scheduling; needs CAP_SYS_NICE)")
     ap.add_argument("--rates", default="100,250,500", help="--s3: rates to run (default 100,250,500)")
+    ap.add_argument("--baseline", type=Path, metavar="CHECKOUT",
+                    help="--s3: also run every row with the code of another checkout (e.g. `git "
+                         "archive main | tar -x -C /tmp/base`), back to back: before/after in one run")
+    ap.add_argument("--one", metavar="RATE", help=argparse.SUPPRESS)  # one row as JSON (--baseline)
     a = ap.parse_args(argv)
+    if a.one:
+        import json
+
+        print(json.dumps(one_variant(a.one, a.duration, a.plant, (a.rt_priority or [0])[0])))
+        return 0
     if a.storm:
         return signal_storm(a.storm)
     if a.s3:
-        return s3_bench(a.duration, a.plant, tuple(a.rt_priority or (0,)), tuple(a.rates.split(",")))
+        return s3_bench(a.duration, a.plant, tuple(a.rt_priority or (0,)), tuple(a.rates.split(",")),
+                        baseline=a.baseline)
     if a.pin:
         from mm_cosim.cosim.pacing import pin_cpu
 

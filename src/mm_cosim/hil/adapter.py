@@ -132,6 +132,9 @@ class HILParticipant(Participant):
         self.stop_requested: str | None = None
         self._stop_signum = 0
         self._gc_frozen = False
+        self._switch_interval: float | None = None  # the interpreter's, restored by free()
+        self._cpu0: float | None = None  # process CPU (s) when the first step starts
+        self._cpu1: float | None = None  # ... when the last step ended
         self._first_misses: list[tuple[int, float]] = []
         self._stop_t = 0.0
         self._stop_raised = False
@@ -278,6 +281,7 @@ class HILParticipant(Participant):
             raise ConfigError(f"{self.name}.actuator_mode = {mode!r} but the drives run in "
                               f"{self.cfg.mode!r} mode", source=self.cfg.source, element="[protocol] mode")
         self._freeze_gc()  # before arm: a full collection must not delay the master heartbeat
+        self._short_switch_interval()
         try:
             self.proto.arm()
             self._armed = True
@@ -319,6 +323,16 @@ class HILParticipant(Participant):
             gc.collect()
             gc.freeze()
             self._gc_frozen = True
+
+    #: GIL switch interval (s) during a session. Python's default (5 ms) lets a thread in a
+    #: pure-Python stretch (CAN log writer, results writer, controller FMUs) keep a bus
+    #: receive thread that just woke up waiting up to 5 ms: a late cycle. 0.5 ms bounds it.
+    SWITCH_INTERVAL_S = 0.0005
+
+    def _short_switch_interval(self) -> None:
+        if self._switch_interval is None:
+            self._switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._switch_interval, self.SWITCH_INTERVAL_S))
 
     def _install_signals(self) -> None:
         if not self.use_signals or threading.current_thread() is not threading.main_thread():
@@ -409,6 +423,8 @@ class HILParticipant(Participant):
 
     def do_step(self, t: float, h: float) -> None:
         t_call = time.perf_counter()
+        if self._cpu0 is None:
+            self._cpu0 = time.process_time()
         n = self._n
         if self.proto is None or not self._armed:
             raise HILError(f"{self.name}: do_step before arming")
@@ -477,6 +493,7 @@ class HILParticipant(Participant):
             pacer.mark_compute(t_end - t_call - fb.bus_s)
         self._fb_prev = fb
         self._n += 1
+        self._cpu1 = time.process_time()
         self._check_stop(t + h)
 
     def _update_outputs(self, fb, h: float, first: bool = False) -> None:
@@ -540,6 +557,9 @@ class HILParticipant(Participant):
                 "lateness_p99_s": tsum.get("lateness_s_p99"), "lateness_max_s": tsum.get("lateness_s_max"),
                 "compute_p50_s": tsum.get("compute_s_p50"), "compute_p99_s": tsum.get("compute_s_p99"),
                 "bus_p50_s": tsum.get("bus_s_p50"), "bus_p99_s": tsum.get("bus_s_p99"),
+                # the whole master process (every thread: controllers, pacer, bus, logs)
+                "cpu_per_step_s": ((self._cpu1 - self._cpu0) / self._n
+                                   if self._cpu1 is not None and self._n else None),
                 "drives": drives, "stop": self.estop_reason,
                 "foreign_frames": list(proto.foreign_frames[:20]) if proto is not None else [],
                 "error": self.error}
@@ -595,6 +615,9 @@ class HILParticipant(Participant):
 
                 gc.unfreeze()
                 self._gc_frozen = False
+            if self._switch_interval is not None:
+                sys.setswitchinterval(self._switch_interval)
+                self._switch_interval = None
             if self._bus_in is None and self.bus is not None:
                 try:
                     self.bus.shutdown()

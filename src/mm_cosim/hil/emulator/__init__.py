@@ -97,6 +97,7 @@ class DriveEmulator:
         self.stall_end = 0.0
         self.lock = threading.RLock()
         self.cycle_log: list[float] = []
+        self._slots = None  # per node (node, sign, command key, position key, speed key, index)
 
     # -- plumbing ------------------------------------------------------------
     def subscribe(self, can_id: int, fn: Callable[[can.Message], None]) -> None:
@@ -190,7 +191,13 @@ class DriveEmulator:
 
     def _ticker(self) -> None:
         prev = time.monotonic()
-        while not self._stop.wait(self.tick_s):
+        stop, sleep, tick = self._stop, time.sleep, self.tick_s
+        while not stop.is_set():
+            # a plain sleep: Event.wait(timeout) costs a lock allocation and ~10 Python
+            # calls per tick (500 ticks/s); stop() joins within one tick
+            sleep(tick)
+            if stop.is_set():
+                break
             now = time.monotonic()  # the clock of frame_time
             if now - prev > self.STALL_S:
                 # a real drive's firmware does not stall; the emulator's supervision clock
@@ -251,18 +258,21 @@ class DriveEmulator:
             if not self._initialized:
                 self.plant.initialize(self.t0)
                 self._initialized = True
-            for n in self.nodes:
-                d = n.drive
-                ck = self._slot(d)[0]
-                idx = d.index - 1
-                pos, vel = self.axis_state(d)
-                self.plant.u[ck][idx] = d.sign * n.plant_command(pos, vel, h)
+            slots = self._slots
+            if slots is None:
+                slots = self._slots = [(n, n.drive.sign) + self._slot(n.drive) for n in self.nodes]
+            plant = self.plant
+            u, y = plant.u, plant.y
+            # the plant's outputs once per cycle as plain floats (same values as axis_state)
+            ys = {k: y[k].tolist() for k in ("wheel_angle", "wheel_speed", "eta", "xi")}
+            for n, sign, ck, pk, vk, i in slots:
+                u[ck][n.drive.index - 1] = sign * n.plant_command(sign * ys[pk][i], sign * ys[vk][i], h)
             t = self.t0 + self.n_steps * h
-            self.plant.do_step(t, h)
+            plant.do_step(t, h)
             self.n_steps += 1
-            for n in self.nodes:
-                pos, vel = self.axis_state(n.drive)
-                n.publish(pos, vel)
+            ys = {k: y[k].tolist() for k in ("wheel_angle", "wheel_speed", "eta", "xi")}
+            for n, sign, ck, pk, vk, i in slots:
+                n.publish(sign * ys[pk][i], sign * ys[vk][i])
             self.cycle_log.append(time.perf_counter() - t_wall)
 
     def request_reset(self) -> None:

@@ -21,11 +21,11 @@ Quick stop: velocity mode ramps the command to 0 at 0x6085; torque mode brakes w
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import can
 import canopen
-import numpy as np
 from canopen.network import MessageListener
 from canopen.objectdictionary import ODVariable
 
@@ -36,6 +36,12 @@ from ..protocols.cia402 import (DEFAULT_EDS, MODE_CYCLIC_SYNC_TORQUE, CiA402Stat
 log = logging.getLogger(__name__)
 
 S = CiA402State
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``float(np.clip(x, lo, hi))`` for floats (NaN passes through)."""
+    y = lo if x < lo else x
+    return hi if y > hi else y
 BRAKE_GAIN = 50.0  # N m s/rad: quick-stop / holding brake of a torque-mode axis
 
 
@@ -224,11 +230,13 @@ class CiA402DriveNode:
         """Supervision: consumer heartbeat and NMT state changes (every host tick)."""
         nmt = self.node.nmt.state
         if nmt != self._prev_nmt:
-            if self._prev_nmt == "OPERATIONAL" and self.state == S.OPERATION_ENABLED:
+            if self._prev_nmt == "OPERATIONAL" and self.state is S.OPERATION_ENABLED:
                 self._trip(f"NMT {nmt} while enabled", emcy=None)
             self._prev_nmt = nmt
+        if self.state is not S.OPERATION_ENABLED or self.last_master_hb is None:
+            return  # nothing supervised (500 ticks/s x 10 drives: the cheap test first)
         master, ms = self.consumer()
-        if self.state == S.OPERATION_ENABLED and ms and self.last_master_hb is not None:
+        if ms:
             heard = max(self.last_master_hb, self.host.stall_end)  # see DriveEmulator._ticker
             if now - heard > ms / 1e3 and not self.host.rx_backlog():
                 self._trip(f"master heartbeat lost ({(now - self.last_master_hb) * 1e3:.0f} ms "
@@ -338,7 +346,7 @@ class CiA402DriveNode:
                 if val != self.cw:
                     self._controlword(int(val))
             elif index == ids.TARGET_VELOCITY:
-                self.target = val * 2 * np.pi / self.drive.counts_per_rev
+                self.target = val * 2 * math.pi / self.drive.counts_per_rev
             elif index == ids.TARGET_TORQUE:
                 self.target = val / 1e3 * self._param(ids.RATED_TORQUE) / 1e3
 
@@ -353,48 +361,51 @@ class CiA402DriveNode:
         return self._u32(ids.MODES_OF_OPERATION, 0)
 
     def plant_command(self, pos: float, vel: float, h: float) -> float:
-        """SI command for the plant this step (drive frame)."""
+        """SI command for the plant this step (drive frame). Plain floats, not numpy
+        scalars: the same IEEE results at a fraction of the cost (10 drives a cycle)."""
         cpr = self.drive.counts_per_rev
         torque_mode = self._mode() == MODE_CYCLIC_SYNC_TORQUE
-        vmax = self._param(ids.MAX_PROFILE_VELOCITY) * 2 * np.pi / cpr
+        vmax = self._param(ids.MAX_PROFILE_VELOCITY) * 2 * math.pi / cpr
         tmax = self._param(ids.MAX_TORQUE) / 1e3 * self._param(ids.RATED_TORQUE) / 1e3
         st = self.state
         if torque_mode:
-            if st == S.OPERATION_ENABLED:
-                return float(np.clip(self.target, -tmax, tmax))
-            return float(np.clip(-BRAKE_GAIN * vel, -tmax, tmax))
-        if st == S.OPERATION_ENABLED:
-            acc = self._param(ids.PROFILE_ACCELERATION) * 2 * np.pi / cpr
-            goal = float(np.clip(self.target, -vmax, vmax))
-        elif st == S.QUICK_STOP_ACTIVE:
-            acc = self._param(ids.QUICK_STOP_DECELERATION) * 2 * np.pi / cpr
+            if st is S.OPERATION_ENABLED:
+                return _clip(self.target, -tmax, tmax)
+            return _clip(-BRAKE_GAIN * vel, -tmax, tmax)
+        if st is S.OPERATION_ENABLED:
+            acc = self._param(ids.PROFILE_ACCELERATION) * 2 * math.pi / cpr
+            goal = _clip(self.target, -vmax, vmax)
+        elif st is S.QUICK_STOP_ACTIVE:
+            acc = self._param(ids.QUICK_STOP_DECELERATION) * 2 * math.pi / cpr
             goal = 0.0
         else:
             self.v_cmd = 0.0
             return 0.0
-        self.v_cmd += float(np.clip(goal - self.v_cmd, -acc * h, acc * h))
+        self.v_cmd += _clip(goal - self.v_cmd, -acc * h, acc * h)
         return self.v_cmd
 
     def _encode_feedback(self, pos: float, vel: float) -> dict[int, int]:
         cpr = self.drive.counts_per_rev
-        p = int(np.rint(pos * cpr / (2 * np.pi)))
+        p = round(pos * cpr / (2 * math.pi))  # round half to even, as np.rint
         p = (p + 2 ** 31) % 2 ** 32 - 2 ** 31  # INTEGER32 wraps like a real encoder counter
-        v = int(np.clip(np.rint(vel * cpr / (2 * np.pi)), -(2 ** 31), 2 ** 31 - 1))
+        v = min(max(round(vel * cpr / (2 * math.pi)), -(2 ** 31)), 2 ** 31 - 1)
         return {ids.POSITION_ACTUAL: p, ids.VELOCITY_ACTUAL: v, ids.TORQUE_ACTUAL: 0}
 
     def publish(self, pos: float, vel: float) -> None:
         """Send TPDO1/TPDO2 per the mapping (after the plant step of this SYNC)."""
         if self.node.nmt.state != "OPERATIONAL":
             return
-        if self._tpdo_maps is None:
-            self._tpdo_maps = [(ids.TPDO_COMM + k, self._mapping(ids.TPDO_MAP + k)) for k in range(2)]
+        plan = self._cache.get("tpdo")  # cleared with the parameters (any object write)
+        if plan is None:
+            if self._tpdo_maps is None:
+                self._tpdo_maps = [(ids.TPDO_COMM + k, self._mapping(ids.TPDO_MAP + k)) for k in range(2)]
+            plan = self._cache["tpdo"] = [
+                (self._u32(com, 1) & 0x7FF, mapping, mapping.index) for com, mapping in self._tpdo_maps
+                if not self._u32(com, 1) & 0x80000000 and mapping.vars]
         fb = self._encode_feedback(pos, vel)
         fb[ids.STATUSWORD] = self.state.statusword
         fb[ids.MODES_DISPLAY] = self._mode()
-        for com, mapping in self._tpdo_maps:
-            cob = self._u32(com, 1)
-            if cob & 0x80000000 or not mapping.vars:
-                continue
-            payload = mapping.encode([fb.get(i, 0) for i in mapping.index])
-            self.host.send(can.Message(arbitration_id=cob & 0x7FF, data=payload,
-                                       is_extended_id=False))
+        get, send = fb.get, self.host.send
+        for cob, mapping, index in plan:
+            send(can.Message(arbitration_id=cob, data=mapping.encode([get(i, 0) for i in index]),
+                             is_extended_id=False))

@@ -130,10 +130,7 @@ class CiA402State(enum.Enum):
     @property
     def statusword(self) -> int:
         """The statusword bits 0-6 a drive reports in this state (bit 9 'remote' added)."""
-        return {CiA402State.NOT_READY_TO_SWITCH_ON: 0x00, CiA402State.SWITCH_ON_DISABLED: 0x40,
-                CiA402State.READY_TO_SWITCH_ON: 0x21, CiA402State.SWITCHED_ON: 0x23,
-                CiA402State.OPERATION_ENABLED: 0x27, CiA402State.QUICK_STOP_ACTIVE: 0x07,
-                CiA402State.FAULT_REACTION_ACTIVE: 0x0F, CiA402State.FAULT: 0x08}[self] | 0x0200
+        return self._sw  # set once below: the emulator asks 20 times a cycle
 
     @property
     def neutral(self) -> DriveState:
@@ -146,6 +143,13 @@ class CiA402State(enum.Enum):
                 CiA402State.FAULT_REACTION_ACTIVE: DriveState.FAULT,
                 CiA402State.FAULT: DriveState.FAULT}[self]
 
+
+for _st, _bits in ((CiA402State.NOT_READY_TO_SWITCH_ON, 0x00), (CiA402State.SWITCH_ON_DISABLED, 0x40),
+                   (CiA402State.READY_TO_SWITCH_ON, 0x21), (CiA402State.SWITCHED_ON, 0x23),
+                   (CiA402State.OPERATION_ENABLED, 0x27), (CiA402State.QUICK_STOP_ACTIVE, 0x07),
+                   (CiA402State.FAULT_REACTION_ACTIVE, 0x0F), (CiA402State.FAULT, 0x08)):
+    _st._sw = _bits | 0x0200
+del _st, _bits
 
 _NEUTRAL: dict[int, DriveState] = {}
 
@@ -241,6 +245,7 @@ class CiA402Protocol(DriveProtocol):
         self._cw = int(Controlword.SHUTDOWN)
         self._cond = threading.Condition()
         self._rx = np.zeros((self.n, 2), dtype=bool)
+        self._nrx = 0  # how many entries of _rx are set (no numpy reduction per frame)
         self._sw = np.zeros(self.n, dtype=np.int64)
         self._pos = np.zeros(self.n)
         self._vel = np.zeros(self.n)
@@ -330,9 +335,11 @@ class CiA402Protocol(DriveProtocol):
 
     def _mark(self, i: int, k: int) -> None:
         with self._cond:
-            self._rx[i, k] = True
-            if self._rx.all():
-                self._cond.notify_all()
+            if not self._rx[i, k]:
+                self._rx[i, k] = True
+                self._nrx += 1
+                if self._nrx == 2 * self.n:
+                    self._cond.notify_all()
 
     def _sdo_write(self, node, index, sub, value) -> None:
         try:
@@ -542,6 +549,7 @@ class CiA402Protocol(DriveProtocol):
         counts = np.clip(counts, lo, hi)
         with self._cond:
             self._rx[:] = False
+            self._nrx = 0
         send, enc, cw = self.bus.send, self._rpdo.encode, self._cw
         for k, c in zip(self.node_ids, counts):
             send(can.Message(arbitration_id=ids.rpdo(1, k), data=enc((cw, c)), is_extended_id=False))
@@ -549,7 +557,7 @@ class CiA402Protocol(DriveProtocol):
     def _trigger_and_wait(self, timeout: float) -> list[int]:
         self.bus.send(can.Message(arbitration_id=ids.SYNC, data=b"", is_extended_id=False))
         with self._cond:
-            if not self._cond.wait_for(lambda: self._rx.all(), timeout):
+            if not self._cond.wait_for(lambda: self._nrx == 2 * self.n, timeout):
                 return [k for k, r in zip(self.node_ids, self._rx.all(axis=1)) if not r]
         return []
 
