@@ -273,6 +273,13 @@ class UnixSocketBus(can.BusABC):
             if t_end is not None and time.monotonic() >= t_end:
                 return None, False
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """``BusABC.recv`` without its per-frame debug-log call (the receive hot path:
+        ~30 frames a cycle); software filters, if set, go through ``BusABC.recv``."""
+        if self._filters is not None:
+            return super().recv(timeout)
+        return self._recv_internal(timeout)[0]
+
     def pending(self) -> bool:
         """True when a frame (or a connection) waits to be received: the receiving
         thread is behind (the emulator's heartbeat supervision asks before it trips)."""

@@ -127,6 +127,25 @@ class TappedBus(can.BusABC):
                 self.canlog.record(m, ts, False)
         return n
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """``BusABC.recv`` without its per-frame debug-log call (the receive hot path);
+        a screened or unknown frame does not end the wait early."""
+        if self._filters is not None:
+            return super().recv(timeout)
+        if timeout is None:
+            while True:
+                msg = self._recv_internal(None)[0]
+                if msg is not None:
+                    return msg
+        t_end = time.monotonic() + timeout
+        while True:
+            msg = self._recv_internal(timeout)[0]
+            if msg is not None:
+                return msg
+            timeout = t_end - time.monotonic()
+            if timeout <= 0:
+                return None
+
     def _recv_internal(self, timeout):
         msg = self.inner.recv(timeout)
         if msg is None:

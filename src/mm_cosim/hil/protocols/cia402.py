@@ -389,6 +389,13 @@ class CiA402Protocol(DriveProtocol):
                 tp2.save()
             except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as e:
                 raise HILError(f"{self.drive_label(d.node_id)}: PDO mapping failed: {e}") from e
+            # save() subscribes canopen's own PDO decoding (a lock, a condition and a callback
+            # per frame, 20 frames a cycle): this protocol decodes the PDOs itself
+            for pm in (rp, tp1, tp2):
+                try:
+                    self.network.unsubscribe(pm.cob_id, pm.on_message)
+                except (KeyError, ValueError):
+                    pass
         # the drives' own heartbeats must be seen before arming
         t_end = time.perf_counter() + max(0.2, 5 * self.drive_hb_ms / 1e3)
         while np.isnan(self._hb_seen).any() and time.perf_counter() < t_end:
@@ -642,11 +649,15 @@ def estop(bus: can.BusABC, node_ids, eds: Path | str = DEFAULT_EDS, timeout_s: f
             node.sdo.RESPONSE_TIMEOUT = timeout_s
             node.sdo.MAX_RETRIES = 1  # canopen counts attempts: 0 would retry forever
             net.add_node(node)
-            try:
-                node.sdo[ids.CONTROLWORD].raw = int(Controlword.QUICK_STOP)
-                out[k] = "quick stop"
-            except Exception as e:
-                out[k] = f"no answer ({e})"
+            # a few attempts: during a session the master's own read-back answers share the
+            # drive's SDO response id, and one may arrive while this client waits
+            for attempt in range(3):
+                try:
+                    node.sdo[ids.CONTROLWORD].raw = int(Controlword.QUICK_STOP)
+                    out[k] = "quick stop"
+                    break
+                except Exception as e:
+                    out[k] = f"no answer ({e})"
     finally:
         net.notifier.stop(0.5)
         net.bus = None
