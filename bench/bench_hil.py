@@ -122,9 +122,9 @@ def hil_loop(period: float, n: int):
 
 def storm_config(workdir: Path, channel: str) -> Path:
     """The shipped CiA 402 config on a private uds channel, file names made absolute."""
-    text = (ROOT / "hil" / "jr2_cia402_emulated.toml").read_text()
+    text = (CODE / "hil" / "jr2_cia402_emulated.toml").read_text()  # --baseline: its own config
     text = text.replace('"mm-cosim-jr2-cia402"', f'"{channel}"').replace(
-        'eds = "cia402_drive.eds"', f'eds = "{ROOT / "hil" / "cia402_drive.eds"}"')
+        'eds = "cia402_drive.eds"', f'eds = "{CODE / "hil" / "cia402_drive.eds"}"')
     path = Path(workdir) / "storm.toml"
     path.write_text(text)
     return path
