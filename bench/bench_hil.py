@@ -6,6 +6,12 @@
     python bench/bench_hil.py --s3 --duration 60   # S3 eight over the uds link (issue 15)
     python bench/bench_hil.py --s3 --duration 60 --rt-priority 0 --rt-priority 20   # and under SCHED_FIFO
     python bench/bench_hil.py --storm 30      # signal storm: 30 runs, SIGINT/SIGTERM
+    python bench/bench_hil.py --s3 --duration 60 --baseline /tmp/base   # before/after rows, one run
+        (/tmp/base: another checkout, e.g. ``git archive main | tar -x -C /tmp/base``)
+
+``--s3`` prints per row: misses, lateness, bus round trip, the master's and the emulator's
+CPU per cycle (process CPU of every thread per step, start-up excluded: a 60 s run minus a
+2 s run), the adapter's own loop CPU count, the unpaced master compute and the load average.
 
 Prints, measured in the same run:
 * pacing alone (no bus): step start error p50/p99/max for plain ``sleep`` and for the
