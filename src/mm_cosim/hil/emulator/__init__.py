@@ -23,6 +23,7 @@ Fault injection (tests, demos): :meth:`inject_emcy`, :meth:`inject_bus_error`,
 """
 from __future__ import annotations
 
+import gc
 import importlib
 import logging
 import threading
@@ -97,6 +98,7 @@ class DriveEmulator:
         self.stall_end = 0.0
         self.lock = threading.RLock()
         self.cycle_log: list[float] = []
+        self._gc_frozen = False
         self._slots = None  # per node (node, sign, command key, position key, speed key, index)
 
     # -- plumbing ------------------------------------------------------------
@@ -144,6 +146,14 @@ class DriveEmulator:
         self._tick_thread = threading.Thread(target=self._ticker, daemon=True,
                                              name="mm-cosim-emulator-supervision")
         self._tick_thread.start()
+        if self._own_bus and not self._gc_frozen:
+            # a bus of its own: the emulator is this process's job (`mm-cosim emulate-drives`).
+            # A full collection of everything loaded (canopen object dictionaries, Exudyn,
+            # numpy) took 20-30 ms in the middle of a run, a 30 ms bus round trip and a burst
+            # of deadline misses; collect once now and freeze the survivors (stop() undoes it)
+            gc.collect()
+            gc.freeze()
+            self._gc_frozen = True
         return self
 
     def _start_server(self, serve: str, channel: str) -> None:
@@ -212,6 +222,9 @@ class DriveEmulator:
 
     def stop(self) -> None:
         self._stop.set()
+        if self._gc_frozen:
+            gc.unfreeze()
+            self._gc_frozen = False
         for n in self.nodes:
             try:
                 n.detach()
