@@ -23,6 +23,7 @@ Fault injection (tests, demos): :meth:`inject_emcy`, :meth:`inject_bus_error`,
 """
 from __future__ import annotations
 
+import gc
 import importlib
 import logging
 import threading
@@ -97,6 +98,8 @@ class DriveEmulator:
         self.stall_end = 0.0
         self.lock = threading.RLock()
         self.cycle_log: list[float] = []
+        self._gc_frozen = False
+        self._slots = None  # per node (node, sign, command key, position key, speed key, index)
 
     # -- plumbing ------------------------------------------------------------
     def subscribe(self, can_id: int, fn: Callable[[can.Message], None]) -> None:
@@ -143,6 +146,14 @@ class DriveEmulator:
         self._tick_thread = threading.Thread(target=self._ticker, daemon=True,
                                              name="mm-cosim-emulator-supervision")
         self._tick_thread.start()
+        if self._own_bus and not self._gc_frozen:
+            # a bus of its own: the emulator is this process's job (`mm-cosim emulate-drives`).
+            # A full collection of everything loaded (canopen object dictionaries, Exudyn,
+            # numpy) took 20-30 ms in the middle of a run, a 30 ms bus round trip and a burst
+            # of deadline misses; collect once now and freeze the survivors (stop() undoes it)
+            gc.collect()
+            gc.freeze()
+            self._gc_frozen = True
         return self
 
     def _start_server(self, serve: str, channel: str) -> None:
@@ -190,7 +201,13 @@ class DriveEmulator:
 
     def _ticker(self) -> None:
         prev = time.monotonic()
-        while not self._stop.wait(self.tick_s):
+        stop, sleep, tick = self._stop, time.sleep, self.tick_s
+        while not stop.is_set():
+            # a plain sleep: Event.wait(timeout) costs a lock allocation and ~10 Python
+            # calls per tick (500 ticks/s); stop() joins within one tick
+            sleep(tick)
+            if stop.is_set():
+                break
             now = time.monotonic()  # the clock of frame_time
             if now - prev > self.STALL_S:
                 # a real drive's firmware does not stall; the emulator's supervision clock
@@ -205,6 +222,9 @@ class DriveEmulator:
 
     def stop(self) -> None:
         self._stop.set()
+        if self._gc_frozen:
+            gc.unfreeze()
+            self._gc_frozen = False
         for n in self.nodes:
             try:
                 n.detach()
@@ -251,18 +271,21 @@ class DriveEmulator:
             if not self._initialized:
                 self.plant.initialize(self.t0)
                 self._initialized = True
-            for n in self.nodes:
-                d = n.drive
-                ck = self._slot(d)[0]
-                idx = d.index - 1
-                pos, vel = self.axis_state(d)
-                self.plant.u[ck][idx] = d.sign * n.plant_command(pos, vel, h)
+            slots = self._slots
+            if slots is None:
+                slots = self._slots = [(n, n.drive.sign) + self._slot(n.drive) for n in self.nodes]
+            plant = self.plant
+            u, y = plant.u, plant.y
+            # the plant's outputs once per cycle as plain floats (same values as axis_state)
+            ys = {k: y[k].tolist() for k in ("wheel_angle", "wheel_speed", "eta", "xi")}
+            for n, sign, ck, pk, vk, i in slots:
+                u[ck][n.drive.index - 1] = sign * n.plant_command(sign * ys[pk][i], sign * ys[vk][i], h)
             t = self.t0 + self.n_steps * h
-            self.plant.do_step(t, h)
+            plant.do_step(t, h)
             self.n_steps += 1
-            for n in self.nodes:
-                pos, vel = self.axis_state(n.drive)
-                n.publish(pos, vel)
+            ys = {k: y[k].tolist() for k in ("wheel_angle", "wheel_speed", "eta", "xi")}
+            for n, sign, ck, pk, vk, i in slots:
+                n.publish(sign * ys[pk][i], sign * ys[vk][i])
             self.cycle_log.append(time.perf_counter() - t_wall)
 
     def request_reset(self) -> None:
