@@ -426,6 +426,20 @@ static void gram67(const double* G, int nv, double P[6][7]) {
         }
 }
 
+/* The inverse of the upper-left 3 x 3 block of P (J J^T) by cofactors; 1 when it is singular. */
+static int inv3(double P[6][7], double I[3][3]) {
+    double a = P[0][0], b = P[0][1], cc = P[0][2], d = P[1][0], e = P[1][1], f = P[1][2];
+    double g = P[2][0], hh = P[2][1], k = P[2][2];
+    double A = e * k - f * hh, B = f * g - d * k, C = d * hh - e * g;
+    double det = a * A + b * B + cc * C;
+    if (det == 0.0) return 1;
+    double q = 1.0 / det;
+    I[0][0] = A * q; I[0][1] = (cc * hh - b * k) * q; I[0][2] = (b * f - cc * e) * q;
+    I[1][0] = B * q; I[1][1] = (a * k - cc * g) * q; I[1][2] = (cc * d - a * f) * q;
+    I[2][0] = C * q; I[2][1] = (b * g - a * hh) * q; I[2][2] = (a * e - b * d) * q;
+    return 0;
+}
+
 int mm_bs_step(void** c, double h) {
     const double* G = c[0]; const double* M = c[1]; const double* hv = c[2]; const double* prm = c[3];
     const double* xd = c[4]; const double* vd = c[5]; const double* ad = c[6]; const double* mu = c[7];
@@ -436,15 +450,11 @@ int mm_bs_step(void** c, double h) {
     if (nv > 3 + NMAX) return 2;
     double P[6][7];
     gram67(G, nv, P);
-    double a = P[0][0], b = P[0][1], cc = P[0][2], d = P[1][0], e = P[1][1], f = P[1][2];
-    double g = P[2][0], hh = P[2][1], k = P[2][2];
-    double A = e * k - f * hh, B = f * g - d * k, C = d * hh - e * g;
-    double det = a * A + b * B + cc * C;
-    if (det == 0.0) return 1;
-    double q = 1.0 / det;
-    double i00 = A * q, i01 = (cc * hh - b * k) * q, i02 = (b * f - cc * e) * q;
-    double i10 = B * q, i11 = (a * k - cc * g) * q, i12 = (cc * d - a * f) * q;
-    double i20 = C * q, i21 = (b * g - a * hh) * q, i22 = (a * e - b * d) * q;
+    double I[3][3];
+    if (inv3(P, I)) return 1;
+    double i00 = I[0][0], i01 = I[0][1], i02 = I[0][2];
+    double i10 = I[1][0], i11 = I[1][1], i12 = I[1][2];
+    double i20 = I[2][0], i21 = I[2][1], i22 = I[2][2];
     double e10 = xd[0] - mu[0], e11 = xd[1] - mu[1], e12 = xd[2] - mu[2];
     double w0 = vd[0] + K1 * e10, w1 = vd[1] + K1 * e11, w2 = vd[2] + K1 * e12;
     double y0 = i00 * w0 + i01 * w1 + i02 * w2;
@@ -543,11 +553,8 @@ int mm_ct_step(void** c, double h) {
     if (nv > 3 + NMAX) return 1;
     double P[6][7];
     gram67(G, nv, P);
-    double a = P[0][0], b = P[0][1], cc = P[0][2], d = P[1][0], e = P[1][1], f = P[1][2];
-    double g = P[2][0], hh = P[2][1], k = P[2][2];
-    double A = e * k - f * hh, B = f * g - d * k, C = d * hh - e * g;
-    double det = a * A + b * B + cc * C;
-    if (det == 0.0) return 1;
+    double I[3][3];
+    if (inv3(P, I)) return 1;  /* before the integrators move: a singular step changes nothing */
     double Jqd[3] = {P[0][6], P[1][6], P[2][6]}, acc[3];
     if (mode == 1) {
         double G_2 = 2 * Gm, G2 = pow(Gm, 2);
@@ -564,10 +571,9 @@ int mm_ct_step(void** c, double h) {
         }
     }
     double r0 = acc[0] - P[3][6] + kn * Jqd[0], r1 = acc[1] - P[4][6] + kn * Jqd[1], r2 = acc[2] - P[5][6] + kn * Jqd[2];
-    double q = 1.0 / det;
-    double i00 = A * q, i01 = (cc * hh - b * k) * q, i02 = (b * f - cc * e) * q;
-    double i10 = B * q, i11 = (a * k - cc * g) * q, i12 = (cc * d - a * f) * q;
-    double i20 = C * q, i21 = (b * g - a * hh) * q, i22 = (a * e - b * d) * q;
+    double i00 = I[0][0], i01 = I[0][1], i02 = I[0][2];
+    double i10 = I[1][0], i11 = I[1][1], i12 = I[1][2];
+    double i20 = I[2][0], i21 = I[2][1], i22 = I[2][2];
     double y0 = i00 * r0 + i01 * r1 + i02 * r2, y1 = i10 * r0 + i11 * r1 + i12 * r2, y2 = i20 * r0 + i21 * r1 + i22 * r2;
     double X[3 + NMAX], sig[3 + NMAX];
     const double* qd = G + 6 * nv;
