@@ -1,12 +1,14 @@
-"""Writes the high-fidelity copies ssp/*_hifi of the JR2 systems (S3 both laws, S4).
+"""Writes the high-fidelity copies ssp/*_hifi of the JR2 systems (S3 both laws, S4) and the
+JR2-3R systems (S1 each law, S2 both laws).
 
     python ssp/hifi_generate.py          # rewrite them
     python ssp/hifi_generate.py --check  # exit 1 naming the copies that are out of step
 
 Each copy is its reduced-plant system with the plant source `jr2_plant.fmu` replaced by
-`jr2_plant_hifi.fmu` (the JR2 base on four rolling-disc mecanum wheels; same ports and drive
-parameters), the system renamed and the leading comment replaced; the parameter sets are
-copied unchanged. Edit the reduced system, then rerun this script: the two cannot drift
+`jr2_plant_hifi.fmu` (`jr2_3r_plant.fmu` by `jr2_3r_plant_hifi.fmu`: the JR2 base on four
+rolling-disc mecanum wheels; same ports and drive parameters), the system renamed and the
+leading comment replaced; the parameter sets are copied unchanged, except the sets made for
+another robot (`prototype*.ssv`: the thesis prototype is a different plant). Edit the reduced system, then rerun this script: the two cannot drift
 (tests/test_ssp_catalog.py runs --check).
 """
 from __future__ import annotations
@@ -20,10 +22,20 @@ SYSTEMS = {
     "s3_jplus": "S3 (thesis 4.2.3, 5.3), J+ operational-space control",
     "s3_resolved": "S3 (thesis 4.2.3, 5.3), resolved-motion control",
     "s4_double_loop": "S4 (thesis 4.2.4, 5.4), robust double loop",
+    "s1_ctc": "S1 (thesis 4.2.1, 5.1), computed-torque control",
+    "s1_lpid": "S1 (thesis 4.2.1, 5.1), linear PID computed torque",
+    "s1_npid": "S1 (thesis 4.2.1, 5.1), nonlinear PID computed torque",
+    "s1_npid_estimator": "S1 (thesis 4.2.1, 5.1), nonlinear PID with disturbance estimator",
+    "s2_backstepping": "S2 (thesis 4.2.2, 5.2), conventional backstepping",
+    "s2_adaptive_backstepping": "S2 (thesis 4.2.2, 5.2), adaptive backstepping",
 }
+#: reduced plant -> its rolling-disc copy
+PLANTS = {"jr2_plant": "jr2_plant_hifi", "jr2_3r_plant": "jr2_3r_plant_hifi"}
+#: parameter sets not copied: made for another robot
+SKIP_SETS = ("prototype*.ssv",)
 COMMENT = """<!-- {what} on the high-fidelity plant: ssp/{src} with the JR2 base on four
-     rolling-disc mecanum wheels (jr2_plant_hifi: wheel slip, load transfer, pitch/roll; same ports
-     and drive parameters as jr2_plant). Written by ssp/hifi_generate.py from ssp/{src}: edit that
+     rolling-disc mecanum wheels ({hifi}: wheel slip, load transfer, pitch/roll; same ports
+     and drive parameters as {plant}). Written by ssp/hifi_generate.py from ssp/{src}: edit that
      system and rerun the script. Parameter sets: those of ssp/{src}.
      The plant takes max(1, h / 1 ms) internal steps per communication step. FMUs are built on demand from fmus/. -->"""
 
@@ -33,12 +45,13 @@ def hifi_text(src: str, what: str) -> str:
     head, sep, rest = text.partition("<ssd:SystemStructureDescription")
     if not sep or "<!--" not in head:
         raise SystemExit(f"ssp/{src}/SystemStructure.ssd: no leading comment before the SystemStructureDescription")
-    head = head[:head.index("<!--")] + COMMENT.format(what=what, src=src) + "\n"
     body = sep + rest
-    n_plant = body.count('source="resources/jr2_plant.fmu"')
-    if n_plant != 1:
-        raise SystemExit(f"ssp/{src}/SystemStructure.ssd: {n_plant} jr2_plant components, expected 1")
-    body = body.replace('source="resources/jr2_plant.fmu"', 'source="resources/jr2_plant_hifi.fmu"')
+    found = [p for p in PLANTS if body.count(f'source="resources/{p}.fmu"')]
+    if len(found) != 1 or body.count(f'source="resources/{found[0]}.fmu"') != 1:
+        raise SystemExit(f"ssp/{src}/SystemStructure.ssd: expected exactly one plant component of {sorted(PLANTS)}")
+    plant, hifi = found[0], PLANTS[found[0]]
+    head = head[:head.index("<!--")] + COMMENT.format(what=what, src=src, plant=plant, hifi=hifi) + "\n"
+    body = body.replace(f'source="resources/{plant}.fmu"', f'source="resources/{hifi}.fmu"')
     body = re.sub(rf'(<ssd:SystemStructureDescription[^>]*name="){src}"', rf'\g<1>{src}_hifi"', body, count=1)
     body = body.replace(f'<ssd:System name="{src}">', f'<ssd:System name="{src}_hifi">', 1)
     return head + body
@@ -51,7 +64,8 @@ def expected() -> dict[Path, str]:
         dst = ROOT / f"{src}_hifi"
         out[dst / "SystemStructure.ssd"] = hifi_text(src, what)
         for ssv in sorted((ROOT / src).glob("*.ssv")):
-            out[dst / ssv.name] = ssv.read_text()
+            if not any(ssv.match(pat) for pat in SKIP_SETS):
+                out[dst / ssv.name] = ssv.read_text()
     return out
 
 
@@ -72,12 +86,13 @@ def main(argv: list[str]) -> int:
         for b in bad:
             print(f"out of step: {b}", file=sys.stderr)
         return 1 if bad else 0
-    for p, t in expected().items():
+    exp = expected()
+    for p, t in exp.items():
         p.parent.mkdir(exist_ok=True)
         p.write_text(t)
     for src in SYSTEMS:
         for p in (ROOT / f"{src}_hifi").glob("*.ssv"):
-            if not (ROOT / src / p.name).exists():
+            if p not in exp:
                 p.unlink()
     return 0
 

@@ -38,7 +38,7 @@ def test_system_validates_and_every_parameter_set_resolves(folder):
 
 def test_hifi_copies_are_in_step_with_their_reduced_systems():
     """ssp/*_hifi are written by ssp/hifi_generate.py: the reduced system with the plant
-    source jr2_plant_hifi.fmu, the same parameter sets."""
+    source jr2_plant_hifi.fmu (jr2_3r_plant_hifi.fmu for the JR2-3R systems), the same parameter sets."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("hifi_generate", ROOT / "hifi_generate.py")
@@ -47,4 +47,6 @@ def test_hifi_copies_are_in_step_with_their_reduced_systems():
     assert gen.stale() == []
     for src in gen.SYSTEMS:
         text = (ROOT / f"{src}_hifi" / "SystemStructure.ssd").read_text()
-        assert "jr2_plant_hifi.fmu" in text and 'source="resources/jr2_plant.fmu"' not in text
+        hifi = [p for p in gen.PLANTS.values() if f'source="resources/{p}.fmu"' in text]
+        assert len(hifi) == 1, f"{src}_hifi: plant sources {hifi}"
+        assert not any(f'source="resources/{p}.fmu"' in text for p in gen.PLANTS), f"{src}_hifi: a reduced plant left"
