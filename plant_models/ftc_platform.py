@@ -158,7 +158,9 @@ class FTCPlatformDynamic(_PlatformBase):
         Param("mass_factor", 1.0, "1", "plant mass/inertia factor (uncertainty)"))
 
     def initialize(self, t0: float) -> None:
-        import exudyn as exu
+        from .exudyn_module import import_exudyn
+
+        exu = import_exudyn()  # exudynCPPfast unless told otherwise (plant_models.exudyn_module)
         from exudyn.itemInterface import NodeGenericODE2, ObjectGenericODE2
 
         self._init_common()
@@ -270,6 +272,10 @@ class FTCPlatformDynamic(_PlatformBase):
         import exudyn as exu
 
         sd = self.mbs.systemData
+        n = len(sd.GetODE2Coordinates())
+        if len(state["q"]) != n or len(state["qd"]) != n:  # exudynCPPfast does not check sizes
+            raise ValueError(f"state of {len(state['q'])} coordinates and {len(state['qd'])} rates, "
+                             f"the model has {n}")
         # InitializeSolver starts from the Initial configuration: set all three
         for cfg in (exu.ConfigurationType.Initial, exu.ConfigurationType.Current, exu.ConfigurationType.StartOfStep):
             sd.SetODE2Coordinates(state["q"], configuration=cfg)

@@ -97,7 +97,9 @@ class HifiTreeModel(TreeModel):
         return m * self.gravity / (4.0 * self.contact["k"])
 
     def build(self, q0, qd0=None, dt: float = 1e-3, *, energy_sensors: bool = False) -> None:
-        import exudyn as exu
+        from .exudyn_module import import_exudyn
+
+        exu = import_exudyn()  # exudynCPPfast unless told otherwise (plant_models.exudyn_module)
         from exudyn.itemInterface import (MarkerBodyRigid, MarkerKinematicTreeRigid, NodeGenericData,
                                           NodeGenericODE2, ObjectConnectorRollingDiscPenalty, ObjectGround,
                                           ObjectKinematicTree, SensorKinematicTree)

@@ -157,7 +157,9 @@ class TreeModel:
         return out
 
     def build(self, q0, qd0=None, dt: float = 1e-3, *, energy_sensors: bool = False) -> None:
-        import exudyn as exu
+        from .exudyn_module import import_exudyn
+
+        exu = import_exudyn()  # exudynCPPfast unless told otherwise (plant_models.exudyn_module)
         from exudyn.itemInterface import NodeGenericODE2, ObjectKinematicTree, SensorKinematicTree
 
         s = self.spec
@@ -244,10 +246,13 @@ class TreeModel:
         """Overwrite the current coordinates and rates (FMU state restore, tests)."""
         import exudyn as exu
 
+        q, qd = np.asarray(q, dtype=float).ravel(), np.asarray(qd, dtype=float).ravel()
+        if q.size != self.nq or qd.size != self.nq:  # exudynCPPfast does not check sizes
+            raise ValueError(f"state of {q.size} coordinates and {qd.size} rates, the model has {self.nq}")
         # the explicit solver starts every step from the current configuration
         for cfg in (exu.ConfigurationType.Current, exu.ConfigurationType.StartOfStep):
-            self._sd.SetODE2Coordinates(np.asarray(q, dtype=float).tolist(), configuration=cfg)
-            self._sd.SetODE2Coordinates_t(np.asarray(qd, dtype=float).tolist(), configuration=cfg)
+            self._sd.SetODE2Coordinates(q.tolist(), configuration=cfg)
+            self._sd.SetODE2Coordinates_t(qd.tolist(), configuration=cfg)
 
     # -- inputs ---------------------------------------------------------------------------
     def set_forces(self, Q) -> None:

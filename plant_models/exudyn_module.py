@@ -1,0 +1,54 @@
+"""Which of Exudyn's two compiled modules the plants run on.
+
+Exudyn ships ``exudynCPP`` (range-checked, any x86-64 CPU) and ``exudynCPPfast`` (no range
+checks, AVX2). The plants import Exudyn through :func:`import_exudyn`, which selects
+``exudynCPPfast`` (the reduced JR2 plant's RK4 step: 255 k instead of 352 k instructions,
+docs/plants.md "Cost") unless
+
+- Exudyn is already imported: the module is chosen once per process, by its first import;
+- ``sys.exudynFast`` or ``EXUDYN_MODULE`` is set (Exudyn's own switches):
+  ``EXUDYN_MODULE=default`` (any value but ``fast``) gives ``exudynCPP``;
+- the CPU lacks AVX2 (Exudyn then loads ``exudynCPP`` itself).
+
+Results differ from ``exudynCPP`` in the last bits only (shipped scenarios' metrics within
+2.4e-13 relative, docs/plants.md). What the fast module gives up are the size and index
+checks of Exudyn's vectors: a vector of the wrong size corrupts memory instead of raising.
+The plants pass Exudyn only vectors of their model's own sizes and check the sizes of what
+comes from outside (FMU states) before passing it on.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import sys
+
+#: the line exudynCPPfast prints on stdout at import (kept off stdout: FMUs, ``--format json``)
+_FAST_NOTE = "Imported exudyn fast version without range checks"
+
+
+def import_exudyn():
+    """The ``exudyn`` package, imported with ``exudynCPPfast`` unless told otherwise (above)."""
+    mod = sys.modules.get("exudyn")
+    if mod is not None:
+        return mod
+    if hasattr(sys, "exudynFast") or "EXUDYN_MODULE" in os.environ:
+        import exudyn
+
+        return exudyn
+    buf = io.StringIO()
+    sys.exudynFast = True
+    try:
+        with contextlib.redirect_stdout(buf):
+            import exudyn
+    finally:
+        del sys.exudynFast
+    rest = "".join(line for line in buf.getvalue().splitlines(True) if line.strip() != _FAST_NOTE)
+    if rest:  # anything else Exudyn said (settings notes, a fast module it could not load)
+        sys.stdout.write(rest)
+    return exudyn
+
+
+def module_name() -> str:
+    """The compiled module in use (``exudynCPPfast`` / ``exudynCPP``), importing Exudyn if needed."""
+    return getattr(import_exudyn(), "_compiledModuleName", "exudynCPP")
