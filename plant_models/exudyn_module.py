@@ -52,3 +52,4 @@ def import_exudyn():
 def module_name() -> str:
     """The compiled module in use (``exudynCPPfast`` / ``exudynCPP``), importing Exudyn if needed."""
     return getattr(import_exudyn(), "_compiledModuleName", "exudynCPP")
+

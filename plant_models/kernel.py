@@ -125,7 +125,7 @@ void mm_outputs(double *S, const double *q, const double *qd, double *eta, doubl
 
 /* the addresses of one plant's buffers and ports, in this order (PORTS in kernel.py) */
 enum { P_WC, P_JC, P_Q, P_QD, P_INTEG, P_QF, P_ETA, P_XI, P_WS, P_WA, P_WA_OUT, P_EE, P_ETA_M, P_XI_M,
-       P_EE_M, P_FK, P_N };
+       P_EE_M, P_FK, P_VQ, P_VQD, P_N };
 
 /* CPython's math.atan2 (Modules/mathmodule.c m_atan2: its own zero/infinity cases, then libm) */
 static double py_atan2(double y, double x) {
@@ -246,14 +246,59 @@ void mm_end(double *S, double **P, const double *z, double sig, double sig_xi, d
 #: the addresses in the pointer table ``P`` of ``mm_begin``/``mm_end``, in order: the
 #: block's ports by name, or a kernel buffer (``q``, ``qd``, ``integ``, ``Q``, ``wa``: the
 #: wheel-angle state; ``fk``: the tree data of ``mm_fk``, or 0 when the block reads the pose
-#: from Exudyn's sensors)
+#: from Exudyn's sensors; ``vq``, ``vqd``: Exudyn's current coordinates and rates, read in place
+#: by ``mm_step``)
 PORTS = ("wheel_cmd", "joint_cmd", "q", "qd", "integ", "Q", "eta", "xi", "wheel_speed", "wa", "wheel_angle",
-         "ee_pose", "eta_meas", "xi_meas", "ee_pose_meas", "fk")
+         "ee_pose", "eta_meas", "xi_meas", "ee_pose_meas", "fk", "vq", "vqd")
 
 #: the per-actuator vectors of S, in order: vector k starts at 16 + k m (then acc[4])
 VECTORS = ("cmd", "kp", "kidt", "tmax", "Md", "fc", "fb", "vmax")
 
+#: the one-call communication step (``mm_step``): the kernel's C source with the Exudyn step
+#: driven from C through the block's bound Exudyn methods (CPython C API); loaded with
+#: ``ctypes.PyDLL``, so it runs with the GIL held and a Python error it leaves raises
+STEP_SOURCE = r"""
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+""" + C_SOURCE + r"""
+/* one communication step of one internal step dt, as MobileManipulatorPlant._kernel_step does it in
+   Python: mm_begin; set_param(kt, name, Q); it.endTime = it.currentTime + dt; solve(mbs, ss);
+   q, qd read from Exudyn's current coordinates (P[P_VQ], P[P_VQD]: views into its own vectors, fixed
+   after Assemble); mm_end(S, P, z, sig, sig_xi, dt).
+   X = (set_param, kt, name, Q, it, "currentTime", "endTime", solve, mbs, ss).
+   Returns 0, 1 when solve returned False (state read, outputs not written), -1 on a Python error. */
+int mm_step(double *S, double **P, PyObject *X, const double *z, double sig, double sig_xi, double dt) {
+    int nq = (int)S[0] - 1;
+    PyObject **x = &PyTuple_GET_ITEM(X, 0);
+    mm_begin(S, P);
+    PyObject *r = PyObject_CallFunctionObjArgs(x[0], x[1], x[2], x[3], NULL);
+    if (!r) return -1;
+    Py_DECREF(r);
+    PyObject *t = PyObject_GetAttr(x[4], x[5]);
+    if (!t) return -1;
+    double te = PyFloat_AsDouble(t) + dt;
+    Py_DECREF(t);
+    if (PyErr_Occurred()) return -1;
+    t = PyFloat_FromDouble(te);
+    if (!t) return -1;
+    int rc = PyObject_SetAttr(x[4], x[6], t);
+    Py_DECREF(t);
+    if (rc) return -1;
+    r = PyObject_CallFunctionObjArgs(x[7], x[8], x[9], NULL);
+    if (!r) return -1;
+    int ok = PyObject_IsTrue(r);
+    Py_DECREF(r);
+    if (ok < 0) return -1;
+    memcpy(P[P_Q], P[P_VQ], (size_t)nq * 8);
+    memcpy(P[P_QD], P[P_VQD], (size_t)nq * 8);
+    if (!ok) return 1;
+    mm_end(S, P, z, sig, sig_xi, dt);
+    return 0;
+}
+"""
+
 _LIB = None
+_STEP = None
 
 
 def library():
@@ -304,3 +349,29 @@ def fk_data(model) -> "np.ndarray | None":
         K += np.asarray(H, dtype=float)[:3, :4].ravel().tolist()
     K += s.tool_ht[:3, 3].astype(float).tolist()
     return np.array(K)
+
+
+def step_library():
+    """The kernel with ``mm_step`` (:data:`STEP_SOURCE`, built against this Python's headers),
+    or None (no headers or compiler, or :func:`library` is off): the block then makes the
+    same calls from Python."""
+    global _STEP
+    if _STEP is not None:
+        return _STEP or None
+    if library() is None:
+        return None
+    import sysconfig
+
+    try:
+        inc = sysconfig.get_paths()["include"]
+        path = native_build.shared_library(STEP_SOURCE, "mm_plant_step", subdir="plant",
+                                           flags=(*native_build.STRICT_FLAGS, f"-I{inc}"))
+        lib = ctypes.PyDLL(str(path))
+    except (BuildError, OSError, KeyError):
+        _STEP = False
+        return None
+    vp, cd = ctypes.c_void_p, ctypes.c_double
+    lib.mm_step.argtypes = (vp, vp, ctypes.py_object, vp, cd, cd, cd)
+    lib.mm_step.restype = ctypes.c_int
+    _STEP = lib
+    return lib

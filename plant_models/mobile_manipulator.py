@@ -303,6 +303,12 @@ class MobileManipulatorPlant(Block):
                       "wa": self.wheel_angle}
         if self._fk is not None:
             self._bufs["fk"] = self._fk
+        # mm_step reads the state in place: views of Exudyn's own coordinate vectors (allocated by
+        # Assemble in TreeModel.build, never resized: set_state checks sizes); the views hold no
+        # reference, the model keeps the system alive
+        sd = self.model._sd
+        self._vq, self._vqd = sd.GetODE2Coordinates(copy=False), sd.GetODE2Coordinates_t(copy=False)
+        self._bufs["vq"], self._bufs["vqd"] = self._vq, self._vqd
         self._port_names = [k for k in PORTS if k not in self._bufs and k != "fk"]
         self._P = np.zeros(len(PORTS), dtype=np.uintp)
         self._Pslot = {k: i for i, k in enumerate(PORTS)}
@@ -310,6 +316,15 @@ class MobileManipulatorPlant(Block):
             self._P[self._Pslot[k]] = a.ctypes.data
         self._pP = self._P.ctypes.data
         self._io = None
+        # the whole communication step in one C call (kernel.step_library: the Exudyn step driven
+        # from C through these bound methods), when h is one internal step and the pose is ours
+        from .kernel import step_library
+
+        st = step_library() if self._fk is not None else None
+        self._kstep = None if st is None else st.mm_step
+        m = self.model
+        self._kx = (m._set_param, m.kt, "jointForceVector", self._Qb, m._it, "currentTime", "endTime",
+                    m._solve, m.mbs, m.ss)
         # sensor noise: standard normals of NOISE_BATCH steps drawn at once (the same
         # stream as one draw per step); _zstate is the generator state at the batch start
         self._nz = 2 * nq + 6
@@ -375,6 +390,13 @@ class MobileManipulatorPlant(Block):
         self._kernel_io()
         pS, pP = self._kp_ptr[0], self._pP
         m = self.model
+        if nsub == 1 and self._kstep is not None:  # the same calls, made from C (kernel.STEP_SOURCE)
+            if dt != m._dt:
+                m.set_step_size(dt)
+            z, sig, sig_xi = self._noise()
+            if self._kstep(pS, pP, self._kx, z, sig, sig_xi, dt):
+                raise RuntimeError(f"Exudyn step failed at t={m._it.currentTime}")
+            return
         Qb, step = self._Qb, m.step
         self._kb(pS, pP)  # command saturation + the first internal step's forces
         m.set_forces(Qb)

@@ -310,12 +310,16 @@ class TreeModel:
         :meth:`build`; the step size is only touched when it changes)."""
         it = self._it  # the solver's iteration data (a reference; looking it up costs ~4 us)
         if dt != self._dt:
-            it.currentStepSize = dt
-            it.maxStepSize = dt
-            self._dt = dt
+            self.set_step_size(dt)
         it.endTime = it.currentTime + dt
         if not self._solve(self.mbs, self.ss):
             raise RuntimeError(f"Exudyn step failed at t={it.currentTime}")
+
+    def set_step_size(self, dt: float) -> None:
+        """The step size of the following ``SolveSteps`` calls (``step`` calls this itself)."""
+        self._it.currentStepSize = dt
+        self._it.maxStepSize = dt
+        self._dt = dt
 
     # -- outputs -----------------------------------------------------------------------------
     def tip_pose_rpy(self, out: np.ndarray) -> None:

@@ -387,3 +387,44 @@ def test_plant_fmu_state_get_set_through_fmpy(build):
     finally:
         f.terminate()
         f.freeInstance()
+
+
+def _module_in_child(env_module):
+    """(stdout, loaded module, whether exudynCPPfast was asked for) of a plant in a fresh Python."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "EXUDYN_MODULE"}
+    if env_module is not None:
+        env["EXUDYN_MODULE"] = env_module
+    code = ("from plant_models.jr2 import JR2Plant; b = JR2Plant(); b.initialize(0.0); import exudyn, sys; "
+            "asked = any('exudynCPPfast' in w for w, _ in exudyn._importAttempts); "
+            "sys.stderr.write(exudyn._compiledModuleName + ' ' + str(asked))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    mod, asked = r.stderr.strip().splitlines()[-1].split()
+    return r.stdout, mod, asked == "True"
+
+
+def test_plants_select_the_fast_exudyn_module():
+    """plant_models.exudyn_module: exudynCPPfast unless EXUDYN_MODULE says otherwise (Exudyn
+    loads it on a CPU with AVX2), and Exudyn's import note kept off stdout (FMUs, `--format json`)."""
+    from pathlib import Path
+
+    out, mod, asked = _module_in_child(None)
+    assert out == "" and asked
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file() and " avx2" in cpuinfo.read_text():
+        assert mod == "exudynCPPfast"
+    assert _module_in_child("default") == ("", "exudynCPP", False)
+
+
+def test_state_of_the_wrong_size_raises():
+    """exudynCPPfast does not check vector sizes: the model does, before passing a state on."""
+    from plant_models.jr2 import JR2Plant
+
+    b = JR2Plant()
+    b.initialize(0.0)
+    with pytest.raises(ValueError, match="the model has 9"):
+        b.model.set_state([0.0] * 3, [0.0] * 3)

@@ -68,6 +68,42 @@ def test_kernel_equals_python_loop(cls, kw, monkeypatch):
     assert np.array_equal(fast, ref), float(np.abs(fast - ref).max())
 
 
+@pytest.mark.parametrize("cls,kw", CASES[:4], ids=lambda c: getattr(c, "__name__", None) or c.get("actuator_mode"))
+def test_one_call_step_equals_python_driven_step(cls, kw, monkeypatch):
+    """mm_step (the Exudyn step driven from C, the state read in place from Exudyn's vectors)
+    against the same kernel with the Exudyn calls made from Python: bit for bit over payload,
+    wrench, state save/restore and noise, every step one internal step (h = 1 ms)."""
+    if kernel.step_library() is None:
+        pytest.skip("no Python headers: mm_step is not built")
+
+    def run():
+        b = cls(**kw)
+        b.initialize(0.0)
+        rows, saved = [], None
+        w, j = b.spec().allocation() @ np.array([0.3, -0.2, 0.4]), np.linspace(0.3, -0.3, b.spec().n)
+        for k in range(300):
+            b.u["wheel_cmd"][:] = w * np.sin(0.01 * k)
+            b.u["joint_cmd"][:] = j * np.cos(0.02 * k)
+            if k == 50:
+                b.u["payload_mass"][:] = 1.5
+            if k == 100:
+                b.u["wrench"][:] = [2.0, -1.0, 3.0, 0.1, 0.2, -0.3]
+            if k == 150:
+                saved = b.get_state()
+            if k == 200:
+                b.set_state(saved)
+            b.do_step(k * 1e-3, 1e-3)
+            rows.append(np.concatenate([b.y[n] for n in sorted(b.y)] + [np.asarray(b.integ, dtype=float)]))
+        return b, np.array(rows)
+
+    b, one = run()
+    assert b._kstep is not None
+    monkeypatch.setattr(kernel, "_STEP", False)
+    b, ref = run()
+    assert b._kstep is None and b._k is not None
+    assert np.array_equal(one, ref), float(np.abs(one - ref).max())
+
+
 def test_kernel_noise_batches(monkeypatch):
     """The kernel draws the sensor noise NOISE_BATCH steps at a time: small batches (many
     batch ends, state save/restore in the middle of one) give the Python loop's stream."""
