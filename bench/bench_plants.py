@@ -1,8 +1,8 @@
 """Cost of one 1 ms step of each plant: in-process (the Block) and as an FMU through the
 master (``mm_cosim.cosim.run_ssp``, one plant component, FMU built on demand).
 
-    python bench/bench_plants.py [--steps 2000] [--hifi-steps 500] [--skip-fmu]
-    EXUDYN_MODULE=fast python bench/bench_plants.py   # Exudyn's build without range checks
+    python bench/bench_plants.py [--steps 2000] [--hifi-steps 500] [--skip-fmu] [--rounds 3]
+    EXUDYN_MODULE=default python bench/bench_plants.py   # everything on exudynCPP (range checks)
 
 Prints, per plant and measured in this one run: microseconds per 1 ms step and the ratio
 to real time (1 ms / cost; > 1 is faster than real time), the bare Exudyn step (model
@@ -12,6 +12,11 @@ reduced plant is also measured on its Python loop (the plant without its compile
 ``plant_models.kernel``), in the same run, and inside the S3 loop of bench/bench_s3.py
 (median wall time per step with the trajectory and controller stepped in between, against
 the same commands replayed to the plant alone).
+The reduced plants run on ``exudynCPPfast`` (plant_models.exudyn_module) with one C call per
+1 ms step (``kernel.step_library``); the JR2 reduced plant is measured first in the four
+configurations {exudynCPP, exudynCPPfast} x {Exudyn step driven from Python (as before issue 13's
+last change), from C}, each in its own child process (the module is chosen once per process),
+interleaved over ``--rounds`` rounds, best per configuration: the before/after of one run.
 Targets (issue 13 / 16): JR2 reduced <= 30 us per step in-process (>= 33x real time);
 rolling-disc JR2 (hifi) >= 5x real time. The hifi plant is also measured against its solver
 settings before issue 16 (``HIFI_BEFORE``), interleaved in the same run, with its Newton
@@ -75,11 +80,52 @@ def bench_block(cls, steps: int, python_loop: bool = False) -> tuple[float, floa
     bare = None
     if not getattr(b, "exact_wheel_angle", False):
         m = b.model
-        t0 = time.process_time()
-        for _ in range(steps):
-            m.step(H)
-        bare = (time.process_time() - t0) / steps
+        bare = float("inf")
+        for _ in range(3):
+            t0 = time.process_time()
+            for _ in range(steps):
+                m.step(H)
+            bare = min(bare, (time.process_time() - t0) / steps)
     return best, bare
+
+
+#: JR2 reduced configurations of bench_configs: (label, EXUDYN_MODULE, Exudyn step driven from C)
+CONFIGS = (("exudynCPP, step from Python (before)", "default", False),
+           ("exudynCPP, step from C", "default", True),
+           ("exudynCPPfast, step from Python", "fast", False),
+           ("exudynCPPfast, step from C (after: default)", "fast", True))
+
+
+def _child(module: str, c_step: bool, steps: int) -> None:
+    """One configuration in this (child) process: prints JSON [module loaded, in-process s, bare s]."""
+    import json
+
+    from plant_models import kernel
+    from plant_models.exudyn_module import module_name
+
+    if not c_step:
+        kernel._STEP = False  # the kernel with the Exudyn calls made from Python
+    cls = getattr(import_module("plant_models.jr2"), "JR2Plant")
+    c, bare = bench_block(cls, steps)
+    print(json.dumps([module_name(), c, bare]))
+
+
+def bench_configs(steps: int, rounds: int) -> dict[str, tuple[str, float, float]]:
+    """CONFIGS in child processes, ``rounds`` interleaved rounds, best CPU time per step of each."""
+    import json
+    import os
+    import subprocess
+
+    best: dict[str, tuple[str, float, float]] = {}
+    for _ in range(rounds):
+        for label, module, c_step in CONFIGS:
+            env = dict(os.environ, EXUDYN_MODULE=module)
+            r = subprocess.run([sys.executable, __file__, "--child", module, str(int(c_step)), str(steps)],
+                               capture_output=True, text=True, env=env, check=True)
+            mod, c, bare = json.loads(r.stdout.strip().splitlines()[-1])
+            if label not in best or c < best[label][1]:
+                best[label] = (mod, c, bare)
+    return best
 
 
 # issue 16 before: Newton to 1e-5 of the predictor residual, one Jacobian per <= 50 steps
@@ -207,14 +253,28 @@ def main(argv=None) -> int:
     ap.add_argument("--hifi-steps", type=int, default=500, help="steps per hifi measurement")
     ap.add_argument("--skip-fmu", action="store_true", help="in-process only")
     ap.add_argument("--skip-context", action="store_true", help="skip the plant-in-the-S3-loop measurement")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the JR2 configurations")
+    ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)  # MODULE C_STEP STEPS (bench_configs)
     a = ap.parse_args(argv)
+    if a.child:
+        _child(a.child[0], a.child[1] == "1", int(a.child[2]))
+        return 0
     import os
 
-    import exudyn
+    from plant_models.exudyn_module import import_exudyn, module_name
 
-    module = getattr(exudyn, "_compiledModuleName", "exudynCPP")
-    print(f"Exudyn {exudyn.__version__} ({module}), load average {os.getloadavg()[0]:.1f} "
+    exudyn = import_exudyn()
+    print(f"Exudyn {exudyn.__version__} ({module_name()}), load average {os.getloadavg()[0]:.1f} "
           f"(2 shared cores: compare the numbers of one run)")
+    print(f"JR2 reduced in-process, the four configurations in child processes, {a.rounds} interleaved "
+          f"rounds (best of each):")
+    cf = bench_configs(a.steps, a.rounds)
+    c0 = cf[CONFIGS[0][0]][1]
+    for label, _, _ in CONFIGS:
+        mod, c, bare = cf[label]
+        print(f"  {label:45s} {c * 1e6:6.1f} us ({H / c:4.1f}x real time), bare Exudyn {bare * 1e6:5.1f} us, "
+              f"the rest {(c - bare) * 1e6:4.1f} us; {c / c0:.2f} of before [{mod}]")
+    print(f"  load average {os.getloadavg()[0]:.1f}")
     print(f"{'plant':18s} {'in-process us':>14s} {'x real time':>11s} {'bare Exudyn us':>15s}"
           f" {'Python us':>10s} {'FMU+master us':>14s} {'x real time':>11s}")
     out = {}
@@ -240,7 +300,9 @@ def main(argv=None) -> int:
     print(f"\nJR2 reduced in-process: {c * 1e6:.1f} us per step, {H / c:.1f}x real time (target <= 30 us, "
           f">= 33x): {'met' if c <= 30e-6 else 'NOT met'}")
     ch = out["jr2_plant_hifi"][0]
-    print(f"JR2 hifi in-process: {H / ch:.1f}x real time (target >= 5x): {'met' if H / ch >= 5 else 'NOT met'}")
+    print(f"JR2 hifi in-process: {H / ch:.1f}x real time (target >= 5x): {'met' if H / ch >= 5 else 'NOT met'}"
+          f" (on {module_name()}, the module of this process; a hifi scenario alone runs on the one its first "
+          f"import chose, exudynCPP unless EXUDYN_MODULE=fast)")
     hs = bench_hifi_settings(getattr(import_module("plant_models.jr2_hifi"), "JR2HifiPlant"), a.hifi_steps)
     for name, (c_h, nit, jac) in hs.items():
         label = "defaults" if name == "defaults" else f"before issue 16 ({HIFI_BEFORE})"

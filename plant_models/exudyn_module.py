@@ -1,17 +1,21 @@
 """Which of Exudyn's two compiled modules the plants run on.
 
 Exudyn ships ``exudynCPP`` (range-checked, any x86-64 CPU) and ``exudynCPPfast`` (no range
-checks, AVX2). The plants import Exudyn through :func:`import_exudyn`, which selects
-``exudynCPPfast`` (the reduced JR2 plant's RK4 step: 255 k instead of 352 k instructions,
-docs/plants.md "Cost") unless
+checks, AVX2). The reduced plants (:class:`plant_models.tree.TreeModel`) and the FTC platform
+import Exudyn through :func:`import_exudyn`, which selects ``exudynCPPfast`` (the reduced JR2
+plant's RK4 step: 255 k instead of 352 k instructions, docs/plants.md "Cost") unless
 
 - Exudyn is already imported: the module is chosen once per process, by its first import;
 - ``sys.exudynFast`` or ``EXUDYN_MODULE`` is set (Exudyn's own switches):
   ``EXUDYN_MODULE=default`` (any value but ``fast``) gives ``exudynCPP``;
 - the CPU lacks AVX2 (Exudyn then loads ``exudynCPP`` itself).
 
-Results differ from ``exudynCPP`` in the last bits only (shipped scenarios' metrics within
-2.4e-13 relative, docs/plants.md). What the fast module gives up are the size and index
+Results differ from ``exudynCPP`` in the last bits (docs/plants.md: the shipped reduced-plant
+and FTC scenarios' metrics within 5.4e-13 relative, except the S1 circle runs, whose metrics move
+more than that under a 1e-15 m change of the initial position). The rolling-disc plant does not
+select the fast module (its Newton iterations amplify the last bits); it runs on the module its
+process has, so in a process that built a reduced plant first it runs on the fast one too.
+What the fast module gives up are the size and index
 checks of Exudyn's vectors: a vector of the wrong size corrupts memory instead of raising.
 The plants pass Exudyn only vectors of their model's own sizes and check the sizes of what
 comes from outside (FMU states) before passing it on.

@@ -255,8 +255,8 @@ PORTS = ("wheel_cmd", "joint_cmd", "q", "qd", "integ", "Q", "eta", "xi", "wheel_
 VECTORS = ("cmd", "kp", "kidt", "tmax", "Md", "fc", "fb", "vmax")
 
 #: the one-call communication step (``mm_step``): the kernel's C source with the Exudyn step
-#: driven from C through the block's bound Exudyn methods (CPython C API); loaded with
-#: ``ctypes.PyDLL``, so it runs with the GIL held and a Python error it leaves raises
+#: driven from C through the block's bound Exudyn methods (CPython C API), built as the
+#: extension module ``mm_plant_step`` (its ``step`` function runs with the GIL held, as any)
 STEP_SOURCE = r"""
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -295,6 +295,34 @@ int mm_step(double *S, double **P, PyObject *X, const double *z, double sig, dou
     mm_end(S, P, z, sig, sig_xi, dt);
     return 0;
 }
+
+/* step(S, P, X, z, sig, sig_xi, dt) -> mm_step's 0 or 1 (addresses as Python ints, z 0: no noise);
+   an extension function (METH_FASTCALL): a ctypes call costs ~8 k instructions of conversions */
+static PyObject *mm_py_step(PyObject *self, PyObject *const *a, Py_ssize_t n) {
+    (void)self;
+    if (n != 7 || !PyTuple_CheckExact(a[2]) || PyTuple_GET_SIZE(a[2]) != 10) {
+        PyErr_SetString(PyExc_TypeError, "step(S, P, X, z, sig, sig_xi, dt): X a tuple of 10");
+        return NULL;
+    }
+    double *S = PyLong_AsVoidPtr(a[0]);
+    double **P = PyLong_AsVoidPtr(a[1]);
+    const double *z = PyLong_AsVoidPtr(a[3]);
+    double sig = PyFloat_AsDouble(a[4]), sig_xi = PyFloat_AsDouble(a[5]), dt = PyFloat_AsDouble(a[6]);
+    if (PyErr_Occurred()) return NULL;
+    if (!S || !P) {
+        PyErr_SetString(PyExc_ValueError, "step: NULL S or P");
+        return NULL;
+    }
+    int rc = mm_step(S, P, a[2], z, sig, sig_xi, dt);
+    return rc < 0 ? NULL : PyLong_FromLong(rc);
+}
+
+static PyMethodDef mm_methods[] = {
+    {"step", (PyCFunction)(void (*)(void))mm_py_step, METH_FASTCALL, "one communication step (mm_step)"},
+    {NULL, NULL, 0, NULL}};
+static struct PyModuleDef mm_module = {PyModuleDef_HEAD_INIT, "mm_plant_step", NULL, -1, mm_methods,
+                                       NULL, NULL, NULL, NULL};
+PyMODINIT_FUNC PyInit_mm_plant_step(void) { return PyModule_Create(&mm_module); }
 """
 
 _LIB = None
@@ -352,26 +380,28 @@ def fk_data(model) -> "np.ndarray | None":
 
 
 def step_library():
-    """The kernel with ``mm_step`` (:data:`STEP_SOURCE`, built against this Python's headers),
-    or None (no headers or compiler, or :func:`library` is off): the block then makes the
-    same calls from Python."""
+    """The extension module of :data:`STEP_SOURCE` (built against this Python's headers; its
+    ``step`` is ``mm_step``), or None (no headers or compiler, or :func:`library` is off): the
+    block then makes the same calls from Python."""
     global _STEP
     if _STEP is not None:
         return _STEP or None
     if library() is None:
         return None
+    import importlib.machinery
+    import importlib.util
     import sysconfig
 
     try:
         inc = sysconfig.get_paths()["include"]
         path = native_build.shared_library(STEP_SOURCE, "mm_plant_step", subdir="plant",
                                            flags=(*native_build.STRICT_FLAGS, f"-I{inc}"))
-        lib = ctypes.PyDLL(str(path))
-    except (BuildError, OSError, KeyError):
+        loader = importlib.machinery.ExtensionFileLoader("mm_plant_step", str(path))
+        spec = importlib.util.spec_from_loader("mm_plant_step", loader)
+        mod = importlib.util.module_from_spec(spec)
+        loader.exec_module(mod)
+    except (BuildError, ImportError, OSError, KeyError):
         _STEP = False
         return None
-    vp, cd = ctypes.c_void_p, ctypes.c_double
-    lib.mm_step.argtypes = (vp, vp, ctypes.py_object, vp, cd, cd, cd)
-    lib.mm_step.restype = ctypes.c_int
-    _STEP = lib
-    return lib
+    _STEP = mod
+    return mod

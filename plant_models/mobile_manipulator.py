@@ -321,7 +321,7 @@ class MobileManipulatorPlant(Block):
         from .kernel import step_library
 
         st = step_library() if self._fk is not None else None
-        self._kstep = None if st is None else st.mm_step
+        self._kstep = None if st is None else st.step
         m = self.model
         self._kx = (m._set_param, m.kt, "jointForceVector", self._Qb, m._it, "currentTime", "endTime",
                     m._solve, m.mbs, m.ss)
