@@ -71,21 +71,21 @@ def bench_block(cls, steps: int, python_loop: bool = False) -> tuple[float, floa
     b.u["joint_cmd"][:] = j
     for k in range(min(50, steps)):  # warm-up (hifi: its first Newton Jacobian)
         b.do_step(k * H, H)
-    best = float("inf")
+    # the block's step and the bare Exudyn step alternate (the same machine state for both)
+    m = None if getattr(b, "exact_wheel_angle", False) else b.model
+    best = bare = float("inf")
     for rep in range(3):
         t0 = time.process_time()
         for k in range(steps):
             b.do_step((rep * steps + k) * H, H)
         best = min(best, (time.process_time() - t0) / steps)
-    bare = None
-    if not getattr(b, "exact_wheel_angle", False):
-        m = b.model
-        bare = float("inf")
-        for _ in range(3):
+        if m is not None:
             t0 = time.process_time()
             for _ in range(steps):
                 m.step(H)
             bare = min(bare, (time.process_time() - t0) / steps)
+    if m is None:
+        bare = None
     return best, bare
 
 
