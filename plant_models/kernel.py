@@ -21,7 +21,10 @@ the end-effector pose from the coordinates (``mm_fk``: the tree's frames compose
 the order Exudyn's sensors compose them, bit-identical to them, measured; two sensor reads
 cost ~4 us per step) and adds the
 sensor noise (standard normals drawn by the block in batches, the same stream as one
-draw per step).
+draw per step). When the Python headers are there, ``mm_step`` (:func:`step_library`, an
+extension function) makes the whole 1 ms step one call: ``mm_begin``, the Exudyn step
+through the block's bound Exudyn methods, the state read in place from Exudyn's coordinate
+vectors, ``mm_end`` (docs/plants.md "Exudyn's fast module and one C call per step").
 """
 from __future__ import annotations
 

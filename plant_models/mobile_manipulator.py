@@ -307,8 +307,11 @@ class MobileManipulatorPlant(Block):
         # Assemble in TreeModel.build, never resized: set_state checks sizes); the views hold no
         # reference, the model keeps the system alive
         sd = self.model._sd
-        self._vq, self._vqd = sd.GetODE2Coordinates(copy=False), sd.GetODE2Coordinates_t(copy=False)
-        self._bufs["vq"], self._bufs["vqd"] = self._vq, self._vqd
+        try:
+            self._vq, self._vqd = sd.GetODE2Coordinates(copy=False), sd.GetODE2Coordinates_t(copy=False)
+            self._bufs["vq"], self._bufs["vqd"] = self._vq, self._vqd
+        except TypeError:  # an Exudyn without copy=False: no mm_step (below)
+            self._vq = None
         self._port_names = [k for k in PORTS if k not in self._bufs and k != "fk"]
         self._P = np.zeros(len(PORTS), dtype=np.uintp)
         self._Pslot = {k: i for i, k in enumerate(PORTS)}
@@ -320,7 +323,7 @@ class MobileManipulatorPlant(Block):
         # from C through these bound methods), when h is one internal step and the pose is ours
         from .kernel import step_library
 
-        st = step_library() if self._fk is not None else None
+        st = step_library() if self._fk is not None and self._vq is not None else None
         self._kstep = None if st is None else st.step
         m = self.model
         self._kx = (m._set_param, m.kt, "jointForceVector", self._Qb, m._it, "currentTime", "endTime",

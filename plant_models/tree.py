@@ -18,7 +18,7 @@ isotropic part only (documented approximation; the high-fidelity plant has real 
 
 Time integration: explicit RK4 (``DynamicSolverType.RK44``) with a fixed step,
 advanced incrementally with ``SolveSteps`` (measured here): energy drift over 10 s at 1 ms
-is ~1e-6 of the kinetic energy, cost ~30 us per step for 9 dof.
+is ~1e-6 of the kinetic energy, cost ~25 us per step for 9 dof (exudynCPPfast, idle).
 """
 from __future__ import annotations
 
