@@ -18,7 +18,7 @@ isotropic part only (documented approximation; the high-fidelity plant has real 
 
 Time integration: explicit RK4 (``DynamicSolverType.RK44``) with a fixed step,
 advanced incrementally with ``SolveSteps`` (measured here): energy drift over 10 s at 1 ms
-is ~1e-6 of the kinetic energy, cost ~30 us per step for 9 dof.
+is ~1e-6 of the kinetic energy, cost ~25 us per step for 9 dof (exudynCPPfast, idle).
 """
 from __future__ import annotations
 
@@ -157,7 +157,9 @@ class TreeModel:
         return out
 
     def build(self, q0, qd0=None, dt: float = 1e-3, *, energy_sensors: bool = False) -> None:
-        import exudyn as exu
+        from .exudyn_module import import_exudyn
+
+        exu = import_exudyn()  # exudynCPPfast unless told otherwise (plant_models.exudyn_module)
         from exudyn.itemInterface import NodeGenericODE2, ObjectKinematicTree, SensorKinematicTree
 
         s = self.spec
@@ -244,10 +246,13 @@ class TreeModel:
         """Overwrite the current coordinates and rates (FMU state restore, tests)."""
         import exudyn as exu
 
+        q, qd = np.asarray(q, dtype=float).ravel(), np.asarray(qd, dtype=float).ravel()
+        if q.size != self.nq or qd.size != self.nq:  # exudynCPPfast does not check sizes
+            raise ValueError(f"state of {q.size} coordinates and {qd.size} rates, the model has {self.nq}")
         # the explicit solver starts every step from the current configuration
         for cfg in (exu.ConfigurationType.Current, exu.ConfigurationType.StartOfStep):
-            self._sd.SetODE2Coordinates(np.asarray(q, dtype=float).tolist(), configuration=cfg)
-            self._sd.SetODE2Coordinates_t(np.asarray(qd, dtype=float).tolist(), configuration=cfg)
+            self._sd.SetODE2Coordinates(q.tolist(), configuration=cfg)
+            self._sd.SetODE2Coordinates_t(qd.tolist(), configuration=cfg)
 
     # -- inputs ---------------------------------------------------------------------------
     def set_forces(self, Q) -> None:
@@ -305,12 +310,16 @@ class TreeModel:
         :meth:`build`; the step size is only touched when it changes)."""
         it = self._it  # the solver's iteration data (a reference; looking it up costs ~4 us)
         if dt != self._dt:
-            it.currentStepSize = dt
-            it.maxStepSize = dt
-            self._dt = dt
+            self.set_step_size(dt)
         it.endTime = it.currentTime + dt
         if not self._solve(self.mbs, self.ss):
             raise RuntimeError(f"Exudyn step failed at t={it.currentTime}")
+
+    def set_step_size(self, dt: float) -> None:
+        """The step size of the following ``SolveSteps`` calls (``step`` calls this itself)."""
+        self._it.currentStepSize = dt
+        self._it.maxStepSize = dt
+        self._dt = dt
 
     # -- outputs -----------------------------------------------------------------------------
     def tip_pose_rpy(self, out: np.ndarray) -> None:
