@@ -12,9 +12,12 @@ plant's RK4 step: 255 k instead of 352 k instructions, docs/plants.md "Cost") un
 
 Results differ from ``exudynCPP`` in the last bits (docs/plants.md: the shipped reduced-plant
 and FTC scenarios' metrics within 5.4e-13 relative, except the S1 circle runs, whose metrics move
-more than that under a 1e-15 m change of the initial position). The rolling-disc plant does not
-select the fast module (its Newton iterations amplify the last bits); it runs on the module its
-process has, so in a process that built a reduced plant first it runs on the fast one too.
+more than that under a 1e-15 m change of the initial position). The rolling-disc plant selects
+it too: the module is one per process, and a plant that took "whatever is loaded" would give
+results that depend on which plant its process built first (the rolling-disc plant's Newton
+iterations amplify the last bits: its S4 metrics moved by up to 1.8 % with the module).
+Everything in the project that imports Exudyn for a plant (plants, fork-server preloads:
+:mod:`plant_models.exudyn_loaded`) goes through :func:`import_exudyn`.
 What the fast module gives up are the size and index
 checks of Exudyn's vectors: a vector of the wrong size corrupts memory instead of raising.
 The plants pass Exudyn only vectors of their model's own sizes and check the sizes of what

@@ -97,10 +97,13 @@ class HifiTreeModel(TreeModel):
         return m * self.gravity / (4.0 * self.contact["k"])
 
     def build(self, q0, qd0=None, dt: float = 1e-3, *, energy_sensors: bool = False) -> None:
-        # the module the process has (exudynCPP when this is the first plant): the fast module does
-        # not select itself here, its last-bit differences change this plant's Newton decisions
-        # (S4 hifi metrics by up to 1.8 %, docs/plants.md "Cost")
-        import exudyn as exu
+        # the same module as every plant (exudynCPPfast unless EXUDYN_MODULE says otherwise): the
+        # module is chosen once per process, so if this plant took "whatever is loaded" its results
+        # would depend on which plant the process built first (the fast module's last bits move
+        # this plant's Newton decisions: S4 hifi metrics by up to 1.8 %, docs/plants.md "Cost")
+        from .exudyn_module import import_exudyn
+
+        exu = import_exudyn()
         from exudyn.itemInterface import (MarkerBodyRigid, MarkerKinematicTreeRigid, NodeGenericData,
                                           NodeGenericODE2, ObjectConnectorRollingDiscPenalty, ObjectGround,
                                           ObjectKinematicTree, SensorKinematicTree)
