@@ -36,7 +36,8 @@ PLANT = [("wheel_cmd", 4, "input"), ("joint_cmd", N, "input"), ("payload_mass", 
          ("eta", NQ, "output"), ("xi", NQ, "output"), ("wheel_speed", 4, "output"), ("ee_pose", 6, "output"),
          ("eta_meas", NQ, "output"), ("xi_meas", NQ, "output"), ("ee_pose_meas", 6, "output")]
 
-def ssd(name, comment, traj_block, ctrl_block, sets, stop, t_from):
+def ssd(name, comment, traj_block, ctrl_block, sets, stop, t_from, plant_block="jr2_3r_plant", step=0.001,
+        extra_metrics=""):
     c = []
     for p in ("pose_d", "vel_d", "acc_d"):
         c += links("traj", p, "ctrl", p, 6)
@@ -73,7 +74,7 @@ def ssd(name, comment, traj_block, ctrl_block, sets, stop, t_from):
 {conns(CTRL)}
         </ssd:Connectors>
       </ssd:Component>
-      <ssd:Component name="plant" source="resources/jr2_3r_plant.fmu" type="application/x-fmu-sharedlibrary">
+      <ssd:Component name="plant" source="resources/{plant_block}.fmu" type="application/x-fmu-sharedlibrary">
         <ssd:Connectors>
 {conns(PLANT)}
         </ssd:Connectors>
@@ -91,7 +92,7 @@ def ssd(name, comment, traj_block, ctrl_block, sets, stop, t_from):
           <mm:Metric name="orientation" kind="tracking_orientation" desired="traj.pose_d" actual="plant.ee_pose"/>
           <mm:Metric name="peak_wheel_speed" kind="peak_abs" signal="plant.wheel_speed"/>
           <mm:Metric name="peak_wheel_torque" kind="peak_abs" signal="ctrl.wheel_cmd"/>
-          <mm:Metric name="peak_joint_torque" kind="peak_abs" signal="ctrl.joint_cmd"/>
+          <mm:Metric name="peak_joint_torque" kind="peak_abs" signal="ctrl.joint_cmd"/>{extra_metrics}
         </mm:Metrics>
       </ssc:Annotation>
     </ssd:Annotations>
@@ -99,7 +100,7 @@ def ssd(name, comment, traj_block, ctrl_block, sets, stop, t_from):
   <ssd:DefaultExperiment startTime="0.0" stopTime="{stop}">
     <ssd:Annotations>
       <ssc:Annotation type="org.mm-cosim.experiment">
-        <mm:Experiment step="0.001" algorithm="jacobi"/>
+        <mm:Experiment step="{step}" algorithm="jacobi"/>
       </ssc:Annotation>
     </ssd:Annotations>
   </ssd:DefaultExperiment>
@@ -255,3 +256,68 @@ for name, (blk, what) in S2.items():
         traj + [("traj.payload_mass", 2.0), ("traj.payload_t_on", 8.0), ("traj.payload_t_off", 24.0)]
         + ctrl + common_plant(1.0, 1e-3)))
 print("ok")
+
+# -- S2 on the thesis prototype (Table 5.3's real-time row, issue 16) -----------------------
+# ssp/s2_*/prototype: the same wiring with the Exudyn prototype plant (Table 5.2), the
+# microcontroller's h = 10 ms, the controller's nominal model switched to the prototype and
+# the eight centred on the prototype's EE home; drives rated 2 N m (hil/prototype_emulated.toml)
+# and 6 rad/s joint speed (its robot description). Gains tuned on this plant
+# (ssp/sweeps/tune_<system>_prototype.toml), one set per law for both conditions.
+def _proto_home():
+    from plant_models.prototype import PrototypePlant
+
+    b = PrototypePlant()
+    b.initialize(0.0)
+    return [round(float(x), 9) for x in b.y["ee_pose"]], [float(x) for x in b.p["eta0"]]
+
+
+PROTO_HOME, PROTO_ETA0 = _proto_home()
+PROTO_DRIVE_TORQUE = 2.0  # N m, the emulated drives' rating (wheels and joints)
+PROTO_PAYLOAD = 0.2  # kg, the prototype arm's payload_max (the JR2-3R sets carry 2 kg)
+PROTO_METRICS = '''
+          <mm:Metric name="peak_joint_speed" kind="peak_abs_elements" signal="plant.xi" first="4" last="6"/>'''
+# ITAE sum on the ideal prototype condition (32 s, h = 10 ms), start (K = 3) -> best, runs
+S2_PROTO_TUNED = {
+    # 49.20 -> 0.6787, 110 runs (both gains near the 30 1/s bound)
+    "s2_backstepping": [("ctrl.K1", 29.655846681613163), ("ctrl.K2", 29.217954074516058)],
+    # 20.89 -> 0.007342, 132 runs
+    "s2_adaptive_backstepping": [("ctrl.K1", 23.26053296595456), ("ctrl.K2", 28.525610339755275),
+                                 ("ctrl.K3", 23.629409234416734)]}
+
+for name, (blk, what) in S2.items():
+    d = ROOT / name / "prototype"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "SystemStructure.ssd").write_text(ssd(
+        name, f"S2 on the thesis prototype (Table 5.2; Table 5.3's real-time row): EE tracking of the eight with {what}, "
+        "h = 10 ms (the microcontroller's 100 Hz). Written by ssp/s1_s2_generate.py.",
+        "s2_trajectory", blk, ["ideal", "uncertain"], 32.0, 0.0, plant_block="prototype_plant", step=0.01,
+        extra_metrics=PROTO_METRICS))
+    tuned = S2_PROTO_TUNED[name]
+    k3 = [("ctrl.K1", 3.0), ("ctrl.K2", 3.0)] + ([("ctrl.K3", 3.0)] if "adaptive" in name else [])
+    gains = (_gain_note(tuned, f"tune_{name}_prototype") if tuned else " K1 = K2 = K3 = 3 I (Table 5.1; not tuned yet).")
+    ctrl = [("ctrl.robot", "prototype"), ("ctrl.param_error", 0.1), ("ctrl.tau_wheel_max", PROTO_DRIVE_TORQUE)] + (tuned or k3)
+    obs = ""
+    if "adaptive" in name:
+        # the observer's M_hat^-1 e2 term diverges sampled at 10 ms on this light arm (for any
+        # K3 >= 0.001): the plain observer (fmus/mmfmu_adaptive_backstepping_controller.py)
+        ctrl.append(("ctrl.observer_coupling", False))
+        obs = " Plain disturbance observer (ctrl.observer_coupling = false: see the controller FMU's docstring)."
+    traj = [("traj.path", "eight"), ("traj.home", PROTO_HOME), ("traj.size", [0.5, 0.4, 0.1]), ("traj.duration", 30.0),
+            ("traj.t_start", 1.0)]
+
+    def plant(friction, noise):
+        return [("plant.actuator_mode", "torque"), ("plant.friction_factor", friction), ("plant.noise_sigma", noise),
+                ("plant.noise_seed", 1), ("plant.eta0", PROTO_ETA0), ("plant.wheel_torque_max", PROTO_DRIVE_TORQUE)]
+
+    drives = (" Drives: 2 N m wheel and joint torque (ctrl.tau_wheel_max, plant.wheel_torque_max; joints: the robot's "
+              "effort), 6 rad/s joint speed (the master's overspeed supervision trips 10 % above).") + obs
+    (d / "ideal.ssv").write_text(ssv("ideal",
+        "S2 on the prototype, ideal condition (Table 5.3 real-time row; hil/prototype_emulated.toml runs it): no "
+        "disturbance, friction, noise or payload; +10 % nominal-model error; traj.home = the prototype's EE home." + drives + gains,
+        traj + [("traj.payload_mass", 0.0)] + ctrl + plant(0.0, 0.0)))
+    (d / "uncertain.ssv").write_text(ssv("uncertain",
+        "S2 on the prototype, uncertain condition: +10 % model error, joint/wheel friction, sensor noise (sigma 1e-3, "
+        f"seed 1), a {PROTO_PAYLOAD:g} kg payload (the arm's rated payload) picked at t = 8 s, dropped at t = 24 s." + drives + gains,
+        traj + [("traj.payload_mass", PROTO_PAYLOAD), ("traj.payload_t_on", 8.0), ("traj.payload_t_off", 24.0)]
+        + ctrl + plant(1.0, 1e-3)))
+print("ok (prototype)")
