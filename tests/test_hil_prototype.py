@@ -12,6 +12,7 @@ claims on the full co-simulated runs in tests/test_s2_prototype.py.
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 import can
@@ -30,7 +31,7 @@ STOP = 4.0
 JOINT_SPEED = 6.0  # rad/s, the prototype's joint limit (overspeed trips 10 % above)
 
 
-def _run_hil(tmp_path, law):
+def _run_hil(tmp_path, law, stop=STOP):
     from mm_cosim.cosim import run_ssp
     from mm_cosim.cosim.ssp import load_ssp
     from mm_cosim.hil.session import make_replacement
@@ -44,7 +45,7 @@ def _run_hil(tmp_path, law):
     try:
         name, part = make_replacement(cfg, pkg.ssd, bus=mbus, out_dir=tmp_path / "hil", signals=False,
                                       step=0.01)
-        res = run_ssp(pkg, ssv="ideal", stop_time=STOP, step=0.01, replace={name: part}, real_time=None)
+        res = run_ssp(pkg, ssv="ideal", stop_time=stop, step=0.01, replace={name: part}, real_time=None)
     finally:
         emu.stop()
         ebus.shutdown()
@@ -81,3 +82,50 @@ def test_s2_on_the_prototype_through_emulated_drives(tmp_path, law):
     print(f"{law}: HIL position RMS {rms} m over {STOP} s (co-simulation {rms_sim}); largest "
           f"HIL - co-simulation gap {gap} m; peak joint speed {np.abs(qd).max():.3g} rad/s")
     assert np.all(gap < 0.01), f"HIL vs co-simulation EE gap {gap} m"
+
+
+# -- Table 5.3's real-time row: both laws through the emulated drives, lock-step, the whole
+# 32 s eight (the paced 100 Hz runs give the same numbers, docs/hil.md) -----------------------
+#: thesis real-time row, ITAE x/y/z: conventional 279/272/88, adaptive 76/78/8.4
+THESIS_RATIO = np.array([279 / 76, 272 / 78, 88 / 8.4])  # 3.7 / 3.5 / 10.5
+
+
+@pytest.fixture(scope="module")
+def row(tmp_path_factory):
+    out = {}
+    for law in ("s2_backstepping", "s2_adaptive_backstepping"):
+        t0 = time.perf_counter()
+        res, _ = _run_hil(tmp_path_factory.mktemp(law), law, stop=32.0)
+        assert res.status == "complete", res.error
+        out[law] = np.array(res.metrics["tracking"]["position"]["itae"])
+        print(f"{law}: through --hil, 32 s lock-step: ITAE {out[law]} m s^2 ({time.perf_counter() - t0:.1f} s)")
+    out["ratio"] = out["s2_backstepping"] / out["s2_adaptive_backstepping"]
+    print(f"conventional / adaptive {out['ratio']} (thesis {THESIS_RATIO})")
+    return out
+
+
+@pytest.mark.slow
+def test_real_time_row_z_gains_most(row):
+    """Thesis real-time row: the adaptive law's gain is largest on z (10.5 vs 3.7 / 3.5)."""
+    r = row["ratio"]
+    assert r[2] > r[0] and r[2] > r[1], r
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "through --hil (lock-step, 32 s, tuned gains) ITAE x/y/z conventional 0.1998 / 0.1700 / 0.554, adaptive "
+    "0.2005 / 0.1022 / 0.2675 m s^2: conventional / adaptive 1.00 / 1.66 / 2.07, x not better (measured 2026-12-22)"))
+def test_real_time_row_adaptive_beats_conventional(row):
+    """Thesis real-time row: the adaptive law has the smaller ITAE on every axis."""
+    assert np.all(row["ratio"] > 1.0), row["ratio"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "through --hil conventional / adaptive ITAE x/y/z 1.00 / 1.66 / 2.07 vs the thesis' 3.7 / 3.5 / 10.5 (co-simulated "
+    "with the plant's exact EE pose instead of the one measured by the 440-count encoders: 12.7 / 47.2 / 535) "
+    "(measured 2026-12-22)"))
+def test_real_time_row_ratio_as_the_thesis(row):
+    """Thesis real-time row: conventional / adaptive = 3.7 / 3.5 / 10.5, within a factor 2 per axis."""
+    r = row["ratio"]
+    assert np.all((r > THESIS_RATIO / 2) & (r < THESIS_RATIO * 2)), r
