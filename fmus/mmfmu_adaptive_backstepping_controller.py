@@ -17,6 +17,9 @@ class _AdaptiveBackstepping(AdaptiveBacksteppingController):
     ``tau_hat_dot = K3 (tau_dis - tau_hat)``.
     """
 
+    #: the FMU's description stays the law's (this class only adds the parameter)
+    DESCRIPTION = (AdaptiveBacksteppingController.DESCRIPTION
+                   or AdaptiveBacksteppingController.__doc__.strip().split("\n")[0])
     PARAMETERS = AdaptiveBacksteppingController.PARAMETERS + (
         Param("observer_coupling", True,
               description="observer with the M_hat^-1 e2 (Lyapunov cross) term; false: plain observer"),)
@@ -31,5 +34,7 @@ class _AdaptiveBackstepping(AdaptiveBacksteppingController):
 class AdaptiveBacksteppingControllerFmu(BlockSlave):
     """Ports: see :class:`mm_cosim.control.backstepping.AdaptiveBacksteppingController`;
     parameter ``observer_coupling`` (Boolean, default true): see :class:`_AdaptiveBackstepping`."""
+
+    DESCRIPTION = "S2 adaptive backstepping with nonlinear disturbance observer (eq. 4.18, 4.33-4.34), JR2-3R torques."
 
     block_class = _AdaptiveBackstepping
