@@ -285,16 +285,17 @@ S2_PROTO_TUNED = {
                                  ("ctrl.K3", 23.629409234416734)]}
 
 for name, (blk, what) in S2.items():
+  for variant in ("", "_k3"):
     d = ROOT / name / "prototype"
     d.mkdir(parents=True, exist_ok=True)
     (d / "SystemStructure.ssd").write_text(ssd(
         name, f"S2 on the thesis prototype (Table 5.2; Table 5.3's real-time row): EE tracking of the eight with {what}, "
         "h = 10 ms (the microcontroller's 100 Hz). Written by ssp/s1_s2_generate.py.",
-        "s2_trajectory", blk, ["ideal", "uncertain"], 32.0, 0.0, plant_block="prototype_plant", step=0.01,
-        extra_metrics=PROTO_METRICS))
-    tuned = S2_PROTO_TUNED[name]
+        "s2_trajectory", blk, ["ideal", "uncertain", "ideal_k3", "uncertain_k3"], 32.0, 0.0,
+        plant_block="prototype_plant", step=0.01, extra_metrics=PROTO_METRICS))
+    tuned = None if variant else S2_PROTO_TUNED[name]
     k3 = [("ctrl.K1", 3.0), ("ctrl.K2", 3.0)] + ([("ctrl.K3", 3.0)] if "adaptive" in name else [])
-    gains = (_gain_note(tuned, f"tune_{name}_prototype") if tuned else " K1 = K2 = K3 = 3 I (Table 5.1; not tuned yet).")
+    gains = (_gain_note(tuned, f"tune_{name}_prototype") if tuned else " K1 = K2 = K3 = 3 I (Table 5.1).")
     ctrl = [("ctrl.robot", "prototype"), ("ctrl.param_error", 0.1), ("ctrl.tau_wheel_max", PROTO_DRIVE_TORQUE)] + (tuned or k3)
     obs = ""
     if "adaptive" in name:
@@ -311,11 +312,11 @@ for name, (blk, what) in S2.items():
 
     drives = (" Drives: 2 N m wheel and joint torque (ctrl.tau_wheel_max, plant.wheel_torque_max; joints: the robot's "
               "effort), 6 rad/s joint speed (the master's overspeed supervision trips 10 % above).") + obs
-    (d / "ideal.ssv").write_text(ssv("ideal",
+    (d / f"ideal{variant}.ssv").write_text(ssv(f"ideal{variant}",
         "S2 on the prototype, ideal condition (Table 5.3 real-time row; hil/prototype_emulated.toml runs it): no "
         "disturbance, friction, noise or payload; +10 % nominal-model error; traj.home = the prototype's EE home." + drives + gains,
         traj + [("traj.payload_mass", 0.0)] + ctrl + plant(0.0, 0.0)))
-    (d / "uncertain.ssv").write_text(ssv("uncertain",
+    (d / f"uncertain{variant}.ssv").write_text(ssv(f"uncertain{variant}",
         "S2 on the prototype, uncertain condition: +10 % model error, joint/wheel friction, sensor noise (sigma 1e-3, "
         f"seed 1), a {PROTO_PAYLOAD:g} kg payload (the arm's rated payload) picked at t = 8 s, dropped at t = 24 s." + drives + gains,
         traj + [("traj.payload_mass", PROTO_PAYLOAD), ("traj.payload_t_on", 8.0), ("traj.payload_t_off", 24.0)]
