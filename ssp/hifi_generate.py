@@ -7,8 +7,7 @@ JR2-3R systems (S1 each law, S2 both laws).
 Each copy is its reduced-plant system with the plant source `jr2_plant.fmu` replaced by
 `jr2_plant_hifi.fmu` (`jr2_3r_plant.fmu` by `jr2_3r_plant_hifi.fmu`: the JR2 base on four
 rolling-disc mecanum wheels; same ports and drive parameters), the system renamed and the
-leading comment replaced; the parameter sets are copied unchanged, except the sets made for
-another robot (`prototype*.ssv`: the thesis prototype is a different plant). Edit the reduced system, then rerun this script: the two cannot drift
+leading comment replaced; the parameter sets are copied unchanged. Edit the reduced system, then rerun this script: the two cannot drift
 (tests/test_ssp_catalog.py runs --check).
 """
 from __future__ import annotations
@@ -31,8 +30,6 @@ SYSTEMS = {
 }
 #: reduced plant -> its rolling-disc copy
 PLANTS = {"jr2_plant": "jr2_plant_hifi", "jr2_3r_plant": "jr2_3r_plant_hifi"}
-#: parameter sets not copied: made for another robot
-SKIP_SETS = ("prototype*.ssv",)
 COMMENT = """<!-- {what} on the high-fidelity plant: ssp/{src} with the JR2 base on four
      rolling-disc mecanum wheels ({hifi}: wheel slip, load transfer, pitch/roll; same ports
      and drive parameters as {plant}). Written by ssp/hifi_generate.py from ssp/{src}: edit that
@@ -64,8 +61,7 @@ def expected() -> dict[Path, str]:
         dst = ROOT / f"{src}_hifi"
         out[dst / "SystemStructure.ssd"] = hifi_text(src, what)
         for ssv in sorted((ROOT / src).glob("*.ssv")):
-            if not any(ssv.match(pat) for pat in SKIP_SETS):
-                out[dst / ssv.name] = ssv.read_text()
+            out[dst / ssv.name] = ssv.read_text()
     return out
 
 

@@ -258,7 +258,7 @@ for name, (blk, what) in S2.items():
 print("ok")
 
 # -- S2 on the thesis prototype (Table 5.3's real-time row, issue 16) -----------------------
-# ssp/s2_*/prototype: the same wiring with the Exudyn prototype plant (Table 5.2), the
+# ssp/s2_*_prototype: the same wiring with the Exudyn prototype plant (Table 5.2), the
 # microcontroller's h = 10 ms, the controller's nominal model switched to the prototype and
 # the eight centred on the prototype's EE home; drives rated 2 N m (hil/prototype_emulated.toml)
 # and 6 rad/s joint speed (its robot description). Gains tuned on this plant
@@ -286,10 +286,10 @@ S2_PROTO_TUNED = {
 
 for name, (blk, what) in S2.items():
   for variant in ("", "_k3"):
-    d = ROOT / name / "prototype"
+    d = ROOT / f"{name}_prototype"
     d.mkdir(parents=True, exist_ok=True)
     (d / "SystemStructure.ssd").write_text(ssd(
-        name, f"S2 on the thesis prototype (Table 5.2; Table 5.3's real-time row): EE tracking of the eight with {what}, "
+        f"{name}_prototype", f"S2 on the thesis prototype (Table 5.2; Table 5.3's real-time row): EE tracking of the eight with {what}, "
         "h = 10 ms (the microcontroller's 100 Hz). Written by ssp/s1_s2_generate.py.",
         "s2_trajectory", blk, ["ideal", "uncertain", "ideal_k3", "uncertain_k3"], 32.0, 0.0,
         plant_block="prototype_plant", step=0.01, extra_metrics=PROTO_METRICS))

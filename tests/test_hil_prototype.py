@@ -4,7 +4,7 @@
 emulated CiA 402 drives in torque mode (440 counts/rev encoders, 100 Hz sample rate,
 2 N m drives: assumptions documented in the config and docs/hil.md), the emulator
 stepping the Exudyn ``prototype_plant``. Short lock-step runs of both S2 laws with their
-prototype parameter sets (``ssp/s2_*/prototype``, ideal condition: gains tuned on the
+prototype parameter sets (``ssp/s2_*_prototype``, ideal condition: gains tuned on the
 prototype plant, the eight centred on the prototype's home, h = 10 ms); the full-length
 runs, their ITAE beside the thesis' real-time row and the ratio are in docs/hil.md, the
 claims on the full co-simulated runs in tests/test_s2_prototype.py.
@@ -41,7 +41,7 @@ def _run_hil(tmp_path, law, stop=STOP):
     ch = f"hil_proto_{os.getpid()}_{law}"
     ebus, mbus = (can.Bus(interface="virtual", channel=ch) for _ in range(2))
     emu = DriveEmulator(cfg, ebus).start()
-    pkg = load_ssp(ROOT / "ssp" / law / "prototype")
+    pkg = load_ssp(ROOT / "ssp" / f"{law}_prototype")
     try:
         name, part = make_replacement(cfg, pkg.ssd, bus=mbus, out_dir=tmp_path / "hil", signals=False,
                                       step=0.01)
@@ -74,7 +74,7 @@ def test_s2_on_the_prototype_through_emulated_drives(tmp_path, law):
     assert np.abs(qd).max() < JOINT_SPEED, f"peak joint speeds {np.abs(qd).max(axis=0)} rad/s"
     # the same parameter set co-simulated with the Exudyn prototype plant: the HIL path adds
     # the 440-count encoders (14 mrad) and the drives' INTEGER16 torque resolution (2 mN m)
-    sim = run_ssp(ROOT / "ssp" / law / "prototype", ssv="ideal", stop_time=STOP)
+    sim = run_ssp(ROOT / "ssp" / f"{law}_prototype", ssv="ideal", stop_time=STOP)
     ee_sim = np.column_stack([sim.columns[f"plant.ee_pose[{i}]"] for i in range(1, 4)])
     n = min(len(ee), len(ee_sim))
     gap = np.abs(ee[:n] - ee_sim[:n]).max(axis=0)

@@ -1,5 +1,5 @@
 """S2 on the thesis prototype (Table 5.3's real-time row, issue 16): the claims on the
-co-simulated prototype parameter sets ``ssp/s2_*/prototype`` (Exudyn ``prototype_plant``,
+co-simulated prototype parameter sets ``ssp/s2_*_prototype`` (Exudyn ``prototype_plant``,
 h = 10 ms, gains tuned on this plant by ``ssp/sweeps/tune_s2_*_prototype.toml``, one set per
 law for both conditions). The same ideal set runs through ``--hil`` in
 tests/test_hil_prototype.py (4 s) and docs/hil.md (32 s, lock-step and paced 100 Hz).
@@ -27,7 +27,7 @@ def runs(build):
     out = {}
     for law in LAWS:
         for cond in ("ideal", "uncertain"):
-            res = run_ssp(ROOT / f"s2_{law}" / "prototype", ssv=cond, record=["plant.xi*"])
+            res = run_ssp(ROOT / f"s2_{law}_prototype", ssv=cond, record=["plant.xi*"])
             assert res.status == "complete"
             out[cond, law] = res.metrics
     return out
@@ -43,7 +43,7 @@ def _ratio(runs, cond):
 
 def test_prototype_sets_are_the_prototype_at_100_hz():
     for law in LAWS:
-        pkg = load_ssp(ROOT / f"s2_{law}" / "prototype")
+        pkg = load_ssp(ROOT / f"s2_{law}_prototype")
         try:
             plant = next(c for c in pkg.ssd.system.elements if c.name == "plant")
             assert plant.source == "resources/prototype_plant.fmu"
@@ -51,7 +51,7 @@ def test_prototype_sets_are_the_prototype_at_100_hz():
         finally:
             pkg.close()
         for cond in ("ideal", "uncertain"):
-            p = {x.name: x.value for x in load_ssv(ROOT / f"s2_{law}" / "prototype" / f"{cond}.ssv").parameters}
+            p = {x.name: x.value for x in load_ssv(ROOT / f"s2_{law}_prototype" / f"{cond}.ssv").parameters}
             assert p["ctrl.robot"] == "prototype" and p["ctrl.tau_wheel_max"] == TORQUE
             assert abs(p["traj.home[1]"] - 0.330933) < 1e-6  # the prototype's EE home
             assert p["ctrl.K1"] > 3.0  # the tuned gains, not Table 5.1's
