@@ -22,7 +22,7 @@ def _err(res):
 @pytest.mark.slow
 def test_s2_hifi_adaptive_beats_conventional_under_uncertainty(build):
     """Claim 8 on the hifi plant, the first 8 s of the uncertain eight (payload on at 6 s):
-    measured in full (20 s eight) ratio conventional/adaptive ITAE 16.4 / 6.9 / 28.7."""
+    measured in full (20 s eight) ratio conventional/adaptive ITAE 16.4 / 6.9 / 28.6."""
     itae = {}
     for law in ("backstepping", "adaptive_backstepping"):
         res = run_ssp(f"ssp/s2_{law}_hifi", ssv="uncertain", step=H, stop_time=8.0, record=REC,
