@@ -242,7 +242,7 @@ def test_shipped_specs_validate():
 def test_dask_local_cluster_gives_the_same_table(pool_sweep, tmp_path):
     spec, res = pool_sweep
     dres = run_sweep(spec, tmp_path / "dask", workers=2, scheduler="local")
-    assert dres.manifest["executor"] == {"kind": "dask", "scheduler": "local", "workers": 2}
+    assert dres.manifest["executor"] == {"kind": "dask", "scheduler": "local", "workers": 2, "start_method": "forkserver"}
     assert _comparable(read_table(dres.out_dir)) == _comparable(read_table(res.out_dir))
 
 

@@ -113,6 +113,17 @@ def test_two_pool_workers_with_reuse_equal_fresh_runs(fresh, tmp_path):
     assert max(max(_reused(res.out_dir, rel).values()) for rel in read_table(res.out_dir)["out_dir"]) >= 1
 
 
+def test_spawned_pool_workers_equal_forked_ones_bit_for_bit(fresh, tmp_path):
+    from mm_cosim.sweep.executors import PoolExecutor
+
+    spec, ref = fresh  # forked workers (the default start method), fresh loads
+    with PoolExecutor(2, start_method="spawn") as ex:
+        res = run_sweep(spec, tmp_path / "spawn", executor=ex, make_plots=False)
+        assert res.manifest["executor"]["start_method"] == "spawn"
+    assert ref.manifest["executor"]["start_method"] == "forkserver"
+    _assert_same_results(ref.out_dir, res.out_dir)
+
+
 def test_dask_worker_reuse_equals_fresh_runs_bit_for_bit(fresh, tmp_path):
     spec, ref = fresh
     res = run_sweep(spec, tmp_path / "dask", workers=1, scheduler="local", make_plots=False)

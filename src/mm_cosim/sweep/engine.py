@@ -14,6 +14,7 @@ with status ``error`` or ``crashed`` are kept as done unless ``retry_failed``.
 """
 from __future__ import annotations
 
+import atexit
 import json
 import platform
 import shutil
@@ -115,8 +116,50 @@ def _share_fmus(executor, spec: SweepSpec, todo: list[dict]) -> None:
         fmus = fmu_units(str(ssp), spec.stop_time, spec.step)
     except Exception:  # noqa: BLE001 - each run reports the problem with its location
         return
+    unzip = shared_unzip(fmus)
     for t in tasks:
         t["fmus"] = fmus
+        if unzip:
+            t["unzip"] = unzip
+
+
+# FMU file (path, size, mtime_ns) -> the folder this process extracted it into
+_UNZIPPED: dict[tuple[str, int, int], Path] = {}
+
+
+def shared_unzip(fmus: dict[str, str]) -> dict[str, list]:
+    """Extract each FMU file once in this (the parent) process for all local workers:
+    component -> [folder, size, mtime_ns of the file] (``task["unzip"]``, see
+    :func:`mm_cosim.sweep.runner.kept_units`). A worker's first run otherwise extracts
+    every FMU itself (~0.06 s CPU per S2 FMU of ~190 files) before it can start; here
+    it overlaps with the workers' start-up. The instances only read the folders (pythonfmu
+    imports the slave module from ``resources/``; its bytecode cache is written atomically).
+    The folders live as long as this process (kept instances of a reused executor may
+    outlive the sweep); a changed file gets a new folder. An FMU that cannot be extracted
+    is left to the workers, which report it."""
+    from ..cosim.fmu_unit import extract_fmu
+    from .runner import _fmu_key
+
+    out = {}
+    for name, f in fmus.items():
+        try:
+            fk = _fmu_key(Path(f))
+            d = _UNZIPPED.get(fk)
+            if d is None or not d.is_dir():
+                d = _UNZIPPED[fk] = extract_fmu(f)
+        except Exception:  # noqa: BLE001 - the run extracts its own copy and reports any problem
+            continue
+        out[name] = [str(d), fk[1], fk[2]]
+    return out
+
+
+def _remove_unzipped() -> None:
+    for d in _UNZIPPED.values():
+        shutil.rmtree(d, ignore_errors=True)
+    _UNZIPPED.clear()
+
+
+atexit.register(_remove_unzipped)
 
 
 def _versions() -> dict:

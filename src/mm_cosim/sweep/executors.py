@@ -4,21 +4,32 @@ Both expose the same small interface (``submit(fn, arg) -> future``, ``as_comple
 ``map(fn, items) -> list``, ``close()``) so the sweep and the tuner do not care where a
 run executes. Functions and arguments must be picklable (top-level functions).
 
-* :class:`PoolExecutor` — ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn``
-  start method: a worker never inherits FMU modules, threads or locks from the parent
-  (pythonfmu slave modules are imported by name: the same module cannot be imported twice
-  under one name). Workers start with the pool, with one BLAS/OpenMP thread
-  (:data:`WORKER_ENV`), and import what a run needs right away (:func:`warm_up`). A worker that dies
-  (segfault, an abrupt process exit) breaks the pool; :meth:`PoolExecutor.restart` makes a new one
-  and the sweep resubmits the runs that were in flight.
+* :class:`PoolExecutor` — ``concurrent.futures.ProcessPoolExecutor`` whose workers are
+  forked by ``multiprocessing``'s fork server (``start_method="forkserver"``, the default):
+  the server is a fresh interpreter, started with the pool, that imports what every run
+  needs once (:mod:`mm_cosim.sweep.preload`) and then forks one worker per slot, so a
+  worker's start-up is a fork instead of ~0.5 s of imports, and it never inherits the
+  parent's FMU modules, threads or locks. ``start_method="spawn"`` starts each worker as a
+  fresh interpreter that imports the same modules itself (:func:`warm_up`). Workers get one
+  BLAS/OpenMP thread (:data:`WORKER_ENV`). A worker that dies (segfault, an abrupt process
+  exit) breaks the pool; :meth:`PoolExecutor.restart` makes a new one and the sweep
+  resubmits the runs that were in flight.
 * :class:`DaskExecutor` — ``distributed.Client(address)``; ``address="local"`` starts a
   ``LocalCluster`` on 127.0.0.1 (one single-threaded worker process per run slot, no
-  dashboard, the same warm-up) and closes it with the executor.
+  dashboard), its workers forked by the same fork server (with ``distributed`` preloaded
+  too), and closes it with the executor.
+
+The fork server is one per process (``multiprocessing``'s): the first executor that starts
+it decides what it preloads; a later executor reuses it (its workers import what is
+missing in :func:`warm_up`).
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
+import multiprocessing
 import os
+import threading
+from contextlib import contextmanager
 from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any, Callable, Iterable
 
@@ -30,36 +41,59 @@ from ..errors import ConfigError
 #: (``distributed.nanny.pre-spawn-environ``).
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
+#: added to :data:`WORKER_ENV` for the fork server: pyarrow's bundled jemalloc starts a
+#: background purging thread when pyarrow is imported (even though its default pool is
+#: mimalloc); a process with a second thread must not fork (the child inherits its locks in
+#: whatever state they were). jemalloc reads ``JE_ARROW_MALLOC_CONF`` at its start.
+FORKSERVER_ENV = {"JE_ARROW_MALLOC_CONF": "background_thread:false"}
+
+START_METHODS = ("forkserver", "spawn")
+
+
+@contextmanager
+def _environ(extra: dict[str, str]):
+    """``extra`` in ``os.environ`` (where the user has not set it) for a child started now
+    (read by numpy's BLAS and jemalloc at their start, so it must be in the environment
+    before the child starts); the parent's environment is restored."""
+    added = {k: v for k, v in extra.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
 
 class _WorkerProcess(SpawnProcess):
-    """A spawned worker that starts with :data:`WORKER_ENV` (read by numpy's BLAS at import,
-    so it must be in the environment before the child starts; the parent's is restored)."""
+    """A spawned worker that starts with :data:`WORKER_ENV`."""
 
     def start(self):
-        added = {k: v for k, v in WORKER_ENV.items() if k not in os.environ}
-        os.environ.update(added)
-        try:
+        with _environ(WORKER_ENV):
             super().start()
-        finally:
-            for k in added:
-                os.environ.pop(k, None)
 
 
 class _WorkerContext(SpawnContext):
     Process = _WorkerProcess
 
 
-#: imported by every worker as soon as it starts (see :func:`warm_up`)
+#: imported by every worker (by the fork server before it forks, or by a spawned worker as
+#: soon as it starts, see :func:`warm_up`)
 WARM_MODULES = ("numpy", "mm_cosim.cosim", "mm_cosim.sweep.runner", "mm_cosim.metrics", "mm_cosim.results",
-                "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "exudyn", "pinocchio")
+                "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "exudyn", "pinocchio",
+                # what the FMUs' Python side imports at a worker's first run (pythonfmu, the
+                # mm_cosim slave and block packages, the plant models)
+                "mm_cosim.cosim.fmu_unit", "mm_cosim.fmi.slave", "pythonfmu.fmi2slave",
+                "mm_cosim.control", "mm_cosim.kinematics", "mm_cosim.dynamics", "plant_models")
 
 
 def warm_up() -> None:
     """Worker initializer: import what every run needs (the master, results and metrics
     modules, the FMU host, pyarrow for the results file, Exudyn and Pinocchio for the FMUs'
-    blocks; scipy only where a block needs it, e.g. the S3 laws). A fresh worker spends about 2 s of its first run on these imports;
-    done at start-up they overlap with the parent's preparation (FMU builds, task list)
-    instead of delaying the first run. A module that is not installed is skipped."""
+    blocks; scipy only where a block needs it, e.g. the S3 laws). A fresh interpreter spends
+    ~0.5 s CPU on these imports; done at start-up they overlap with the parent's
+    preparation instead of delaying the first run. In a worker forked by the fork server
+    they are already imported (nothing to do). A module that is not installed, or fails
+    to import, is skipped: a run that needs it reports the error."""
     import importlib
 
     for m in WARM_MODULES:
@@ -69,28 +103,67 @@ def warm_up() -> None:
             pass
 
 
+def _start_forkserver(preload: list[str]) -> multiprocessing.context.BaseContext:
+    """The ``forkserver`` context, its server started now (if not running yet) with
+    ``preload`` and :data:`WORKER_ENV` + :data:`FORKSERVER_ENV`. Returns at once: the
+    server imports ``preload`` while this process goes on; the first worker's start waits
+    for it."""
+    from multiprocessing import forkserver
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(preload)  # no effect when the server already runs
+    with _environ({**WORKER_ENV, **FORKSERVER_ENV}):
+        forkserver.ensure_running()
+    return ctx
+
+
 def _noop() -> None:
     """A task that only makes the pool start a worker."""
 
 
 class PoolExecutor:
+    """Local process pool of ``workers`` processes (see the module docstring for
+    ``start_method``)."""
+
     kind = "pool"
 
-    def __init__(self, workers: int = 1):
+    def __init__(self, workers: int = 1, start_method: str = "forkserver"):
         if workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {workers}", element="--workers")
+        if start_method not in START_METHODS:
+            raise ConfigError(f"start method must be one of {', '.join(START_METHODS)}, got {start_method!r}",
+                              element="start_method")
         self.workers = workers
+        self.start_method = start_method
+        self._starting: threading.Thread | None = None
         self._pool = self._new()
 
+    def _context(self):
+        if self.start_method == "forkserver":
+            return _start_forkserver(["mm_cosim.sweep.preload"])
+        return _WorkerContext()
+
     def _new(self, eager: bool = True) -> cf.ProcessPoolExecutor:
-        pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=_WorkerContext(),
-                                      initializer=warm_up)
-        if eager:  # start every worker now: its warm-up overlaps the parent's work
-            for _ in range(self.workers):
-                pool.submit(_noop)
+        pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._context(), initializer=warm_up)
+        if eager:
+            # start every worker now, from a thread: starting one waits until the fork
+            # server has imported its preload (or a spawned worker is running), which
+            # overlaps with the parent's preparation instead of blocking it
+            def start():
+                for _ in range(self.workers):
+                    pool.submit(_noop)
+
+            self._starting = threading.Thread(target=start, name="mm-cosim-pool-start", daemon=True)
+            self._starting.start()
         return pool
 
+    def _started(self) -> None:
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+
     def submit(self, fn: Callable, arg: Any):
+        self._started()
         return self._pool.submit(fn, arg)
 
     @staticmethod
@@ -106,12 +179,14 @@ class PoolExecutor:
         return isinstance(exc, cf.process.BrokenProcessPool)
 
     def restart(self) -> None:
+        self._started()
         self._pool.shutdown(wait=False, cancel_futures=True)
         self._pool = self._new()
 
     def abort(self, futures: Iterable) -> None:
         """Ctrl-C: drop queued runs and stop the running ones (their folders get no
         row.json, so ``--resume`` redoes them). Leaves a fresh pool behind."""
+        self._started()
         procs = list((getattr(self._pool, "_processes", None) or {}).values())
         self._pool.shutdown(wait=False, cancel_futures=True)
         for p in procs:  # the pool has no public way to stop a running call
@@ -122,13 +197,15 @@ class PoolExecutor:
         self._pool = self._new(eager=False)
 
     def map(self, fn: Callable, items: Iterable) -> list:
+        self._started()
         return list(self._pool.map(fn, list(items)))
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "workers": self.workers, "start_method": "spawn",
+        return {"kind": self.kind, "workers": self.workers, "start_method": self.start_method,
                 "worker_env": {k: os.environ.get(k, v) for k, v in WORKER_ENV.items()}}
 
     def close(self) -> None:
+        self._started()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
     def __enter__(self):
@@ -152,44 +229,88 @@ LOCAL_DASK_CONFIG = {
 
 
 class DaskExecutor:
+    """``address="local"``: a LocalCluster of ``workers`` single-threaded processes, started
+    in the background (the parent prepares the sweep meanwhile; the first :meth:`submit`
+    waits for it), its workers forked by the fork server (``start_method="forkserver"``,
+    with ``distributed`` preloaded too) or spawned (``"spawn"``, Dask's default, then
+    warmed up by a task). Anything else: the address of a running scheduler."""
+
     kind = "dask"
 
-    def __init__(self, address: str, workers: int = 1):
+    def __init__(self, address: str, workers: int = 1, start_method: str = "forkserver"):
+        if address == "local":
+            if workers < 1:
+                raise ConfigError(f"--workers must be >= 1, got {workers}", element="--workers")
+            if start_method not in START_METHODS:
+                raise ConfigError(f"start method must be one of {', '.join(START_METHODS)}, got {start_method!r}",
+                                  element="start_method")
+            if start_method == "forkserver":
+                # first, so the server imports while this process imports distributed
+                _start_forkserver(["mm_cosim.sweep.preload", "distributed", "distributed.nanny"])
         try:
+            import dask
             from distributed import Client, LocalCluster
         except ImportError as e:  # pragma: no cover - depends on the install
             raise ConfigError("Dask is not installed: pip install 'mm-cosim[dask]'", element="--scheduler") from e
         self.address = address
+        self.start_method = start_method if address == "local" else None
         self._cluster = None
+        self._client = None
+        self._starting: threading.Thread | None = None
+        self._start_error: BaseException | None = None
         if address == "local":
-            if workers < 1:
-                raise ConfigError(f"--workers must be >= 1, got {workers}", element="--workers")
-            # one single-threaded process per slot: FMUs and Exudyn are not thread-safe.
-            # Everything listens on 127.0.0.1; the scheduler's HTTP server on a free port
-            # (None would still try 8787 and warn when another cluster holds it).
-            import dask
+            self.workers = workers
+            config = {**LOCAL_DASK_CONFIG, "distributed.worker.multiprocessing-method": start_method}
+            if start_method == "forkserver":
+                # Dask's own forkserver set-up (distributed.utils.get_mp_context) would import
+                # pandas, lz4, ... here in the parent (~0.5 s) only to preload them in a server
+                # that already runs with our list; its flag says it is done
+                import distributed.utils as du
 
-            with dask.config.set(LOCAL_DASK_CONFIG):  # copied by each nanny for its worker
-                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                             host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                             silence_logs=40)
-            self._client = Client(self._cluster)
-            from distributed import fire_and_forget
+                if hasattr(du, "_forkserver_preload_set"):
+                    du._forkserver_preload_set = True
 
-            for addr in self._client.scheduler_info().get("workers", {}):  # the pool's warm-up, as a task
-                fire_and_forget(self._client.submit(warm_up, pure=False, workers=[addr],
-                                                    allow_other_workers=False))
+            def start() -> None:
+                try:
+                    # one single-threaded process per slot: FMUs and Exudyn are not thread-safe.
+                    # Everything listens on 127.0.0.1; the scheduler's HTTP server on a free port
+                    # (None would still try 8787 and warn when another cluster holds it).
+                    with dask.config.set(config):  # copied by each nanny for its worker
+                        self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                     host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                                                     silence_logs=40)
+                    self._client = Client(self._cluster)
+                    if start_method == "spawn":
+                        from distributed import fire_and_forget
+
+                        for addr in self._client.scheduler_info().get("workers", {}):  # the pool's warm-up
+                            fire_and_forget(self._client.submit(warm_up, pure=False, workers=[addr],
+                                                                allow_other_workers=False))
+                except BaseException as e:  # noqa: BLE001 - raised by the first call that needs the cluster
+                    self._start_error = e
+
+            self._starting = threading.Thread(target=start, name="mm-cosim-dask-start", daemon=True)
+            self._starting.start()
         else:
             try:
                 self._client = Client(address, timeout=10)
             except (OSError, TimeoutError) as e:
                 raise ConfigError(f"cannot reach the Dask scheduler at {address}: {e}",
                                   element="--scheduler") from e
-        self.workers = len(self._client.scheduler_info().get("workers", {})) or workers
+            self.workers = len(self._client.scheduler_info().get("workers", {})) or workers
+
+    def _ready(self):
+        """The client, once the LocalCluster is up (raises what its start raised)."""
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+        if self._start_error is not None:
+            raise self._start_error
+        return self._client
 
     def submit(self, fn: Callable, arg: Any):
         # pure=False: two runs with equal arguments (e.g. a retry) are both executed
-        return self._client.submit(fn, arg, pure=False)
+        return self._ready().submit(fn, arg, pure=False)
 
     @staticmethod
     def as_completed(futures: Iterable):
@@ -211,17 +332,24 @@ class DaskExecutor:
         """Nothing to do: the scheduler replaces dead workers itself."""
 
     def abort(self, futures: Iterable) -> None:
-        self._client.cancel(list(futures), force=True)
+        self._ready().cancel(list(futures), force=True)
 
     def map(self, fn: Callable, items: Iterable) -> list:
-        futs = self._client.map(fn, list(items), pure=False)
-        return self._client.gather(futs)
+        client = self._ready()
+        return client.gather(client.map(fn, list(items), pure=False))
 
     def describe(self) -> dict:
-        return {"kind": self.kind, "scheduler": self.address, "workers": self.workers}
+        d = {"kind": self.kind, "scheduler": self.address, "workers": self.workers}
+        if self.start_method:
+            d["start_method"] = self.start_method
+        return d
 
     def close(self) -> None:
-        self._client.close()
+        if self._starting is not None:
+            self._starting.join()
+            self._starting = None
+        if self._client is not None:
+            self._client.close()
         if self._cluster is not None:
             self._cluster.close()
 
@@ -232,9 +360,10 @@ class DaskExecutor:
         self.close()
 
 
-def make_executor(workers: int = 1, scheduler: str | None = None):
+def make_executor(workers: int = 1, scheduler: str | None = None, start_method: str = "forkserver"):
     """``scheduler`` None: process pool of ``workers``; "local": LocalCluster of ``workers``;
-    anything else: the address of a running Dask scheduler."""
+    anything else: the address of a running Dask scheduler. ``start_method``: how local
+    workers start (``"forkserver"`` or ``"spawn"``, see the module docstring)."""
     if scheduler:
-        return DaskExecutor(scheduler, workers)
-    return PoolExecutor(workers)
+        return DaskExecutor(scheduler, workers, start_method)
+    return PoolExecutor(workers, start_method)

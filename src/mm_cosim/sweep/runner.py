@@ -45,13 +45,14 @@ class ReusedFMU(Participant):
     wrapped unit; ``instantiate`` resets a used instance, ``free`` keeps it, :meth:`close`
     really frees it."""
 
-    def __init__(self, name: str, fmu_path: Path, model_description=None):
+    def __init__(self, name: str, fmu_path: Path, model_description=None, unzip_dir: str | None = None):
         from ..cosim.fmu_unit import make_fmu_participant
 
         self.name = name
         self.fmu_path = Path(fmu_path)
         self._md = model_description
-        self.inner = make_fmu_participant(name, fmu_path, model_description=model_description)
+        self._unzip = unzip_dir  # a folder the sweep's parent extracted (shared, not ours), or None
+        self.inner = make_fmu_participant(name, fmu_path, model_description=model_description, unzip_dir=unzip_dir)
         self.runs = 0  # runs this instance served (0: not instantiated yet)
         self.resets = 0
 
@@ -68,7 +69,8 @@ class ReusedFMU(Participant):
         if self.inner.fmu is None and self.runs:
             from ..cosim.fmu_unit import make_fmu_participant
 
-            self.inner = make_fmu_participant(self.name, self.fmu_path, model_description=self._md)
+            self.inner = make_fmu_participant(self.name, self.fmu_path, model_description=self._md,
+                                              unzip_dir=self._unzip)
         self.inner.instantiate()
         self.runs = 1
 
@@ -170,10 +172,39 @@ def fmu_units(ssp: str, stop_time=None, step=None) -> dict[str, str]:
             close()
 
 
-def kept_units(ssp: str, stop_time=None, step=None, fmus: dict[str, str] | None = None) -> dict[str, ReusedFMU]:
+def _shared_dir(unzip: dict | None, name: str, fk: tuple[str, int, int]) -> str | None:
+    """The folder the parent extracted ``name``'s FMU into (``task["unzip"]``: component ->
+    [folder, size, mtime_ns] of the file it came from), if it is of this very file."""
+    got = (unzip or {}).get(name)
+    if got and (int(got[1]), int(got[2])) == fk[1:] and Path(got[0], "modelDescription.xml").is_file():
+        return str(got[0])
+    return None
+
+
+_EXIT_PID: int | None = None
+
+
+def _free_at_exit() -> None:
+    """Make this process free its kept instances when it exits. ``atexit`` covers a plain or
+    spawned process; a worker forked by the pool's fork server ends with ``os._exit`` after
+    ``multiprocessing``'s own finalizers, which is where :func:`release` is registered too
+    (once per pid: a forked child starts with an empty finalizer registry)."""
+    global _EXIT_PID
+    if _EXIT_PID != os.getpid():
+        from multiprocessing import util
+
+        util.Finalize(None, release, exitpriority=10)
+        _EXIT_PID = os.getpid()
+
+
+def kept_units(ssp: str, stop_time=None, step=None, fmus: dict[str, str] | None = None,
+               unzip: dict[str, list] | None = None) -> dict[str, ReusedFMU]:
     """The :class:`ReusedFMU` of every FMU component of ``ssp`` in this worker, made on the
-    first call (``fmus`` as from :func:`fmu_units`, found with it when not given).
-    An FMU file that changed since gets a fresh instance."""
+    first call (``fmus`` as from :func:`fmu_units`, found with it when not given; ``unzip``:
+    folders the parent extracted them into, see :func:`mm_cosim.sweep.engine.shared_unzip`,
+    else each instance extracts its own copy). An FMU file that changed since gets a fresh
+    instance."""
+    _free_at_exit()
     key = str(Path(ssp).resolve())
     comps = _SYSTEMS.get(key)
     if comps is None:
@@ -187,7 +218,7 @@ def kept_units(ssp: str, stop_time=None, step=None, fmus: dict[str, str] | None 
             kept.close()
             kept = None
         if kept is None:
-            kept = _KEPT[(key, name)] = ReusedFMU(name, Path(fk[0]))
+            kept = _KEPT[(key, name)] = ReusedFMU(name, Path(fk[0]), unzip_dir=_shared_dir(unzip, name, fk))
         out[name] = kept
     return out
 
@@ -213,8 +244,9 @@ def _note_worker(out_dir: Path, units: dict[str, ReusedFMU], worker: dict) -> No
     """Name the FMU files and the reuse count in the run's manifest.json (the master only
     knows the replacement participants) and add ``sweep_worker``: this worker's pid, the
     run's CPU time (all threads, and the run's own thread: the rest is e.g. a Dask worker's
-    event loop) and the worker's CPU time so far (s; what the benchmark splits into
-    per-worker start-up and per-run cost)."""
+    event loop), the worker's CPU time so far (s; what the benchmark splits into
+    per-worker start-up and per-run cost) and when the run started and ended (``time.time()``,
+    s since the epoch: the benchmark's span of the runs)."""
     f = out_dir / "manifest.json"
     try:
         man = json.loads(f.read_text(encoding="utf-8"))
@@ -222,7 +254,7 @@ def _note_worker(out_dir: Path, units: dict[str, ReusedFMU], worker: dict) -> No
         return
     for name, u in units.items():
         man.setdefault("units", {})[name] = {"fmu": str(u.fmu_path), "participant": type(u.inner).__name__,
-                                             "reused": u.runs - 1}
+                                             "reused": u.runs - 1, "shared_unzip": u._unzip is not None}
     man["sweep_worker"] = worker
     tmp = f.with_suffix(".tmp")
     tmp.write_text(json.dumps(man, indent=1, default=str), encoding="utf-8")
@@ -280,13 +312,13 @@ def run_one(task: dict) -> dict:
     row: dict[str, Any] = {"run_id": task["run_id"], "index": task["index"],
                            "out_dir": task["rel_dir"], "status": "error", "error": ""}
     row.update({f"param:{k}": _jsonable(v) for k, v in task["point"].items()})
-    t0, c0, th0 = time.perf_counter(), time.process_time(), time.thread_time()
+    t0, c0, th0, e0 = time.perf_counter(), time.process_time(), time.thread_time(), time.time()
     units: dict[str, ReusedFMU] = {}
 
     def note() -> None:
         c, th = time.process_time(), time.thread_time()
         _note_worker(out_dir, units, {"pid": os.getpid(), "run_cpu_s": c - c0, "run_thread_cpu_s": th - th0,
-                                      "process_cpu_s": c})
+                                      "process_cpu_s": c, "started": e0, "ended": time.time()})
 
     try:
         runner = resolve(task.get("runner") or DEFAULT_RUNNER)
@@ -295,7 +327,7 @@ def run_one(task: dict) -> dict:
         if task.get("algorithm") and task["algorithm"] != "jacobi":
             kw["algorithm"] = task["algorithm"]
         if task.get("reuse", True) and (task.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER:
-            units = kept_units(task["ssp"], task["stop_time"], task["step"], task.get("fmus"))
+            units = kept_units(task["ssp"], task["stop_time"], task["step"], task.get("fmus"), task.get("unzip"))
             kw["replace"] = units
         try:
             res = runner(task["ssp"], **kw)

@@ -1,0 +1,101 @@
+"""Sweep workers forked by a fork server with the run's modules preloaded (issue 13): the
+server has one thread when it forks, a forked worker frees its FMU instances (and their
+folders) at exit, and the parent extracts each FMU once for all local workers."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from mm_cosim.sweep import load_spec, read_table, run_sweep
+from mm_cosim.sweep.engine import _UNZIPPED, make_tasks
+from mm_cosim.sweep.executors import PoolExecutor
+from mm_cosim.sweep.runner import fmu_units, run_one
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "ssp" / "demo_pid"
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc (Linux)")
+
+
+def _spec(tmp_path: Path, n: int = 3):
+    p = tmp_path / "s.toml"
+    p.write_text(textwrap.dedent(f"""
+        [sweep]
+        ssp = "{DEMO}"
+        ssv = "gains"
+        stop_time = 0.3
+        step = 0.01
+        sampling = "grid"
+        [parameters."pid.kp"]
+        values = {[20.0 + 10 * i for i in range(n)]}
+    """), encoding="utf-8")
+    return load_spec(p)
+
+
+def worker_facts(_: object = None) -> dict:
+    """In a pool worker: what it inherited from the fork server (its parent process)."""
+    ppid = os.getppid()
+    preload = sys.modules.get("mm_cosim.sweep.preload")
+    return {"pid": os.getpid(), "server_threads": len(os.listdir(f"/proc/{ppid}/task")),
+            "server_cmdline": Path(f"/proc/{ppid}/cmdline").read_bytes().replace(b"\0", b" ").decode(),
+            "preloaded": preload is not None, "threads_after_preload": getattr(preload, "THREADS", None),
+            "has": {m: m in sys.modules for m in ("exudyn", "pyarrow", "fmpy.fmi2", "mm_cosim.cosim")},
+            "env": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "JE_ARROW_MALLOC_CONF")}}
+
+
+def test_fork_server_preloads_the_run_modules_and_forks_with_one_thread():
+    with PoolExecutor(2) as ex:
+        facts = [f.result() for f in [ex.submit(worker_facts, i) for i in range(4)]]
+    for f in facts:
+        assert "multiprocessing.forkserver" in f["server_cmdline"]
+        assert f["preloaded"] and f["threads_after_preload"] == 1  # nothing but the main thread forked
+        assert f["server_threads"] == 1
+        assert all(f["has"].values()), f["has"]
+        assert f["env"] == {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
+                            "JE_ARROW_MALLOC_CONF": os.environ.get("JE_ARROW_MALLOC_CONF", "background_thread:false")}
+    assert os.getpid() not in {f["pid"] for f in facts}
+
+
+def _own_folders(pid: int) -> list[str]:
+    return [e for e in os.listdir(tempfile.gettempdir()) if e.startswith(f"mm_fmu_{pid}_")]
+
+
+def test_a_forked_worker_frees_its_kept_fmus_and_their_folders_at_exit(tmp_path):
+    spec = _spec(tmp_path, 2)
+    tasks = make_tasks(spec, tmp_path / "out")
+    fmus = fmu_units(str(DEMO), 0.3, 0.01)
+    for t in tasks:
+        t["fmus"] = fmus  # no "unzip": each kept instance extracts its own folder in the worker
+    ex = PoolExecutor(1)
+    try:
+        rows = [ex.submit(run_one, t).result() for t in tasks]
+        pid = ex.submit(worker_facts, None).result()["pid"]
+        assert [r["status"] for r in rows] == ["complete", "complete"]
+        assert len(_own_folders(pid)) == len(fmus)  # kept between runs, alive with the worker
+    finally:
+        ex.close()
+    # a forked worker ends with os._exit (no atexit): multiprocessing's finalizer freed them
+    assert _own_folders(pid) == []
+
+
+def test_the_parent_extracts_each_fmu_once_for_all_workers(tmp_path):
+    spec = _spec(tmp_path, 4)
+    res = run_sweep(spec, tmp_path / "out", workers=2, make_plots=False)
+    tab = read_table(res.out_dir)
+    assert tab["status"] == ["complete"] * 4
+    shared = {str(d) for d in _UNZIPPED.values()}
+    pids = set()
+    for rel in tab["out_dir"]:
+        man = json.loads((res.out_dir / rel / "manifest.json").read_text(encoding="utf-8"))
+        assert all(u["shared_unzip"] for u in man["units"].values()), man["units"]
+        pids.add(man["sweep_worker"]["pid"])
+    assert len(shared) >= len(man["units"]) and all(Path(d, "modelDescription.xml").is_file() for d in shared)
+    assert all(Path(d).name.startswith(f"mm_fmu_{os.getpid()}_") for d in shared)  # this process's
+    for pid in pids:
+        assert _own_folders(pid) == []  # no worker extracted anything
