@@ -147,10 +147,28 @@ def shared_unzip(fmus: dict[str, str]) -> dict[str, list]:
             d = _UNZIPPED.get(fk)
             if d is None or not d.is_dir():
                 d = _UNZIPPED[fk] = extract_fmu(f)
+                _compile_slave_sources(d)
         except Exception:  # noqa: BLE001 - the run extracts its own copy and reports any problem
             continue
         out[name] = [str(d), fk[1], fk[2]]
     return out
+
+
+def _compile_slave_sources(folder: Path) -> None:
+    """Write the bytecode of the Python sources a worker imports from an extracted FMU at
+    its first run (pythonfmu's slave module in ``resources/`` and the block package it
+    imports, ``resources/fmus/``), once here instead of in every worker (~50 ms CPU per
+    S2 worker). Only what those two folders hold (~10 ms): compiling all ~190 sources of
+    an FMU would cost more than it saves. A source that does not compile is left to the
+    import, which reports it."""
+    import py_compile
+
+    res = folder / "resources"
+    for src in [*res.glob("*.py"), *res.glob("fmus/*.py")]:
+        try:
+            py_compile.compile(str(src), doraise=True)
+        except (py_compile.PyCompileError, OSError):
+            pass
 
 
 def _remove_unzipped() -> None:

@@ -83,7 +83,10 @@ WARM_MODULES = ("numpy", "mm_cosim.cosim", "mm_cosim.sweep.runner", "mm_cosim.me
                 # what the FMUs' Python side imports at a worker's first run (pythonfmu, the
                 # mm_cosim slave and block packages, the plant models)
                 "mm_cosim.cosim.fmu_unit", "mm_cosim.fmi.slave", "pythonfmu.fmi2slave",
-                "mm_cosim.control", "mm_cosim.kinematics", "mm_cosim.dynamics", "plant_models")
+                "mm_cosim.control", "mm_cosim.kinematics", "mm_cosim.dynamics", "plant_models",
+                # and the master at every run (not the scenario-specific blocks and plants)
+                "mm_cosim.cosim.recorder", "mm_cosim.cosim.factory", "mm_cosim.cosim.interrupt",
+                "mm_cosim.cosim.tempdirs", "mm_cosim.cosim.native", "mm_cosim.kinematics.native", "numpy.random")
 
 
 def warm_up() -> None:

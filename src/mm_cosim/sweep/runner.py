@@ -181,6 +181,20 @@ def _shared_dir(unzip: dict | None, name: str, fk: tuple[str, int, int]) -> str 
     return None
 
 
+def _folder_description(folder: str | None):
+    """The model description of an FMU the parent extracted (and checked: it read the same
+    file), parsed from the folder's XML instead of opening the archive again (~25 ms per
+    S2 FMU at a worker's first run); None: the unit reads it from the FMU file."""
+    if folder is None:
+        return None
+    try:
+        from fmpy import read_model_description
+
+        return read_model_description(os.path.join(folder, "modelDescription.xml"), validate=False)
+    except Exception:  # noqa: BLE001 - the unit reads the archive and reports what is wrong
+        return None
+
+
 _EXIT_PID: int | None = None
 
 
@@ -218,7 +232,9 @@ def kept_units(ssp: str, stop_time=None, step=None, fmus: dict[str, str] | None 
             kept.close()
             kept = None
         if kept is None:
-            kept = _KEPT[(key, name)] = ReusedFMU(name, Path(fk[0]), unzip_dir=_shared_dir(unzip, name, fk))
+            shared = _shared_dir(unzip, name, fk)
+            kept = _KEPT[(key, name)] = ReusedFMU(name, Path(fk[0]), unzip_dir=shared,
+                                                  model_description=_folder_description(shared))
         out[name] = kept
     return out
 
