@@ -106,7 +106,7 @@ def run_case(args) -> dict:
         forkserver._forkserver._stop()
     cpu_w = cpu_children() - c0
     tab = read_table(res.out_dir)
-    over, run_cpu, other, first, pids, starts, ends = [], [], [], {}, set(), [], []
+    over, run_cpu, other, first, pids, starts, ends, upto = [], [], [], {}, set(), [], [], {}
     for rel, wall in zip(tab["out_dir"], tab["wall_time_s"]):
         man = json.loads((res.out_dir / rel / "manifest.json").read_text(encoding="utf-8"))
         w = man.get("sweep_worker") or {}
@@ -118,6 +118,7 @@ def run_case(args) -> dict:
         ends.append(w.get("ended", float("nan")))
         pid = w.get("pid")
         pids.add(pid)
+        upto[pid] = max(upto.get(pid, 0.0), w.get("process_cpu_s", 0.0))  # the worker's CPU until its last run ended
         key = w.get("process_cpu_s", len(over))
         if pid not in first or key < first[pid][0]:
             first[pid] = (key, o)
@@ -130,6 +131,10 @@ def run_case(args) -> dict:
             "run_cpu": float(np.median(run_cpu)), "other_cpu": float(np.median(other)),
             "sum_run_cpu": float(np.nansum(run_cpu)), "cpu_w": cpu_w, "cpu_p": cpu_p,
             "fixed_cpu": (cpu_w - float(np.nansum(run_cpu))) / n_w, "n_workers_seen": len(pids),
+            # fork server (its preload) and the workers' exits: what the workers' own CPU until
+            # their last run does not hold; the workers' own start-up + first-run extra per worker
+            "server_cpu": cpu_w - sum(upto.values()),
+            "own_fixed_cpu": (sum(upto.values()) - float(np.nansum(run_cpu))) / n_w,
             "load": os.getloadavg()[0]}
 
 
@@ -197,7 +202,8 @@ def main() -> int:
                   f"tail {r['tail']:.2f}; close {r['close']:.2f}) {r['counts']}; per-run overhead "
                   f"median {1e3 * r['over_median']:.0f} ms, first run of a worker {1e3 * r['over_first']:.0f} ms; "
                   f"CPU: per run {r['run_cpu']:.3f} s (other threads {1e3 * r['other_cpu']:.0f} ms), "
-                  f"fixed per worker {r['fixed_cpu']:.2f} s ({r['n_workers_seen']} seen), workers {r['cpu_w']:.1f} s, "
+                  f"fixed per worker {r['fixed_cpu']:.2f} s ({r['n_workers_seen']} seen; of it: each worker's own "
+                  f"{r['own_fixed_cpu']:.2f} s, fork server + exits {r['server_cpu']:.2f} s in all), workers {r['cpu_w']:.1f} s, "
                   f"parent {r['cpu_p']:.2f} s; load {r['load']:.1f}", flush=True)
 
     def med(name: str, key: str) -> float:
@@ -213,13 +219,17 @@ def main() -> int:
               f"start-up {med(n1, 'start'):.2f} / {med(n2, 'start'):.2f} / {med(nd, 'start'):.2f} s, "
               f"tail {med(n1, 'tail'):.2f} / {med(n2, 'tail'):.2f} / {med(nd, 'tail'):.2f} s")
         # less load-dependent view: on n free cores the n workers share the runs, so the wall time
-        # would be about fixed CPU per worker + runs' CPU / n + the parent's CPU (serial part)
-        proj = {n: med(n, "fixed_cpu") + med(n, "sum_run_cpu") / w + med(n, "cpu_p")
+        # would be about each worker's own fixed CPU + runs' CPU / n + the parent's CPU, plus the
+        # fork server's preload, which comes before any worker (spawn: the exits, in parallel)
+        proj = {n: med(n, "own_fixed_cpu") + med(n, "sum_run_cpu") / w + med(n, "cpu_p")
+                + med(n, "server_cpu") / (1 if st == "forkserver" else w)
                 for n, w, _, s_ in cases if s_ == st}
         print(f"[{st}] projected on 2 free cores from CPU time: speed-up 2 workers vs 1 {proj[n1] / proj[n2]:.2f}x; "
               f"Dask / pool {proj[nd] / proj[n2]:.3f}; per-run CPU 2 workers vs 1 "
               f"{med(n2, 'run_cpu') / med(n1, 'run_cpu'):.3f}x (contention), fixed CPU per worker "
-              f"{med(n1, 'fixed_cpu'):.2f} / {med(n2, 'fixed_cpu'):.2f} / {med(nd, 'fixed_cpu'):.2f} s")
+              f"{med(n1, 'fixed_cpu'):.2f} / {med(n2, 'fixed_cpu'):.2f} / {med(nd, 'fixed_cpu'):.2f} s (own "
+              f"{med(n1, 'own_fixed_cpu'):.2f} / {med(n2, 'own_fixed_cpu'):.2f} / {med(nd, 'own_fixed_cpu'):.2f} s, "
+              f"fork server + exits {med(n1, 'server_cpu'):.2f} / {med(n2, 'server_cpu'):.2f} / {med(nd, 'server_cpu'):.2f} s)")
     if args.compare_spawn:
         print(f"forkserver vs spawn, total: " + ", ".join(
             f"{names[i].split(',')[0]} {names[i].split(',')[1].strip()} {med(names[i + 3], 'total') / med(names[i], 'total'):.2f}x"
