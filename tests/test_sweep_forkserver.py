@@ -99,3 +99,28 @@ def test_the_parent_extracts_each_fmu_once_for_all_workers(tmp_path):
     assert all(Path(d).name.startswith(f"mm_fmu_{os.getpid()}_") for d in shared)  # this process's
     for pid in pids:
         assert _own_folders(pid) == []  # no worker extracted anything
+
+
+def test_tune_workers_use_the_fmus_the_parent_extracted(tmp_path):
+    from mm_cosim.sweep.tune import load_tune_spec, run_tune
+
+    spec_file = tmp_path / "tune.toml"
+    spec_file.write_text(textwrap.dedent(f"""
+        [tune]
+        ssp = "{DEMO}"
+        ssv = "gains"
+        stop_time = 0.3
+        step = 0.01
+        metric = "itae"
+        maxiter = 1
+        popsize = 2
+        seed = 1
+        [gains."pid.kp"]
+        bounds = [5.0, 200.0]
+        start = 10.0
+    """), encoding="utf-8")
+    res = run_tune(load_tune_spec(spec_file), tmp_path / "out", workers=2)
+    mans = [json.loads(m.read_text()) for m in sorted((tmp_path / "out" / "evals").glob("*/manifest.json"))]
+    assert len(mans) == res["runs"] >= 3
+    for man in mans:  # every evaluation's FMU instances loaded from the parent's folders
+        assert man["units"] and all(u["shared_unzip"] for u in man["units"].values()), man["units"]

@@ -96,27 +96,38 @@ def prebuild(ssp: Path) -> list[str]:
     return built
 
 
-def _share_fmus(executor, spec: SweepSpec, todo: list[dict]) -> None:
-    """Find the system's FMU files once, here, and hand them to the workers in each task
-    (``task["fmus"]``, see :func:`mm_cosim.sweep.runner.fmu_units`) instead of every worker
-    loading the system first. Only for workers on this machine (pool, Dask LocalCluster):
-    a remote worker resolves its own paths. An SSP archive is left to the workers (its FMUs
-    live in a folder this process extracted). A system that does not load is left to the
-    runs, which report it."""
-    from .runner import DEFAULT_RUNNER, fmu_units
+def local_fmus(executor, ssp: str | Path, stop_time=None, step=None) -> tuple[dict, dict] | None:
+    """For workers on this machine (pool, Dask LocalCluster): the system's FMU files
+    (component -> file, see :func:`mm_cosim.sweep.runner.fmu_units`) and the folders this
+    process extracted them into (:func:`shared_unzip`), to hand to every task
+    (``task["fmus"]``, ``task["unzip"]``) instead of every worker loading the system and
+    extracting the FMUs first. None for a remote cluster (its workers resolve their own
+    paths), an SSP archive (its FMUs live in a folder this process extracted) or a system
+    that does not load (each run reports the problem with its location)."""
+    from .runner import fmu_units
 
     local = executor.kind == "pool" or getattr(executor, "address", None) == "local"
-    ssp = Path(spec.ssp)
+    ssp = Path(ssp)
     if not local or not (ssp.is_dir() or ssp.suffix == ".ssd"):
-        return
+        return None
+    try:
+        fmus = fmu_units(str(ssp), stop_time, step)
+    except Exception:  # noqa: BLE001 - each run reports the problem with its location
+        return None
+    return fmus, shared_unzip(fmus)
+
+
+def _share_fmus(executor, spec: SweepSpec, todo: list[dict]) -> None:
+    """:func:`local_fmus` into every task of the default runner with worker reuse."""
+    from .runner import DEFAULT_RUNNER
+
     tasks = [t for t in todo if t.get("reuse", True) and (t.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER]
     if not tasks:
         return
-    try:
-        fmus = fmu_units(str(ssp), spec.stop_time, spec.step)
-    except Exception:  # noqa: BLE001 - each run reports the problem with its location
+    got = local_fmus(executor, spec.ssp, spec.stop_time, spec.step)
+    if got is None:
         return
-    unzip = shared_unzip(fmus)
+    fmus, unzip = got
     for t in tasks:
         t["fmus"] = fmus
         if unzip:

@@ -166,15 +166,22 @@ class Objective:
         self.fixed = dict(spec.fixed)
         self.out_dir = str(Path(out_dir).resolve())
         self.runner = runner
+        self.fmus: dict | None = None  # the parent's FMU files and extracted folders (local workers)
+        self.unzip: dict | None = None
 
     def task(self, x) -> dict:
         gains = {n: float(v) for n, v in zip(self.names, np.asarray(x, dtype=float))}
         h = hashlib.sha256(json.dumps(gains, sort_keys=True).encode()).hexdigest()[:12]
         rel = f"evals/e_{h}"
-        return {"index": 0, "run_id": f"e_{h}", "point": gains, "params": {**self.fixed, **gains},
+        task = {"index": 0, "run_id": f"e_{h}", "point": gains, "params": {**self.fixed, **gains},
                 "ssp": self.ssp, "ssv": self.ssv, "stop_time": self.stop_time, "step": self.step,
                 "algorithm": self.algorithm, "rel_dir": rel, "out_dir": str(Path(self.out_dir) / rel),
                 "runner": self.runner, "keep_timeseries": False}
+        if self.fmus and not self.runner:
+            task["fmus"] = self.fmus
+            if self.unzip:
+                task["unzip"] = self.unzip
+        return task
 
     def __call__(self, x) -> float:
         task = self.task(x)
@@ -208,6 +215,12 @@ def run_tune(spec: TuneSpec, out: str | Path | None = None, *, workers: int = 1,
         from .executors import make_executor
 
         executor = make_executor(workers, scheduler)
+    if not runner:  # as a sweep does: FMUs found and extracted once, here (see engine.local_fmus)
+        from .engine import local_fmus
+
+        got = local_fmus(executor, spec.ssp, spec.stop_time, spec.step)
+        if got is not None:
+            obj.fmus, obj.unzip = got
     bounds = [(g.low, g.high) for g in spec.gains]
     x0 = [g.start for g in spec.gains] if spec.gains[0].start is not None else None
     history: list[dict] = []
