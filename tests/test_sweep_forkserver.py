@@ -124,3 +124,33 @@ def test_tune_workers_use_the_fmus_the_parent_extracted(tmp_path):
     assert len(mans) == res["runs"] >= 3
     for man in mans:  # every evaluation's FMU instances loaded from the parent's folders
         assert man["units"] and all(u["shared_unzip"] for u in man["units"].values()), man["units"]
+
+
+def _env_of_worker(keys: tuple) -> dict:
+    return {k: os.environ.get(k) for k in keys}
+
+
+def test_forked_workers_get_the_environment_of_when_the_pool_was_made(monkeypatch):
+    keys = ("MM_COSIM_TEST_ENV_A", "MM_COSIM_TEST_ENV_B")
+    monkeypatch.setenv("MM_COSIM_TEST_ENV_B", "old")
+    with PoolExecutor(1) as ex:  # the fork server runs from here on (if it did not before)
+        ex.submit(abs, 1).result()
+    monkeypatch.setenv("MM_COSIM_TEST_ENV_A", "new")
+    monkeypatch.delenv("MM_COSIM_TEST_ENV_B")
+    with PoolExecutor(1) as ex:  # a spawned worker would see exactly this environment
+        got = ex.submit(_env_of_worker, keys).result()
+    assert got == {"MM_COSIM_TEST_ENV_A": "new", "MM_COSIM_TEST_ENV_B": None}
+
+
+def test_dask_forked_workers_get_the_environment_of_now(monkeypatch):
+    pytest.importorskip("distributed")
+    from mm_cosim.sweep.executors import DaskExecutor, _start_forkserver
+
+    _start_forkserver(["mm_cosim.sweep.preload"])  # running before the variable is set
+    monkeypatch.setenv("MM_COSIM_TEST_ENV_A", "dask")
+    ex = DaskExecutor("local", 1)
+    try:
+        got = ex.submit(_env_of_worker, ("MM_COSIM_TEST_ENV_A", "OMP_NUM_THREADS")).result()
+    finally:
+        ex.close()
+    assert got == {"MM_COSIM_TEST_ENV_A": "dask", "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}

@@ -120,6 +120,23 @@ def _start_forkserver(preload: list[str]) -> multiprocessing.context.BaseContext
     return ctx
 
 
+def _worker_environ() -> dict[str, str]:
+    """The environment a worker started now should have: this process's, with
+    :data:`WORKER_ENV` where it is not set (what a spawned worker gets)."""
+    return {**WORKER_ENV, **os.environ}
+
+
+def forked_warm_up(env: dict[str, str]) -> None:
+    """Initializer of a forked pool worker: the parent's environment of when the pool was
+    made (the fork server's is that of when *it* started, possibly sweeps ago; runs read
+    e.g. ``MM_COSIM_*`` limits at run time), keeping :data:`FORKSERVER_ENV`, then
+    :func:`warm_up` (nothing left to import when the server preloaded it)."""
+    for k in [k for k in os.environ if k not in env and k not in FORKSERVER_ENV]:
+        del os.environ[k]
+    os.environ.update(env)
+    warm_up()
+
+
 def _noop() -> None:
     """A task that only makes the pool start a worker."""
 
@@ -147,7 +164,12 @@ class PoolExecutor:
         return _WorkerContext()
 
     def _new(self, eager: bool = True) -> cf.ProcessPoolExecutor:
-        pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._context(), initializer=warm_up)
+        if self.start_method == "forkserver":
+            init, args = forked_warm_up, (_worker_environ(),)
+        else:
+            init, args = warm_up, ()
+        pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._context(), initializer=init,
+                                      initargs=args)
         if eager:
             # start every worker now, from a thread: starting one waits until the fork
             # server has imported its preload (or a spawned worker is running), which
@@ -264,6 +286,11 @@ class DaskExecutor:
         if address == "local":
             self.workers = workers
             config = {**LOCAL_DASK_CONFIG, "distributed.worker.multiprocessing-method": start_method}
+            if start_method == "forkserver":
+                # the nanny sets these in each worker: this process's environment now, which a
+                # fork server started earlier does not have (see forked_warm_up)
+                env = dict(dask.config.get("distributed.nanny.environ", None) or {})
+                config["distributed.nanny.environ"] = {**_worker_environ(), **env}
             if start_method == "forkserver":
                 # Dask's own forkserver set-up (distributed.utils.get_mp_context) would import
                 # pandas, lz4, ... here in the parent (~0.5 s) only to preload them in a server
