@@ -14,6 +14,7 @@ with status ``error`` or ``crashed`` are kept as done unless ``retry_failed``.
 """
 from __future__ import annotations
 
+import atexit
 import json
 import platform
 import shutil
@@ -95,28 +96,99 @@ def prebuild(ssp: Path) -> list[str]:
     return built
 
 
-def _share_fmus(executor, spec: SweepSpec, todo: list[dict]) -> None:
-    """Find the system's FMU files once, here, and hand them to the workers in each task
-    (``task["fmus"]``, see :func:`mm_cosim.sweep.runner.fmu_units`) instead of every worker
-    loading the system first. Only for workers on this machine (pool, Dask LocalCluster):
-    a remote worker resolves its own paths. An SSP archive is left to the workers (its FMUs
-    live in a folder this process extracted). A system that does not load is left to the
-    runs, which report it."""
-    from .runner import DEFAULT_RUNNER, fmu_units
+def local_fmus(executor, ssp: str | Path, stop_time=None, step=None) -> tuple[dict, dict] | None:
+    """For workers on this machine (pool, Dask LocalCluster): the system's FMU files
+    (component -> file, see :func:`mm_cosim.sweep.runner.fmu_units`) and the folders this
+    process extracted them into (:func:`shared_unzip`), to hand to every task
+    (``task["fmus"]``, ``task["unzip"]``) instead of every worker loading the system and
+    extracting the FMUs first. None for a remote cluster (its workers resolve their own
+    paths), an SSP archive (its FMUs live in a folder this process extracted) or a system
+    that does not load (each run reports the problem with its location)."""
+    from .runner import fmu_units
 
     local = executor.kind == "pool" or getattr(executor, "address", None) == "local"
-    ssp = Path(spec.ssp)
+    ssp = Path(ssp)
     if not local or not (ssp.is_dir() or ssp.suffix == ".ssd"):
-        return
+        return None
+    try:
+        fmus = fmu_units(str(ssp), stop_time, step)
+    except Exception:  # noqa: BLE001 - each run reports the problem with its location
+        return None
+    return fmus, shared_unzip(fmus)
+
+
+def _share_fmus(executor, spec: SweepSpec, todo: list[dict]) -> None:
+    """:func:`local_fmus` into every task of the default runner with worker reuse."""
+    from .runner import DEFAULT_RUNNER
+
     tasks = [t for t in todo if t.get("reuse", True) and (t.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER]
     if not tasks:
         return
-    try:
-        fmus = fmu_units(str(ssp), spec.stop_time, spec.step)
-    except Exception:  # noqa: BLE001 - each run reports the problem with its location
+    got = local_fmus(executor, spec.ssp, spec.stop_time, spec.step)
+    if got is None:
         return
+    fmus, unzip = got
     for t in tasks:
         t["fmus"] = fmus
+        if unzip:
+            t["unzip"] = unzip
+
+
+# FMU file (path, size, mtime_ns) -> the folder this process extracted it into
+_UNZIPPED: dict[tuple[str, int, int], Path] = {}
+
+
+def shared_unzip(fmus: dict[str, str]) -> dict[str, list]:
+    """Extract each FMU file once in this (the parent) process for all local workers:
+    component -> [folder, size, mtime_ns of the file] (``task["unzip"]``, see
+    :func:`mm_cosim.sweep.runner.kept_units`). A worker's first run otherwise extracts
+    every FMU itself (~0.06 s CPU per S2 FMU of ~190 files) before it can start; here
+    it overlaps with the workers' start-up. The instances only read the folders (pythonfmu
+    imports the slave module from ``resources/``; its bytecode cache is written atomically).
+    The folders live as long as this process (kept instances of a reused executor may
+    outlive the sweep); a changed file gets a new folder. An FMU that cannot be extracted
+    is left to the workers, which report it."""
+    from ..cosim.fmu_unit import extract_fmu
+    from .runner import _fmu_key
+
+    out = {}
+    for name, f in fmus.items():
+        try:
+            fk = _fmu_key(Path(f))
+            d = _UNZIPPED.get(fk)
+            if d is None or not d.is_dir():
+                d = _UNZIPPED[fk] = extract_fmu(f)
+                _compile_slave_sources(d)
+        except Exception:  # noqa: BLE001 - the run extracts its own copy and reports any problem
+            continue
+        out[name] = [str(d), fk[1], fk[2]]
+    return out
+
+
+def _compile_slave_sources(folder: Path) -> None:
+    """Write the bytecode of the Python sources a worker imports from an extracted FMU at
+    its first run (pythonfmu's slave module in ``resources/`` and the block package it
+    imports, ``resources/fmus/``), once here instead of in every worker (~50 ms CPU per
+    S2 worker). Only what those two folders hold (~10 ms): compiling all ~190 sources of
+    an FMU would cost more than it saves. A source that does not compile is left to the
+    import, which reports it."""
+    import py_compile
+
+    res = folder / "resources"
+    for src in [*res.glob("*.py"), *res.glob("fmus/*.py")]:
+        try:
+            py_compile.compile(str(src), doraise=True)
+        except (py_compile.PyCompileError, OSError):
+            pass
+
+
+def _remove_unzipped() -> None:
+    for d in _UNZIPPED.values():
+        shutil.rmtree(d, ignore_errors=True)
+    _UNZIPPED.clear()
+
+
+atexit.register(_remove_unzipped)
 
 
 def _versions() -> dict:
