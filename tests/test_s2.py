@@ -138,6 +138,8 @@ def test_metrics_json_has_position_and_orientation_blocks(build, tmp_path):
         assert len(t["rms"]) == 3 and len(t["itae"]) == 3
         assert t["max_norm"] > 0.0
     assert res.manifest["seeds"] == {"plant.noise_seed": 1}
+    # which compiled Exudyn the in-process plant ran on (their last bits differ)
+    assert res.manifest["versions"]["exudyn_module"] in ("exudynCPPfast", "exudynCPP")
     # thesis-style figure (3-D path, error norm, per-axis errors) from the results folder
     from mm_cosim.plots_tracking import plot_tracking
 

@@ -46,7 +46,8 @@ def worker_facts(_: object = None) -> dict:
             "server_cmdline": Path(f"/proc/{ppid}/cmdline").read_bytes().replace(b"\0", b" ").decode(),
             "preloaded": preload is not None, "threads_after_preload": getattr(preload, "THREADS", None),
             "has": {m: m in sys.modules for m in ("exudyn", "pyarrow", "fmpy.fmi2", "mm_cosim.cosim")},
-            "env": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "JE_ARROW_MALLOC_CONF")}}
+            "env": {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "JE_ARROW_MALLOC_CONF")},
+            "exudyn_module": getattr(sys.modules.get("exudyn"), "_compiledModuleName", None)}
 
 
 def test_fork_server_preloads_the_run_modules_and_forks_with_one_thread():
@@ -60,6 +61,13 @@ def test_fork_server_preloads_the_run_modules_and_forks_with_one_thread():
         assert f["env"] == {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
                             "JE_ARROW_MALLOC_CONF": os.environ.get("JE_ARROW_MALLOC_CONF", "background_thread:false")}
     assert os.getpid() not in {f["pid"] for f in facts}
+    # the preload imports Exudyn the way the plants do, so a forked worker's plants run on the
+    # module a plain `mm-cosim run` gets (exudynCPPfast by default), not on exudynCPP
+    import subprocess
+
+    own = subprocess.run([sys.executable, "-c", "from plant_models.exudyn_module import module_name; "
+                          "print(module_name())"], capture_output=True, text=True, check=True).stdout.split()[-1]
+    assert {f["exudyn_module"] for f in facts} == {own}, (facts[0]["exudyn_module"], own)
 
 
 def _own_folders(pid: int) -> list[str]:

@@ -23,8 +23,14 @@ _PACKAGES = ("mm-cosim", "fmpy", "pythonfmu", "numpy", "scipy", "exudyn", "pyarr
 
 def package_versions() -> dict[str, str]:
     """Versions for the manifest (a new dict; looked up once per process: reading the
-    distributions' metadata costs ~30 ms, paid by every run of a sweep worker otherwise)."""
-    return dict(_package_versions())
+    distributions' metadata costs ~30 ms, paid by every run of a sweep worker otherwise),
+    with ``exudyn_module``: the compiled Exudyn module this process runs (``exudynCPPfast`` or
+    ``exudynCPP``: their results differ in the last bits) when in-process FMUs loaded Exudyn."""
+    out = dict(_package_versions())
+    exu = sys.modules.get("exudyn")
+    if exu is not None:
+        out["exudyn_module"] = str(getattr(exu, "_compiledModuleName", "exudynCPP"))
+    return out
 
 
 @functools.lru_cache(maxsize=1)

@@ -79,7 +79,11 @@ class _WorkerContext(SpawnContext):
 #: imported by every worker (by the fork server before it forks, or by a spawned worker as
 #: soon as it starts, see :func:`warm_up`)
 WARM_MODULES = ("numpy", "mm_cosim.cosim", "mm_cosim.sweep.runner", "mm_cosim.metrics", "mm_cosim.results",
-                "fmpy.fmi2", "pyarrow", "pyarrow.parquet", "exudyn", "pinocchio",
+                "fmpy.fmi2", "pyarrow", "pyarrow.parquet",
+                # Exudyn through the plants' own import (exudynCPPfast unless EXUDYN_MODULE says
+                # otherwise): a plain "import exudyn" here would put every forked worker's plants
+                # on exudynCPP, and a sweep's rows would differ from `mm-cosim run`'s in the last bits
+                "plant_models.exudyn_loaded", "pinocchio",
                 # what the FMUs' Python side imports at a worker's first run (pythonfmu, the
                 # mm_cosim slave and block packages, the plant models)
                 "mm_cosim.cosim.fmu_unit", "mm_cosim.fmi.slave", "pythonfmu.fmi2slave",
