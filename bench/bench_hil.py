@@ -376,10 +376,29 @@ def s3_variant(workdir: Path, rate: float, duration: float, plant: str, rt_prior
     return out
 
 
-def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, rt_priority: int = 0) -> dict:
-    """500 Hz, the 4 wheel drives only: the protocol and pacer directly (the S3 adapter
-    needs the 6 joint drives too), commands = the S3 eight's wheel speeds shape (sines)."""
+def _thread_cpu_s() -> dict[str, float]:
+    """CPU seconds of every live thread of this process by thread name (each thread's
+    own CPU clock, ``pthread_getcpuclockid``: ns resolution)."""
+    import threading
+
+    out: dict[str, float] = {}
+    for t in threading.enumerate():
+        try:
+            c = time.clock_gettime(time.pthread_getcpuclockid(t.ident))
+        except (OSError, TypeError, AttributeError):
+            continue
+        out[t.name] = out.get(t.name, 0.0) + c
+    return out
+
+
+def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, rt_priority: int = 0,
+               drives: int = 4) -> dict:
+    """The protocol and pacer directly, without the S3 adapter and controllers: 500 Hz with
+    the 4 wheel drives (the issue's row), or ``drives=10`` (``--proto``: the bus cost of a
+    10-drive cycle alone); commands = sines of the S3 eight's wheel-speed size. Also the
+    master's CPU per cycle by thread (loop, bus receive, CAN log, heartbeat)."""
     import signal as _signal
+    import threading
 
     from mm_cosim.hil.config import load_config
     from mm_cosim.hil.config import open_bus
@@ -387,8 +406,8 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
     from mm_cosim.hil.protocols import get_protocol
 
     h = 1.0 / rate
-    ch = f"bench-w-{os.getpid()}-{rt_priority}"
-    cfg_path = _bench_config(workdir, ch, wheels_only=True, plant=plant)
+    ch = f"bench-w-{os.getpid()}-{rt_priority}-{drives}"
+    cfg_path = _bench_config(workdir, ch, wheels_only=drives == 4, plant=plant)
     emu = _emulator(cfg_path, rt_priority)
     if rt_priority:
         from mm_cosim.cosim.pacing import set_realtime_priority
@@ -396,25 +415,29 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
         set_realtime_priority(rt_priority)
     cfg = load_config(cfg_path)
     bus = open_bus(cfg)
-    proto = get_protocol("cia402")(cfg, bus, period_s=h, limits=None)
+    proto = get_protocol("cia402")(cfg, bus, period_s=h, limits=None,
+                                   can_log=Path(workdir) / f"can-{drives}.asc")
     n = int(duration * rate)
     comp = np.empty(n)
     busrt = np.empty(n)
+    nd = proto.n
+    phase = np.arange(nd) * 0.5
+    amp = np.array([3.0 if d.axis == "wheel" else 0.3 for d in proto.drives])
     try:
         proto.open()
         proto.arm()
         pacer = Pacer(h)
-        c0, p0 = _cpu_s(emu.pid), time.process_time()
+        c0, p0, th0 = _cpu_s(emu.pid), time.process_time(), _thread_cpu_s()
         pacer.start()
         for k in range(n):
             pacer.wait(k)
             t0 = time.perf_counter()
             t = k * h
-            u = 3.0 * np.sin(2 * np.pi * 0.1 * t + np.array([0, 0.5, 1.0, 1.5]))
+            u = amp * np.sin(2 * np.pi * 0.1 * t + phase)
             fb = proto.cycle(u)
             busrt[k] = fb.bus_s
             comp[k] = time.perf_counter() - t0 - fb.bus_s
-        emu_cpu, master_cpu = _cpu_s(emu.pid) - c0, time.process_time() - p0
+        emu_cpu, master_cpu, th1 = _cpu_s(emu.pid) - c0, time.process_time() - p0, _thread_cpu_s()
     finally:
         proto.shutdown()
         bus.shutdown()
@@ -423,11 +446,14 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
         if rt_priority:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     lat = np.asarray(pacer.log.lateness)
-    return {"rate_hz": rate, "drives": 4, "steps": n, "misses": int(np.sum(lat > h)),
+    main = threading.main_thread().name
+    threads = {("loop" if k == main else k.replace("mm-cosim-", "")): (th1[k] - th0.get(k, 0.0)) / n
+               for k in th1}
+    return {"rate_hz": rate, "drives": nd, "steps": n, "misses": int(np.sum(lat > h)),
             "late_p50": float(np.percentile(lat, 50)), "late_p99": float(np.percentile(lat, 99)),
             "bus_p50": float(np.percentile(busrt, 50)), "bus_p99": float(np.percentile(busrt, 99)),
             "compute_master": float(np.percentile(comp, 50)), "rt": rt_priority, "emu_cpu": emu_cpu / n,
-            "master_cpu": master_cpu / n}
+            "master_cpu": master_cpu / n, "threads": threads}
 
 
 def _us(v) -> str:
@@ -439,6 +465,8 @@ def one_variant(rate: str, duration: float, plant: str, rt_priority: int) -> dic
     import tempfile
 
     work = Path(tempfile.mkdtemp(prefix="mm-cosim-bench-hil-"))
+    if rate.startswith("proto"):  # the protocol alone with the 10 drives, e.g. "proto250"
+        return wheels_500(work, duration, plant, rate=float(rate[5:]), rt_priority=rt_priority, drives=10)
     return (wheels_500(work, duration, plant, rt_priority=rt_priority) if rate == "500" else
             s3_variant(work, float(rate), duration, plant, rt_priority=rt_priority))
 
@@ -488,6 +516,10 @@ def s3_bench(duration: float, plant: str, rt_priorities=(0,), rates=("100", "250
                       f"{_us(r.get('master_loop_cpu'))} | {_us(r.get('compute_master'))} | "
                       f"{_us(r.get('compute_adapter'))} | {_us(r.get('emu_cpu'))} | {os.getloadavg()[0]:.1f} |",
                       flush=True)
+                if r.get("threads"):
+                    print("|  | master CPU/cycle by thread: " + ", ".join(
+                        f"{k} {v * 1e6:.0f} us" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1])
+                        if v > 0) + " |", flush=True)
     print(f"# load average after: {os.getloadavg()}")
     return 0
 
@@ -507,7 +539,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rt-priority", type=int, action="append",
                     help="--s3: also run master and emulator under SCHED_FIFO at this priority "
                          "(repeatable; 0 = default scheduling; needs CAP_SYS_NICE)")
-    ap.add_argument("--rates", default="100,250,500", help="--s3: rates to run (default 100,250,500)")
+    ap.add_argument("--rates", default="100,250,500",
+                    help="--s3: rows to run (default 100,250,500; 500 = the 4 wheel drives; "
+                         "protoR = the protocol alone with the 10 drives at R Hz, no controllers)")
     ap.add_argument("--baseline", type=Path, metavar="CHECKOUT",
                     help="--s3: also run every row with the code of another checkout (e.g. `git "
                          "archive main | tar -x -C /tmp/base`), back to back: before/after in one run")

@@ -11,6 +11,15 @@ before it goes out, so a reply is never stamped before its request).
 writes them with python-can's ``ASCWriter``/``BLFWriter`` and flushes the file; a BLF
 file's header is written at open (not left all-zero) and rewritten at every flush and
 at close, so a SIGKILLed session leaves a readable log missing at most ~``flush_s``.
+
+Frames are queued as raw tuples ``(timestamp, id, flags, dlc, data, is_rx)``
+(:meth:`CanLog.record_raw`; flags as in :mod:`..udsbus`), so the bus threads never
+build a ``can.Message`` for the log. In an ASC file the classic data frames (11-bit id)
+are formatted by :func:`asc_line` -- the same text as python-can's ``ASCWriter`` (a
+test compares them) at a fraction of its cost; every other frame, and BLF, goes through
+python-can's writer. The writer thread lets other threads run between chunks of
+``CHUNK`` frames (``time.sleep(0)`` releases the GIL): a flush never holds the
+interpreter for long while the control loop or the bus receive thread wants it.
 """
 from __future__ import annotations
 
@@ -22,7 +31,16 @@ from pathlib import Path
 
 import can
 
+from .udsbus import F_BRS, F_ERR, F_ESI, F_EXT, F_FD, F_RTR, flags_of
+
 log = logging.getLogger(__name__)
+
+
+def asc_line(t_rel: float, channel, arbitration_id: int, dlc: int, data: bytes, is_rx: bool) -> str:
+    """One ASC line of a classic data frame with an 11-bit id, exactly as python-can's
+    ``ASCWriter`` writes it (``FORMAT_EVENT`` around ``FORMAT_MESSAGE``)."""
+    return (f"{t_rel: 9.6f} {channel}  {arbitration_id:<15X} {'Rx  ' if is_rx else 'Tx  '} "
+            f"d {dlc:x} {data.hex(' ').upper()}\n")
 
 
 class SessionClock:
@@ -49,6 +67,7 @@ class CanLog:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.writer = can.Logger(str(self.path))
         self._blf = isinstance(self.writer, can.BLFWriter)
+        self._asc = isinstance(self.writer, can.ASCWriter)
         if self._blf:
             # the header carries the session start from the first byte on
             self.writer.start_timestamp = int(clock.wall0 * 1000) / 1000
@@ -61,9 +80,18 @@ class CanLog:
         self._thread.start()
         self._closed = False
 
+    #: frames written between two GIL releases of the writer thread
+    CHUNK = 64
+
     def record(self, msg: can.Message, timestamp: float, is_rx: bool) -> None:
         """Queue a frame (any thread, signal handlers included: no lock taken)."""
-        self._q.append((timestamp, msg, is_rx))
+        self._q.append((timestamp, msg.arbitration_id, flags_of(msg), msg.dlc,
+                        b"" if msg.is_remote_frame else bytes(msg.data), is_rx))
+
+    def record_raw(self, timestamp: float, arbitration_id: int, flags: int, dlc: int, data: bytes,
+                   is_rx: bool) -> None:
+        """Queue a frame given by its fields (the lean path; same rules as :meth:`record`)."""
+        self._q.append((timestamp, arbitration_id, flags, dlc, data, is_rx))
 
     def _drain(self) -> None:
         batch = []
@@ -77,16 +105,38 @@ class CanLog:
             return
         batch.sort(key=lambda e: e[0])
         w = self.writer
-        for ts, m, rx in batch:
-            ts = max(ts, self._last)  # a frame queued late by a preempted thread
-            self._last = ts
+        fast = self._asc and getattr(w, "header_written", False)
+        lines: list[str] = []
+        last = self._last
+        for k, (ts, arb, flags, dlc, data, rx) in enumerate(batch):
+            if ts < last:
+                ts = last  # a frame queued late by a preempted thread
+            last = ts
             try:
-                w.on_message_received(can.Message(
-                    timestamp=ts, arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
-                    is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame,
-                    is_fd=m.is_fd, dlc=m.dlc, data=m.data, is_rx=rx, channel=None, check=False))
+                if fast and not flags:
+                    t = ts - w.started if ts >= w.started else ts
+                    lines.append(asc_line(t, w.channel, arb, dlc, data, rx))
+                else:
+                    if lines:
+                        w.file.write("".join(lines))
+                        lines = []
+                    w.on_message_received(can.Message(
+                        timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & F_EXT),
+                        is_remote_frame=bool(flags & F_RTR), is_error_frame=bool(flags & F_ERR),
+                        is_fd=bool(flags & F_FD), bitrate_switch=bool(flags & F_BRS),
+                        error_state_indicator=bool(flags & F_ESI), dlc=dlc, data=data, is_rx=rx,
+                        channel=None, check=False))
+                    fast = self._asc and getattr(w, "header_written", False)
                 self.written += 1
             except Exception:  # a log failure must never stop the drives
+                log.exception("CAN log write failed")
+            if k % self.CHUNK == self.CHUNK - 1:
+                time.sleep(0)  # release the GIL: the loop / bus threads may be waiting for it
+        self._last = last
+        if lines:
+            try:
+                w.file.write("".join(lines))
+            except Exception:
                 log.exception("CAN log write failed")
 
     def _flush_file(self) -> None:

@@ -77,6 +77,48 @@ def pack(msg: can.Message, timestamp: float) -> bytes:
     return HEADER.pack(timestamp, msg.arbitration_id, flags, msg.dlc) + data
 
 
+_HSIZE = HEADER.size
+_unpack_header = HEADER.unpack_from
+_pack_header = HEADER.pack
+
+
+def parse(packet: bytes) -> tuple[float, int, int, int, bytes]:
+    """``(timestamp, arbitration id, flags, dlc, data)`` of a datagram (the lean path: no
+    ``can.Message``); ValueError if the datagram is not one frame (same checks as
+    :func:`unpack`)."""
+    n = len(packet)
+    if n < _HSIZE or n > MAX_PACKET:
+        raise ValueError(f"datagram of {n} bytes is not a frame")
+    ts, arb, flags, dlc = _unpack_header(packet)
+    data = packet[_HSIZE:]
+    if flags == 0 and dlc == n - _HSIZE and dlc <= 8 and arb <= 0x7FF:
+        return ts, arb, 0, dlc, data  # a classic data frame, 11-bit id: every check done
+    rtr = bool(flags & F_RTR)
+    fd = bool(flags & F_FD)
+    bad = (flags & ~0x3F or (rtr and (data or fd)) or (not rtr and len(data) != dlc)
+           or dlc > 64 or (fd and dlc not in _FD_LENGTHS) or (not fd and dlc > 8)
+           or (not flags & F_ERR and arb > (0x1FFFFFFF if flags & F_EXT else 0x7FF)))
+    if bad:
+        raise ValueError(f"malformed frame datagram {packet[:24].hex()}")
+    return ts, arb, flags, dlc, data
+
+
+def message_of(frame, channel=None) -> can.Message:
+    """The ``can.Message`` of a :func:`parse` tuple."""
+    ts, arb, flags, dlc, data = frame
+    return can.Message(timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & F_EXT),
+                       is_remote_frame=bool(flags & F_RTR), is_error_frame=bool(flags & F_ERR),
+                       is_fd=bool(flags & F_FD), bitrate_switch=bool(flags & F_BRS),
+                       error_state_indicator=bool(flags & F_ESI), dlc=dlc, data=data,
+                       channel=channel, check=False)
+
+
+def flags_of(msg: can.Message) -> int:
+    return ((F_EXT if msg.is_extended_id else 0) | (F_RTR if msg.is_remote_frame else 0)
+            | (F_ERR if msg.is_error_frame else 0) | (F_FD if msg.is_fd else 0)
+            | (F_BRS if msg.bitrate_switch else 0) | (F_ESI if msg.error_state_indicator else 0))
+
+
 def unpack(packet: bytes, channel=None) -> can.Message:
     """A frame from a datagram; ValueError if the datagram is not one frame."""
     if len(packet) < HEADER.size or len(packet) > MAX_PACKET:
@@ -110,6 +152,8 @@ class UnixSocketBus(can.BusABC):
     THREAD_SAFE_SEND = True
     #: ``Message.timestamp`` is ``time.monotonic()``
     MONOTONIC_TIMESTAMPS = True
+    #: most frames one ``recv_frames`` call returns
+    BATCH = 64
 
     def __init__(self, channel=None, *, serve: bool = False, connect_timeout: float = 2.0,
                  **kwargs):
@@ -123,6 +167,7 @@ class UnixSocketBus(can.BusABC):
         self._sock: socket.socket | None = None
         self._poll = select.poll()
         self._fds: dict[int, socket.socket] = {}
+        self._bad: str | None = None
         if self.serve:
             self._start_server()
         else:
@@ -222,6 +267,18 @@ class UnixSocketBus(can.BusABC):
         except OSError as e:
             raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
 
+    def send_raw(self, arbitration_id: int, data: bytes, flags: int = 0) -> None:
+        """Send a classic data frame without a ``can.Message`` (the lean cyclic path):
+        ``data`` bytes (0-8), ``flags`` as in :data:`HEADER` (default 0: 11-bit id)."""
+        pkt = _pack_header(time.monotonic(), arbitration_id, flags, len(data)) + data
+        if self.serve:
+            self._fanout(pkt, None)
+            return
+        try:
+            self._sock.send(pkt)
+        except OSError as e:
+            raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
+
     def _fanout(self, pkt: bytes, origin) -> None:
         for c in self._clients:
             if c is origin:
@@ -233,6 +290,70 @@ class UnixSocketBus(can.BusABC):
             except OSError as e:
                 if e.errno not in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
                     log.warning("uds bus %s: client send failed: %s", self.path, e)
+
+    def recv_frames(self, timeout: float | None = None) -> list[tuple[float, int, int, int, bytes]]:
+        """Every frame waiting now, as :func:`parse` tuples, waiting up to ``timeout`` s for
+        the first (``[]`` on timeout): a datagram from each ready socket, then
+        ``poll(0)`` again until nothing waits or ``BATCH`` frames (the lean receive path:
+        no ``can.Message`` per frame).
+        Same handling as ``recv``: new connections accepted (uid checked), a closed or
+        misbehaving client dropped, the server forwards every frame to the other members;
+        a client raises ``CanOperationError`` when the server closes the bus or sends a
+        datagram that is not a frame (frames parsed before it are returned first)."""
+        wait = -1 if timeout is None else max(0, int(timeout * 1000 + 0.999))
+        try:
+            events = self._poll.poll(wait)
+        except InterruptedError:
+            return []
+        out: list = []
+        fds, poll = self._fds, self._poll.poll
+        while events:
+            for fd, ev in events:
+                s = fds.get(fd)
+                if s is None:
+                    continue
+                if s is self._listen:
+                    self._accept()
+                    continue
+                try:
+                    pkt = s.recv(MAX_PACKET + 1, socket.MSG_DONTWAIT)
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError:
+                    pkt = b""
+                if not pkt:
+                    if s is self._sock:
+                        if out:
+                            return out  # the frames before the close first; next call raises
+                        raise can.CanOperationError(f"uds bus {self.path}: the server closed the bus")
+                    self._unregister(s)
+                    continue
+                try:
+                    out.append(parse(pkt))
+                except ValueError as e:
+                    self.refused += 1
+                    log.warning("uds bus %s: %s; connection closed", self.path, e)
+                    if s is self._sock:
+                        self._bad = str(e)
+                        self._unregister(s)
+                        if out:
+                            return out
+                        raise can.CanOperationError(str(e)) from None
+                    self._unregister(s)
+                    continue
+                if self.serve:
+                    self._fanout(pkt, s)
+            if len(out) >= self.BATCH:
+                break  # deliver these first: a flooding member cannot hold the receiver here
+            # what else is waiting: a poll without waiting per frame (cheaper than ending
+            # each drain on a BlockingIOError)
+            try:
+                events = poll(0)
+            except InterruptedError:
+                break
+        if not out and self._sock is not None and self._sock.fileno() < 0:
+            raise can.CanOperationError(f"uds bus {self.path}: {self._bad or 'the bus is closed'}")
+        return out
 
     def _recv_internal(self, timeout):
         t_end = None if timeout is None else time.monotonic() + timeout

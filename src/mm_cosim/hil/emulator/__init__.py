@@ -35,6 +35,7 @@ import can
 from ...errors import ConfigError
 from ..config import HILConfig
 from ..protocols import get_emulator
+from ..udsbus import F_ERR, F_RTR, message_of
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +101,10 @@ class DriveEmulator:
         self.cycle_log: list[float] = []
         self._gc_frozen = False
         self._slots = None  # per node (node, sign, command key, position key, speed key, index)
+        self._outbox: list | None = None  # frames of the cycle being published
+        self._send_raw = None
+        self._raw_listener = None
+        self._rx_thread: threading.Thread | None = None
 
     # -- plumbing ------------------------------------------------------------
     def subscribe(self, can_id: int, fn: Callable[[can.Message], None]) -> None:
@@ -116,7 +121,72 @@ class DriveEmulator:
 
     def send(self, msg: can.Message) -> None:
         if not self.silent:
+            if self._outbox is not None:
+                self._outbox.append(msg)
+                return
             self.bus.send(msg)
+
+    def send_raw(self, arbitration_id: int, data: bytes) -> None:
+        """Send a classic data frame (11-bit id) without a ``can.Message`` on a bus with
+        a lean path (the uds link), else as a ``can.Message``. During :meth:`cycle` the
+        frames are collected and sent back to back after the plant step."""
+        if self.silent:
+            return
+        if self._outbox is not None:
+            self._outbox.append((arbitration_id, data))
+            return
+        raw = self._send_raw
+        if raw is not None:
+            raw(arbitration_id, data)
+        else:
+            self.bus.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+
+    def _flush_outbox(self) -> None:
+        out, self._outbox = self._outbox, None
+        if not out or self.silent:
+            return
+        raw, send = self._send_raw, self.bus.send
+        for f in out:
+            if isinstance(f, can.Message):
+                send(f)
+            elif raw is not None:
+                raw(*f)
+            else:
+                send(can.Message(arbitration_id=f[0], data=f[1], is_extended_id=False))
+
+    def _rx_lean(self) -> None:
+        """Receive thread on the lean path (uds link, a node class with ``raw_listener``):
+        frames drained per poll, handed to canopen without a ``can.Message`` (the same
+        frames reach the same handlers as through the ``can.Notifier``: error frames and
+        a silent emulator ignored, remote frames to ``subscribe`` handlers only)."""
+        recv, raw, subs, stop = self.bus.recv_frames, self._raw_listener, self._subs, self._stop
+        while not stop.is_set():
+            try:
+                frames = recv(0.1)
+            except Exception:  # noqa: BLE001 - the bus is gone (as a Notifier thread would end)
+                if not stop.is_set():
+                    log.exception("emulator bus receive failed")
+                return
+            for fr in frames:
+                if self.silent:
+                    break
+                ts, arb, flags, dlc, data = fr
+                if flags & F_ERR:
+                    continue
+                fns = subs.get(arb)
+                if fns:
+                    msg = message_of(fr)
+                    for fn in fns:
+                        try:
+                            fn(msg)
+                        except Exception:
+                            log.exception("emulator handler for 0x%X failed", arb)
+                if flags & F_RTR:
+                    continue
+                try:
+                    raw(arb, data, ts)
+                except Exception:
+                    log.exception("emulator handler for 0x%X failed", arb)
 
     def start(self) -> "DriveEmulator":
         emu = self.cfg.emulator
@@ -140,7 +210,15 @@ class DriveEmulator:
         # threads while heartbeats are supervised
         self.ensure_initialized()
         listeners = [self._dispatch] + self.node_cls.listeners(self)
-        self._notifier = can.Notifier(self.bus, listeners, timeout=0.1)
+        make_raw = getattr(self.node_cls, "raw_listener", None)
+        self._send_raw = getattr(self.bus, "send_raw", None)
+        if make_raw is not None and hasattr(self.bus, "recv_frames"):
+            self._raw_listener = make_raw(self)
+            self._rx_thread = threading.Thread(target=self._rx_lean, daemon=True,
+                                               name="mm-cosim-emulator-rx")
+            self._rx_thread.start()
+        else:
+            self._notifier = can.Notifier(self.bus, listeners, timeout=0.1)
         for n in self.nodes:
             n.attach()
         self._tick_thread = threading.Thread(target=self._ticker, daemon=True,
@@ -233,6 +311,9 @@ class DriveEmulator:
         if self._notifier is not None:
             self._notifier.stop(0.5)
             self._notifier = None
+        if self._rx_thread is not None:
+            self._rx_thread.join(1.0)
+            self._rx_thread = None
         if self._tick_thread is not None:
             self._tick_thread.join(1.0)
         if self._server is not None:
@@ -284,8 +365,12 @@ class DriveEmulator:
             plant.do_step(t, h)
             self.n_steps += 1
             ys = {k: y[k].tolist() for k in ("wheel_angle", "wheel_speed", "eta", "xi")}
-            for n, sign, ck, pk, vk, i in slots:
-                n.publish(sign * ys[pk][i], sign * ys[vk][i])
+            self._outbox = []  # every drive's feedback encoded first, then sent back to back
+            try:
+                for n, sign, ck, pk, vk, i in slots:
+                    n.publish(sign * ys[pk][i], sign * ys[vk][i])
+            finally:
+                self._flush_outbox()
             self.cycle_log.append(time.perf_counter() - t_wall)
 
     def request_reset(self) -> None:

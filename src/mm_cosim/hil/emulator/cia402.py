@@ -73,6 +73,12 @@ class CiA402DriveNode:
                 ml.on_message_received(msg)
         return [gated]
 
+    @staticmethod
+    def raw_listener(host):
+        """The lean receive path's handler (``host`` calls it for every data frame while
+        not silent): canopen's network directly, as ``MessageListener`` would."""
+        return host.network.notify
+
     def __init__(self, host, drive):
         self.host, self.drive = host, drive
         eds = host.cfg.path("eds") if "eds" in host.cfg.protocol else DEFAULT_EDS
@@ -405,7 +411,6 @@ class CiA402DriveNode:
         fb = self._encode_feedback(pos, vel)
         fb[ids.STATUSWORD] = self.state.statusword
         fb[ids.MODES_DISPLAY] = self._mode()
-        get, send = fb.get, self.host.send
+        get, send = fb.get, self.host.send_raw
         for cob, mapping, index in plan:
-            send(can.Message(arbitration_id=cob, data=mapping.encode([get(i, 0) for i in index]),
-                             is_extended_id=False))
+            send(cob, mapping.encode([get(i, 0) for i in index]))

@@ -44,6 +44,7 @@ import numpy as np
 from ...errors import HILError, HILTimeoutError
 from ..canlog import CanLog, SessionClock
 from ..config import HILConfig
+from ..udsbus import F_ERR, F_RTR, flags_of, message_of
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +99,11 @@ class TappedBus(can.BusABC):
         self.unknown_frames = 0
         self.unknown_ids: dict[int, int] = {}
         self.sent = 0
+        #: ``quick_screen(id, dlc) -> bool``: True when a classic data frame needs no
+        #: further screening (not an owned id, DLC as expected); None: screen every frame
+        self.quick_screen = None
+        self._send_raw = getattr(inner, "send_raw", None) if threadsafe else None
+        self._recv_lean = getattr(inner, "recv_frames", None)
         self.channel_info = f"tap({getattr(inner, 'channel_info', '?')})"
         super().__init__(channel=getattr(inner, "channel", None))
 
@@ -111,6 +117,66 @@ class TappedBus(can.BusABC):
         self.sent += 1
         if self.canlog is not None:
             self.canlog.record(msg, ts, False)
+
+    def send_raw(self, arbitration_id: int, data: bytes) -> None:
+        """Send a classic data frame (11-bit id, ``data`` bytes) without a ``can.Message``
+        when the inner bus has a lean path (``send_raw``: the uds link); same stamping and
+        logging as :meth:`send`."""
+        raw = self._send_raw
+        if raw is None:
+            self.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+            return
+        ts = self.clock.now()
+        raw(arbitration_id, data)
+        self.sent += 1
+        if self.canlog is not None:
+            self.canlog.record_raw(ts, arbitration_id, 0, len(data), data, False)
+
+    def recv_frames(self, timeout: float | None) -> list[tuple[int, bytes, float]]:
+        """The lean receive path: every frame waiting (the uds link drains its socket in one
+        go; another bus gives one ``recv`` per call), stamped, logged and screened exactly
+        like :meth:`recv`; returns the accepted data frames as ``(id, data, timestamp)``
+        (remote and error frames are handled here and not returned: canopen ignores them).
+        Classic 11-bit data frames on an id that is neither owned nor DLC-checked wrong
+        take the short path; anything else goes through a ``can.Message`` and the same
+        checks as :meth:`recv` (``screen``, ``on_error``)."""
+        lean = self._recv_lean
+        if lean is not None and self._filters is None:
+            frames = lean(timeout)
+        else:
+            msg = self.inner.recv(timeout)
+            if msg is None:
+                return []
+            frames = ((msg.timestamp, msg.arbitration_id, flags_of(msg), msg.dlc,
+                       b"" if msg.is_remote_frame else bytes(msg.data)),)
+        out = []
+        clock, canlog, mono = self.clock, self.canlog, self._mono_stamps
+        quick = self.quick_screen
+        for ts, arb, flags, dlc, data in frames:
+            t = clock.from_monotonic(ts) if mono and ts else clock.now()
+            if canlog is not None:
+                canlog.record_raw(t, arb, flags, dlc, data, True)
+            if flags or quick is None or not quick(arb, dlc):
+                msg = message_of((ts, arb, flags, dlc, data))
+                if flags & F_ERR:
+                    if self.on_error is not None:
+                        self.on_error(msg)
+                    continue
+                if self.screen is not None and not self.screen(msg):
+                    continue
+                if flags & F_RTR:
+                    if not self.is_known(arb):
+                        self._count_unknown(arb)
+                    continue
+            if not self.is_known(arb):
+                self._count_unknown(arb)
+                continue
+            out.append((arb, data, ts))
+        return out
+
+    def _count_unknown(self, arb: int) -> None:
+        self.unknown_frames += 1
+        self.unknown_ids[arb] = self.unknown_ids.get(arb, 0) + 1
 
     def force_send(self, msgs) -> int:
         """Send frames bypassing every lock (signal handler, second Ctrl-C); never raises.
@@ -161,8 +227,7 @@ class TappedBus(can.BusABC):
         if self.screen is not None and not self.screen(msg):
             return None, False
         if not self.is_known(msg.arbitration_id):
-            self.unknown_frames += 1
-            self.unknown_ids[msg.arbitration_id] = self.unknown_ids.get(msg.arbitration_id, 0) + 1
+            self._count_unknown(msg.arbitration_id)
             return None, False  # ignored: never reaches the protocol
         return msg, False
 
@@ -200,9 +265,14 @@ class _Heartbeat(threading.Thread):
         self._stop_ev = threading.Event()
         self.sent = 0
 
+    #: longest single sleep: ``stop()`` returns within this (plain sleeps: an
+    #: ``Event.wait(timeout)`` allocates a lock and runs ~10 Python calls per wake-up)
+    MAX_SLEEP_S = 0.02
+
     def run(self) -> None:
         nxt = time.perf_counter()
-        while not self._stop_ev.is_set():
+        stopped, sleep, clock = self._stop_ev.is_set, time.sleep, time.perf_counter
+        while not stopped():
             if self._alive():
                 try:
                     self._send(self._make())
@@ -210,12 +280,51 @@ class _Heartbeat(threading.Thread):
                 except Exception:  # bus gone: drives will time out, which is the safe side
                     pass
             nxt += self.period
-            self._stop_ev.wait(max(0.0, nxt - time.perf_counter()))
+            while not stopped():
+                left = nxt - clock()
+                if left <= 0:
+                    break
+                sleep(left if left < self.MAX_SLEEP_S else self.MAX_SLEEP_S)
 
     def stop(self) -> None:
         self._stop_ev.set()
         if self.is_alive() and threading.current_thread() is not self:
             self.join(1.0)
+
+
+class FrameReceiver(threading.Thread):
+    """The master's bus receive thread on the lean path (instead of a ``can.Notifier``):
+    ``TappedBus.recv_frames`` in a loop, every accepted frame to ``deliver(id, data,
+    timestamp)``. A failing bus latches ``on_failure(exc)`` once and ends the thread (the
+    cycle then safe-stops); a failing handler is logged and the thread goes on, like
+    canopen's ``MessageListener``."""
+
+    def __init__(self, bus: TappedBus, deliver, on_failure, *, timeout: float = 0.1):
+        super().__init__(daemon=True, name="mm-cosim-hil-rx")
+        self.bus, self.deliver, self.on_failure, self.timeout = bus, deliver, on_failure, timeout
+        self._stopped = False
+        self.exception: BaseException | None = None
+
+    def run(self) -> None:
+        recv, deliver, timeout = self.bus.recv_frames, self.deliver, self.timeout
+        while not self._stopped:
+            try:
+                frames = recv(timeout)
+            except Exception as e:  # noqa: BLE001 - the bus is gone: the cycle safe-stops
+                if not self._stopped:
+                    self.exception = e
+                    self.on_failure(e)
+                return
+            for arb, data, ts in frames:
+                try:
+                    deliver(arb, data, ts)
+                except Exception:  # noqa: BLE001 - one bad handler must not stop reception
+                    log.exception("handler of frame 0x%X failed", arb)
+
+    def stop(self, timeout: float = 0.5) -> None:
+        self._stopped = True
+        if self.is_alive() and threading.current_thread() is not self:
+            self.join(timeout)
 
 
 class DriveProtocol(ABC):
@@ -316,6 +425,16 @@ class DriveProtocol(ABC):
                              is_known=self.is_known_id, on_error=self._on_error_frame,
                              screen=self._screen)
         self._open()
+        self.bus.quick_screen = self._quick_screen
+
+    def _quick_screen(self, arbitration_id: int, dlc: int) -> bool:
+        """True when a classic data frame passes :meth:`_screen` without a closer look:
+        not an owned id and its DLC as expected (both dicts are read at every frame, so a
+        protocol may fill ``expected_dlc`` later); False sends it through ``_screen``."""
+        if arbitration_id in self.owned:
+            return False
+        e = self.expected_dlc.get(arbitration_id)
+        return e is None or e == dlc
 
     # -- bus supervision (receive threads) -------------------------------------------
     def owned_kind(self, msg: can.Message) -> str | None:

@@ -37,7 +37,7 @@ import numpy as np
 
 from ...errors import ConfigError, HILError
 from . import ids
-from .base import DriveProtocol, DriveState, Feedback
+from .base import DriveProtocol, DriveState, Feedback, FrameReceiver
 
 log = logging.getLogger(__name__)
 
@@ -229,6 +229,8 @@ class CiA402Protocol(DriveProtocol):
         self._cpr = np.array([d.counts_per_rev for d in self.drives], dtype=float)
         self._rated = np.array([d.rated_torque for d in self.drives], dtype=float)
         self._index = {nid: i for i, nid in enumerate(self.node_ids)}
+        self._rpdo_ids = [ids.rpdo(1, k) for k in self.node_ids]
+        self._receiver: FrameReceiver | None = None
         self._known: set[int] = set()
         for k in self.node_ids:
             self._known |= {ids.tpdo(1, k), ids.tpdo(2, k), ids.sdo_tx(k), ids.heartbeat(k), ids.emcy(k)}
@@ -280,7 +282,10 @@ class CiA402Protocol(DriveProtocol):
     def _open(self) -> None:
         self.network = canopen.Network(self.bus)
         self.network.NOTIFIER_CYCLE = 0.1
-        self.network.connect()
+        # no canopen Notifier (connect()): the lean receive thread feeds canopen's
+        # network (SDO, EMCY, heartbeats) and decodes the TPDOs itself (_fast)
+        self.network.bus = self.bus
+        self._fast: dict = {}
         od_cache = None
         for d in self.drives:
             try:
@@ -304,6 +309,23 @@ class CiA402Protocol(DriveProtocol):
         for k in self.node_ids:
             self.expected_dlc[ids.tpdo(1, k)] = self._tpdo1.size
             self.expected_dlc[ids.tpdo(2, k)] = self._tpdo2.size
+            self._fast[ids.tpdo(1, k)] = self._on_tpdo1
+            self._fast[ids.tpdo(2, k)] = self._on_tpdo2
+        self._receiver = FrameReceiver(self.bus, self._deliver, self._on_bus_failure,
+                                       timeout=self.network.NOTIFIER_CYCLE)
+        self._receiver.start()
+
+    def _deliver(self, can_id: int, data: bytes, timestamp: float) -> None:
+        """Receive thread: a screened frame to its handler (TPDOs directly, the rest
+        through canopen's network: SDO responses, EMCY, heartbeats)."""
+        h = self._fast.get(can_id)
+        if h is not None:
+            h(can_id, data, timestamp)
+        else:
+            self.network.notify(can_id, data, timestamp)
+
+    def _on_bus_failure(self, e: Exception) -> None:
+        self.latch_fault(f"CAN bus failure on {self.cfg.bus.get('channel')}: {e}")
 
     def _make_emcy_cb(self, node_id: int):
         def cb(err):
@@ -557,12 +579,12 @@ class CiA402Protocol(DriveProtocol):
         with self._cond:
             self._rx[:] = False
             self._nrx = 0
-        send, enc, cw = self.bus.send, self._rpdo.encode, self._cw
-        for k, c in zip(self.node_ids, counts):
-            send(can.Message(arbitration_id=ids.rpdo(1, k), data=enc((cw, c)), is_extended_id=False))
+        send, enc, cw = self.bus.send_raw, self._rpdo.encode, self._cw
+        for cob, c in zip(self._rpdo_ids, counts.tolist()):
+            send(cob, enc((cw, c)))
 
     def _trigger_and_wait(self, timeout: float) -> list[int]:
-        self.bus.send(can.Message(arbitration_id=ids.SYNC, data=b"", is_extended_id=False))
+        self.bus.send_raw(ids.SYNC, b"")
         with self._cond:
             if not self._cond.wait_for(lambda: self._nrx == 2 * self.n, timeout):
                 return [k for k, r in zip(self.node_ids, self._rx.all(axis=1)) if not r]
@@ -627,6 +649,9 @@ class CiA402Protocol(DriveProtocol):
         return estop(bus, [d.node_id for d in cfg.drives], eds)
 
     def _close(self) -> None:
+        if self._receiver is not None:
+            self._receiver.stop(0.5)
+            self._receiver = None
         if self.network is not None:
             if self.network.notifier is not None:
                 self.network.notifier.stop(0.5)
