@@ -48,11 +48,18 @@ def _config(tmp_path, **protocol):
 class Session:
     """Emulator + adapter on one in-process virtual channel (h = 10 ms)."""
 
-    def __init__(self, cfg, tmp_path, *, master_heartbeat=True, arm=True):
+    def __init__(self, cfg, tmp_path, *, master_heartbeat=True, arm=True, link="virtual"):
         ch = f"hil_test_{os.getpid()}_{next(_chan)}"
-        self.ebus = can.Bus(interface="virtual", channel=ch)
-        self.mbus = can.Bus(interface="virtual", channel=ch)
-        self.xbus = can.Bus(interface="virtual", channel=ch)  # a third party on the bus
+        if link == "uds":  # the emulator link: the lean frame path on both sides
+            from mm_cosim.hil.udsbus import UnixSocketBus
+
+            self.ebus = UnixSocketBus(channel=ch, serve=True)
+            self.mbus = UnixSocketBus(channel=ch)
+            self.xbus = UnixSocketBus(channel=ch)
+        else:
+            self.ebus = can.Bus(interface="virtual", channel=ch)
+            self.mbus = can.Bus(interface="virtual", channel=ch)
+            self.xbus = can.Bus(interface="virtual", channel=ch)  # a third party on the bus
         self.emu = DriveEmulator(cfg, self.ebus).start()
         self.p = HILParticipant(cfg, bus=self.mbus, log_dir=tmp_path / "logs", period_s=0.01,
                                 master_heartbeat=master_heartbeat, signals=False)
@@ -77,7 +84,7 @@ class Session:
         self.p.free()
         self.p.free()  # idempotent
         self.emu.stop()
-        for b in (self.ebus, self.mbus, self.xbus):
+        for b in (self.mbus, self.xbus, self.ebus):
             b.shutdown()
 
 

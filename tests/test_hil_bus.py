@@ -55,8 +55,11 @@ def _all_disabled(s):
                                              r"0x083 \[3\] 10 23 01, expected DLC 8"),
     (_msg(ids.tpdo(2, 14), [0] * 4), r"wrong DLC on 0x28E \(TPDO2 of node 14 \(wrist1\)\).*expected DLC 6"),
 ])
-def test_foreign_or_malformed_frame_safe_stops_within_two_cycles(session, frame, pattern):
-    s = session()
+@pytest.mark.parametrize("link", ["virtual", "uds"])
+def test_foreign_or_malformed_frame_safe_stops_within_two_cycles(session, frame, pattern, link):
+    """On python-can's virtual bus (the generic receive path) and on the uds link (the
+    lean path: no can.Message per frame, the same screening)."""
+    s = session(link=link)
     for _ in range(3):
         s.step(wheels=(2, 2, 2, 2))
     s.xbus.send(frame)
@@ -67,9 +70,10 @@ def test_foreign_or_malformed_frame_safe_stops_within_two_cycles(session, frame,
     assert s.p.status()["foreign_frames"]
 
 
-def test_sdo_clamp_change_during_run_safe_stops_naming_the_frame(session):
+@pytest.mark.parametrize("link", ["virtual", "uds"])
+def test_sdo_clamp_change_during_run_safe_stops_naming_the_frame(session, link):
     """The issue's attack: raise the shoulder's 0x607F clamp by SDO, then command 6 rad/s."""
-    s = session()
+    s = session(link=link)
     for _ in range(3):
         s.step()
     net = canopen.Network(s.xbus)

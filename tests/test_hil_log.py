@@ -146,3 +146,41 @@ def test_sigkilled_run_blf_reads_back(tmp_path):
     r, wall = _replay(path, "virtual", f"replay-{os.getpid()}")
     assert r.returncode == 0, r.stderr
     print(f"killed run: can.player took {wall:.2f} s for {ts[-1] - ts[0]:.2f} s of log")
+
+
+def test_fast_asc_lines_are_python_cans_ascwriter_lines(tmp_path):
+    """The CAN log formats classic data frames itself (the lean path); the text must be
+    python-can's ASCWriter's, byte for byte, and a file mixing both reads back."""
+    from mm_cosim.hil.canlog import CanLog, SessionClock, asc_line
+
+    frames = [(0x181, b"\x27\x02\x00\x10\xff\x7f", True), (0x080, b"", False),
+              (0x7FF, bytes(range(8)), True), (0x000, b"\x81\x00", False), (0x20B, b"\x0f", False)]
+    ref = tmp_path / "ref.asc"
+    w = can.ASCWriter(str(ref))
+    t0 = 1_700_000_000.25
+    w.on_message_received(can.Message(timestamp=t0, arbitration_id=1, data=b"", is_extended_id=False))
+    mine = []
+    for k, (arb, data, rx) in enumerate(frames):
+        t = t0 + 0.001234567 * (k + 1) * 997
+        w.on_message_received(can.Message(timestamp=t, arbitration_id=arb, data=data, is_rx=rx,
+                                          is_extended_id=False, dlc=len(data)))
+        mine.append(asc_line(t - w.started, w.channel, arb, len(data), data, rx))
+    w.stop()
+    lines = ref.read_text().splitlines(keepends=True)
+    assert [ln for ln in lines if ln in mine] == mine  # every fast line is in the file, in order
+
+    clock = SessionClock()
+    log = CanLog(tmp_path / "mixed.asc", clock)
+    t = clock.now()
+    for k, (arb, data, rx) in enumerate(frames):
+        log.record_raw(t + k * 1e-3, arb, 0, len(data), data, rx)
+    log.record(can.Message(arbitration_id=0x18FF0001, data=b"\x01\x02", is_extended_id=True), t + 0.01, False)
+    log.record(can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=6, is_extended_id=False),
+               t + 0.011, False)
+    log.close()
+    back = list(can.LogReader(str(tmp_path / "mixed.asc")))
+    assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in back[:len(frames)]] == \
+        [(a, d, r) for a, d, r in frames]
+    assert back[-2].is_extended_id and back[-2].arbitration_id == 0x18FF0001
+    assert back[-1].is_remote_frame and back[-1].dlc == 6
+    assert all(b.timestamp >= a.timestamp for a, b in zip(back, back[1:]))
