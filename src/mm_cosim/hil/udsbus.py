@@ -23,6 +23,7 @@ may be called from any thread, and from a signal handler.
 """
 from __future__ import annotations
 
+import ctypes
 import errno
 import logging
 import os
@@ -30,6 +31,8 @@ import select
 import socket
 import stat
 import struct
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -138,6 +141,106 @@ def unpack(packet: bytes, channel=None) -> can.Message:
                        dlc=dlc, data=data, channel=channel, check=False)
 
 
+class _IoVec(ctypes.Structure):
+    _fields_ = [("base", ctypes.c_void_p), ("len", ctypes.c_size_t)]
+
+
+class _MsgHdr(ctypes.Structure):
+    _fields_ = [("name", ctypes.c_void_p), ("namelen", ctypes.c_uint32),
+                ("iov", ctypes.POINTER(_IoVec)), ("iovlen", ctypes.c_size_t),
+                ("control", ctypes.c_void_p), ("controllen", ctypes.c_size_t),
+                ("flags", ctypes.c_int)]
+
+
+class _MMsgHdr(ctypes.Structure):
+    _fields_ = [("hdr", _MsgHdr), ("len", ctypes.c_uint)]
+
+
+def _load_sendmmsg():
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        f = libc.sendmmsg
+    except (OSError, AttributeError):
+        return None
+    f.argtypes = [ctypes.c_int, ctypes.c_void_p, ctypes.c_uint, ctypes.c_int]
+    f.restype = ctypes.c_int
+    return f
+
+
+#: Linux ``sendmmsg(2)`` (glibc), None elsewhere: many datagrams in one system call
+_sendmmsg = _load_sendmmsg() if sys.platform.startswith("linux") else None
+
+
+class _MMsgPool(threading.local):
+    """Per-thread preallocated ``sendmmsg`` arrays (iovecs point into one buffer)."""
+
+    CAP = 64
+
+    def __init__(self):
+        self.buf = ctypes.create_string_buffer(self.CAP * MAX_PACKET)
+        self.iov = (_IoVec * self.CAP)()
+        self.msgs = (_MMsgHdr * self.CAP)()
+        for k in range(self.CAP):
+            self.msgs[k].hdr.iov = ctypes.pointer(self.iov[k])
+            self.msgs[k].hdr.iovlen = 1
+        self.base = ctypes.addressof(self.buf)
+        self.addr = ctypes.addressof(self.msgs)
+
+
+_POOL = _MMsgPool()
+_MMSG_SIZE = ctypes.sizeof(_MMsgHdr)
+
+
+def send_many(sock: socket.socket, packets: list[bytes], flags: int = 0) -> None:
+    """Send each packet as one datagram, all in one ``sendmmsg`` system call where
+    available (else one ``send`` each): the peer's receiving thread is woken once for the
+    burst instead of once per frame. Raises OSError like ``send``."""
+    n = len(packets)
+    if _sendmmsg is None or n < 2 or n > _MMsgPool.CAP:
+        for p in packets:
+            sock.send(p, flags)
+        return
+    pool = _POOL
+    iov, off = pool.iov, 0
+    blob = b"".join(packets)
+    ctypes.memmove(pool.base, blob, len(blob))
+    for k, p in enumerate(packets):
+        v = iov[k]
+        v.base = pool.base + off
+        v.len = len(p)
+        off += len(p)
+    fd, done = sock.fileno(), 0
+    while done < n:
+        r = _sendmmsg(fd, pool.addr + done * _MMSG_SIZE, n - done, flags)
+        if r < 0:
+            e = ctypes.get_errno()
+            if e == errno.EINTR:
+                continue
+            raise OSError(e, os.strerror(e))
+        done += r
+
+
+def _new_wake() -> tuple[int, int]:
+    """A non-blocking pipe: (read end, write end); a byte written wakes a poll."""
+    r, w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+    return r, w
+
+
+def _wake(w: int) -> None:
+    try:
+        os.write(w, b"\0")
+    except (BlockingIOError, OSError):
+        pass  # already pending (pipe full) or closed at shutdown
+
+
+def _drain_wake(r: int) -> None:
+    try:
+        while os.read(r, 256):
+            pass
+    except (BlockingIOError, OSError):
+        pass
+
+
 def peer_uid(conn: socket.socket) -> int:
     """Kernel-verified uid of a connected Unix socket's peer (SO_PEERCRED)."""
     _, uid, _ = _PEERCRED.unpack(conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
@@ -168,6 +271,8 @@ class UnixSocketBus(can.BusABC):
         self._poll = select.poll()
         self._fds: dict[int, socket.socket] = {}
         self._bad: str | None = None
+        self._wake_r, self._wake_w = _new_wake()
+        self._poll.register(self._wake_r, select.POLLIN)
         if self.serve:
             self._start_server()
         else:
@@ -279,6 +384,26 @@ class UnixSocketBus(can.BusABC):
         except OSError as e:
             raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
 
+    def send_raw_many(self, frames) -> None:
+        """Send classic data frames ``(arbitration id, data)`` back to back in one system
+        call (:func:`send_many`); each frame stays one datagram with its own stamp."""
+        mono, pack = time.monotonic, _pack_header
+        pkts = [pack(mono(), arb, 0, len(data)) + data for arb, data in frames]
+        if self.serve:
+            for c in self._clients:
+                try:
+                    send_many(c, pkts, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    self.dropped += 1  # the client does not read: its receive queue overran
+                except OSError as e:
+                    if e.errno not in (errno.EPIPE, errno.ECONNRESET, errno.EBADF):
+                        log.warning("uds bus %s: client send failed: %s", self.path, e)
+            return
+        try:
+            send_many(self._sock, pkts)
+        except OSError as e:
+            raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
+
     def _fanout(self, pkt: bytes, origin) -> None:
         for c in self._clients:
             if c is origin:
@@ -299,18 +424,41 @@ class UnixSocketBus(can.BusABC):
         Same handling as ``recv``: new connections accepted (uid checked), a closed or
         misbehaving client dropped, the server forwards every frame to the other members;
         a client raises ``CanOperationError`` when the server closes the bus or sends a
-        datagram that is not a frame (frames parsed before it are returned first)."""
+        datagram that is not a frame (frames parsed before it are returned first).
+        :meth:`wakeup` (any thread) ends a wait early, returning what was read."""
+        return self._drain(self._poll, self._wake_r, timeout)
+
+    def wakeup(self) -> None:
+        """End the current (or next) :meth:`recv_frames` wait now (any thread)."""
+        _wake(self._wake_w)
+
+    def reader(self) -> "FrameReader | None":
+        """A second reader of this client's socket with its own poll object and wake-up
+        (a thread that receives while the usual receive thread is held, see
+        :class:`FrameReader`); None on the serving side."""
+        return None if self.serve or self._sock is None else FrameReader(self)
+
+    def _drain(self, pollobj, wake_r: int, timeout):
         wait = -1 if timeout is None else max(0, int(timeout * 1000 + 0.999))
         try:
-            events = self._poll.poll(wait)
+            events = pollobj.poll(wait)
         except InterruptedError:
             return []
         out: list = []
-        fds, poll = self._fds, self._poll.poll
+        fds, poll = self._fds, pollobj.poll
+        woke = False
         while events:
             for fd, ev in events:
                 s = fds.get(fd)
                 if s is None:
+                    if fd == wake_r:
+                        _drain_wake(fd)
+                        woke = True
+                    else:  # a socket closed meanwhile (a second reader's poll still has it)
+                        try:
+                            pollobj.unregister(fd)
+                        except (KeyError, ValueError):
+                            pass
                     continue
                 if s is self._listen:
                     self._accept()
@@ -343,7 +491,7 @@ class UnixSocketBus(can.BusABC):
                     continue
                 if self.serve:
                     self._fanout(pkt, s)
-            if len(out) >= self.BATCH:
+            if woke or len(out) >= self.BATCH:
                 break  # deliver these first: a flooding member cannot hold the receiver here
             # what else is waiting: a poll without waiting per frame (cheaper than ending
             # each drain on a BlockingIOError)
@@ -424,9 +572,45 @@ class UnixSocketBus(can.BusABC):
                 pass
         self._fds.clear()
         self._clients = ()
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._wake_r = self._wake_w = -1
         if self.serve and self._listen is not None:
             try:
                 self.path.unlink()
             except OSError:
                 pass
         super().shutdown()
+
+
+class FrameReader:
+    """A second reader of a :class:`UnixSocketBus` client: its own poll object (Python's
+    ``poll`` objects refuse concurrent use) and its own wake-up. The HIL master's control
+    loop receives its cycle's feedback with one while the bus receive thread is held,
+    instead of a thread hand-off per frame (each wake-up of another thread cost tens of
+    microseconds of CPU here). Frames are parsed and forwarded exactly as by
+    :meth:`UnixSocketBus.recv_frames`; a datagram goes to whichever reader takes it."""
+
+    def __init__(self, bus: UnixSocketBus):
+        self.bus = bus
+        self._poll = select.poll()
+        self._poll.register(bus._sock.fileno(), select.POLLIN)
+        self._wake_r, self._wake_w = _new_wake()
+        self._poll.register(self._wake_r, select.POLLIN)
+
+    def recv_frames(self, timeout: float | None = None):
+        return self.bus._drain(self._poll, self._wake_r, timeout)
+
+    def wakeup(self) -> None:
+        _wake(self._wake_w)
+
+    def close(self) -> None:
+        for fd in (self._wake_r, self._wake_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self._wake_r = self._wake_w = -1

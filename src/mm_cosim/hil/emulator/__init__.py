@@ -145,6 +145,10 @@ class DriveEmulator:
         out, self._outbox = self._outbox, None
         if not out or self.silent:
             return
+        many = getattr(self.bus, "send_raw_many", None)
+        if many is not None and not any(isinstance(f, can.Message) for f in out):
+            many(out)  # one system call: the master wakes once for the burst
+            return
         raw, send = self._send_raw, self.bus.send
         for f in out:
             if isinstance(f, can.Message):

@@ -103,6 +103,7 @@ class TappedBus(can.BusABC):
         #: further screening (not an owned id, DLC as expected); None: screen every frame
         self.quick_screen = None
         self._send_raw = getattr(inner, "send_raw", None) if threadsafe else None
+        self._send_many = getattr(inner, "send_raw_many", None) if threadsafe else None
         self._recv_lean = getattr(inner, "recv_frames", None)
         self.channel_info = f"tap({getattr(inner, 'channel_info', '?')})"
         super().__init__(channel=getattr(inner, "channel", None))
@@ -132,7 +133,35 @@ class TappedBus(can.BusABC):
         if self.canlog is not None:
             self.canlog.record_raw(ts, arbitration_id, 0, len(data), data, False)
 
-    def recv_frames(self, timeout: float | None) -> list[tuple[int, bytes, float]]:
+    def send_raw_many(self, frames) -> None:
+        """Send classic data frames ``(id, data)`` as one burst (uds link: one system
+        call, ``send_raw_many``; else one send each); stamped and logged like :meth:`send`."""
+        many = self._send_many
+        if many is None:
+            for arb, data in frames:
+                self.send_raw(arb, data)
+            return
+        ts = self.clock.now()
+        many(frames)
+        self.sent += len(frames)
+        if self.canlog is not None:
+            rec = self.canlog.record_raw
+            for arb, data in frames:
+                rec(ts, arb, 0, len(data), data, False)
+
+    def side_reader(self):
+        """A second reader of the inner bus (``UnixSocketBus.reader()``) for a thread that
+        receives while the receive thread is held; None if the inner bus has none."""
+        make = getattr(self.inner, "reader", None)
+        return make() if make is not None and self._filters is None else None
+
+    def wakeup(self) -> None:
+        """End the receive thread's current wait (inner buses with ``wakeup``)."""
+        w = getattr(self.inner, "wakeup", None)
+        if w is not None:
+            w()
+
+    def recv_frames(self, timeout: float | None, reader=None) -> list[tuple[int, bytes, float]]:
         """The lean receive path: every frame waiting (the uds link drains its socket in one
         go; another bus gives one ``recv`` per call), stamped, logged and screened exactly
         like :meth:`recv`; returns the accepted data frames as ``(id, data, timestamp)``
@@ -140,7 +169,7 @@ class TappedBus(can.BusABC):
         Classic 11-bit data frames on an id that is neither owned nor DLC-checked wrong
         take the short path; anything else goes through a ``can.Message`` and the same
         checks as :meth:`recv` (``screen``, ``on_error``)."""
-        lean = self._recv_lean
+        lean = self._recv_lean if reader is None else reader.recv_frames
         if lean is not None and self._filters is None:
             frames = lean(timeout)
         else:
@@ -297,32 +326,83 @@ class FrameReceiver(threading.Thread):
     ``TappedBus.recv_frames`` in a loop, every accepted frame to ``deliver(id, data,
     timestamp)``. A failing bus latches ``on_failure(exc)`` once and ends the thread (the
     cycle then safe-stops); a failing handler is logged and the thread goes on, like
-    canopen's ``MessageListener``."""
+    canopen's ``MessageListener``.
+
+    :meth:`hold` / :meth:`release` (the control loop, around its cycle's wait for
+    feedback): while held, the thread stops reading and the holder receives with its own
+    reader (``TappedBus.side_reader``), through the same ``recv_frames`` and ``deliver``
+    -- no thread hand-off per frame. A frame this thread had already taken when the hold
+    began is delivered as usual and the holder's reader is woken (``notify_holder``)."""
 
     def __init__(self, bus: TappedBus, deliver, on_failure, *, timeout: float = 0.1):
         super().__init__(daemon=True, name="mm-cosim-hil-rx")
         self.bus, self.deliver, self.on_failure, self.timeout = bus, deliver, on_failure, timeout
         self._stopped = False
+        self._held = False
+        self._cv = threading.Condition(threading.Lock())
+        self.notify_holder = None  # set by the holder: wakes its reader
+        #: ``quiet() -> bool`` (set by the protocol): True while the control loop cycles and
+        #: reads every frame itself; the thread then only checks every QUIET_CHECK_S
+        self.quiet = None
+        self._polling = False
         self.exception: BaseException | None = None
+
+    #: while ``quiet()`` holds, the thread checks again this often (s)
+    QUIET_CHECK_S = 0.02
 
     def run(self) -> None:
         recv, deliver, timeout = self.bus.recv_frames, self.deliver, self.timeout
+        cv = self._cv
         while not self._stopped:
+            quiet = self.quiet
+            if self._held or (quiet is not None and quiet()):
+                # the control loop reads the bus in its cycles: no wake-up here per frame
+                with cv:
+                    if self._held and not self._stopped:
+                        cv.wait(0.5)
+                    elif not self._stopped:
+                        cv.wait(self.QUIET_CHECK_S)
+                continue
+            self._polling = True
+            if self._held:  # a hold that began just now (see hold)
+                self._polling = False
+                continue
             try:
                 frames = recv(timeout)
             except Exception as e:  # noqa: BLE001 - the bus is gone: the cycle safe-stops
+                self._polling = False
                 if not self._stopped:
                     self.exception = e
                     self.on_failure(e)
+                    wake = self.notify_holder
+                    if wake is not None:
+                        wake()
                 return
+            self._polling = False
             for arb, data, ts in frames:
                 try:
                     deliver(arb, data, ts)
                 except Exception:  # noqa: BLE001 - one bad handler must not stop reception
                     log.exception("handler of frame 0x%X failed", arb)
+            if frames and self._held:
+                wake = self.notify_holder  # it may be waiting for one of these
+                if wake is not None:
+                    wake()
+
+    def hold(self) -> None:
+        self._held = True
+        if self._polling:  # only a thread waiting in poll needs the wake-up (a write)
+            self.bus.wakeup()
+
+    def release(self) -> None:
+        with self._cv:
+            self._held = False
+            self._cv.notify_all()
 
     def stop(self, timeout: float = 0.5) -> None:
         self._stopped = True
+        self.release()
+        self.bus.wakeup()
         if self.is_alive() and threading.current_thread() is not self:
             self.join(timeout)
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import struct
 import threading
 import time
@@ -45,6 +46,7 @@ DEFAULT_EDS = Path(__file__).resolve().parents[4] / "hil" / "cia402_drive.eds"
 SYNC_ID = ids.SYNC
 MODE_PROFILE_VELOCITY = ids.MODE_PROFILE_VELOCITY
 MODE_CYCLIC_SYNC_TORQUE = ids.MODE_CYCLIC_SYNC_TORQUE
+_TWO_PI = 2 * np.pi  # the numpy expression's constant (a Python float)
 
 
 class PdoLayout:
@@ -228,9 +230,15 @@ class CiA402Protocol(DriveProtocol):
         self.velocity_mode = cfg.mode == "velocity"
         self._cpr = np.array([d.counts_per_rev for d in self.drives], dtype=float)
         self._rated = np.array([d.rated_torque for d in self.drives], dtype=float)
+        self._cpr_f = self._cpr.tolist()
+        self._rated_f = self._rated.tolist()
+        self._no_rx = [False] * (2 * self.n)
         self._index = {nid: i for i, nid in enumerate(self.node_ids)}
         self._rpdo_ids = [ids.rpdo(1, k) for k in self.node_ids]
         self._receiver: FrameReceiver | None = None
+        self._side = None  # the loop's own reader of the bus (uds link), see _trigger_and_wait
+        self._side_lock = threading.Lock()
+        self._out: list[tuple[int, bytes]] = []  # RPDOs of the cycle, sent with the SYNC
         self._known: set[int] = set()
         for k in self.node_ids:
             self._known |= {ids.tpdo(1, k), ids.tpdo(2, k), ids.sdo_tx(k), ids.heartbeat(k), ids.emcy(k)}
@@ -246,12 +254,15 @@ class CiA402Protocol(DriveProtocol):
             # TPDO lengths from the mapping (set once the EDS is read, see _open)
         self._cw = int(Controlword.SHUTDOWN)
         self._cond = threading.Condition()
-        self._rx = np.zeros((self.n, 2), dtype=bool)
-        self._nrx = 0  # how many entries of _rx are set (no numpy reduction per frame)
-        self._sw = np.zeros(self.n, dtype=np.int64)
-        self._pos = np.zeros(self.n)
-        self._vel = np.zeros(self.n)
-        self._trq = np.zeros(self.n)
+        # the receive path's state as plain Python lists (a numpy element access costs
+        # more than the rest of a frame's handling): TPDO k of drive i seen -> _rx[2 i + k]
+        self._rx = [False] * (2 * self.n)
+        self._nrx = 0  # how many entries of _rx are set (no reduction per frame)
+        self._sw = [0] * self.n
+        self._pos = [0.0] * self.n
+        self._vel = [0.0] * self.n
+        self._trq = [0.0] * self.n
+        self._slot = {}  # TPDO cob-id -> drive index
         self._hb_seen = np.full(self.n, np.nan)  # perf_counter of the last drive heartbeat
         self._hb_state = np.zeros(self.n, dtype=np.int64)
         self.network: canopen.Network | None = None
@@ -311,9 +322,21 @@ class CiA402Protocol(DriveProtocol):
             self.expected_dlc[ids.tpdo(2, k)] = self._tpdo2.size
             self._fast[ids.tpdo(1, k)] = self._on_tpdo1
             self._fast[ids.tpdo(2, k)] = self._on_tpdo2
+            self._slot[ids.tpdo(1, k)] = self._slot[ids.tpdo(2, k)] = self._index[k]
         self._receiver = FrameReceiver(self.bus, self._deliver, self._on_bus_failure,
                                        timeout=self.network.NOTIFIER_CYCLE)
+        self._side = self.bus.side_reader()
+        if self._side is not None:
+            self._receiver.notify_holder = self._side.wakeup
+            self._receiver.quiet = self._loop_reads
         self._receiver.start()
+
+    def _loop_reads(self) -> bool:
+        """True while armed and cycling (a cycle running, or the last one ended less than
+        two periods / 20 ms ago): the control loop reads every frame in its cycles."""
+        if not self.armed or self._side is None:
+            return False
+        return self._in_cycle or time.perf_counter() - self._cycle_end < max(2 * self.period_s, 0.02)
 
     def _deliver(self, can_id: int, data: bytes, timestamp: float) -> None:
         """Receive thread: a screened frame to its handler (TPDOs directly, the rest
@@ -346,22 +369,28 @@ class CiA402Protocol(DriveProtocol):
             self._hb_state[i] = data[0]
 
     def _on_tpdo1(self, can_id, data, timestamp) -> None:
-        i = self._index[ids.node_of(can_id)]
+        i = self._slot[can_id]
         self._sw[i], self._pos[i] = self._tpdo1.decode(data)
-        self._mark(i, 0)
+        self._mark(2 * i)
 
     def _on_tpdo2(self, can_id, data, timestamp) -> None:
-        i = self._index[ids.node_of(can_id)]
+        i = self._slot[can_id]
         self._vel[i], self._trq[i] = self._tpdo2.decode(data)
-        self._mark(i, 1)
+        self._mark(2 * i + 1)
 
-    def _mark(self, i: int, k: int) -> None:
+    def _mark(self, j: int) -> None:
         with self._cond:
-            if not self._rx[i, k]:
-                self._rx[i, k] = True
+            rx = self._rx
+            if not rx[j]:
+                rx[j] = True
                 self._nrx += 1
                 if self._nrx == 2 * self.n:
                     self._cond.notify_all()
+
+    def _answered(self) -> list[bool]:
+        """Per drive: both TPDOs of the current exchange seen."""
+        rx = self._rx
+        return [rx[2 * i] and rx[2 * i + 1] for i in range(self.n)]
 
     def _sdo_write(self, node, index, sub, value) -> None:
         try:
@@ -569,32 +598,85 @@ class CiA402Protocol(DriveProtocol):
                         torque=np.zeros(self.n), state=states)
 
     def _write(self, targets: np.ndarray) -> None:
+        # plain floats, the same IEEE operations as numpy's rint(t * cpr / 2pi) and clip
+        # (round() rounds half to even like rint; clipping first to integer bounds is the
+        # same); 10 drives: a fraction of the cost of 4 small-array ufunc calls
         if self.velocity_mode:
-            counts = np.rint(targets * self._cpr / (2 * np.pi))
             lo, hi = -(2 ** 31), 2 ** 31 - 1
+            scaled = [t * c / _TWO_PI for t, c in zip(targets.tolist(), self._cpr_f)]
         else:
-            counts = np.rint(targets / self._rated * 1e3)
             lo, hi = -(2 ** 15), 2 ** 15 - 1
-        counts = np.clip(counts, lo, hi)
+            scaled = [t / r * 1e3 for t, r in zip(targets.tolist(), self._rated_f)]
+        counts = [round(lo if x < lo else hi if x > hi else x) for x in scaled]
         with self._cond:
-            self._rx[:] = False
+            self._rx[:] = self._no_rx
             self._nrx = 0
-        send, enc, cw = self.bus.send_raw, self._rpdo.encode, self._cw
-        for cob, c in zip(self._rpdo_ids, counts.tolist()):
-            send(cob, enc((cw, c)))
+        enc, cw = self._rpdo.encode, self._cw
+        # sent with the SYNC as one burst (_trigger_and_wait): the drives act on SYNC only
+        self._out = [(cob, enc((cw, c))) for cob, c in zip(self._rpdo_ids, counts)]
+
+    def _send_cycle(self) -> None:
+        """The cycle's RPDOs (from ``_write``) and the SYNC, in this order, as one burst."""
+        out, self._out = self._out, []
+        out.append((ids.SYNC, b""))
+        self.bus.send_raw_many(out)
+
+    #: on the lean path, once the first feedback frames of a cycle arrived: wait this long
+    #: before draining the rest (s; 0: a wake-up per frame). Each wake-up of a thread cost
+    #: ~20-50 us of CPU on the test machine; the emulator's 20 TPDOs come within ~0.1 ms
+    COALESCE_S = 60e-6
 
     def _trigger_and_wait(self, timeout: float) -> list[int]:
-        self.bus.send_raw(ids.SYNC, b"")
-        with self._cond:
-            if not self._cond.wait_for(lambda: self._nrx == 2 * self.n, timeout):
-                return [k for k, r in zip(self.node_ids, self._rx.all(axis=1)) if not r]
-        return []
+        side = self._side
+        if side is not None and self._receiver is not None and self._side_lock.acquire(blocking=False):
+            # the lean path (uds link): this thread reads its cycle's TPDOs itself while
+            # the receive thread is held -- no thread hand-off per frame; every frame still
+            # goes through the tap's screening and the same handlers (_deliver)
+            rcv = self._receiver
+            rcv.hold()
+            try:
+                self._send_cycle()
+                want = 2 * self.n
+                t_end = time.perf_counter() + timeout
+                recv, deliver = self.bus.recv_frames, self._deliver
+                coalesce = self.COALESCE_S
+                while self._nrx < want:
+                    left = t_end - time.perf_counter()
+                    if left <= 0:
+                        break
+                    got = self._nrx
+                    if 0 < got and coalesce:
+                        # the drives' answers are on their way (a burst of frames): one
+                        # short sleep, then one drain, instead of a wake-up per frame
+                        time.sleep(min(coalesce, left))
+                    for arb, data, ts in recv(left, side):
+                        try:
+                            deliver(arb, data, ts)
+                        except Exception:  # noqa: BLE001 - as in the receive thread
+                            log.exception("handler of frame 0x%X failed", arb)
+                    if rcv.exception is not None:
+                        break  # the bus failed (latched)
+            except (can.CanError, OSError) as e:
+                self._on_bus_failure(e)
+            finally:
+                rcv.release()
+                self._side_lock.release()
+        else:
+            self._send_cycle()
+            with self._cond:
+                self._cond.wait_for(lambda: self._nrx == 2 * self.n, timeout)
+        if self._nrx == 2 * self.n:
+            return []
+        return [k for k, r in zip(self.node_ids, self._answered()) if not r]
 
     def _feedback(self) -> Feedback:
-        states = np.array([_neutral_of(int(s)) for s in self._sw], dtype=float)
-        return Feedback(position=self._pos * 2 * np.pi / self._cpr,
-                        velocity=self._vel * 2 * np.pi / self._cpr,
-                        torque=self._trq * self._rated / 1e3, state=states)
+        # plain floats: the same operations, in the same order, as the numpy expressions
+        # pos * 2 * pi / cpr and trq * rated / 1e3 on float64 arrays
+        pi, cpr = math.pi, self._cpr_f
+        return Feedback(position=np.array([p * 2 * pi / c for p, c in zip(self._pos, cpr)]),
+                        velocity=np.array([v * 2 * pi / c for v, c in zip(self._vel, cpr)]),
+                        torque=np.array([t * r / 1e3 for t, r in zip(self._trq, self._rated_f)]),
+                        state=np.array([_neutral_of(int(s)) for s in self._sw], dtype=float))
 
     def statewords(self) -> list[CiA402State]:
         return [CiA402State.from_statusword(int(s)) for s in self._sw]
@@ -625,7 +707,7 @@ class CiA402Protocol(DriveProtocol):
         ok = (CiA402State.SWITCH_ON_DISABLED, CiA402State.FAULT, CiA402State.NOT_READY_TO_SWITCH_ON)
         for attempt in range(3):
             self._exchange(int(Controlword.DISABLE_VOLTAGE))
-            bad = [self.drive_label(k) for k, r, st in zip(self.node_ids, self._rx.all(axis=1),
+            bad = [self.drive_label(k) for k, r, st in zip(self.node_ids, self._answered(),
                                                            self.statewords()) if not r or st not in ok]
             if not bad:
                 break
@@ -652,6 +734,9 @@ class CiA402Protocol(DriveProtocol):
         if self._receiver is not None:
             self._receiver.stop(0.5)
             self._receiver = None
+        if self._side is not None:
+            self._side.close()
+            self._side = None
         if self.network is not None:
             if self.network.notifier is not None:
                 self.network.notifier.stop(0.5)
