@@ -358,6 +358,7 @@ def s3_variant(workdir: Path, rate: float, duration: float, plant: str, rt_prior
             st = man.get("hil", {}).get("plant", {})
             cpu[kind] = (st.get("steps") or 0, emu_cpu, master_cpu)
             if kind == "paced":
+                out.update(_miss_steps(od / "hil_timing.jsonl", h))
                 out.update(status=man["status"], steps=st.get("steps"), misses=st.get("deadline_misses"),
                            late_p50=st.get("lateness_p50_s"), late_p99=st.get("lateness_p99_s"),
                            bus_p50=st.get("bus_p50_s"), bus_p99=st.get("bus_p99_s"),
@@ -389,6 +390,25 @@ def _thread_cpu_s() -> dict[str, float]:
             continue
         out[t.name] = out.get(t.name, 0.0) + c
     return out
+
+
+def _miss_steps(path: Path, h: float) -> dict:
+    """Where the misses of a run were: ``miss_at`` = "steps a-b (t0-t1 s after the
+    first step)" of the first cluster (and how many clusters), from ``hil_timing.jsonl``."""
+    try:
+        from mm_cosim.cosim.pacing import TimingLog
+
+        a = TimingLog.load(path).arrays()
+    except Exception:  # noqa: BLE001 - an older checkout without the log: nothing to add
+        return {}
+    k = np.flatnonzero(a["miss"] > 0)
+    if not k.size:
+        return {"miss_at": "-"}
+    cuts = np.flatnonzero(np.diff(k) > 10) + 1
+    groups = np.split(k, cuts)
+    g = groups[0]
+    return {"miss_at": f"steps {g[0]}-{g[-1]} ({g[0] * h:.2f}-{g[-1] * h:.2f} s)"
+                       + (f" +{len(groups) - 1} more clusters" if len(groups) > 1 else "")}
 
 
 def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, rt_priority: int = 0,
@@ -446,6 +466,8 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
         if rt_priority:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     lat = np.asarray(pacer.log.lateness)
+    k = np.flatnonzero(lat > h)
+    miss_at = "-" if not k.size else f"steps {k[0]}-{k[-1]} ({k[0] * h:.2f}-{k[-1] * h:.2f} s)"
     main = threading.main_thread().name
     threads = {("loop" if k == main else k.replace("mm-cosim-", "")): (th1[k] - th0.get(k, 0.0)) / n
                for k in th1}
@@ -453,7 +475,7 @@ def wheels_500(workdir: Path, duration: float, plant: str, rate: float = 500.0, 
             "late_p50": float(np.percentile(lat, 50)), "late_p99": float(np.percentile(lat, 99)),
             "bus_p50": float(np.percentile(busrt, 50)), "bus_p99": float(np.percentile(busrt, 99)),
             "compute_master": float(np.percentile(comp, 50)), "rt": rt_priority, "emu_cpu": emu_cpu / n,
-            "master_cpu": master_cpu / n, "threads": threads}
+            "master_cpu": master_cpu / n, "threads": threads, "miss_at": miss_at}
 
 
 def _us(v) -> str:
@@ -510,12 +532,15 @@ def s3_bench(duration: float, plant: str, rt_priorities=(0,), rates=("100", "250
             for label, code in codes:
                 r = (one_variant(rate, duration, plant, prio) if code is None
                      else _variant_in(code, rate, duration, plant, prio))
-                print(f"| {label} | {r['rate_hz']:.0f} Hz | {r['drives']} | {prio or 'off'} | {r.get('steps')} | "
+                what = " (protocol only)" if rate.startswith("proto") else ""
+                print(f"| {label} | {r['rate_hz']:.0f} Hz{what} | {r['drives']} | {prio or 'off'} | {r.get('steps')} | "
                       f"{r.get('misses')} | {_us(r.get('late_p50'))} | {_us(r.get('late_p99'))} | "
                       f"{_us(r.get('bus_p50'))} | {_us(r.get('bus_p99'))} | {_us(r.get('master_cpu'))} | "
                       f"{_us(r.get('master_loop_cpu'))} | {_us(r.get('compute_master'))} | "
                       f"{_us(r.get('compute_adapter'))} | {_us(r.get('emu_cpu'))} | {os.getloadavg()[0]:.1f} |",
                       flush=True)
+                if r.get("miss_at") not in (None, "-"):
+                    print(f"|  | misses at {r['miss_at']} |", flush=True)
                 if r.get("threads"):
                     print("|  | master CPU/cycle by thread: " + ", ".join(
                         f"{k} {v * 1e6:.0f} us" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1])
