@@ -418,9 +418,8 @@ class UnixSocketBus(can.BusABC):
 
     def recv_frames(self, timeout: float | None = None) -> list[tuple[float, int, int, int, bytes]]:
         """Every frame waiting now, as :func:`parse` tuples, waiting up to ``timeout`` s for
-        the first (``[]`` on timeout): a datagram from each ready socket, then
-        ``poll(0)`` again until nothing waits or ``BATCH`` frames (the lean receive path:
-        no ``can.Message`` per frame).
+        the first (``[]`` on timeout): every datagram waiting on each ready socket, at
+        most ``BATCH`` frames (the lean receive path: no ``can.Message`` per frame).
         Same handling as ``recv``: new connections accepted (uid checked), a closed or
         misbehaving client dropped, the server forwards every frame to the other members;
         a client raises ``CanOperationError`` when the server closes the bus or sends a
@@ -445,28 +444,29 @@ class UnixSocketBus(can.BusABC):
         except InterruptedError:
             return []
         out: list = []
-        fds, poll = self._fds, pollobj.poll
-        woke = False
-        while events:
-            for fd, ev in events:
-                s = fds.get(fd)
-                if s is None:
-                    if fd == wake_r:
-                        _drain_wake(fd)
-                        woke = True
-                    else:  # a socket closed meanwhile (a second reader's poll still has it)
-                        try:
-                            pollobj.unregister(fd)
-                        except (KeyError, ValueError):
-                            pass
-                    continue
-                if s is self._listen:
-                    self._accept()
-                    continue
+        fds, batch = self._fds, self.BATCH
+        for fd, ev in events:
+            s = fds.get(fd)
+            if s is None:
+                if fd == wake_r:
+                    _drain_wake(fd)
+                else:  # a socket closed meanwhile (a second reader's poll still has it)
+                    try:
+                        pollobj.unregister(fd)
+                    except (KeyError, ValueError):
+                        pass
+                continue
+            if s is self._listen:
+                self._accept()
+                continue
+            # every datagram waiting on this socket, until it would block (one exception per
+            # burst costs less than a poll per frame)
+            recv = s.recv
+            while len(out) < batch:
                 try:
-                    pkt = s.recv(MAX_PACKET + 1, socket.MSG_DONTWAIT)
+                    pkt = recv(MAX_PACKET + 1, socket.MSG_DONTWAIT)
                 except (BlockingIOError, InterruptedError):
-                    continue
+                    break
                 except OSError:
                     pkt = b""
                 if not pkt:
@@ -475,7 +475,7 @@ class UnixSocketBus(can.BusABC):
                             return out  # the frames before the close first; next call raises
                         raise can.CanOperationError(f"uds bus {self.path}: the server closed the bus")
                     self._unregister(s)
-                    continue
+                    break
                 try:
                     out.append(parse(pkt))
                 except ValueError as e:
@@ -488,17 +488,9 @@ class UnixSocketBus(can.BusABC):
                             return out
                         raise can.CanOperationError(str(e)) from None
                     self._unregister(s)
-                    continue
+                    break
                 if self.serve:
                     self._fanout(pkt, s)
-            if woke or len(out) >= self.BATCH:
-                break  # deliver these first: a flooding member cannot hold the receiver here
-            # what else is waiting: a poll without waiting per frame (cheaper than ending
-            # each drain on a BlockingIOError)
-            try:
-                events = poll(0)
-            except InterruptedError:
-                break
         if not out and self._sock is not None and self._sock.fileno() < 0:
             raise can.CanOperationError(f"uds bus {self.path}: {self._bad or 'the bus is closed'}")
         return out
