@@ -172,3 +172,62 @@ def test_remote_interface_still_selectable(tmp_path):
     finally:
         p.free()
         emu.stop()
+
+
+def _pump_frames(srv, seconds=0.3):
+    """The lean path's server loop (what the emulator's receive thread runs)."""
+    t_end = time.monotonic() + seconds
+    got = []
+    while time.monotonic() < t_end:
+        got += srv.recv_frames(0.02)
+    return got
+
+
+def test_lean_path_same_frames_bursts_and_malformed_datagrams():
+    """recv_frames / send_raw / send_raw_many (the cyclic path) carry the same frames as
+    recv / send; a burst is one datagram per frame in order; a datagram that is not a frame
+    closes that connection on the lean path too; a second reader of a client sees the frames
+    its receive thread does not take, and wakeup() ends a wait at once."""
+    import socket as _socket
+
+    ch = _uds_channel()
+    srv = UnixSocketBus(channel=ch, serve=True)
+    a, b = UnixSocketBus(channel=ch), UnixSocketBus(channel=ch)
+    try:
+        _pump_frames(srv, 0.1)
+        a.send(can.Message(arbitration_id=0x1ABCDE, data=b"", is_extended_id=True, is_remote_frame=True, dlc=8))
+        a.send_raw(0x181, b"\x27\x02\x00\x00\x10\x00")
+        burst = [(0x200 + k, bytes([k] * 6)) for k in range(1, 11)] + [(0x080, b"")]
+        a.send_raw_many(burst)
+        got = _pump_frames(srv, 0.2)
+        assert [(f[1], f[4]) for f in got] == [(0x1ABCDE, b""), (0x181, b"\x27\x02\x00\x00\x10\x00")] + burst
+        assert got[0][2] and got[0][3] == 8 and all(f[2] == 0 for f in got[1:])  # flags: ext+rtr, then 0
+        # the other client, through the python-can API: the same frames, in order
+        msgs = [b.recv(1.0) for _ in range(len(got))]
+        assert [(m.arbitration_id, bytes(m.data)) for m in msgs[1:]] == [(f[1], f[4]) for f in got[1:]]
+        assert msgs[0].is_remote_frame and msgs[0].is_extended_id
+        # the server's burst to the clients; b reads with its second reader
+        rd = b.reader()
+        srv.send_raw_many(burst)
+        seen = []
+        t_end = time.monotonic() + 2
+        while len(seen) < len(burst) and time.monotonic() < t_end:
+            seen += rd.recv_frames(0.5)
+        assert [(f[1], f[4]) for f in seen] == burst
+        assert [m.arbitration_id for m in (a.recv(1.0) for _ in burst)] == [f for f, _ in burst]
+        t0 = time.monotonic()
+        rd.wakeup()
+        assert rd.recv_frames(5.0) == [] and time.monotonic() - t0 < 1.0
+        rd.close()
+        # a raw datagram that is not a frame: the server drops that connection
+        bad = _socket.socket(_socket.AF_UNIX, _socket.SOCK_SEQPACKET)
+        bad.connect(str(socket_path(ch)))
+        _pump_frames(srv, 0.1)
+        n = srv.n_clients
+        bad.send(b"\x00" * 5)
+        _pump_frames(srv, 0.2)
+        assert srv.refused == 1 and srv.n_clients == n - 1
+        bad.close()
+    finally:
+        for bus in (a, b, srv):
+            bus.shutdown()
