@@ -625,6 +625,10 @@ class CiA402Protocol(DriveProtocol):
     #: before draining the rest (s; 0: a wake-up per frame). Each wake-up of a thread cost
     #: ~20-50 us of CPU on the test machine; the emulator's 20 TPDOs come within ~0.1 ms
     COALESCE_S = 60e-6
+    #: ... only while at least this many frames are still expected: a short burst (4 drives)
+    #: arrives within a few us, and the timer wake-up would only add latency (measured: 4
+    #: drives +50-75 us bus round trip, 10 drives the same round trip and 30-50 us less CPU)
+    COALESCE_MIN_FRAMES = 10
 
     def _trigger_and_wait(self, timeout: float) -> list[int]:
         side = self._side
@@ -645,7 +649,7 @@ class CiA402Protocol(DriveProtocol):
                     if left <= 0:
                         break
                     got = self._nrx
-                    if 0 < got and coalesce:
+                    if 0 < got and coalesce and want - got >= self.COALESCE_MIN_FRAMES:
                         # the drives' answers are on their way (a burst of frames): one
                         # short sleep, then one drain, instead of a wake-up per frame
                         time.sleep(min(coalesce, left))
