@@ -301,8 +301,7 @@ def main(argv=None) -> int:
           f">= 33x): {'met' if c <= 30e-6 else 'NOT met'}")
     ch = out["jr2_plant_hifi"][0]
     print(f"JR2 hifi in-process: {H / ch:.1f}x real time (target >= 5x): {'met' if H / ch >= 5 else 'NOT met'}"
-          f" (on {module_name()}, the module of this process; a hifi scenario alone runs on the one its first "
-          f"import chose, exudynCPP unless EXUDYN_MODULE=fast)")
+          f" (on {module_name()}, the module every plant selects unless EXUDYN_MODULE says otherwise)")
     hs = bench_hifi_settings(getattr(import_module("plant_models.jr2_hifi"), "JR2HifiPlant"), a.hifi_steps)
     for name, (c_h, nit, jac) in hs.items():
         label = "defaults" if name == "defaults" else f"before issue 16 ({HIFI_BEFORE})"
