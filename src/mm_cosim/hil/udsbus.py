@@ -124,21 +124,7 @@ def flags_of(msg: can.Message) -> int:
 
 def unpack(packet: bytes, channel=None) -> can.Message:
     """A frame from a datagram; ValueError if the datagram is not one frame."""
-    if len(packet) < HEADER.size or len(packet) > MAX_PACKET:
-        raise ValueError(f"datagram of {len(packet)} bytes is not a frame")
-    ts, arb, flags, dlc = HEADER.unpack_from(packet)
-    data = packet[HEADER.size:]
-    rtr = bool(flags & F_RTR)
-    fd = bool(flags & F_FD)
-    bad = (flags & ~0x3F or (rtr and (data or fd)) or (not rtr and len(data) != dlc)
-           or dlc > 64 or (fd and dlc not in _FD_LENGTHS) or (not fd and dlc > 8)
-           or (not flags & F_ERR and arb > (0x1FFFFFFF if flags & F_EXT else 0x7FF)))
-    if bad:
-        raise ValueError(f"malformed frame datagram {packet[:24].hex()}")
-    return can.Message(timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & F_EXT),
-                       is_remote_frame=rtr, is_error_frame=bool(flags & F_ERR), is_fd=fd,
-                       bitrate_switch=bool(flags & F_BRS), error_state_indicator=bool(flags & F_ESI),
-                       dlc=dlc, data=data, channel=channel, check=False)
+    return message_of(parse(packet), channel)
 
 
 class _IoVec(ctypes.Structure):
@@ -363,19 +349,14 @@ class UnixSocketBus(can.BusABC):
 
     # -- frames -------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        pkt = pack(msg, time.monotonic())
-        if self.serve:
-            self._fanout(pkt, None)
-            return
-        try:
-            self._sock.send(pkt)
-        except OSError as e:
-            raise can.CanOperationError(f"uds bus {self.path}: send failed: {e}") from e
+        self._send_packet(pack(msg, time.monotonic()))
 
     def send_raw(self, arbitration_id: int, data: bytes, flags: int = 0) -> None:
         """Send a classic data frame without a ``can.Message`` (the lean cyclic path):
         ``data`` bytes (0-8), ``flags`` as in :data:`HEADER` (default 0: 11-bit id)."""
-        pkt = _pack_header(time.monotonic(), arbitration_id, flags, len(data)) + data
+        self._send_packet(_pack_header(time.monotonic(), arbitration_id, flags, len(data)) + data)
+
+    def _send_packet(self, pkt: bytes) -> None:
         if self.serve:
             self._fanout(pkt, None)
             return
