@@ -29,7 +29,6 @@ vectors, ``mm_end`` (docs/plants.md "Exudyn's fast module and one C call per ste
 from __future__ import annotations
 
 import ctypes
-import os
 
 from mm_cosim import native_build
 from mm_cosim.errors import BuildError
@@ -336,31 +335,15 @@ def library():
     """The compiled kernel (a ctypes CDLL with argument types set), or None when it cannot
     be built here (no C compiler) or ``MM_COSIM_PLANT_KERNEL=0``."""
     global _LIB
-    if _LIB is not None:
-        return _LIB or None
-    if os.environ.get("MM_COSIM_PLANT_KERNEL", "1") == "0":
-        _LIB = False
-        return None
-    try:
-        lib = native_build.load(C_SOURCE, "mm_plant", subdir="plant")
-    except BuildError:
-        _LIB = False  # the plant's Python loop serves
-        return None
-    vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-    lib.mm_commands.argtypes = (vp, vp, vp)
-    lib.mm_commands.restype = None
-    lib.mm_forces.argtypes = (vp, vp, vp, vp, vp, ci)
-    lib.mm_forces.restype = None
-    lib.mm_outputs.argtypes = (vp, vp, vp, vp, vp, vp, vp, vp, cd)
-    lib.mm_outputs.restype = None
-    lib.mm_fk.argtypes = (vp, vp, vp)
-    lib.mm_fk.restype = None
-    lib.mm_begin.argtypes = (vp, vp)
-    lib.mm_begin.restype = None
-    lib.mm_end.argtypes = (vp, vp, vp, cd, cd, cd)
-    lib.mm_end.restype = None
-    _LIB = lib
-    return lib
+    if _LIB is None:
+        vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        # None (no compiler, or MM_COSIM_PLANT_KERNEL=0): the plant's Python loop serves
+        _LIB = native_build.load_optional(C_SOURCE, "mm_plant", subdir="plant", switch="MM_COSIM_PLANT_KERNEL",
+                                          signatures=(
+            ("mm_commands", (vp, vp, vp), None), ("mm_forces", (vp, vp, vp, vp, vp, ci), None),
+            ("mm_outputs", (vp,) * 8 + (cd,), None), ("mm_fk", (vp, vp, vp), None),
+            ("mm_begin", (vp, vp), None), ("mm_end", (vp, vp, vp, cd, cd, cd), None))) or False
+    return _LIB or None
 
 
 def fk_data(model) -> "np.ndarray | None":

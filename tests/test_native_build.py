@@ -69,3 +69,19 @@ def test_compile_error_and_missing_compiler_are_build_errors(tmp_path, monkeypat
     monkeypatch.setenv("CC", "no-such-compiler-mm")
     with pytest.raises(BuildError, match="no C compiler \\('no-such-compiler-mm'\\)"):
         native_build.shared_library(SRC, "mm_test_twice")
+
+
+def test_load_optional_sets_signatures_or_gives_none(tmp_path, monkeypatch):
+    """The kernels' loader: argument types set from the signatures; None for the switch
+    "0", a compile error or no compiler (the callers' Python paths serve then)."""
+    monkeypatch.setenv("MM_COSIM_CACHE", str(tmp_path))
+    sig = (("mm_twice", (ctypes.c_double,), ctypes.c_double),)
+    lib = native_build.load_optional(SRC, "mm_test_twice", switch="MM_TEST_SWITCH", signatures=sig)
+    assert lib.mm_twice(21.0) == 42.0  # a float back: restype was set
+    monkeypatch.setenv("MM_TEST_SWITCH", "0")
+    assert native_build.load_optional(SRC, "mm_test_twice", switch="MM_TEST_SWITCH", signatures=sig) is None
+    monkeypatch.delenv("MM_TEST_SWITCH")
+    assert native_build.load_optional("not C;\n", "mm_test_broken", switch="MM_TEST_SWITCH", signatures=()) is None
+    monkeypatch.setenv("CC", "no-such-compiler-mm")
+    assert native_build.load_optional(SRC + "/* other */\n", "mm_test_other", switch="MM_TEST_SWITCH",
+                                      signatures=sig) is None

@@ -85,3 +85,19 @@ def load(source: str, name: str, **kw) -> ctypes.CDLL:
         return ctypes.CDLL(str(path))
     except OSError as e:
         raise BuildError(f"loading {path} failed: {e}") from None
+
+
+def load_optional(source: str, name: str, *, switch: str, signatures, **kw) -> ctypes.CDLL | None:
+    """:func:`load` with the functions' ``(name, argtypes, restype)`` set, or None when the
+    environment variable ``switch`` is ``"0"`` or the library cannot be built or loaded here
+    (no C compiler): the caller's Python path serves then."""
+    if os.environ.get(switch, "1") == "0":
+        return None
+    try:
+        lib = load(source, name, **kw)
+    except BuildError:
+        return None
+    for fname, args, res in signatures:
+        f = getattr(lib, fname)
+        f.argtypes, f.restype = args, res
+    return lib

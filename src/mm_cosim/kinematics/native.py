@@ -30,13 +30,11 @@ reference agree to 1e-9 (tests/test_fastpath_s3.py, tests/test_fastpath_dyn.py).
 from __future__ import annotations
 
 import ctypes
-import os
 import threading
 
 import numpy as np
 
 from .. import native_build
-from ..errors import BuildError
 
 C_SOURCE = r"""
 #include <math.h>
@@ -811,26 +809,16 @@ def lib():
 
 def _load():
     global _LIB
-    if _LIB is not None:
-        return _LIB or None
-    if os.environ.get("MM_COSIM_NATIVE_LAWS", "1") == "0":
-        _LIB = False
-        return None
-    try:
-        L = native_build.load(C_SOURCE, "mm_laws")
-    except BuildError:
-        _LIB = False  # the Python fast paths serve
-        return None
-    vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-    for name, args, res in (("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci),
-                            ("mm_rm_finish", (vp, ci, ci), ci), ("mm_bs_step", (vp, cd), ci), ("mm_ct_step", (vp, cd), ci), ("mm_dl_step", (vp, cd), ci),
-                            ("mm_shape_sample", (vp, cd), None), ("mm_eight_sample", (vp, cd), None), ("mm_arm_fkj", (vp,) * 5, None),
-                            ("mm_wb_fkj", (vp,) * 6, None),
-                            ("mm_dsolve", (vp, ci, vp, cd, cd, vp, vp), ci)):
-        f = getattr(L, name)
-        f.argtypes, f.restype = args, res
-    _LIB = L
-    return L
+    if _LIB is None:
+        vp, ci, cd = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        # None (no compiler, or MM_COSIM_NATIVE_LAWS=0): the Python fast paths serve
+        _LIB = native_build.load_optional(C_SOURCE, "mm_laws", switch="MM_COSIM_NATIVE_LAWS", signatures=(
+            ("mm_jplus_step", (vp,), ci), ("mm_rm_target", (vp, cd, ci, ci), ci), ("mm_rm_finish", (vp, ci, ci), ci),
+            ("mm_bs_step", (vp, cd), ci), ("mm_ct_step", (vp, cd), ci), ("mm_dl_step", (vp, cd), ci),
+            ("mm_shape_sample", (vp, cd), None), ("mm_eight_sample", (vp, cd), None),
+            ("mm_arm_fkj", (vp,) * 5, None), ("mm_wb_fkj", (vp,) * 6, None),
+            ("mm_dsolve", (vp, ci, vp, cd, cd, vp, vp), ci))) or False
+    return _LIB or None
 
 
 def chain_of(pk) -> np.ndarray:
