@@ -206,6 +206,15 @@ def send_many(sock: socket.socket, packets: list[bytes], flags: int = 0) -> None
         done += r
 
 
+def _close_wake(*fds: int) -> None:
+    """Close a wake-up pipe's ends (already closed: nothing)."""
+    for fd in fds:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+
+
 def _new_wake() -> tuple[int, int]:
     """A non-blocking pipe: (read end, write end); a byte written wakes a poll."""
     r, w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
@@ -545,11 +554,7 @@ class UnixSocketBus(can.BusABC):
                 pass
         self._fds.clear()
         self._clients = ()
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        _close_wake(self._wake_r, self._wake_w)
         self._wake_r = self._wake_w = -1
         if self.serve and self._listen is not None:
             try:
@@ -581,9 +586,5 @@ class FrameReader:
         _wake(self._wake_w)
 
     def close(self) -> None:
-        for fd in (self._wake_r, self._wake_w):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        _close_wake(self._wake_r, self._wake_w)
         self._wake_r = self._wake_w = -1
