@@ -4,7 +4,8 @@ One Exudyn ``ObjectKinematicTree`` with ``q = [x, y, z, yaw, pitch, roll, w_FL, 
 w_RR, q_1 .. q_n]``: a 6-dof chassis (three prismatic + Z-Y-X revolute joints, so the
 vehicle rotation is ``Rz(yaw) Ry(pitch) Rx(roll)``), four wheels spinning about the
 chassis y axis at ``(±lx, ±ly, R - d_v)`` (positive spin drives forward) and the arm on
-the chassis. Each wheel touches the ground through an ``ObjectConnectorRollingDiscPenalty``
+the chassis (``n = 0``: no arm, the FTC platform of
+:mod:`plant_models.ftc_platform_hifi`; its tool frame and payload sit on the chassis). Each wheel touches the ground through an ``ObjectConnectorRollingDiscPenalty``
 (penalty normal contact, regularised dry friction) whose friction directions are turned
 by the roller angle (``dryFrictionAngle = -gamma_i``, the convention of
 ``exudyn.robotics.mobile``'s X layout), with traction along the roller axis
@@ -161,7 +162,8 @@ class HifiTreeModel(TreeModel):
                 planeNormal=[0.0, 0.0, 1.0], dryFrictionAngle=float(-s.roller_angles[k]),
                 contactStiffness=c["k"], contactDamping=c["d"], dryFriction=[c["mu"], c["mu_free"]],
                 dryFrictionProportionalZone=c["zone"], useLinearProportionalZone=True)))
-        last = nq - 1
+        # the tool frame on the last arm link; without an arm (n = 0, the FTC platform) on the chassis
+        last = nq - 1 if s.n else 5
         tp = s.tool_ht[:3, 3].tolist()
         ovt = exu.OutputVariableType
         self._s_tip = mbs.AddSensor(SensorKinematicTree(objectNumber=self.kt, linkNumber=last, localPosition=tp,
@@ -222,9 +224,25 @@ class HifiTreeModel(TreeModel):
 
     def set_payload(self, mass: float) -> None:
         old = self.payload
-        super().set_payload(mass)
+        if self.spec.n:
+            super().set_payload(mass)
+        else:  # no arm: a point mass at the tool point of the chassis (the last link is a wheel)
+            self._chassis_payload(mass)
         if self.payload != old:
             self._jac_stale = True  # the masses changed: a fresh Jacobian at the next step
+
+    def _chassis_payload(self, mass: float) -> None:
+        import exudyn as exu
+
+        mass = max(0.0, float(mass))
+        if mass == self.payload:
+            return
+        self.payload = mass
+        ine = list(self._inertials)
+        ine[5] = combine([ine[5], Inertial(mass, self.spec.tool_ht[:3, 3].astype(float), np.zeros((3, 3)))])
+        self.mbs.SetObjectParameter(self.kt, "linkMasses", [i.mass for i in ine])
+        self.mbs.SetObjectParameter(self.kt, "linkCOMs", exu.Vector3DList([i.com.tolist() for i in ine]))
+        self.mbs.SetObjectParameter(self.kt, "linkInertiasCOM", exu.Matrix3DList([i.inertia for i in ine]))
 
     def set_state(self, q, qd) -> None:
         super().set_state(q, qd)

@@ -16,10 +16,11 @@ def _eta(res):
 
 def test_committed_ssp_files_are_the_generated_ones():
     assert (SSP / "SystemStructure.ssd").read_text() == ssd_text("kinematic")
-    assert (SSP / "dynamic" / "SystemStructure.ssd").read_text() == ssd_text("dynamic")
+    for plant in ("dynamic", "hifi"):
+        assert (SSP / plant / "SystemStructure.ssd").read_text() == ssd_text(plant)
     for n in case_names():
-        assert (SSP / f"{n}.ssv").read_text() == ssv_text(n), n
-        assert (SSP / "dynamic" / f"{n}.ssv").read_text() == ssv_text(n), n
+        for sub in (SSP, SSP / "dynamic", SSP / "hifi"):
+            assert (sub / f"{n}.ssv").read_text() == ssv_text(n), (sub, n)
 
 
 def test_master_run_equals_the_in_process_study(build):
@@ -45,7 +46,7 @@ def test_parameter_sets_carry_their_stop_time(build):
     from mm_cosim.faults.study import case
 
     for n in case_names():
-        for sub in (SSP, SSP / "dynamic"):
+        for sub in (SSP, SSP / "dynamic", SSP / "hifi"):
             assert load_ssv(sub / f"{n}.ssv").stop_time == case(n).stop_time == (50.0 if "setpoint" in n else 40.0)
     res = run_ssp(SSP, ssv="twofault_setpoint_c3_a14", record=["plant.eta*", "traj.eta_d*"])
     assert res.status == "complete" and res.manifest["stop_time"] == 50.0
@@ -64,6 +65,18 @@ def test_exudyn_plant_fmu_run_equals_the_in_process_study(build):
     ref = run_case("onefault_wpi_a1", plant="dynamic", stop_time=1.0)
     np.testing.assert_allclose(_eta(res), ref["plant.eta"], rtol=0, atol=1e-12)
     assert ref["plant.eta"][-1, 0] > 0.1  # it moved (0.157 m/s along +x at the start)
+
+
+def test_hifi_plant_fmu_run_equals_the_in_process_study(build):
+    """ssp/s5_ftc/hifi (the rolling-disc plant FMU) under the master gives the in-process numbers."""
+    from mm_cosim.cosim import run_ssp
+
+    build("ftc_platform_plant_hifi")
+    res = run_ssp(SSP / "hifi", ssv="onefault_wpi_a1", stop_time=0.5, record=["plant.eta*"])
+    ref = run_case("onefault_wpi_a1", plant="hifi", stop_time=0.5)
+    assert res.status == "complete"
+    np.testing.assert_allclose(_eta(res), ref["plant.eta"], rtol=0, atol=1e-12)
+    assert ref["plant.eta"][-1, 0] > 0.03  # it moved (0.157 m/s along +x at the start)
 
 
 def test_manipulator_applies_the_same_faults_master_side(build):

@@ -99,14 +99,29 @@ CONNECTIONS = (
 )
 
 
-def make_blocks(c: Case, plant: str = "kinematic") -> dict[str, Block]:
-    from plant_models.ftc_platform import FTCPlatformDynamic, FTCPlatformKinematic
+#: the S5 plants: kinematic (xi = B+ w, as the thesis), dynamic (Exudyn rigid body, viscous roller
+#: slip), hifi (Exudyn rolling-disc wheel contacts, plant_models.ftc_platform_hifi)
+PLANTS = ("kinematic", "dynamic", "hifi")
 
+
+def plant_class(plant: str) -> type[Block]:
+    """The plant Block class of ``plant`` (one of :data:`PLANTS`)."""
+    if plant == "kinematic":
+        from plant_models.ftc_platform import FTCPlatformKinematic as cls
+    elif plant == "dynamic":
+        from plant_models.ftc_platform import FTCPlatformDynamic as cls
+    elif plant == "hifi":
+        from plant_models.ftc_platform_hifi import FTCPlatformHifi as cls
+    else:
+        raise ConfigError(f"unknown S5 plant '{plant}'; valid: {', '.join(PLANTS)}", element="plant")
+    return cls
+
+
+def make_blocks(c: Case, plant: str = "kinematic") -> dict[str, Block]:
     from ..control.ftc import FTCController, FTCTrajectory
     from .injector import FaultInjector
 
-    classes = {"traj": FTCTrajectory, "ctrl": FTCController, "inj": FaultInjector,
-               "plant": {"kinematic": FTCPlatformKinematic, "dynamic": FTCPlatformDynamic}[plant]}
+    classes = {"traj": FTCTrajectory, "ctrl": FTCController, "inj": FaultInjector, "plant": plant_class(plant)}
     params: dict[str, dict] = {k: {} for k in classes}
     for key, v in c.params.items():
         comp, _, var = key.partition(".")
@@ -238,19 +253,17 @@ THESIS_T57 = {
 
 
 # --------------------------------------------------------------------------- SSP files
-PLANT_BLOCKS = {"kinematic": "ftc_platform_kinematic", "dynamic": "ftc_platform_plant"}
+PLANT_BLOCKS = {"kinematic": "ftc_platform_kinematic", "dynamic": "ftc_platform_plant",
+                "hifi": "ftc_platform_plant_hifi"}
 BLOCKS = {"traj": "ftc_trajectory", "ctrl": "ftc_controller", "inj": "fault_injector"}
 
 
 def _port_sizes(plant: str) -> dict[str, dict[str, tuple[int, str, str]]]:
     """component -> port -> (size, unit, causality), from the block declarations."""
-    from plant_models.ftc_platform import FTCPlatformDynamic, FTCPlatformKinematic
-
     from ..control.ftc import FTCController, FTCTrajectory
     from .injector import FaultInjector
 
-    classes = {"traj": FTCTrajectory, "ctrl": FTCController, "inj": FaultInjector,
-               "plant": {"kinematic": FTCPlatformKinematic, "dynamic": FTCPlatformDynamic}[plant]}
+    classes = {"traj": FTCTrajectory, "ctrl": FTCController, "inj": FaultInjector, "plant": plant_class(plant)}
     out = {}
     for comp, cls in classes.items():
         d = {p.name: (p.size, p.unit, "input") for p in cls.INPUTS}
@@ -260,7 +273,7 @@ def _port_sizes(plant: str) -> dict[str, dict[str, tuple[int, str, str]]]:
 
 
 def ssd_text(plant: str = "kinematic") -> str:
-    """The SystemStructure.ssd of ``ssp/s5_ftc`` (``plant``: kinematic | dynamic)."""
+    """The SystemStructure.ssd of ``ssp/s5_ftc`` (``plant``: kinematic | dynamic | hifi)."""
     from xml.sax.saxutils import escape
 
     sizes = _port_sizes(plant)
@@ -374,16 +387,19 @@ _ENUMS = {"allocation": ("wpi", "pi", "nominal"), "health_source": ("input", "de
 
 def write_ssp(folder) -> list:
     """(Re)write ``folder``/SystemStructure.ssd and every case's .ssv, and the same under
-    ``folder/dynamic`` for the Exudyn plant (an SSP may not reference files outside its folder)."""
+    ``folder/dynamic`` for the Exudyn plant and ``folder/hifi`` for the rolling-disc plant (an SSP
+    may not reference files outside its folder)."""
     from pathlib import Path
 
     folder = Path(folder)
-    (folder / "dynamic").mkdir(parents=True, exist_ok=True)
-    written = [folder / "SystemStructure.ssd", folder / "dynamic" / "SystemStructure.ssd"]
-    written[0].write_text(ssd_text("kinematic"), encoding="utf-8")
-    written[1].write_text(ssd_text("dynamic"), encoding="utf-8")
+    subs = {"kinematic": folder, "dynamic": folder / "dynamic", "hifi": folder / "hifi"}
+    written = []
+    for plant, sub in subs.items():
+        sub.mkdir(parents=True, exist_ok=True)
+        written.append(sub / "SystemStructure.ssd")
+        written[-1].write_text(ssd_text(plant), encoding="utf-8")
     for n in case_names():
-        for sub in (folder, folder / "dynamic"):
+        for sub in subs.values():
             p = sub / f"{n}.ssv"
             p.write_text(ssv_text(n), encoding="utf-8")
             written.append(p)
