@@ -1,7 +1,8 @@
 """Cost of one 1 ms step of each plant: in-process (the Block) and as an FMU through the
 master (``mm_cosim.cosim.run_ssp``, one plant component, FMU built on demand).
 
-    python bench/bench_plants.py [--steps 2000] [--hifi-steps 500] [--skip-fmu] [--rounds 3]
+    python bench/bench_plants.py [--steps 2000] [--hifi-steps 500] [--skip-fmu] [--rounds 3] [--ftc-steps 300]
+    python bench/bench_plants.py --only-ftc              # the S5 plants only (~1 min)
     EXUDYN_MODULE=default python bench/bench_plants.py   # everything on exudynCPP (range checks)
 
 Prints, per plant and measured in this one run: microseconds per 1 ms step and the ratio
@@ -21,6 +22,11 @@ Targets (issue 13 / 16): JR2 reduced <= 30 us per step in-process (>= 33x real t
 rolling-disc JR2 (hifi) >= 5x real time. The hifi plant is also measured against its solver
 settings before issue 16 (``HIFI_BEFORE``), interleaved in the same run, with its Newton
 iterations and Jacobians per step. The load average is printed with the numbers.
+The S5 plants (``ftc_platform_plant`` Exudyn dynamic, ``ftc_platform_plant_hifi`` rolling-disc) are
+measured at the S5 communication step (10 ms; the hifi plant takes 10 implicit 1 ms steps, the
+dynamic plant 10 RK4 steps), CPU per communication step, configurations 1 and 3, a moving wheel
+command, and inside a whole S5 case (``onefault_wpi_a1``, 24 s: trajectory, controller, injector,
+the dead wheel from 20 s); target (issue 16): hifi >= 5x real time. ``--only-ftc`` runs just these.
 Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
 FMPy), best of three, so other processes on the 2 shared cores disturb them less than wall
 clock would; they still depend on the machine: compare the ratios of one run.
@@ -247,6 +253,59 @@ def bench_fmu(name: str, cls, steps: int) -> float:
     return (times[full] - times[short]) / steps
 
 
+FTC_H = 0.01  # the S5 communication step
+
+
+def bench_ftc(cls, steps: int, config: int) -> float:
+    """CPU s per 10 ms communication step of an S5 plant block (velocity mode, moving command)."""
+    b = cls(config=config)
+    b.initialize(0.0)
+    xi = np.array([0.15, -0.05, 0.1])
+    best = float("inf")
+    for rep in range(4):  # rep 0: warm-up (the hifi plant's first Newton Jacobian)
+        t0 = time.process_time()
+        for k in range(steps):
+            t = (rep * steps + k) * FTC_H
+            b.u["wheel_cmd"][:] = b.B @ (xi * np.cos(0.5 * t))
+            b.do_step(t, FTC_H)
+        if rep:
+            best = min(best, (time.process_time() - t0) / steps)
+    return best
+
+
+def bench_ftc_case(plant: str, stop: float = 24.0) -> float:
+    """CPU s per communication step of a whole S5 case (all four blocks, in-process Jacobi)."""
+    from mm_cosim.faults.study import run_case
+
+    t0 = time.process_time()
+    run_case("onefault_wpi_a1", plant=plant, h=FTC_H, stop_time=stop)
+    return (time.process_time() - t0) / round(stop / FTC_H)
+
+
+def main_ftc(steps: int) -> None:
+    import os
+
+    from plant_models.ftc_platform import FTCPlatformDynamic
+    from plant_models.ftc_platform_hifi import FTCPlatformHifi
+
+    print(f"S5 plants, CPU per {FTC_H * 1e3:.0f} ms communication step (best of 3 x {steps} steps), "
+          f"load average {os.getloadavg()[0]:.2f}:")
+    res = {}
+    for name, cls in (("ftc_platform_plant", FTCPlatformDynamic), ("ftc_platform_plant_hifi", FTCPlatformHifi)):
+        for cfg in (1, 3):
+            c = res[name, cfg] = bench_ftc(cls, steps, cfg)
+            print(f"  {name:24s} config {cfg}: {c * 1e3:6.2f} ms ({FTC_H / c:5.1f}x real time)", flush=True)
+    for plant in ("dynamic", "hifi"):
+        c = res[plant] = bench_ftc_case(plant)
+        print(f"  whole S5 case onefault_wpi_a1 (24 s), {plant:7s} plant: {c * 1e3:6.2f} ms per step "
+              f"({FTC_H / c:5.1f}x real time)", flush=True)
+    worst = max(res["ftc_platform_plant_hifi", 1], res["ftc_platform_plant_hifi", 3])
+    print(f"FTC hifi in-process: {FTC_H / worst:.1f}x real time at 10 ms / 1 ms (target >= 5x): "
+          f"{'met' if FTC_H / worst >= 5 else 'NOT met'}; whole case {FTC_H / res['hifi']:.1f}x; "
+          f"hifi / dynamic cost {worst / max(res['ftc_platform_plant', 1], res['ftc_platform_plant', 3]):.1f}x; "
+          f"load average now {os.getloadavg()[0]:.2f}")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--steps", type=int, default=2000, help="steps per reduced-plant measurement")
@@ -254,10 +313,15 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-fmu", action="store_true", help="in-process only")
     ap.add_argument("--skip-context", action="store_true", help="skip the plant-in-the-S3-loop measurement")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the JR2 configurations")
+    ap.add_argument("--ftc-steps", type=int, default=300, help="10 ms steps per S5 plant measurement")
+    ap.add_argument("--only-ftc", action="store_true", help="only the S5 plants (dynamic, hifi)")
     ap.add_argument("--child", nargs=3, help=argparse.SUPPRESS)  # MODULE C_STEP STEPS (bench_configs)
     a = ap.parse_args(argv)
     if a.child:
         _child(a.child[0], a.child[1] == "1", int(a.child[2]))
+        return 0
+    if a.only_ftc:
+        main_ftc(a.ftc_steps)
         return 0
     import os
 
@@ -317,6 +381,7 @@ def main(argv=None) -> int:
               f"step (median), the same commands replayed alone: {ta * 1e6:.1f} us ({ti / ta:.2f}x: the "
               f"neighbours evict the plant's code and data from the caches)")
     print(f"hifi / reduced JR2 cost: {out['jr2_plant_hifi'][0] / c:.0f}x; load average now {os.getloadavg()[0]:.1f}")
+    main_ftc(a.ftc_steps)
     return 0
 
 

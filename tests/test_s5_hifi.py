@@ -1,0 +1,112 @@
+"""S5 on the rolling-disc FTC platform (plant_models/ftc_platform_hifi.py, block ftc_platform_plant_hifi).
+
+The plant, its free-rolling directions against the kinematic B, its drives, and one S5 case with
+its claim bound; the whole claim set is tools/fid_s5_hifi.py (numbers in docs/results_s5.md).
+"""
+import numpy as np
+import pytest
+
+from mm_cosim.faults.study import run_case
+from mm_cosim.kinematics.mecanum import CONFIGS
+from plant_models.ftc_platform import FTCPlatformDynamic
+from plant_models.ftc_platform_hifi import FTCPlatformHifi
+from plant_models.hifi import HIFI_PARAMS
+
+
+def _run(b, n, h=0.01):
+    for k in range(n):
+        b.do_step(k * h, h)
+
+
+def test_ports_and_params_are_the_ftc_plants_plus_the_contact():
+    assert [(p.name, p.size, p.unit) for p in FTCPlatformHifi.INPUTS] == \
+        [(p.name, p.size, p.unit) for p in FTCPlatformDynamic.INPUTS]
+    assert [(p.name, p.size) for p in FTCPlatformHifi.OUTPUTS] == [(p.name, p.size) for p in FTCPlatformDynamic.OUTPUTS]
+    names = {p.name for p in FTCPlatformHifi.PARAMETERS}
+    assert names == {p.name for p in FTCPlatformDynamic.PARAMETERS} | {p.name for p in HIFI_PARAMS}
+    for cfg in (1, 2, 3, 4):
+        b = FTCPlatformHifi(config=cfg)
+        b.initialize(0.0)
+        np.testing.assert_array_equal(b.spec.roller_angles, np.deg2rad(CONFIGS[cfg]))
+
+
+@pytest.mark.parametrize("cfg", [1, 2, 3, 4])
+def test_low_speed_twist_is_b_plus_w_in_every_configuration(cfg):
+    """Slip-free traction (low speed, no body friction): the twist approaches B⁺ w = xi for
+    wheel speeds w = B xi, so the rollers' free directions are those of the kinematic model.
+    Tolerance 1 % of |xi|_inf after 3 s; configuration 3 (the O layout) 10 %: its yaw authority
+    comes from lx - ly = 12.5 mm, so its yaw mode is slow (1.2 kg.m2 of platform yaw inertia per
+    wheel against Kp_drive = 0.2 N.m.s/rad) and still settling at 3 s (8 %, yaw 0.108 for 0.1 rad/s)."""
+    b = FTCPlatformHifi(config=cfg, friction=0.0)
+    b.initialize(0.0)
+    xi = np.array([0.03, -0.02, 0.1])
+    w = b.B @ xi
+    np.testing.assert_allclose(b.Bp @ w, xi, atol=1e-12)
+    b.u["wheel_cmd"][:] = w
+    _run(b, 300)
+    err = np.abs(b.y["xi"] - xi).max() / np.abs(xi).max()
+    assert err <= (0.10 if cfg == 3 else 0.01), (b.y["xi"], xi, err)
+    # a wrong roller angle (configuration 1 <-> 3 swap the signs) would not track: the plant moved
+    assert np.linalg.norm(b.y["eta"][:2]) > 0.08
+
+
+def test_dead_wheel_is_held_by_its_drive_and_torque_mode_at_rest():
+    b = FTCPlatformHifi(config=3)
+    b.initialize(0.0)
+    xi = np.array([0.15, 0.0, 0.0])
+    b.u["wheel_cmd"][:] = b.B @ xi
+    b.u["wheel_cmd"][0] = 0.0  # the injector's "dead" on wheel_cmd[1]
+    _run(b, 200)
+    # held: at rest after the start transient (it creeps 0.16 rad while the drive's integral builds up)
+    assert abs(b.y["wheel_speed"][0]) < 0.05 and abs(b.y["wheel_angle"][0]) < 0.3, (b.y["wheel_speed"], b.y["wheel_angle"])
+    assert b.y["eta"][0] > 0.05  # the three live wheels still drive it
+    t = FTCPlatformHifi(actuator_mode="torque")
+    t.initialize(0.0)
+    _run(t, 50)
+    assert np.abs(t.y["xi"]).max() < 1e-6 and np.abs(t.y["wheel_speed"]).max() < 1e-5
+
+
+def test_payload_and_state_roundtrip():
+    b = FTCPlatformHifi(config=1)
+    b.initialize(0.0)
+    b.u["wheel_cmd"][:] = b.B @ np.array([0.1, 0.05, 0.2])
+    _run(b, 20)
+    z0 = b.model.q()[2]
+    b.u["payload_mass"][:] = 5.0
+    _run(b, 20)
+    # the payload sits on the chassis (not on a wheel): the four contacts sink together
+    assert b.model.q()[2] < z0 - 0.5 * 5.0 * 9.81 / (4 * b.p["contact_stiffness"])
+    st = b.get_state()
+    _run(b, 10)
+    y1 = {k: v.copy() for k, v in b.y.items()}
+    b.set_state(st)
+    np.testing.assert_array_equal(b.model.q(), st["q"])
+    np.testing.assert_array_equal(b.model.qd(), st["qd"])
+    assert b.integral == st["integral"] and b.y["xi"].tolist() == st["y"]["xi"]
+    _run(b, 10)
+    # the replay starts from the same coordinates, rates, contact data and integrals, but the
+    # implicit solver's algorithmic accelerations and its kept Newton Jacobian are not part of the
+    # state (as for the JR2 hifi plant): right after a payload step the replay's twist differs by
+    # ~0.01 m/s, rad/s (measured 0.0115 yaw rate; the wheels, in a stick-slip transient after the
+    # payload step, by up to 1 rad/s), not bit for bit
+    np.testing.assert_allclose(b.y["xi"], y1["xi"], rtol=0, atol=0.03)
+    np.testing.assert_allclose(b.y["eta"], y1["eta"], rtol=0, atol=1e-3)
+
+
+def test_one_fault_on_the_hifi_plant_tracks_before_the_fault():
+    """nofault and the first 20 s of a one-fault case: the circle within the design limits
+    (ours on the Exudyn dynamic plant: RMS 0.0009/0.0005 m; bound 0.02 m as Table 5.5's test)."""
+    m = run_case("nofault", plant="hifi", stop_time=20.0)["metrics"]
+    assert m["rms_x"] <= 0.005 and m["rms_y"] <= 0.005, m
+    assert m["peak_wheel_speed"] <= 20.0, m
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (hifi plant, h = 10 ms, 1 ms implicit steps, FL dead from 20 s, configuration 3): WPI RMS "
+    "0.0875/0.5496 m (thesis 0.006/0.008, bound 0.02), max error 1.29 m: the dead wheel is held by its drive, "
+    "and a held mecanum wheel on a dry-friction contact imposes its rolling constraint (the platform can only "
+    "move along the held wheel's free-rolling direction until the contact slides at mu N), which neither the "
+    "kinematic nor the viscous-slip dynamic plant has; the live wheels saturate at 20 rad/s and slip"))
+def test_table_5_5_wpi_bound_on_the_hifi_plant():
+    m = run_case("onefault_wpi_a1", plant="hifi")["metrics"]
+    assert m["rms_x"] <= 0.02 and m["rms_y"] <= 0.02, m
