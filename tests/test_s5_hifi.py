@@ -66,6 +66,14 @@ def test_dead_wheel_is_held_by_its_drive_and_torque_mode_at_rest():
     assert np.abs(t.y["xi"]).max() < 1e-6 and np.abs(t.y["wheel_speed"]).max() < 1e-5
 
 
+def test_aspect_ratio_one_in_configuration_3_is_a_clear_error():
+    from mm_cosim.errors import ConfigError
+
+    b = FTCPlatformHifi(config=3, ly=FTCPlatformHifi(config=3).p["lx"])
+    with pytest.raises(ConfigError, match="aspect ratio ly/lx = 1 is singular"):
+        b.initialize(0.0)
+
+
 def test_payload_and_state_roundtrip():
     b = FTCPlatformHifi(config=1)
     b.initialize(0.0)

@@ -115,12 +115,30 @@ def claims(res: dict) -> list[tuple[str, bool | None, str]]:
     return out
 
 
+def report(res: dict, plant: str) -> str:
+    """The runs without overrides laid out as Tables 5.5-5.7 (``mm_cosim.cli.cmd_faults.report``)."""
+    from mm_cosim.cli.cmd_faults import report as tables
+    from mm_cosim.faults.study import case, thesis_value
+
+    rows = []
+    for (n, o), m in res.items():
+        if o:
+            continue
+        c = case(n)
+        tv = thesis_value(n) or (None, None)
+        rows.append({"case": n, "task": c.task, "config": c.config, "failed": list(c.failed),
+                     "allocation": c.allocation, **m, "thesis_rms_x": tv[0], "thesis_rms_y": tv[1]})
+    return tables(rows, plant, H)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--plant", default="hifi", choices=("kinematic", "dynamic", "hifi"))
     ap.add_argument("--only", choices=("one_fault", "two_fault", "fig_5_19"))
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--report", metavar="FILE", help="Tables 5.5-5.7 (ours / thesis) as Markdown, as "
+                    "mm-cosim faults summary --report")
     a = ap.parse_args(argv)
     import os
 
@@ -142,6 +160,8 @@ def main(argv=None) -> int:
         keys = ("rms_x", "rms_y", "final_error", "max_error", "goal_tolerance_pct", "radius_drift", "peak_rate_at_fault",
                 "peak_wheel_speed")
         print(n, dict(o) if o else "", " ".join(f"{k}={m[k]:.4f}" for k in keys if m.get(k) is not None))
+    if a.report:
+        Path(a.report).write_text(report(res, a.plant))
     if a.json:
         Path(a.json).write_text(json.dumps({"plant": a.plant, "h": H, "claims": cl,
                                             "runs": [{"case": n, "overrides": dict(o), **m} for (n, o), m in res.items()]},
