@@ -111,10 +111,11 @@ def test_one_fault_on_the_hifi_plant_tracks_before_the_fault():
 
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "measured (hifi plant, h = 10 ms, 1 ms implicit steps, FL dead from 20 s, configuration 3): WPI RMS "
-    "0.0875/0.5496 m (thesis 0.006/0.008, bound 0.02), max error 1.29 m: the dead wheel is held by its drive, "
-    "and a held mecanum wheel on a dry-friction contact imposes its rolling constraint (the platform can only "
-    "move along the held wheel's free-rolling direction until the contact slides at mu N), which neither the "
-    "kinematic nor the viscous-slip dynamic plant has; the live wheels saturate at 20 rad/s and slip"))
+    "0.0875/0.5496 m (thesis 0.006/0.008, bound 0.02), max error 1.29 m: the dead wheel is held by its drive, and "
+    "a held mecanum wheel on a dry-friction contact slides along its roller axis at mu N (~23 N); only the other "
+    "wheel of the same roller direction can push against it, with at most mu N, so the platform cannot follow the "
+    "circle along that direction (after the fault 0.10 m/s along x, 0.0007 m/s along y); the live wheels run at "
+    "12-20 rad/s and slip. The kinematic and the viscous-slip dynamic plant let a held wheel drag at little cost"))
 def test_table_5_5_wpi_bound_on_the_hifi_plant():
     m = run_case("onefault_wpi_a1", plant="hifi")["metrics"]
     assert m["rms_x"] <= 0.02 and m["rms_y"] <= 0.02, m
