@@ -9,6 +9,10 @@ Each copy is its reduced-plant system with the plant source `jr2_plant.fmu` repl
 rolling-disc mecanum wheels; same ports and drive parameters), the system renamed and the
 leading comment replaced; the parameter sets are copied unchanged. Edit the reduced system, then rerun this script: the two cannot drift
 (tests/test_ssp_catalog.py runs --check).
+
+S5's rolling-disc copy, ``ssp/s5_ftc/hifi`` (plant ``ftc_platform_plant_hifi``), is not written
+here: like ``ssp/s5_ftc`` and ``ssp/s5_ftc/dynamic`` it comes from
+``mm_cosim.faults.study.write_ssp`` (tests/test_ftc_ssp.py checks the committed files).
 """
 from __future__ import annotations
 

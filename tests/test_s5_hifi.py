@@ -101,6 +101,15 @@ def test_payload_and_state_roundtrip():
     np.testing.assert_allclose(b.y["eta"], y1["eta"], rtol=0, atol=1e-3)
 
 
+def test_study_plant_names():
+    from mm_cosim.errors import ConfigError
+    from mm_cosim.faults.study import PLANT_BLOCKS, PLANTS, plant_class
+
+    assert plant_class("hifi") is FTCPlatformHifi and set(PLANT_BLOCKS) == set(PLANTS)
+    with pytest.raises(ConfigError, match="unknown S5 plant 'exact'; valid: kinematic, dynamic, hifi"):
+        run_case("nofault", plant="exact", stop_time=0.1)
+
+
 def test_one_fault_on_the_hifi_plant_tracks_before_the_fault():
     """nofault and the first 20 s of a one-fault case: the circle within the design limits
     (ours on the Exudyn dynamic plant: RMS 0.0009/0.0005 m; bound 0.02 m as Table 5.5's test)."""

@@ -18,7 +18,7 @@ def test_catalog_is_complete():
     names = {str(p.relative_to(ROOT)) for p in SYSTEMS}
     for required in ("demo_pid", "s1_npid_estimator", "s1_npid", "s1_lpid", "s1_ctc",
                      "s2_backstepping", "s2_adaptive_backstepping", "s3_jplus", "s3_resolved",
-                     "s4_double_loop", "s5_ftc"):
+                     "s4_double_loop", "s5_ftc", "s5_ftc/dynamic", "s5_ftc/hifi"):
         assert required in names
 
 
