@@ -80,7 +80,13 @@ def platform_spec(p) -> MobileManipulatorSpec:
 
 
 class FTCPlatformHifi(_PlatformBase):
-    """FTC platform on four rolling-disc mecanum wheels (module doc)."""
+    """FTC platform on four rolling-disc mecanum wheels (module doc).
+
+    ``free_after`` (attribute, not a parameter; default none): ``{wheel index 0..3: time s}``,
+    from which that wheel's drive gives no torque (a back-drivable failed drive, the wheel spins
+    freely): the what-if of tools/fid_s5_hifi.py ``--free-wheel``, beside the held dead wheel."""
+
+    free_after: dict = {}
 
     MODES = ("velocity", "torque")
     PARAMETERS = tuple(
@@ -111,6 +117,7 @@ class FTCPlatformHifi(_PlatformBase):
         if self.velocity_mode:
             m.set_wheel_drive(kp=self._kp)
         self.integral = [0.0] * 4
+        self._free = set()
         self._payload = 0.0
         self._h = None
         self._set_payload(float(self.u["payload_mass"][0]))
@@ -149,6 +156,9 @@ class FTCPlatformHifi(_PlatformBase):
             self.integral = [min(max(i + kih * (c - w), -tm), tm) for i, c, w in zip(self.integral, cmd, wd)]
         else:
             cmd = [min(max(x, -tm), tm) for x in self.u["wheel_cmd"].tolist()]
+        if self.free_after:
+            self._free_wheels(t)
+            cmd = [0.0 if i in self._free and not self.velocity_mode else c for i, c in enumerate(cmd)]
         integ = self.integral
         for _ in range(nsub):
             qd = m.qd().tolist()
@@ -167,6 +177,18 @@ class FTCPlatformHifi(_PlatformBase):
             m.set_forces(Q)
             m.step(dt)
         self._publish_state()
+
+    def _free_wheels(self, t: float) -> None:
+        free = {i for i, t0 in self.free_after.items() if t >= t0 - 1e-9}
+        if free != self._free:
+            self._free = free
+            D = np.zeros(self.model.nq)
+            if self.velocity_mode:
+                D[6:10] = [0.0 if i in free else self._kp for i in range(4)]
+            self.model.mbs.SetObjectParameter(self.model.kt, "jointDControlVector", D)
+            self.model._jac_stale = True
+        for i in free:  # no torque: I part 0 (velocity mode), command 0 (torque mode)
+            self.integral[i] = 0.0
 
     # FMU state (step rejection): coordinates, rates, contact data, drive integrals, payload
     def get_state(self):

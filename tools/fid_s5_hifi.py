@@ -35,7 +35,19 @@ def _run(job):
     from mm_cosim.faults.study import run_case
 
     t0 = time.process_time()
-    r = run_case(name, plant=plant, h=H, **over)
+    over = dict(over)
+    free = over.pop("free_wheel", False)
+    if free:  # the failed drives back-drivable: the dead wheels spin freely from their fault time
+        from mm_cosim.faults.study import CONNECTIONS, RECORD, case, case_metrics, fault_time, make_blocks, run_blocks
+
+        c = case(name, **over)
+        blocks = make_blocks(c, plant)
+        blocks["plant"].free_after = {i - 1: fault_time(c) for i in c.failed}
+        r = run_blocks(blocks, CONNECTIONS, 0.0, H, int(round(c.stop_time / H)), RECORD)
+        r["metrics"] = case_metrics(r, c)
+        over["free_wheel"] = True
+    else:
+        r = run_case(name, plant=plant, h=H, **over)
     out = dict(r["metrics"])
     out["cpu_s"] = time.process_time() - t0
     if over.get("ctrl.health_source") == "detector":
@@ -46,7 +58,7 @@ def _run(job):
     return name, over, out
 
 
-def jobs(plant: str, only: str | None) -> list:
+def jobs(plant: str, only: str | None, free_wheel: bool = False) -> list:
     from mm_cosim.control.ftc import LX0
     from mm_cosim.faults.study import case_names
 
@@ -54,14 +66,21 @@ def jobs(plant: str, only: str | None) -> list:
     one += [("onefault_wpi_a1", plant, {"ctrl.tau_h": 0.0}), ("onefault_wpi_a1", plant, {"ctrl.health_source": "detector"})]
     two = [(n, plant, {}) for n in case_names() if n.startswith("twofault")]
     fig = [("twofault_circle_c3_a14", plant, {"ctrl.ly": LX0 * ar, "plant.ly": LX0 * ar}) for ar in (0.8, 1.2)]
-    return {"one_fault": one, "two_fault": two, "fig_5_19": fig, None: one + two + fig}[only]
+    sets = {"one_fault": one, "two_fault": two, "fig_5_19": fig, None: one + two + fig}[only]
+    if free_wheel:
+        sets = [(n, p, {**o, "free_wheel": True}) for n, p, o in sets if n != "nofault"]
+    return sets
 
 
 def claims(res: dict) -> list[tuple[str, bool | None, str]]:
     """(claim, verdict, numbers) from the results keyed (case, frozen overrides)."""
     from mm_cosim.control.ftc import R0
 
+    free = any(dict(o).get("free_wheel") for (_, o) in res)
+
     def get(n, **over):
+        if free:
+            over["free_wheel"] = True
         return res.get((n, tuple(sorted(over.items()))))
 
     out = []
@@ -93,13 +112,14 @@ def claims(res: dict) -> list[tuple[str, bool | None, str]]:
                   and det["rms_x"] <= 0.02 and det["rms_y"] <= 0.02)
         out.append(("a simple detector suffices (detects within 0.16 s, WPI RMS <= 0.02 m)", ok,
                     f"detection at {td} s, RMS {det['rms_x']:.4f}/{det['rms_y']:.4f} m"))
-    sp = {n: m for (n, o), m in res.items() if n.startswith("twofault_setpoint") and not o}
+    plain = (("free_wheel", True),) if free else ()
+    sp = {n: m for (n, o), m in res.items() if n.startswith("twofault_setpoint") and o == plain}
     if len(sp) == 24:
         tol = {n: m["goal_tolerance_pct"] for n, m in sp.items()}
         bad = {n: round(v, 1) for n, v in tol.items() if v > 7.0}
         out.append(("two faults, set-point: goal within 7 % in >= 18/24", len(tol) - len(bad) >= 18,
                     f"{len(tol) - len(bad)}/24 within 7 % (max {max(tol.values()):.2f} %); misses {bad}"))
-    ci = {n: _rms(m) for (n, o), m in res.items() if n.startswith("twofault_circle") and not o}
+    ci = {n: _rms(m) for (n, o), m in res.items() if n.startswith("twofault_circle") and o == plain}
     if len(ci) == 24:
         few = sum(v <= 0.05 for v in ci.values())
         out.append(("two faults, circle: <= 5 cm in >= 18/24, all < 1 m", few >= 18 and max(ci.values()) < 1.0,
@@ -122,7 +142,7 @@ def report(res: dict, plant: str) -> str:
 
     rows = []
     for (n, o), m in res.items():
-        if o:
+        if o and o != (("free_wheel", True),):
             continue
         c = case(n)
         tv = thesis_value(n) or (None, None)
@@ -136,20 +156,24 @@ def main(argv=None) -> int:
     ap.add_argument("--plant", default="hifi", choices=("kinematic", "dynamic", "hifi"))
     ap.add_argument("--only", choices=("one_fault", "two_fault", "fig_5_19"))
     ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--free-wheel", action="store_true", help="what-if: the failed drives are back-drivable, the "
+                    "dead wheels spin freely from their fault time (FTCPlatformHifi.free_after) instead of being held")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--report", metavar="FILE", help="Tables 5.5-5.7 (ours / thesis) as Markdown, as "
                     "mm-cosim faults summary --report")
     a = ap.parse_args(argv)
     import os
 
-    work = jobs(a.plant, a.only)
+    if a.free_wheel and a.plant != "hifi":
+        ap.error("--free-wheel needs --plant hifi")
+    work = jobs(a.plant, a.only, a.free_wheel)
     t0 = time.time()
     res = {}
     with ProcessPoolExecutor(a.jobs) as ex:
         for name, over, m in ex.map(_run, work):
             res[(name, tuple(sorted(over.items())))] = m
     cpu = sum(m["cpu_s"] for m in res.values())
-    print(f"S5 on the {a.plant} plant, h = {H} s: {len(res)} runs, {cpu:.0f} s CPU, {time.time() - t0:.0f} s wall, "
+    print(f"S5 on the {a.plant} plant{' (failed drives free-wheeling)' if a.free_wheel else ''}, h = {H} s: {len(res)} runs, {cpu:.0f} s CPU, {time.time() - t0:.0f} s wall, "
           f"load average {os.getloadavg()[0]:.2f}")
     cl = claims(res)
     for text, ok, nums in cl:
