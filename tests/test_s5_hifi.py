@@ -128,3 +128,26 @@ def test_one_fault_on_the_hifi_plant_tracks_before_the_fault():
 def test_table_5_5_wpi_bound_on_the_hifi_plant():
     m = run_case("onefault_wpi_a1", plant="hifi")["metrics"]
     assert m["rms_x"] <= 0.02 and m["rms_y"] <= 0.02, m
+
+
+def test_a_free_wheeling_failed_drive_rolls_with_the_platform_and_the_reduced_inverse_is_exact():
+    """The what-if of tools/fid_s5_hifi.py --free-wheel: the failed drive gives no torque, the
+    wheel rolls with the platform (speed B_1 xi, not 0), and the reduced-B inverse, which assumes
+    exactly that, tracks the circle as without a fault (full run: RMS 0.0008/0.0006 m)."""
+    from mm_cosim.faults.study import CONNECTIONS, RECORD, case, case_metrics, make_blocks, run_blocks
+
+    b = FTCPlatformHifi(config=3)
+    b.free_after = {0: 0.0}
+    b.initialize(0.0)
+    xi = np.array([0.15, 0.0, 0.0])
+    b.u["wheel_cmd"][:] = b.B @ xi
+    b.u["wheel_cmd"][0] = 0.0
+    _run(b, 200)
+    np.testing.assert_allclose(b.y["wheel_speed"], b.B @ xi, rtol=0.02)
+    c = case("onefault_pi_a1")
+    blocks = make_blocks(c, "hifi")
+    blocks["plant"].free_after = {0: 20.0}
+    r = run_blocks(blocks, CONNECTIONS, 0.0, 0.01, 2500, RECORD)
+    m = case_metrics(r, c)
+    assert m["rms_x"] <= 0.002 and m["rms_y"] <= 0.002, m
+    assert abs(r["plant.wheel_speed"][-1, 0]) > 1.0  # the failed wheel rolls, it is not held
