@@ -26,7 +26,7 @@ The S5 plants (``ftc_platform_plant`` Exudyn dynamic, ``ftc_platform_plant_hifi`
 measured at the S5 communication step (10 ms; the hifi plant takes 10 implicit 1 ms steps, the
 dynamic plant 10 RK4 steps), CPU per communication step, configurations 1 and 3, a moving wheel
 command, and inside a whole S5 case (``onefault_wpi_a1``, 24 s: trajectory, controller, injector,
-the dead wheel from 20 s); target (issue 16): hifi >= 5x real time. ``--only-ftc`` runs just these.
+the dead wheel from 20 s), in-process and through the master with the four FMUs; target (issue 16): hifi >= 5x real time. ``--only-ftc`` runs just these.
 Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
 FMPy), best of three, so other processes on the 2 shared cores disturb them less than wall
 clock would; they still depend on the machine: compare the ratios of one run.
@@ -282,7 +282,25 @@ def bench_ftc_case(plant: str, stop: float = 24.0) -> float:
     return (time.process_time() - t0) / round(stop / FTC_H)
 
 
-def main_ftc(steps: int) -> None:
+def bench_ftc_master(plant: str, stop: float = 24.0) -> float:
+    """CPU s per communication step of ``ssp/s5_ftc[/plant]`` case onefault_wpi_a1 through the
+    master with the four FMUs (FMUs built beforehand, not timed; a 0.5 s run subtracted)."""
+    from mm_cosim.cosim import run_ssp
+    from mm_cosim.fmi.build import build_fmu
+    from mm_cosim.faults.study import BLOCKS, PLANT_BLOCKS
+
+    for b in (*BLOCKS.values(), PLANT_BLOCKS[plant]):
+        build_fmu(b)
+    ssp = ROOT / "ssp" / "s5_ftc" / ("" if plant == "kinematic" else plant)
+    times = {}
+    for st in (0.5, stop, 0.5, stop):
+        t0 = time.process_time()
+        run_ssp(ssp, ssv="onefault_wpi_a1", stop_time=st, record=["plant.eta*"])
+        times[st] = min(times.get(st, float("inf")), time.process_time() - t0)
+    return (times[stop] - times[0.5]) / round((stop - 0.5) / FTC_H)
+
+
+def main_ftc(steps: int, skip_fmu: bool = False) -> None:
     import os
 
     from plant_models.ftc_platform import FTCPlatformDynamic
@@ -299,6 +317,11 @@ def main_ftc(steps: int) -> None:
         c = res[plant] = bench_ftc_case(plant)
         print(f"  whole S5 case onefault_wpi_a1 (24 s), {plant:7s} plant: {c * 1e3:6.2f} ms per step "
               f"({FTC_H / c:5.1f}x real time)", flush=True)
+    if not skip_fmu:
+        for plant in ("dynamic", "hifi"):
+            c = res["fmu", plant] = bench_ftc_master(plant)
+            print(f"  the same case through the master (four FMUs, ssp/s5_ftc/{plant}): {c * 1e3:6.2f} ms per step "
+                  f"({FTC_H / c:5.1f}x real time)", flush=True)
     worst = max(res["ftc_platform_plant_hifi", 1], res["ftc_platform_plant_hifi", 3])
     print(f"FTC hifi in-process: {FTC_H / worst:.1f}x real time at 10 ms / 1 ms (target >= 5x): "
           f"{'met' if FTC_H / worst >= 5 else 'NOT met'}; whole case {FTC_H / res['hifi']:.1f}x; "
@@ -321,7 +344,7 @@ def main(argv=None) -> int:
         _child(a.child[0], a.child[1] == "1", int(a.child[2]))
         return 0
     if a.only_ftc:
-        main_ftc(a.ftc_steps)
+        main_ftc(a.ftc_steps, a.skip_fmu)
         return 0
     import os
 
@@ -381,7 +404,7 @@ def main(argv=None) -> int:
               f"step (median), the same commands replayed alone: {ta * 1e6:.1f} us ({ti / ta:.2f}x: the "
               f"neighbours evict the plant's code and data from the caches)")
     print(f"hifi / reduced JR2 cost: {out['jr2_plant_hifi'][0] / c:.0f}x; load average now {os.getloadavg()[0]:.1f}")
-    main_ftc(a.ftc_steps)
+    main_ftc(a.ftc_steps, a.skip_fmu)
     return 0
 
 
