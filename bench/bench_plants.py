@@ -26,7 +26,8 @@ The S5 plants (``ftc_platform_plant`` Exudyn dynamic, ``ftc_platform_plant_hifi`
 measured at the S5 communication step (10 ms; the hifi plant takes 10 implicit 1 ms steps, the
 dynamic plant 10 RK4 steps), CPU per communication step, configurations 1 and 3, a moving wheel
 command, and inside a whole S5 case (``onefault_wpi_a1``, 24 s: trajectory, controller, injector,
-the dead wheel from 20 s), in-process and through the master with the four FMUs; target (issue 16): hifi >= 5x real time. ``--only-ftc`` runs just these.
+the dead wheel from 20 s), in-process and through the master with the four FMUs; target
+(issue 16): hifi >= 5x real time. ``--only-ftc`` runs just these.
 Costs are CPU time of this process (``time.process_time``; the FMUs run in-process through
 FMPy), best of three, so other processes on the 2 shared cores disturb them less than wall
 clock would; they still depend on the machine: compare the ratios of one run.

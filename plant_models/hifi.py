@@ -4,8 +4,9 @@ One Exudyn ``ObjectKinematicTree`` with ``q = [x, y, z, yaw, pitch, roll, w_FL, 
 w_RR, q_1 .. q_n]``: a 6-dof chassis (three prismatic + Z-Y-X revolute joints, so the
 vehicle rotation is ``Rz(yaw) Ry(pitch) Rx(roll)``), four wheels spinning about the
 chassis y axis at ``(±lx, ±ly, R - d_v)`` (positive spin drives forward) and the arm on
-the chassis (``n = 0``: no arm, the FTC platform of
-:mod:`plant_models.ftc_platform_hifi`; its tool frame and payload sit on the chassis). Each wheel touches the ground through an ``ObjectConnectorRollingDiscPenalty``
+the chassis (``n = 0``: no arm, the FTC platform of :mod:`plant_models.ftc_platform_hifi`;
+its tool frame and payload sit on the chassis). Each wheel touches the ground through an
+``ObjectConnectorRollingDiscPenalty``
 (penalty normal contact, regularised dry friction) whose friction directions are turned
 by the roller angle (``dryFrictionAngle = -gamma_i``, the convention of
 ``exudyn.robotics.mobile``'s X layout), with traction along the roller axis

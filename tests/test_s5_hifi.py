@@ -58,7 +58,8 @@ def test_dead_wheel_is_held_by_its_drive_and_torque_mode_at_rest():
     b.u["wheel_cmd"][0] = 0.0  # the injector's "dead" on wheel_cmd[1]
     _run(b, 200)
     # held: at rest after the start transient (it creeps 0.16 rad while the drive's integral builds up)
-    assert abs(b.y["wheel_speed"][0]) < 0.05 and abs(b.y["wheel_angle"][0]) < 0.3, (b.y["wheel_speed"], b.y["wheel_angle"])
+    assert abs(b.y["wheel_speed"][0]) < 0.05, b.y["wheel_speed"]
+    assert abs(b.y["wheel_angle"][0]) < 0.3, b.y["wheel_angle"]
     assert b.y["eta"][0] > 0.05  # the three live wheels still drive it
     t = FTCPlatformHifi(actuator_mode="torque")
     t.initialize(0.0)

@@ -63,7 +63,8 @@ def jobs(plant: str, only: str | None, free_wheel: bool = False) -> list:
     from mm_cosim.faults.study import case_names
 
     one = [(n, plant, {}) for n in case_names() if n.startswith("onefault")] + [("nofault", plant, {})]
-    one += [("onefault_wpi_a1", plant, {"ctrl.tau_h": 0.0}), ("onefault_wpi_a1", plant, {"ctrl.health_source": "detector"})]
+    one += [("onefault_wpi_a1", plant, {"ctrl.tau_h": 0.0}),
+            ("onefault_wpi_a1", plant, {"ctrl.health_source": "detector"})]
     two = [(n, plant, {}) for n in case_names() if n.startswith("twofault")]
     fig = [("twofault_circle_c3_a14", plant, {"ctrl.ly": LX0 * ar, "plant.ly": LX0 * ar}) for ar in (0.8, 1.2)]
     sets = {"one_fault": one, "two_fault": two, "fig_5_19": fig, None: one + two + fig}[only]
@@ -173,7 +174,9 @@ def main(argv=None) -> int:
         for name, over, m in ex.map(_run, work):
             res[(name, tuple(sorted(over.items())))] = m
     cpu = sum(m["cpu_s"] for m in res.values())
-    print(f"S5 on the {a.plant} plant{' (failed drives free-wheeling)' if a.free_wheel else ''}, h = {H} s: {len(res)} runs, {cpu:.0f} s CPU, {time.time() - t0:.0f} s wall, "
+    what = " (failed drives free-wheeling)" if a.free_wheel else ""
+    print(f"S5 on the {a.plant} plant{what}, h = {H} s: {len(res)} runs, {cpu:.0f} s CPU, "
+          f"{time.time() - t0:.0f} s wall, "
           f"load average {os.getloadavg()[0]:.2f}")
     cl = claims(res)
     for text, ok, nums in cl:
@@ -181,15 +184,14 @@ def main(argv=None) -> int:
     print(f"{sum(1 for _, ok, _ in cl if ok)} of {len(cl)} measured claims hold "
           "(aspect ratio 1 in configuration 3: a ConfigError on every plant, tests/test_ftc.py)")
     for (n, o), m in res.items():
-        keys = ("rms_x", "rms_y", "final_error", "max_error", "goal_tolerance_pct", "radius_drift", "peak_rate_at_fault",
-                "peak_wheel_speed")
+        keys = ("rms_x", "rms_y", "final_error", "max_error", "goal_tolerance_pct", "radius_drift",
+                "peak_rate_at_fault", "peak_wheel_speed")
         print(n, dict(o) if o else "", " ".join(f"{k}={m[k]:.4f}" for k in keys if m.get(k) is not None))
     if a.report:
         Path(a.report).write_text(report(res, a.plant))
     if a.json:
-        Path(a.json).write_text(json.dumps({"plant": a.plant, "h": H, "claims": cl,
-                                            "runs": [{"case": n, "overrides": dict(o), **m} for (n, o), m in res.items()]},
-                                           indent=1))
+        runs = [{"case": n, "overrides": dict(o), **m} for (n, o), m in res.items()]
+        Path(a.json).write_text(json.dumps({"plant": a.plant, "h": H, "claims": cl, "runs": runs}, indent=1))
     return 0
 
 
