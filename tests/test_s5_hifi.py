@@ -111,6 +111,21 @@ def test_study_plant_names():
         run_case("nofault", plant="exact", stop_time=0.1)
 
 
+def test_faults_summary_cli_runs_on_the_hifi_plant(tmp_path):
+    """``mm-cosim faults summary --plant hifi``: the CLI's choices are the study's plants."""
+    import json
+
+    from mm_cosim.cli.main import main
+    from mm_cosim.cli.cmd_faults import PLANT_CHOICES
+    from mm_cosim.faults.study import PLANTS
+
+    assert PLANT_CHOICES == PLANTS
+    rows = tmp_path / "rows.json"
+    assert main(["faults", "summary", "--plant", "hifi", "--cases", "nofault", "-o", str(rows), "-q"]) == 0
+    (row,) = json.loads(rows.read_text())
+    assert row["case"] == "nofault" and row["rms_x"] <= 0.005, row
+
+
 def test_one_fault_on_the_hifi_plant_tracks_before_the_fault():
     """nofault and the first 20 s of a one-fault case: the circle within the design limits
     (ours on the Exudyn dynamic plant: RMS 0.0009/0.0005 m; bound 0.02 m as Table 5.5's test)."""

@@ -19,14 +19,20 @@ from ..errors import ConfigError
 from .common import add_format, add_jobs, add_out, out_format, render_text, say, write_out
 
 
+PLANT_CHOICES = ("kinematic", "dynamic", "hifi")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("faults", help="S5 fault study summary; fault scenario checks",
                        description="Fault-tolerant control study (thesis 5.5) and fault scenario files.")
     fs = p.add_subparsers(dest="faults_cmd", metavar="ACTION")
     s = fs.add_parser("summary", help="run the S5 cases and print RMS errors beside Tables 5.5-5.7")
     s.add_argument("--cases", default="*", metavar="GLOB", help="case names to run (default: all)")
-    s.add_argument("--plant", choices=["kinematic", "dynamic"], default="kinematic",
-                   help="kinematic (as the thesis) or the Exudyn dynamic plant")
+    # the names of mm_cosim.faults.study.PLANTS, spelt out so that `--help` does not import the
+    # study (0.3 s); tests/test_faults.py checks they agree
+    s.add_argument("--plant", choices=PLANT_CHOICES, default="kinematic",
+                   help="kinematic (as the thesis), the Exudyn dynamic plant (viscous roller slip) or "
+                        "hifi (rolling-disc wheel contacts)")
     s.add_argument("--step", type=float, default=0.01, metavar="H", help="communication step (s)")
     add_jobs(s, default=1, help="worker processes (default 1)")
     add_out(s, metavar="FILE", aliases=(),
