@@ -87,17 +87,21 @@ def run_case(args) -> dict:
     out = Path(args.case_out)
     c0, p0 = cpu_children(), time.process_time()
     e0, t0 = time.time(), time.perf_counter()
+    tl: dict = {}
     ex = make_executor(args.case_workers, args.case_scheduler, args.case_start)
+    tl["executor"] = (time.time(), time.process_time())
     if args.barrier:
         ex.map(abs, range(args.case_workers))
     t1 = time.perf_counter()
     try:
-        res = run_sweep(spec, out, executor=ex, reuse=not args.no_reuse)
+        res = run_sweep(spec, out, executor=ex, reuse=not args.no_reuse, timeline=tl)
     finally:
         t2 = time.perf_counter()
+        tl["returned"] = (time.time(), time.process_time())
         ex.close()
     t3 = time.perf_counter()
     cpu_p = time.process_time() - p0
+    tl["closed"] = (time.time(), time.process_time())
     if args.case_start == "forkserver":
         # bench only (private API): stop the fork server now so that its CPU time and that
         # of the workers it forked (and reaped) reach this process's RUSAGE_CHILDREN
@@ -107,6 +111,8 @@ def run_case(args) -> dict:
     cpu_w = cpu_children() - c0
     tab = read_table(res.out_dir)
     over, run_cpu, other, first, pids, starts, ends, upto = [], [], [], {}, set(), [], [], {}
+    wk: dict = {}  # pid -> [process started, first run starts, last run ends]
+    pre = None
     for rel, wall in zip(tab["out_dir"], tab["wall_time_s"]):
         man = json.loads((res.out_dir / rel / "manifest.json").read_text(encoding="utf-8"))
         w = man.get("sweep_worker") or {}
@@ -118,6 +124,10 @@ def run_case(args) -> dict:
         ends.append(w.get("ended", float("nan")))
         pid = w.get("pid")
         pids.add(pid)
+        pre = w.get("preloaded") or pre
+        ps = w.get("process_started") or float("nan")
+        got = wk.setdefault(pid, [ps - e0, np.inf, -np.inf])
+        got[1], got[2] = min(got[1], w["started"] - e0), max(got[2], w["ended"] - e0)
         upto[pid] = max(upto.get(pid, 0.0), w.get("process_cpu_s", 0.0))  # the worker's CPU until its last run ended
         key = w.get("process_cpu_s", len(over))
         if pid not in first or key < first[pid][0]:
@@ -135,7 +145,12 @@ def run_case(args) -> dict:
             # their last run does not hold; the workers' own start-up + first-run extra per worker
             "server_cpu": cpu_w - sum(upto.values()),
             "own_fixed_cpu": (sum(upto.values()) - float(np.nansum(run_cpu))) / n_w,
-            "load": os.getloadavg()[0]}
+            "load": os.getloadavg()[0],
+            # phase timeline, s from the executor's creation: parent marks (wall, parent CPU),
+            # the fork server's preload end (wall, the server's CPU by then), per worker
+            "timeline": {k: [v[0] - e0, v[1] - p0] for k, v in tl.items()},
+            "preload": None if not pre else [pre["ended"] - e0, pre["cpu"]],
+            "workers": sorted(wk.values(), key=lambda v: v[1])}
 
 
 def spawn_case(args, out: Path, workers: int, scheduler: str | None, start: str) -> dict:
@@ -156,6 +171,40 @@ def spawn_case(args, out: Path, workers: int, scheduler: str | None, start: str)
 
     r["table"] = read_table(out)
     return r
+
+
+PARENT_PHASES = (("executor", "executor made"), ("manifest", "manifest"), ("prebuilt", "FMUs prebuilt"),
+                 ("fmus_found", "system loaded"), ("fmus_extracted", "FMUs extracted"), ("submitted", "runs submitted"))
+TAIL_PHASES = (("last_result", "last row in"), ("table", "table written"), ("returned", "run_sweep returned"),
+               ("closed", "executor closed"))
+
+
+def timeline(r: dict) -> list[tuple[str, float, float | None]]:
+    """(phase, wall s from the executor's creation, CPU s of the process it belongs to by
+    then or None) of one case, in time order of the parts that are serial in the sweep."""
+    tl = r["timeline"]
+    out = [(lbl, *tl[k]) for k, lbl in PARENT_PHASES if k in tl]
+    if r.get("preload"):
+        out.append(("server preloaded (server CPU)", *r["preload"]))
+    for i, (ps, first, last) in enumerate(r["workers"]):
+        out.append((f"worker {i + 1} process started", ps, None))
+        out.append((f"worker {i + 1} first run starts", first, None))
+    out.append(("last run ends", max(w[2] for w in r["workers"]), None))
+    out += [(lbl, *tl[k]) for k, lbl in TAIL_PHASES if k in tl]
+    return out
+
+
+def print_timeline(name: str, rs: list[dict]) -> None:
+    """Median of each phase over the repeats; parent CPU in brackets."""
+    rows = [timeline(r) for r in rs]
+    print(f"  timeline {name} (s from the executor's creation, median of {len(rs)}; [CPU s of the parent, "
+          f"or of the fork server for its preload, by then]):")
+    for i, (lbl, _, cpu) in enumerate(rows[0]):
+        if any(len(t) <= i or t[i][0] != lbl for t in rows):
+            continue
+        w = float(np.median([t[i][1] for t in rows]))
+        c = "" if cpu is None else f" [{float(np.median([t[i][2] for t in rows])):.2f}]"
+        print(f"    {w:6.2f}{c:8s} {lbl}")
 
 
 def main() -> int:
@@ -208,6 +257,9 @@ def main() -> int:
 
     def med(name: str, key: str) -> float:
         return float(np.median([r[key] for r in results[name]]))
+
+    for name in names:
+        print_timeline(name, results[name])
 
     for k, st in enumerate(starts):
         n1, n2, nd = names[3 * k: 3 * k + 3]

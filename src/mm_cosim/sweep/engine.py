@@ -96,7 +96,15 @@ def prebuild(ssp: Path) -> list[str]:
     return built
 
 
-def local_fmus(executor, ssp: str | Path, stop_time=None, step=None) -> tuple[dict, dict] | None:
+def _mark(timeline: dict | None, name: str) -> None:
+    """Record phase ``name`` in ``timeline`` (``run_sweep(timeline=...)``, the benchmark's):
+    (``time.time()``, this process's CPU time ``time.process_time()``), s."""
+    if timeline is not None:
+        timeline[name] = (time.time(), time.process_time())
+
+
+def local_fmus(executor, ssp: str | Path, stop_time=None, step=None,
+               timeline: dict | None = None) -> tuple[dict, dict] | None:
     """For workers on this machine (pool, Dask LocalCluster): the system's FMU files
     (component -> file, see :func:`mm_cosim.sweep.runner.fmu_units`) and the folders this
     process extracted them into (:func:`shared_unzip`), to hand to every task
@@ -114,17 +122,19 @@ def local_fmus(executor, ssp: str | Path, stop_time=None, step=None) -> tuple[di
         fmus = fmu_units(str(ssp), stop_time, step)
     except Exception:  # noqa: BLE001 - each run reports the problem with its location
         return None
+    _mark(timeline, "fmus_found")
     return fmus, shared_unzip(fmus)
 
 
-def _share_fmus(executor, spec: SweepSpec, todo: list[dict]) -> None:
+def _share_fmus(executor, spec: SweepSpec, todo: list[dict], timeline: dict | None = None) -> None:
     """:func:`local_fmus` into every task of the default runner with worker reuse."""
     from .runner import DEFAULT_RUNNER
 
     tasks = [t for t in todo if t.get("reuse", True) and (t.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER]
     if not tasks:
         return
-    got = local_fmus(executor, spec.ssp, spec.stop_time, spec.step)
+    got = local_fmus(executor, spec.ssp, spec.stop_time, spec.step, timeline)
+    _mark(timeline, "fmus_extracted")
     if got is None:
         return
     fmus, unzip = got
@@ -228,13 +238,17 @@ def _crash_row(task: dict, exc: BaseException) -> dict:
 def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 1,
               scheduler: str | None = None, executor=None, resume: bool = False,
               overwrite: bool = False, retry_failed: bool = False, progress: bool = False,
-              runner: str | None = None, make_plots: bool = True, reuse: bool = True) -> SweepResult:
+              runner: str | None = None, make_plots: bool = True, reuse: bool = True,
+              timeline: dict | None = None) -> SweepResult:
     """Execute every run of ``spec`` (see the module docstring). ``executor`` (a
     :mod:`mm_cosim.sweep.executors` object) is used as given and left open; otherwise
     one is made from ``workers``/``scheduler`` and closed at the end. ``runner`` is an
     importable ``"module:function"`` replacing :func:`mm_cosim.cosim.run_ssp`. ``reuse``:
     workers keep their FMU instances between runs (:mod:`mm_cosim.sweep.runner`); False
-    loads every run afresh (same results, bit for bit)."""
+    loads every run afresh (same results, bit for bit). ``timeline``: a dict that gets the
+    phases' (``time.time()``, ``time.process_time()``) of this process (the benchmark's
+    phase timeline: manifest, prebuilt, fmus_found, fmus_extracted, submitted, last_result,
+    table, closed, plots)."""
     out_dir = Path(out) if out is not None else default_out(spec)
     man_path = out_dir / MANIFEST
     digest = spec.digest()
@@ -281,18 +295,21 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 
         "reused_runs": len(done), "worker_reuse": bool(reuse), "status": "running", "versions": _versions(),
     }
     _write_json(man_path, manifest)
+    _mark(timeline, "manifest")
     t_start = time.perf_counter()
     status = "interrupted"
     try:
         if todo:
             prebuild(spec.ssp)
-            _share_fmus(executor, spec, todo)
-        _execute(executor, todo, done, progress, len(tasks))
+            _mark(timeline, "prebuilt")
+            _share_fmus(executor, spec, todo, timeline)
+        _execute(executor, todo, done, progress, len(tasks), timeline)
         status = "complete"
     finally:
         rows = [done[i] for i in sorted(done)]
         if rows:
             write_table(rows, out_dir / TABLE)
+        _mark(timeline, "table")
         counts: dict[str, int] = {}
         for r in rows:
             counts[r["status"]] = counts.get(r["status"], 0) + 1
@@ -301,15 +318,18 @@ def run_sweep(spec: SweepSpec, out: str | Path | None = None, *, workers: int = 
         _write_json(man_path, manifest)
         if own:
             executor.close()
+            _mark(timeline, "closed")
     if make_plots and spec.plots:
         from .plots import spec_plots
 
         manifest["plots"] = [str(p.relative_to(out_dir)) for p in spec_plots(spec, out_dir, rows)]
         _write_json(man_path, manifest)
+        _mark(timeline, "plots")
     return SweepResult(out_dir, rows, manifest)
 
 
-def _execute(executor, todo: list[dict], done: dict[int, dict], progress: bool, total: int) -> None:
+def _execute(executor, todo: list[dict], done: dict[int, dict], progress: bool, total: int,
+             timeline: dict | None = None) -> None:
     """Submit every task; record each row as it arrives. A process-pool crash fails every
     in-flight future, so those runs become suspects and are re-run one at a time in a fresh
     pool: the one that kills its worker alone is recorded as ``crashed``. (Dask names the
@@ -323,6 +343,8 @@ def _execute(executor, todo: list[dict], done: dict[int, dict], progress: bool, 
             else:
                 batch, queue, isolated = queue, [], False
             futs = {executor.submit(run_one, t): t for t in batch}
+            if timeline is not None and "submitted" not in timeline:
+                _mark(timeline, "submitted")
             crashed = False
             try:
                 for fut in executor.as_completed(futs):
@@ -344,6 +366,7 @@ def _execute(executor, todo: list[dict], done: dict[int, dict], progress: bool, 
             if crashed and executor.kind == "pool":
                 executor.restart()
             suspects.sort(key=lambda t: t["index"])
+    _mark(timeline, "last_result")
 
 
 def _error_row(task: dict, exc: BaseException) -> dict:

@@ -12,10 +12,16 @@ Any exception of an import is caught (``multiprocessing``'s own preload only cat
 from __future__ import annotations
 
 import os
+import time
 
 from .executors import warm_up
 
 warm_up()
+
+#: when the preload ended (``time.time()``) and the server's CPU time by then
+#: (``time.process_time()``: its interpreter start and every import), s; forked workers
+#: inherit it and report it in their runs' ``sweep_worker`` (the benchmark's timeline)
+PRELOADED = {"ended": time.time(), "cpu": time.process_time()}
 
 
 def _native_threads() -> int:

@@ -28,6 +28,7 @@ import importlib
 import json
 import math
 import os
+import sys
 import time
 import traceback
 from pathlib import Path
@@ -256,6 +257,18 @@ def release(ssp: str | None = None) -> None:
 atexit.register(release)
 
 
+def _process_started() -> float | None:
+    """When this process started (``time.time()`` scale, s, 10 ms resolution; Linux
+    ``/proc/self/stat``), None elsewhere."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as f:
+            ticks = int(f.read().rsplit(")", 1)[1].split()[19])
+        ago = time.clock_gettime(time.CLOCK_BOOTTIME) - ticks / os.sysconf("SC_CLK_TCK")
+        return time.time() - ago
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
 def _note_worker(out_dir: Path, units: dict[str, ReusedFMU], worker: dict) -> None:
     """Name the FMU files and the reuse count in the run's manifest.json (the master only
     knows the replacement participants) and add ``sweep_worker``: this worker's pid, the
@@ -334,7 +347,10 @@ def run_one(task: dict) -> dict:
     def note() -> None:
         c, th = time.process_time(), time.thread_time()
         _note_worker(out_dir, units, {"pid": os.getpid(), "run_cpu_s": c - c0, "run_thread_cpu_s": th - th0,
-                                      "process_cpu_s": c, "started": e0, "ended": time.time()})
+                                      "process_cpu_s": c, "started": e0, "ended": time.time(),
+                                      "process_started": _process_started(),
+                                      "preloaded": getattr(sys.modules.get("mm_cosim.sweep.preload"),
+                                                           "PRELOADED", None)})
 
     try:
         runner = resolve(task.get("runner") or DEFAULT_RUNNER)
