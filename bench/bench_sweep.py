@@ -67,6 +67,15 @@ def _spec(stop_time: float, runs: int):
     spec.stop_time = stop_time
     spec.plots = []
     pts = spec.points()[:runs]
+    if runs > len(pts):
+        # a bigger robustness map (--runs 100: a user's sweep): a k x k grid over the same
+        # payload and uncertainty ranges, the first ``runs`` points
+        import math
+
+        k = math.ceil(math.sqrt(runs))
+        lo_hi = {p.key: (min(p.values), max(p.values)) for p in spec.parameters}
+        (ka, (a0, a1)), (kb, (b0, b1)) = lo_hi.items()
+        pts = [{ka: float(a), kb: float(b)} for a in np.linspace(a0, a1, k) for b in np.linspace(b0, b1, k)][:runs]
     spec.points = lambda: pts  # type: ignore[method-assign]  # same runs for every executor
     return spec
 
@@ -185,7 +194,7 @@ def timeline(r: dict) -> list[tuple[str, float, float | None]]:
     tl = r["timeline"]
     out = [(lbl, *tl[k]) for k, lbl in PARENT_PHASES if k in tl]
     if r.get("preload"):
-        out.append(("server preloaded (server CPU)", *r["preload"]))
+        out.append(("fork server preloaded (its CPU)", *r["preload"]))
     for i, (ps, first, last) in enumerate(r["workers"]):
         out.append((f"worker {i + 1} process started", ps, None))
         out.append((f"worker {i + 1} first run starts", first, None))
@@ -210,7 +219,8 @@ def print_timeline(name: str, rs: list[dict]) -> None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stop-time", type=float, default=3.0)
-    ap.add_argument("--runs", type=int, default=16, help="first N runs of the 16-run grid")
+    ap.add_argument("--runs", type=int, default=16,
+                    help="first N runs of the 16-run grid (N > 16: a ceil(sqrt(N))^2 grid over the same ranges)")
     ap.add_argument("--repeat", type=int, default=1, help="run the cases N times, report medians")
     ap.add_argument("--barrier", action="store_true", help="wait for the workers before submitting runs")
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "sweep"))
@@ -241,7 +251,9 @@ def main() -> int:
     names = [c[0] for c in cases]
     print(f"S2 sweep: {args.runs} runs x {args.stop_time:g} s (h = 1 ms), {os.cpu_count()} CPUs, "
           f"{'barrier' if args.barrier else 'start-up overlapped with the runs'}, each case in a fresh process, "
-          f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio)", flush=True)
+          f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio), bytecode "
+          f"{'not written (PYTHONDONTWRITEBYTECODE: every process compiles the mm_cosim sources it imports)' if sys.dont_write_bytecode else 'cached'}",
+          flush=True)
     results: dict[str, list[dict]] = {n: [] for n in names}
     for rep in range(args.repeat):
         for i, (name, workers, sched, st) in enumerate(cases):

@@ -162,3 +162,24 @@ def test_dask_forked_workers_get_the_environment_of_now(monkeypatch):
     finally:
         ex.close()
     assert got == {"MM_COSIM_TEST_ENV_A": "dask", "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+
+
+def test_dask_runs_submitted_before_the_workers_start_get_the_start_error(tmp_path, monkeypatch):
+    """The client takes runs before the LocalCluster's workers are up; if they cannot start,
+    the sweep raises the start error instead of waiting for ever (and records no runs)."""
+    pytest.importorskip("distributed")
+    from distributed import nanny
+
+    from mm_cosim.sweep.executors import DaskExecutor
+
+    async def broken(self):
+        raise RuntimeError("no worker process today")
+
+    monkeypatch.setattr(nanny.WorkerProcess, "start", broken)
+    ex = DaskExecutor("local", 2)
+    try:
+        with pytest.raises(RuntimeError, match="failed to start"):
+            run_sweep(_spec(tmp_path), tmp_path / "out", executor=ex, make_plots=False)
+    finally:
+        ex.close()
+    assert not list((tmp_path / "out").glob("runs/*/row.json"))

@@ -29,6 +29,7 @@ import concurrent.futures as cf
 import multiprocessing
 import os
 import threading
+import weakref
 from contextlib import contextmanager
 from multiprocessing.context import SpawnContext, SpawnProcess
 from typing import Any, Callable, Iterable
@@ -274,8 +275,9 @@ class DaskExecutor:
                 raise ConfigError(f"start method must be one of {', '.join(START_METHODS)}, got {start_method!r}",
                                   element="start_method")
             if start_method == "forkserver":
-                # first, so the server imports while this process imports distributed
-                _start_forkserver(["mm_cosim.sweep.preload", "distributed", "distributed.nanny"])
+                # first, so the server imports while this process imports distributed; distributed
+                # before our preload, so that preload.THREADS and PRELOADED cover its import too
+                _start_forkserver(["distributed", "distributed.nanny", "mm_cosim.sweep.preload"])
         try:
             import dask
             from distributed import Client, LocalCluster
@@ -287,6 +289,9 @@ class DaskExecutor:
         self._client = None
         self._starting: threading.Thread | None = None
         self._start_error: BaseException | None = None
+        self._client_up = threading.Event()  # set once the client can take runs (or the start failed)
+        self._submitted: weakref.WeakSet = weakref.WeakSet()  # runs submitted while the workers start
+        self._lock = threading.Lock()
         if address == "local":
             self.workers = workers
             config = {**LOCAL_DASK_CONFIG, "distributed.worker.multiprocessing-method": start_method}
@@ -309,11 +314,20 @@ class DaskExecutor:
                     # one single-threaded process per slot: FMUs and Exudyn are not thread-safe.
                     # Everything listens on 127.0.0.1; the scheduler's HTTP server on a free port
                     # (None would still try 8787 and warn when another cluster holds it).
-                    with dask.config.set(config):  # copied by each nanny for its worker
-                        self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                                     host="127.0.0.1", dashboard_address="127.0.0.1:0",
-                                                     silence_logs=40)
-                    self._client = Client(self._cluster)
+                    with dask.config.set(config):  # read by each nanny for its worker, while they start
+                        self._cluster = LocalCluster(n_workers=0 if early else workers, threads_per_worker=1,
+                                                     processes=True, host="127.0.0.1",
+                                                     dashboard_address="127.0.0.1:0", silence_logs=40)
+                        self._client = Client(self._cluster)
+                        if early:
+                            # the client is up before the workers: runs submitted now wait at the
+                            # scheduler and go to each worker as soon as it registers, instead of
+                            # after every worker, the cluster and then the client were up
+                            self._client_up.set()
+                            cl = self._cluster
+                            while len(cl.worker_spec) < workers:  # what scale() adds ...
+                                cl.worker_spec.update(cl.new_worker_spec())
+                            cl.sync(cl._correct_state)  # ... and how LocalCluster(n) starts them (raises)
                     if start_method == "spawn":
                         from distributed import fire_and_forget
 
@@ -321,8 +335,19 @@ class DaskExecutor:
                             fire_and_forget(self._client.submit(warm_up, pure=False, workers=[addr],
                                                                 allow_other_workers=False))
                 except BaseException as e:  # noqa: BLE001 - raised by the first call that needs the cluster
-                    self._start_error = e
+                    with self._lock:
+                        self._start_error = e
+                        pending = list(self._submitted)
+                    if self._client is not None and pending:  # runs submitted meanwhile: as_completed raises it
+                        try:
+                            self._client.cancel(pending, force=True)
+                        except Exception:  # noqa: BLE001 - the start error is what is reported
+                            pass
+                finally:
+                    self._client_up.set()
 
+            # early client: SpecCluster's own (private) start of the workers, where available
+            early = start_method == "forkserver" and hasattr(LocalCluster, "_correct_state")
             self._starting = threading.Thread(target=start, name="mm-cosim-dask-start", daemon=True)
             self._starting.start()
         else:
@@ -333,24 +358,42 @@ class DaskExecutor:
                                   element="--scheduler") from e
             self.workers = len(self._client.scheduler_info().get("workers", {})) or workers
 
-    def _ready(self):
-        """The client, once the LocalCluster is up (raises what its start raised)."""
+    def _ready(self, workers: bool = True):
+        """The client, once the LocalCluster is up (``workers=False``: once the client can take
+        runs, which with the fork server is before the workers are up); raises what the
+        cluster's start raised."""
         if self._starting is not None:
-            self._starting.join()
-            self._starting = None
+            if workers:
+                self._starting.join()
+                self._starting = None
+            else:
+                self._client_up.wait()
         if self._start_error is not None:
             raise self._start_error
         return self._client
 
+    def _track(self, futs: list) -> list:
+        """Keep ``futs`` for the start thread to cancel should the workers fail to start."""
+        with self._lock:
+            self._submitted.update(futs)
+            failed = self._start_error is not None
+        if failed:
+            self._client.cancel(futs, force=True)
+        return futs
+
     def submit(self, fn: Callable, arg: Any):
         # pure=False: two runs with equal arguments (e.g. a retry) are both executed
-        return self._ready().submit(fn, arg, pure=False)
+        return self._track([self._ready(workers=False).submit(fn, arg, pure=False)])[0]
 
-    @staticmethod
-    def as_completed(futures: Iterable):
+    def as_completed(self, futures: Iterable):
+        """The futures as they finish; raises the cluster's start error (its workers did not
+        start: the runs submitted meanwhile were cancelled)."""
         from distributed import as_completed
 
-        return as_completed(list(futures))
+        for fut in as_completed(list(futures)):
+            if self._start_error is not None:
+                raise self._start_error
+            yield fut
 
     @staticmethod
     def result(fut):
@@ -366,11 +409,18 @@ class DaskExecutor:
         """Nothing to do: the scheduler replaces dead workers itself."""
 
     def abort(self, futures: Iterable) -> None:
-        self._ready().cancel(list(futures), force=True)
+        self._ready(workers=False).cancel(list(futures), force=True)
 
     def map(self, fn: Callable, items: Iterable) -> list:
-        client = self._ready()
-        return client.gather(client.map(fn, list(items), pure=False))
+        client = self._ready(workers=False)
+        futs = self._track(client.map(fn, list(items), pure=False))
+        if self._start_error is None:
+            try:
+                return client.gather(futs)
+            except Exception:
+                if self._start_error is None:
+                    raise
+        raise self._start_error
 
     def describe(self) -> dict:
         d = {"kind": self.kind, "scheduler": self.address, "workers": self.workers}
