@@ -288,6 +288,24 @@ def main() -> int:
         proj = {n: med(n, "own_fixed_cpu") + med(n, "sum_run_cpu") / w + med(n, "cpu_p")
                 + med(n, "server_cpu") / (1 if st == "forkserver" else w)
                 for n, w, _, s_ in cases if s_ == st}
+        # the serial critical path from CPU times (forkserver cases): before the first run, the
+        # longer of the fork server's preload and the parent's work until the runs are submitted
+        # (they run side by side on the 2 cores), then each worker's own start-up, the runs
+        # shared by the workers (with each worker's first-run extra in them), then the parent's
+        # tail (table, manifest, close); the Dask workers' registration (latency) is not in it
+        if st == "forkserver" and all(r.get("preload") for n in (n1, n2, nd) for r in results[n]):
+            def crit(n: str, w: int) -> float:
+                v = [max(r["preload"][1], r["timeline"]["submitted"][1]) + r["own_fixed_cpu"] + r["sum_run_cpu"] / w
+                     + r["timeline"]["closed"][1] - r["timeline"]["last_result"][1] for r in results[n]]
+                return float(np.median(v))
+
+            c1, c2, cd = crit(n1, 1), crit(n2, 2), crit(nd, 2)
+            pre = [float(np.median([r["preload"][1] for r in results[n]])) for n in (n1, n2, nd)]
+            par = [float(np.median([r["timeline"]["submitted"][1] for r in results[n]])) for n in (n1, n2, nd)]
+            print(f"[{st}] critical path from CPU times: {c1:.2f} / {c2:.2f} / {cd:.2f} s -> speed-up 2 workers vs 1 "
+                  f"{c1 / c2:.2f}x, Dask / pool {cd / c2:.3f}; before the first run: fork server preload "
+                  f"{pre[0]:.2f} / {pre[1]:.2f} / {pre[2]:.2f} s CPU beside the parent's {par[0]:.2f} / {par[1]:.2f} / "
+                  f"{par[2]:.2f} s")
         print(f"[{st}] projected on 2 free cores from CPU time: speed-up 2 workers vs 1 {proj[n1] / proj[n2]:.2f}x; "
               f"Dask / pool {proj[nd] / proj[n2]:.3f}; per-run CPU 2 workers vs 1 "
               f"{med(n2, 'run_cpu') / med(n1, 'run_cpu'):.3f}x (contention), fixed CPU per worker "
