@@ -27,12 +27,24 @@ the parent's CPU. Because the 2 cores are shared, it also prints the speed-ups t
 times project for 2 free cores. Per-run CPU 2 workers vs 1 above 1 is contention between
 the two workers (memory, caches, the host), not work the sweep adds.
 
+It then prints each case's phase timeline (s from the executor's creation, with the CPU
+time of the process by then: the parent's phases from ``run_sweep(timeline=...)``, the
+fork server's preload end, each worker's fork and first run, the last run, the table and
+the close) and the serial critical path from CPU times (the longer of the fork server's
+preload and the parent's work before the runs, each worker's own start-up, the runs over
+the workers, the parent's tail): the ratios it gives are what 2 free cores would show,
+less the Dask workers' registration latency.
+
+``--runs N`` with N > 16 runs a ceil(sqrt(N))^2 grid over the same ranges (e.g. ``--runs 100``,
+a user's robustness sweep: an extra figure; the default workload stays 16 runs).
+
 ``--compare-spawn`` runs the three cases also with spawned workers (the start method
 before the fork server), interleaved, for a before/after in the same session. The tables
 of all sweeps are compared (wall times aside); the largest relative metric difference is
 printed when they differ. ``--repeat N`` runs the cases N times (interleaved), medians.
 
     python bench/bench_sweep.py [--stop-time 3] [--runs 16] [--repeat 1] [--barrier] [--no-reuse] [--compare-spawn]
+    python bench/bench_sweep.py --runs 100      # extra figure: a 100-run sweep
 """
 from __future__ import annotations
 
@@ -249,10 +261,11 @@ def main() -> int:
     cases = [(n.replace("pool, 2 workers", "dask LocalCluster, 2 workers") if sch else n, w, sch, st)
              for n, w, sch, st in cases]
     names = [c[0] for c in cases]
+    bytecode = ("not written (PYTHONDONTWRITEBYTECODE: every process compiles the mm_cosim sources it imports)"
+                if sys.dont_write_bytecode else "cached")
     print(f"S2 sweep: {args.runs} runs x {args.stop_time:g} s (h = 1 ms), {os.cpu_count()} CPUs, "
           f"{'barrier' if args.barrier else 'start-up overlapped with the runs'}, each case in a fresh process, "
-          f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio), bytecode "
-          f"{'not written (PYTHONDONTWRITEBYTECODE: every process compiles the mm_cosim sources it imports)' if sys.dont_write_bytecode else 'cached'}",
+          f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio), bytecode {bytecode}",
           flush=True)
     results: dict[str, list[dict]] = {n: [] for n in names}
     for rep in range(args.repeat):
