@@ -8,6 +8,7 @@ import os
 import sys
 import tempfile
 import textwrap
+import threading
 from pathlib import Path
 
 import pytest
@@ -177,9 +178,21 @@ def test_dask_runs_submitted_before_the_workers_start_get_the_start_error(tmp_pa
 
     monkeypatch.setattr(nanny.WorkerProcess, "start", broken)
     ex = DaskExecutor("local", 2)
-    try:
-        with pytest.raises(RuntimeError, match="failed to start"):
+    got: list = []
+
+    def sweep() -> None:
+        try:
             run_sweep(_spec(tmp_path), tmp_path / "out", executor=ex, make_plots=False)
-    finally:
+            got.append(None)
+        except BaseException as e:  # noqa: BLE001 - checked below
+            got.append(e)
+
+    t = threading.Thread(target=sweep, daemon=True)
+    t.start()
+    t.join(timeout=60)  # a swallowed start error leaves the runs waiting for workers for ever
+    alive = t.is_alive()
+    if not alive:
         ex.close()
+    assert not alive, "the sweep still waits for workers that failed to start"
+    assert isinstance(got[0], RuntimeError) and "failed to start" in str(got[0])
     assert not list((tmp_path / "out").glob("runs/*/row.json"))
