@@ -196,3 +196,34 @@ def test_dask_runs_submitted_before_the_workers_start_get_the_start_error(tmp_pa
     assert not alive, "the sweep still waits for workers that failed to start"
     assert isinstance(got[0], RuntimeError) and "failed to start" in str(got[0])
     assert not list((tmp_path / "out").glob("runs/*/row.json"))
+
+
+_DASK_SERVER_FACTS = """
+import json, sys
+
+def facts(_):
+    p = sys.modules.get("mm_cosim.sweep.preload")
+    return [getattr(p, "THREADS", None), "distributed" in sys.modules]
+
+if __name__ == "__main__":
+    from mm_cosim.sweep.executors import DaskExecutor
+
+    ex = DaskExecutor("local", 1)
+    try:
+        print(json.dumps(ex.submit(facts, None).result()))
+    finally:
+        ex.close()
+"""
+
+
+def test_dask_fork_server_preloads_distributed_and_forks_with_one_thread(tmp_path):
+    """A fresh process whose first executor is a LocalCluster: its fork server preloads
+    distributed and our modules, and still has one thread when it forks a worker."""
+    pytest.importorskip("distributed")
+    import subprocess
+
+    script = tmp_path / "facts.py"
+    script.write_text(_DASK_SERVER_FACTS, encoding="utf-8")
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == [1, True]
