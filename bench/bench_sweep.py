@@ -27,12 +27,24 @@ the parent's CPU. Because the 2 cores are shared, it also prints the speed-ups t
 times project for 2 free cores. Per-run CPU 2 workers vs 1 above 1 is contention between
 the two workers (memory, caches, the host), not work the sweep adds.
 
+It then prints each case's phase timeline (s from the executor's creation, with the CPU
+time of the process by then: the parent's phases from ``run_sweep(timeline=...)``, the
+fork server's preload end, each worker's fork and first run, the last run, the table and
+the close) and the serial critical path from CPU times (the longer of the fork server's
+preload and the parent's work before the runs, each worker's own start-up, the runs over
+the workers, the parent's tail): the ratios it gives are what 2 free cores would show,
+less the Dask workers' registration latency.
+
+``--runs N`` with N > 16 runs a ceil(sqrt(N))^2 grid over the same ranges (e.g. ``--runs 100``,
+a user's robustness sweep: an extra figure; the default workload stays 16 runs).
+
 ``--compare-spawn`` runs the three cases also with spawned workers (the start method
 before the fork server), interleaved, for a before/after in the same session. The tables
 of all sweeps are compared (wall times aside); the largest relative metric difference is
 printed when they differ. ``--repeat N`` runs the cases N times (interleaved), medians.
 
     python bench/bench_sweep.py [--stop-time 3] [--runs 16] [--repeat 1] [--barrier] [--no-reuse] [--compare-spawn]
+    python bench/bench_sweep.py --runs 100      # extra figure: a 100-run sweep
 """
 from __future__ import annotations
 
@@ -67,6 +79,15 @@ def _spec(stop_time: float, runs: int):
     spec.stop_time = stop_time
     spec.plots = []
     pts = spec.points()[:runs]
+    if runs > len(pts):
+        # a bigger robustness map (--runs 100: a user's sweep): a k x k grid over the same
+        # payload and uncertainty ranges, the first ``runs`` points
+        import math
+
+        k = math.ceil(math.sqrt(runs))
+        lo_hi = {p.key: (min(p.values), max(p.values)) for p in spec.parameters}
+        (ka, (a0, a1)), (kb, (b0, b1)) = lo_hi.items()
+        pts = [{ka: float(a), kb: float(b)} for a in np.linspace(a0, a1, k) for b in np.linspace(b0, b1, k)][:runs]
     spec.points = lambda: pts  # type: ignore[method-assign]  # same runs for every executor
     return spec
 
@@ -87,17 +108,21 @@ def run_case(args) -> dict:
     out = Path(args.case_out)
     c0, p0 = cpu_children(), time.process_time()
     e0, t0 = time.time(), time.perf_counter()
+    tl: dict = {}
     ex = make_executor(args.case_workers, args.case_scheduler, args.case_start)
+    tl["executor"] = (time.time(), time.process_time())
     if args.barrier:
         ex.map(abs, range(args.case_workers))
     t1 = time.perf_counter()
     try:
-        res = run_sweep(spec, out, executor=ex, reuse=not args.no_reuse)
+        res = run_sweep(spec, out, executor=ex, reuse=not args.no_reuse, timeline=tl)
     finally:
         t2 = time.perf_counter()
+        tl["returned"] = (time.time(), time.process_time())
         ex.close()
     t3 = time.perf_counter()
     cpu_p = time.process_time() - p0
+    tl["closed"] = (time.time(), time.process_time())
     if args.case_start == "forkserver":
         # bench only (private API): stop the fork server now so that its CPU time and that
         # of the workers it forked (and reaped) reach this process's RUSAGE_CHILDREN
@@ -107,6 +132,8 @@ def run_case(args) -> dict:
     cpu_w = cpu_children() - c0
     tab = read_table(res.out_dir)
     over, run_cpu, other, first, pids, starts, ends, upto = [], [], [], {}, set(), [], [], {}
+    wk: dict = {}  # pid -> [process started, first run starts, last run ends]
+    pre = None
     for rel, wall in zip(tab["out_dir"], tab["wall_time_s"]):
         man = json.loads((res.out_dir / rel / "manifest.json").read_text(encoding="utf-8"))
         w = man.get("sweep_worker") or {}
@@ -118,6 +145,10 @@ def run_case(args) -> dict:
         ends.append(w.get("ended", float("nan")))
         pid = w.get("pid")
         pids.add(pid)
+        pre = w.get("preloaded") or pre
+        ps = w.get("process_started") or float("nan")
+        got = wk.setdefault(pid, [ps - e0, np.inf, -np.inf])
+        got[1], got[2] = min(got[1], w["started"] - e0), max(got[2], w["ended"] - e0)
         upto[pid] = max(upto.get(pid, 0.0), w.get("process_cpu_s", 0.0))  # the worker's CPU until its last run ended
         key = w.get("process_cpu_s", len(over))
         if pid not in first or key < first[pid][0]:
@@ -135,7 +166,12 @@ def run_case(args) -> dict:
             # their last run does not hold; the workers' own start-up + first-run extra per worker
             "server_cpu": cpu_w - sum(upto.values()),
             "own_fixed_cpu": (sum(upto.values()) - float(np.nansum(run_cpu))) / n_w,
-            "load": os.getloadavg()[0]}
+            "load": os.getloadavg()[0],
+            # phase timeline, s from the executor's creation: parent marks (wall, parent CPU),
+            # the fork server's preload end (wall, the server's CPU by then), per worker
+            "timeline": {k: [v[0] - e0, v[1] - p0] for k, v in tl.items()},
+            "preload": None if not pre else [pre["ended"] - e0, pre["cpu"]],
+            "workers": sorted(wk.values(), key=lambda v: v[1])}
 
 
 def spawn_case(args, out: Path, workers: int, scheduler: str | None, start: str) -> dict:
@@ -158,10 +194,45 @@ def spawn_case(args, out: Path, workers: int, scheduler: str | None, start: str)
     return r
 
 
+PARENT_PHASES = (("executor", "executor made"), ("manifest", "manifest"), ("prebuilt", "FMUs prebuilt"),
+                 ("fmus_found", "system loaded"), ("fmus_extracted", "FMUs extracted"), ("submitted", "runs submitted"))
+TAIL_PHASES = (("last_result", "last row in"), ("table", "table written"), ("returned", "run_sweep returned"),
+               ("closed", "executor closed"))
+
+
+def timeline(r: dict) -> list[tuple[str, float, float | None]]:
+    """(phase, wall s from the executor's creation, CPU s of the process it belongs to by
+    then or None) of one case, in time order of the parts that are serial in the sweep."""
+    tl = r["timeline"]
+    out = [(lbl, *tl[k]) for k, lbl in PARENT_PHASES if k in tl]
+    if r.get("preload"):
+        out.append(("fork server preloaded (its CPU)", *r["preload"]))
+    for i, (ps, first, last) in enumerate(r["workers"]):
+        out.append((f"worker {i + 1} process started", ps, None))
+        out.append((f"worker {i + 1} first run starts", first, None))
+    out.append(("last run ends", max(w[2] for w in r["workers"]), None))
+    out += [(lbl, *tl[k]) for k, lbl in TAIL_PHASES if k in tl]
+    return out
+
+
+def print_timeline(name: str, rs: list[dict]) -> None:
+    """Median of each phase over the repeats; parent CPU in brackets."""
+    rows = [timeline(r) for r in rs]
+    print(f"  timeline {name} (s from the executor's creation, median of {len(rs)}; [CPU s of the parent, "
+          f"or of the fork server for its preload, by then]):")
+    for i, (lbl, _, cpu) in enumerate(rows[0]):
+        if any(len(t) <= i or t[i][0] != lbl for t in rows):
+            continue
+        w = float(np.median([t[i][1] for t in rows]))
+        c = "" if cpu is None else f" [{float(np.median([t[i][2] for t in rows])):.2f}]"
+        print(f"    {w:6.2f}{c:8s} {lbl}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stop-time", type=float, default=3.0)
-    ap.add_argument("--runs", type=int, default=16, help="first N runs of the 16-run grid")
+    ap.add_argument("--runs", type=int, default=16,
+                    help="first N runs of the 16-run grid (N > 16: a ceil(sqrt(N))^2 grid over the same ranges)")
     ap.add_argument("--repeat", type=int, default=1, help="run the cases N times, report medians")
     ap.add_argument("--barrier", action="store_true", help="wait for the workers before submitting runs")
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "sweep"))
@@ -190,9 +261,12 @@ def main() -> int:
     cases = [(n.replace("pool, 2 workers", "dask LocalCluster, 2 workers") if sch else n, w, sch, st)
              for n, w, sch, st in cases]
     names = [c[0] for c in cases]
+    bytecode = ("not written (PYTHONDONTWRITEBYTECODE: every process compiles the mm_cosim sources it imports)"
+                if sys.dont_write_bytecode else "cached")
     print(f"S2 sweep: {args.runs} runs x {args.stop_time:g} s (h = 1 ms), {os.cpu_count()} CPUs, "
           f"{'barrier' if args.barrier else 'start-up overlapped with the runs'}, each case in a fresh process, "
-          f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio)", flush=True)
+          f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio), bytecode {bytecode}",
+          flush=True)
     results: dict[str, list[dict]] = {n: [] for n in names}
     for rep in range(args.repeat):
         for i, (name, workers, sched, st) in enumerate(cases):
@@ -209,6 +283,9 @@ def main() -> int:
     def med(name: str, key: str) -> float:
         return float(np.median([r[key] for r in results[name]]))
 
+    for name in names:
+        print_timeline(name, results[name])
+
     for k, st in enumerate(starts):
         n1, n2, nd = names[3 * k: 3 * k + 3]
         t1, t2, td = (med(n, "total") for n in (n1, n2, nd))
@@ -224,6 +301,24 @@ def main() -> int:
         proj = {n: med(n, "own_fixed_cpu") + med(n, "sum_run_cpu") / w + med(n, "cpu_p")
                 + med(n, "server_cpu") / (1 if st == "forkserver" else w)
                 for n, w, _, s_ in cases if s_ == st}
+        # the serial critical path from CPU times (forkserver cases): before the first run, the
+        # longer of the fork server's preload and the parent's work until the runs are submitted
+        # (they run side by side on the 2 cores), then each worker's own start-up, the runs
+        # shared by the workers (with each worker's first-run extra in them), then the parent's
+        # tail (table, manifest, close); the Dask workers' registration (latency) is not in it
+        if st == "forkserver" and all(r.get("preload") for n in (n1, n2, nd) for r in results[n]):
+            def crit(n: str, w: int) -> float:
+                v = [max(r["preload"][1], r["timeline"]["submitted"][1]) + r["own_fixed_cpu"] + r["sum_run_cpu"] / w
+                     + r["timeline"]["closed"][1] - r["timeline"]["last_result"][1] for r in results[n]]
+                return float(np.median(v))
+
+            c1, c2, cd = crit(n1, 1), crit(n2, 2), crit(nd, 2)
+            pre = [float(np.median([r["preload"][1] for r in results[n]])) for n in (n1, n2, nd)]
+            par = [float(np.median([r["timeline"]["submitted"][1] for r in results[n]])) for n in (n1, n2, nd)]
+            print(f"[{st}] critical path from CPU times: {c1:.2f} / {c2:.2f} / {cd:.2f} s -> speed-up 2 workers vs 1 "
+                  f"{c1 / c2:.2f}x, Dask / pool {cd / c2:.3f}; before the first run: fork server preload "
+                  f"{pre[0]:.2f} / {pre[1]:.2f} / {pre[2]:.2f} s CPU beside the parent's {par[0]:.2f} / {par[1]:.2f} / "
+                  f"{par[2]:.2f} s")
         print(f"[{st}] projected on 2 free cores from CPU time: speed-up 2 workers vs 1 {proj[n1] / proj[n2]:.2f}x; "
               f"Dask / pool {proj[nd] / proj[n2]:.3f}; per-run CPU 2 workers vs 1 "
               f"{med(n2, 'run_cpu') / med(n1, 'run_cpu'):.3f}x (contention), fixed CPU per worker "

@@ -8,6 +8,7 @@ import os
 import sys
 import tempfile
 import textwrap
+import threading
 from pathlib import Path
 
 import pytest
@@ -162,3 +163,67 @@ def test_dask_forked_workers_get_the_environment_of_now(monkeypatch):
     finally:
         ex.close()
     assert got == {"MM_COSIM_TEST_ENV_A": "dask", "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+
+
+def test_dask_runs_submitted_before_the_workers_start_get_the_start_error(tmp_path, monkeypatch):
+    """The client takes runs before the LocalCluster's workers are up; if they cannot start,
+    the sweep raises the start error instead of waiting for ever (and records no runs)."""
+    pytest.importorskip("distributed")
+    from distributed import nanny
+
+    from mm_cosim.sweep.executors import DaskExecutor
+
+    async def broken(self):
+        raise RuntimeError("no worker process today")
+
+    monkeypatch.setattr(nanny.WorkerProcess, "start", broken)
+    ex = DaskExecutor("local", 2)
+    got: list = []
+
+    def sweep() -> None:
+        try:
+            run_sweep(_spec(tmp_path), tmp_path / "out", executor=ex, make_plots=False)
+            got.append(None)
+        except BaseException as e:  # noqa: BLE001 - checked below
+            got.append(e)
+
+    t = threading.Thread(target=sweep, daemon=True)
+    t.start()
+    t.join(timeout=60)  # a swallowed start error leaves the runs waiting for workers for ever
+    alive = t.is_alive()
+    if not alive:
+        ex.close()
+    assert not alive, "the sweep still waits for workers that failed to start"
+    assert isinstance(got[0], RuntimeError) and "failed to start" in str(got[0])
+    assert not list((tmp_path / "out").glob("runs/*/row.json"))
+
+
+_DASK_SERVER_FACTS = """
+import json, sys
+
+def facts(_):
+    p = sys.modules.get("mm_cosim.sweep.preload")
+    return [getattr(p, "THREADS", None), "distributed" in sys.modules]
+
+if __name__ == "__main__":
+    from mm_cosim.sweep.executors import DaskExecutor
+
+    ex = DaskExecutor("local", 1)
+    try:
+        print(json.dumps(ex.submit(facts, None).result()))
+    finally:
+        ex.close()
+"""
+
+
+def test_dask_fork_server_preloads_distributed_and_forks_with_one_thread(tmp_path):
+    """A fresh process whose first executor is a LocalCluster: its fork server preloads
+    distributed and our modules, and still has one thread when it forks a worker."""
+    pytest.importorskip("distributed")
+    import subprocess
+
+    script = tmp_path / "facts.py"
+    script.write_text(_DASK_SERVER_FACTS, encoding="utf-8")
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == [1, True]
