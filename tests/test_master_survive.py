@@ -1,6 +1,7 @@
-"""Results that survive: a live results folder (parts + ``running`` manifest), SIGINT and
+"""Results that survive: a live results folder (spill + ``running`` manifest), SIGINT and
 SIGTERM ending a run between steps (exit 130/143, status incomplete, the signal as the
-reason), SIGKILL leaving readable rows, the --out lock against a second run, --out
+reason), SIGKILL leaving readable rows (read by the CLI and the library, the folder
+recovered to a finished one on the first read), the --out lock against a second run, --out
 checked before loading, FMU termination ending a run ``complete``, and no temp folder
 left behind. Runs are real: the C test FMU (mm_cosim.cosim.testfmu) in a ring, through
 the CLI in a subprocess with its own TMPDIR."""
@@ -20,7 +21,7 @@ import pytest
 from mm_cosim.cosim import run_ssp
 from mm_cosim.cosim.testfmu import build_c_test_fmu, ring_ssp
 from mm_cosim.errors import ConfigError
-from mm_cosim.results import MANIFEST, PARTS, TIMESERIES, ResultsFolder, read_results
+from mm_cosim.results import MANIFEST, PARTS, SPILL, TIMESERIES, ResultsFolder, read_results
 
 CLI = [sys.executable, "-m", "mm_cosim.cli.main"]
 
@@ -67,7 +68,7 @@ def _start_paced(tmp: Path, cfmu: Path, out: Path, stop=20.0, step=0.02) -> subp
 def _flushed(out: Path):
     """The manifest of a flush that wrote rows (status running, steps_done > 0)."""
     m = _manifest(out)
-    if m and m.get("status") == "running" and m.get("steps_done", 0) > 0 and (out / PARTS).is_dir():
+    if m and m.get("status") == "running" and m.get("steps_done", 0) > 0 and (out / SPILL).is_file():
         return m
     return None
 
@@ -86,7 +87,8 @@ def race_two_runs(ssp: Path, out: Path, env: dict) -> dict:
     meta = t.schema.metadata or {}
     consistent = (m["status"] == "complete" and meta.get(b"mm_cosim.run_id", b"").decode() == m["run_id"]
                   and t.num_rows == m["steps_done"] + 1 == m["n_steps"] + 1
-                  and not (out / PARTS).exists() and not list(out.glob(".*.tmp")))
+                  and not (out / SPILL).exists() and not (out / PARTS).exists()
+                  and not list(out.glob(".*.tmp")))
     refused = [e for c, (_, e) in zip(codes, outs) if c == 2]
     consistent = consistent and all("in use by another run (pid " in e for e in refused)
     return {"codes": codes, "consistent": consistent, "stderr": [e for _, e in outs]}
@@ -143,7 +145,7 @@ def test_signal_ends_the_run_between_steps(tmp_path, cfmu, sig, code):
     assert m["error"]["type"] == "Interrupted" and m["error"]["signal"] == signal.Signals(sig).name
     assert seen["steps_done"] <= m["steps_done"] < m["n_steps"]
     assert len(back.columns["time"]) == m["steps_done"] + 1
-    assert (out / TIMESERIES).is_file() and not (out / PARTS).exists()
+    assert (out / TIMESERIES).is_file() and not (out / SPILL).exists()
     assert _temp_left(tmp_path) == []
 
 
@@ -160,12 +162,28 @@ def test_sigkill_leaves_readable_rows_up_to_the_last_flush(tmp_path, cfmu):
     finally:
         p.kill()
     assert p.returncode == -signal.SIGKILL
-    back = read_results(out)  # pyarrow reads the parts
+    assert (out / SPILL).is_file() and not (out / TIMESERIES).exists()
+    # the CLI reads the killed run's rows (plot goes through read_results, which recovers it)
+    png = tmp_path / "killed.png"
+    r = subprocess.run([*CLI, "plot", str(out), "-o", str(png), "--var", "a0.y"], env=_env(tmp_path),
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and png.stat().st_size > 0, r.stderr
+    back = read_results(out)
     assert back.manifest["status"] == "incomplete" and back.manifest["error"]["type"] == "Killed"
     rows = len(back.columns["time"])
     assert rows >= seen["steps_done"] + 1  # everything the last seen flush announced
     assert rows < back.manifest["n_steps"] + 1
     np.testing.assert_allclose(np.diff(back.columns["time"]), 0.02, rtol=1e-9)
+    # recovered on disk: a finished folder every reader knows (load_results, report)
+    assert (out / TIMESERIES).is_file() and not (out / SPILL).exists()
+    on_disk = _manifest(out)
+    assert on_disk["status"] == "incomplete" and on_disk["steps_done"] == rows - 1
+    assert on_disk["pid"] == p.pid and on_disk["recovered_from"] == SPILL
+    from mm_cosim.api import load_results
+
+    tab = load_results(out, kind="arrow")
+    assert tab.num_rows == rows and tab.schema.metadata[b"mm_cosim.run_id"].decode() == on_disk["run_id"]
+    np.testing.assert_array_equal(tab.column("a1.y").to_numpy(), back.columns["a1.y"])
     # the temp folder of the killed run is removed by the next run
     left = _temp_left(tmp_path)
     assert left and all(n.startswith(f"mm_fmu_{p.pid}_") for n in left)
@@ -174,7 +192,7 @@ def test_sigkill_leaves_readable_rows_up_to_the_last_flush(tmp_path, cfmu):
                        text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert _temp_left(tmp_path) == []
-    assert read_results(out).manifest["status"] == "complete" and not (out / PARTS).exists()
+    assert read_results(out).manifest["status"] == "complete" and not (out / SPILL).exists()
 
 
 def test_second_run_into_a_locked_out_is_refused(tmp_path, cfmu):

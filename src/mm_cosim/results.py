@@ -9,12 +9,17 @@ declares metrics. ``timeseries.csv`` is written on request.
 
 While a run is going the folder is live (see :class:`ResultsFolder`): a lock file
 ``.mm_cosim.lock`` holds the pid of the run that owns the folder (a second run into it is
-refused), the recorded rows are appended every few seconds of wall time as complete
-parquet files ``timeseries.parts/part-NNNNNN.parquet`` and ``manifest.json`` says
-``status: running``. At the end the parts are replaced by one ``timeseries.parquet``.
-A run killed with SIGKILL leaves the parts (readable: :func:`read_results` reads them)
-and a ``running`` manifest whose pid is gone; :func:`read_results` reports it as
-``incomplete``. Every file is written under a unique temporary name and renamed.
+refused), the recorded rows are appended every few seconds of wall time to the spill file
+``timeseries.spill`` (raw float64 rows behind a small JSON header, see :func:`read_spill`;
+appending is a ``write(2)``, which releases the GIL, where a parquet part held it for
+milliseconds and stalled a paced loop) and ``manifest.json`` says ``status: running``
+with ``steps_done`` updated at every flush. At the end ``timeseries.parquet`` is written
+and the spill removed. A run killed with SIGKILL leaves the spill and a ``running``
+manifest whose pid is gone: :func:`read_results` reads the spill's whole rows, reports
+the run as ``incomplete`` and, when it can take the folder's lock, converts the folder
+to a finished one (``timeseries.parquet``, manifest ``incomplete``; :func:`recover_results`)
+so every other reader (``load_results``, ``mm-cosim report``/``summary``) sees it too.
+Every file but the spill is written under a unique temporary name and renamed.
 """
 from __future__ import annotations
 
@@ -23,7 +28,7 @@ import os
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 
@@ -33,7 +38,9 @@ TIMESERIES = "timeseries.parquet"
 MANIFEST = "manifest.json"
 METRICS = "metrics.json"
 CSV = "timeseries.csv"
-PARTS = "timeseries.parts"
+PARTS = "timeseries.parts"  # parquet parts streamed by earlier versions (still read, removed on open)
+SPILL = "timeseries.spill"
+SPILL_MAGIC = b"MMSPILL1"
 LOCK = ".mm_cosim.lock"
 
 
@@ -116,6 +123,11 @@ def _write_parquet(path: Path, table) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def _write_all(fd: int, mv: memoryview) -> None:
+    while mv:
+        mv = mv[os.write(fd, mv):]
+
+
 def pid_alive(pid: int) -> bool:
     """Whether process ``pid`` exists (one of another user counts as alive)."""
     try:
@@ -142,13 +154,31 @@ class ResultsFolder:
         self.path = Path(path)
         self.run_id = uuid.uuid4().hex
         self._fd: int | None = None
-        self._parts = 0
+        self._spill_fd: int | None = None
+        self._spill_head = b""
+        self._spill_cols = 0
+        self._live: tuple[str, list] | None = None
 
     @classmethod
     def open(cls, path: str | os.PathLike) -> "ResultsFolder":
         f = cls(path)
         f._open()
         return f
+
+    def _lock(self) -> bool:
+        """Take the lock of an existing folder without waiting (recovery); False if taken."""
+        import fcntl
+
+        fd = os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return True
 
     def _open(self) -> None:
         import fcntl
@@ -193,23 +223,78 @@ class ResultsFolder:
         import shutil
 
         shutil.rmtree(out / PARTS, ignore_errors=True)
-        for name in (TIMESERIES, CSV, METRICS):
+        for name in (TIMESERIES, CSV, METRICS, SPILL):
             (out / name).unlink(missing_ok=True)
         for stale in out.glob(".*.tmp"):
             stale.unlink(missing_ok=True)
 
     # -- while running ---------------------------------------------------------------
-    def write_part(self, columns: dict[str, np.ndarray], units: dict[str, str] | None = None) -> Path:
-        """Append rows as the next complete parquet file under ``timeseries.parts/``."""
-        d = self.path / PARTS
-        d.mkdir(exist_ok=True)
-        self._parts += 1
-        p = d / f"part-{self._parts:06d}.parquet"
-        _write_parquet(p, _table(columns, units, self.run_id))
-        return p
+    def begin_rows(self, names: Sequence[str], t0: float, h: float,
+                   units: dict[str, str] | None = None) -> None:
+        """Prepare the spill of the rows to come (``names``: the recorded columns without
+        ``time``; row ``k`` is at ``t0 + k*h``). Nothing is written until :meth:`append_rows`."""
+        head = json.dumps({"format": "mm_cosim.spill", "version": 1, "dtype": "<f8", "order": "rows",
+                           "t0": float(t0), "h": float(h), "columns": list(names), "units": units or {},
+                           "run_id": self.run_id}).encode()
+        head += b" " * (-(len(head) + 16) % 8)  # the rows start 8-byte aligned
+        self._spill_head = SPILL_MAGIC + len(head).to_bytes(8, "little") + head
+        self._spill_cols = len(names)
 
-    def write_manifest(self, manifest: dict) -> None:
-        write_json(self.path / MANIFEST, {**manifest, "run_id": self.run_id, "pid": os.getpid()})
+    def append_rows(self, blocks: Iterable[np.ndarray]) -> None:
+        """Append row blocks (C-contiguous float64, ``(k, len(names))``) to the spill.
+
+        Called from the recorder's writer thread: the Python work is a few calls per block;
+        the copy into the page cache happens inside ``write(2)`` with the GIL released.
+        The file is never rewritten, so a reader (or a killed writer) sees whole rows plus
+        at most one partial row at the end, which :func:`read_spill` drops."""
+        if self._spill_fd is None:
+            self._spill_fd = os.open(self.path / SPILL, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND,
+                                     0o644)
+            _write_all(self._spill_fd, memoryview(self._spill_head))
+        for b in blocks:
+            if b.dtype != np.float64 or b.ndim != 2 or b.shape[1] != self._spill_cols \
+                    or not b.flags.c_contiguous:
+                raise ValueError(f"a spill block must be C-contiguous float64 (k, {self._spill_cols}), "
+                                 f"got {b.dtype} {b.shape}")
+            _write_all(self._spill_fd, memoryview(b).cast("B"))
+
+    def write_manifest(self, manifest: dict, *, live: bool = False) -> None:
+        """Write ``manifest.json``. ``live``: also keep its text as the template that
+        :meth:`update_manifest` rewrites at every flush (no JSON encoding then)."""
+        data = {**manifest, "run_id": self.run_id, "pid": os.getpid()}
+        if not live:
+            write_json(self.path / MANIFEST, data)
+            return
+        mark = f"@mm_cosim.{uuid.uuid4().hex}."
+        for key in ("steps_done", "wall_time_s"):
+            data[key] = mark + key
+        text = json.dumps(_jsonable(data), indent=1, sort_keys=False) + "\n"
+        self._live = (text, [(f'"{mark}{k}"', k) for k in ("steps_done", "wall_time_s")])
+        self.update_manifest(steps_done=manifest.get("steps_done", 0), wall_time_s=manifest.get("wall_time_s", 0.0))
+
+    def update_manifest(self, **values) -> None:
+        """Rewrite the live manifest with new ``steps_done`` / ``wall_time_s`` (str.replace
+        on the template of :meth:`write_manifest` ``live=True``; write and rename)."""
+        text, marks = self._live
+        for mark, key in marks:
+            text = text.replace(mark, json.dumps(values[key]))
+        path = self.path / MANIFEST
+        tmp = _tmp_name(path)
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            try:
+                _write_all(fd, memoryview(text.encode()))
+            finally:
+                os.close(fd)
+            os.replace(tmp, path)
+        finally:
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+
+    def _close_spill(self) -> None:
+        if self._spill_fd is not None:
+            os.close(self._spill_fd)
+            self._spill_fd = None
 
     # -- at the end ------------------------------------------------------------------
     def finish(self, columns: dict[str, np.ndarray], manifest: dict, metrics: dict | None = None, *,
@@ -218,6 +303,8 @@ class ResultsFolder:
 
         out = self.path
         _write_parquet(out / TIMESERIES, _table(columns, units, self.run_id))
+        self._close_spill()
+        (out / SPILL).unlink(missing_ok=True)
         shutil.rmtree(out / PARTS, ignore_errors=True)
         if csv:
             names = list(columns)
@@ -236,6 +323,7 @@ class ResultsFolder:
 
     def close(self) -> None:
         """Release the lock (the lock file stays: unlinking it would race a new owner)."""
+        self._close_spill()
         if self._fd is not None:
             try:
                 os.ftruncate(self._fd, 0)
@@ -260,14 +348,98 @@ def write_results(out_dir: str | os.PathLike, columns: dict[str, np.ndarray], ma
         return f.finish(columns, manifest, metrics, units=units, csv=csv)
 
 
+def read_spill(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """The whole rows of a spill file (``timeseries.spill``) as columns (``time`` first)
+    and its header (``columns``, ``units``, ``run_id``, ``t0``, ``h``).
+
+    Layout: 8 bytes ``MMSPILL1``, the header length ``n`` (uint64 little-endian), ``n``
+    bytes of JSON (space-padded so the rows start at a multiple of 8), then the rows:
+    ``len(columns)`` float64 (little-endian) per row, row ``k`` at ``t0 + k*h``. A partial
+    last row (the writer was killed inside a write) is dropped; a file cut inside the
+    header reads as no rows."""
+    p = Path(path)
+    with open(p, "rb") as f:
+        raw = f.read()
+    if len(raw) < 16 or raw[:8] != SPILL_MAGIC:
+        if raw[:8] == SPILL_MAGIC[:len(raw[:8])]:  # created, header not (fully) written
+            return {"time": np.empty(0)}, {}
+        raise ConfigError("not a results spill file (bad magic)", source=str(p))
+    n = int.from_bytes(raw[8:16], "little")
+    if len(raw) < 16 + n:
+        return {"time": np.empty(0)}, {}
+    try:
+        head = json.loads(raw[16:16 + n])
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"malformed spill header: {e}", source=str(p)) from e
+    names = head["columns"]
+    width = 8 * len(names)
+    rows = (len(raw) - 16 - n) // width if width else 0
+    d = np.frombuffer(raw, dtype="<f8", count=rows * len(names), offset=16 + n).reshape(rows, len(names))
+    # the same expression as Recorder.columns, so the times are bit-identical
+    cols = {"time": head["t0"] + np.arange(0, rows) * head["h"]}
+    for j, name in enumerate(names):
+        cols[name] = d[:, j].astype(np.float64, copy=True)
+    return cols, head
+
+
+def _killed(manifest: dict) -> bool:
+    return manifest.get("status") == "running" and isinstance(manifest.get("pid"), int) \
+        and not pid_alive(manifest["pid"])
+
+
+def _killed_error(manifest: dict) -> dict:
+    return manifest.get("error") or {
+        "type": "Killed", "message": f"the run (pid {manifest['pid']}) ended without finishing "
+                                     f"(killed); rows up to the last flush are kept"}
+
+
+def recover_results(path: str | os.PathLike) -> bool:
+    """Finish the folder of a killed run (spill + ``running`` manifest of a dead pid): write
+    ``timeseries.parquet`` from the spill's rows (units and run_id kept), the manifest as
+    ``incomplete`` (error ``Killed``, ``steps_done`` from the rows) and remove the spill.
+    Takes the folder's lock first; returns False (nothing changed) when the folder is not
+    such a folder, is locked by a live run or cannot be written."""
+    p = Path(path)
+    if not (p / SPILL).is_file() or (p / TIMESERIES).exists():
+        return False
+    try:
+        folder = ResultsFolder(p)
+        if not folder._lock():
+            return False
+    except (OSError, ConfigError):
+        return False
+    try:
+        manifest = json.loads((p / MANIFEST).read_text(encoding="utf-8"))
+        if not _killed(manifest) or not (p / SPILL).is_file():
+            return False
+        cols, head = read_spill(p / SPILL)
+        if not head:
+            return False
+        manifest["status"] = "incomplete"
+        manifest["error"] = _killed_error(manifest)
+        manifest["steps_done"] = max(0, len(cols["time"]) - 1)
+        manifest["recovered_from"] = SPILL
+        _write_parquet(p / TIMESERIES, _table(cols, head.get("units"), head.get("run_id")))
+        write_json(p / MANIFEST, manifest)  # pid and run_id stay those of the killed run
+        (p / SPILL).unlink(missing_ok=True)
+        return True
+    except (OSError, ValueError, KeyError, ConfigError):
+        return False
+    finally:
+        folder.close()
+
+
 def read_results(path: str | os.PathLike) -> RunResult:
-    """Load a results folder written by :func:`write_results`."""
+    """Load a results folder written by :func:`write_results` or a run (finished, live,
+    or killed: see the module docstring; a killed run's folder is recovered on the way)."""
     import pyarrow.parquet as pq
 
     p = Path(path)
     mf = p / MANIFEST
     if not mf.is_file():
         raise ConfigError(f"not a results folder (no {MANIFEST})", source=str(p))
+    if (p / SPILL).is_file() and not (p / TIMESERIES).exists():
+        recover_results(p)
     try:
         manifest = json.loads(mf.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
@@ -276,19 +448,18 @@ def read_results(path: str | os.PathLike) -> RunResult:
     if (p / TIMESERIES).is_file():
         t = pq.read_table(p / TIMESERIES)
         columns = {n: t.column(n).to_numpy() for n in t.column_names}
-    elif (p / PARTS).is_dir():  # a run still going, or killed: the rows streamed so far
+    elif (p / SPILL).is_file():  # a run still going, or killed and not recoverable here
+        columns = read_spill(p / SPILL)[0]
+    elif (p / PARTS).is_dir():  # a killed run of an earlier version: its parquet parts
         import pyarrow as pa
 
         parts = sorted((p / PARTS).glob("part-*.parquet"))
         if parts:
             t = pa.concat_tables([pq.read_table(x) for x in parts])
             columns = {n: t.column(n).to_numpy() for n in t.column_names}
-    if manifest.get("status") == "running" and isinstance(manifest.get("pid"), int) \
-            and not pid_alive(manifest["pid"]):
+    if _killed(manifest):
         manifest["status"] = "incomplete"
-        manifest["error"] = manifest.get("error") or {
-            "type": "Killed", "message": f"the run (pid {manifest['pid']}) ended without finishing "
-                                         f"(killed); rows up to the last flush are kept"}
+        manifest["error"] = _killed_error(manifest)
     metrics = json.loads((p / METRICS).read_text(encoding="utf-8")) if (p / METRICS).is_file() else {}
     return RunResult(manifest.get("status", "unknown"), p, metrics, columns, manifest)
 

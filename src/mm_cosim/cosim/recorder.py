@@ -2,15 +2,20 @@
 
 The master calls :meth:`Recorder.append` once per row (a view of the signal vector
 gathered at the recorded indices, copied into a preallocated chunk; no allocation per
-step). Every ``flush_s`` seconds of wall time the rows not yet written are handed to
-``sink(columns)`` (``run_ssp`` writes them as the next parquet part and updates the
-manifest), so a killed process loses at most the last ``flush_s`` seconds.
+step). Every ``flush_s`` seconds of wall time, counted from the first row (not from
+before the units are instantiated and the drives armed), the rows not yet written are
+handed to ``sink(start, blocks)``: ``start`` is the index of the first row, ``blocks``
+C-contiguous float64 arrays ``(k, len(names))`` in row order (the full chunks
+themselves, which are never written again, plus a copy of the chunk being filled).
+``run_ssp`` appends them to the results folder's spill file and updates the manifest
+(:meth:`~mm_cosim.results.ResultsFolder.append_rows`), so a killed process loses at
+most the last ``flush_s`` seconds.
 
-The sink runs on a writer thread, not in the stepping loop: a parquet write (and, the
-first time, importing pyarrow) takes 0.1-0.7 s on a loaded machine, which a paced or HIL
-loop must not wait for (a stalled HIL loop stops the master heartbeat and the drives
-trip, as they should). :meth:`close` waits for the writer; a sink error is raised by the
-next :meth:`flush` or by :meth:`close`.
+The sink runs on a writer thread, not in the stepping loop, and its work is a few
+``write(2)`` calls, which release the GIL: a paced or HIL loop must not wait for it (a
+stalled HIL loop stops the master heartbeat and the drives trip, as they should; a
+parquet part built here held the GIL for 1-6 ms, see docs/hil.md). :meth:`close` waits
+for the writer; a sink error is raised by the next :meth:`flush` or by :meth:`close`.
 """
 from __future__ import annotations
 
@@ -26,7 +31,7 @@ class Recorder:
     CHUNK = 256  # rows per preallocated block; the wall clock is checked every 8 rows
 
     def __init__(self, names: Sequence[str], t0: float, h: float, *,
-                 sink: Callable[[dict[str, np.ndarray]], None] | None = None, flush_s: float = 2.0):
+                 sink: Callable[[int, list[np.ndarray]], None] | None = None, flush_s: float = 2.0):
         self.names = list(names)
         self.t0, self.h = t0, h
         self.sink, self.flush_s = sink, flush_s
@@ -35,7 +40,7 @@ class Recorder:
         self._i = 0
         self.rows = 0
         self._flushed = 0
-        self._t_flush = time.monotonic()
+        self._t_flush = float("inf")  # set by the first row
         self._queue: queue.Queue | None = None
         self._writer: threading.Thread | None = None
         self._sink_error: BaseException | None = None
@@ -45,6 +50,8 @@ class Recorder:
         self._buf[self._i] = values
         self._i += 1
         self.rows += 1
+        if self.rows == 1:
+            self._t_flush = time.monotonic()
         if self._i == self.CHUNK:
             self._blocks.append(self._buf)
             self._buf = np.empty_like(self._buf)
@@ -55,6 +62,8 @@ class Recorder:
     def extend(self, rows: np.ndarray) -> None:
         """Record several rows at once (copied)."""
         k, n = 0, len(rows)
+        if self.rows == 0 and n:
+            self._t_flush = time.monotonic()
         while k < n:
             m = min(n - k, self.CHUNK - self._i)
             self._buf[self._i:self._i + m] = rows[k:k + m]
@@ -84,6 +93,18 @@ class Recorder:
             cols[n] = d[:, j].copy()
         return cols
 
+    def pending(self, start: int) -> list[np.ndarray]:
+        """Rows ``start ..`` as C-contiguous blocks: views of the full chunks (never
+        written again) and a copy of the rows of the chunk being filled."""
+        first, skip = divmod(start, self.CHUNK)
+        out = []
+        for b in self._blocks[first:]:
+            out.append(b[skip:])
+            skip = 0
+        if self._i > skip:
+            out.append(self._buf[skip:self._i].copy())
+        return out
+
     def flush(self) -> None:
         """Hand the rows not yet written to the sink (on the writer thread)."""
         self._t_flush = time.monotonic()
@@ -97,7 +118,7 @@ class Recorder:
             self._writer = threading.Thread(target=self._write_parts, daemon=True,
                                             name="mm-cosim-results-writer")
             self._writer.start()
-        self._queue.put(self.columns(start))  # copies: the loop goes on filling its blocks
+        self._queue.put((start, self.pending(start)))  # the loop goes on filling its own chunk
 
     def close(self) -> None:
         """Wait until every handed-over part is written; raise the sink's error if any."""
@@ -108,10 +129,10 @@ class Recorder:
         self._raise_sink_error()
 
     def _write_parts(self) -> None:
-        while (cols := self._queue.get()) is not None:
+        while (item := self._queue.get()) is not None:
             if self._sink_error is None:
                 try:
-                    self.sink(cols)
+                    self.sink(*item)
                 except BaseException as e:  # noqa: BLE001 - handed to the loop's thread
                     self._sink_error = e
 

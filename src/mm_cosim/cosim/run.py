@@ -188,10 +188,12 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
     units = _column_units(ex)
     recorder = None
 
-    def sink(cols: dict[str, np.ndarray]) -> None:
-        folder.write_part(cols, units)
-        folder.write_manifest(_manifest(ex, pkg, "running", None, t_wall, 0.0, recorder.rows,
-                                        pacer, step_rejection=step_rejection))
+    def sink(start: int, blocks: list[np.ndarray]) -> None:
+        # on the recorder's writer thread: write(2) calls and a str.replace, so the paced
+        # loop never waits for the GIL here (no pyarrow, no JSON encoding while running)
+        folder.append_rows(blocks)
+        done = start + sum(len(b) for b in blocks)
+        folder.update_manifest(steps_done=max(0, done - 1), wall_time_s=time.perf_counter() - t_wall)
 
     from .recorder import Recorder
 
@@ -199,8 +201,11 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
     ex.rows = 0
     try:
         if folder is not None:
+            folder.begin_rows(ex.recorded, ex.t0, ex.h, units)
+            # the running manifest is encoded once, here; flushes only update steps_done
+            # and wall_time_s in its text (the final manifest has everything)
             folder.write_manifest(_manifest(ex, pkg, "running", None, t_wall, 0.0, 0, pacer,
-                                            step_rejection=step_rejection))
+                                            step_rejection=step_rejection), live=True)
         stop.check(ex.t0)
         ex.instantiate()
         ex.initialize()
@@ -214,7 +219,7 @@ def _run(pkg, folder, stop, t_wall, *, stop_time, step, algorithm, ssv, params, 
             status = "complete"
         finally:
             t_loop = time.perf_counter() - t1
-            try:  # the streamed parts are on disk before the folder is finished
+            try:  # the streamed rows are on disk before the folder is finished
                 recorder.close()
             except Exception:  # noqa: BLE001 - a failing loop's own error is the run's error
                 if status == "complete":
