@@ -155,7 +155,6 @@ class ResultsFolder:
         self.run_id = uuid.uuid4().hex
         self._fd: int | None = None
         self._spill_fd: int | None = None
-        self._spill_head = b""
         self._spill_cols = 0
         self._live: tuple[str, list] | None = None
 
@@ -231,32 +230,35 @@ class ResultsFolder:
     # -- while running ---------------------------------------------------------------
     def begin_rows(self, names: Sequence[str], t0: float, h: float,
                    units: dict[str, str] | None = None) -> None:
-        """Prepare the spill of the rows to come (``names``: the recorded columns without
-        ``time``; row ``k`` is at ``t0 + k*h``). Nothing is written until :meth:`append_rows`."""
+        """Create the spill of the rows to come, header only (``names``: the recorded
+        columns without ``time``; row ``k`` is at ``t0 + k*h``). Called before the loop,
+        so a flush only appends."""
         head = json.dumps({"format": "mm_cosim.spill", "version": 1, "dtype": "<f8", "order": "rows",
                            "t0": float(t0), "h": float(h), "columns": list(names), "units": units or {},
                            "run_id": self.run_id}).encode()
         head += b" " * (-(len(head) + 16) % 8)  # the rows start 8-byte aligned
-        self._spill_head = SPILL_MAGIC + len(head).to_bytes(8, "little") + head
+        self._close_spill()
         self._spill_cols = len(names)
+        self._spill_fd = os.open(self.path / SPILL, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND, 0o644)
+        _write_all(self._spill_fd, memoryview(SPILL_MAGIC + len(head).to_bytes(8, "little") + head))
 
     def append_rows(self, blocks: Iterable[np.ndarray]) -> None:
-        """Append row blocks (C-contiguous float64, ``(k, len(names))``) to the spill.
+        """Append row blocks (C-contiguous float64, ``(k, len(names))``) to the spill of
+        :meth:`begin_rows`.
 
         Called from the recorder's writer thread: the Python work is a few calls per block;
         the copy into the page cache happens inside ``write(2)`` with the GIL released.
         The file is never rewritten, so a reader (or a killed writer) sees whole rows plus
         at most one partial row at the end, which :func:`read_spill` drops."""
-        if self._spill_fd is None:
-            self._spill_fd = os.open(self.path / SPILL, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_APPEND,
-                                     0o644)
-            _write_all(self._spill_fd, memoryview(self._spill_head))
+        fd = self._spill_fd
+        if fd is None:
+            raise RuntimeError("append_rows before begin_rows")
         for b in blocks:
             if b.dtype != np.float64 or b.ndim != 2 or b.shape[1] != self._spill_cols \
                     or not b.flags.c_contiguous:
                 raise ValueError(f"a spill block must be C-contiguous float64 (k, {self._spill_cols}), "
                                  f"got {b.dtype} {b.shape}")
-            _write_all(self._spill_fd, memoryview(b).cast("B"))
+            _write_all(fd, memoryview(b).cast("B"))
 
     def write_manifest(self, manifest: dict, *, live: bool = False) -> None:
         """Write ``manifest.json``. ``live``: also keep its text as the template that
