@@ -137,20 +137,35 @@ def s3_sample(tmp: Path):
     return names, read_units(out), {**r.manifest, "status": "running"}
 
 
-def flush_once(mode: str, rec, start: int, folder, units, manifest, probe: Probe, part: list):
-    """One flush in ``mode``; returns (probe worst s, writer CPU s, handover CPU s)."""
+class Writer(threading.Thread):
+    """A persistent writer thread fed through a queue, as the recorder's is."""
+
+    def __init__(self):
+        super().__init__(daemon=True, name="mm-cosim-results-writer")
+        import queue
+
+        self.q, self.done = queue.Queue(), queue.Queue()
+
+    def run(self) -> None:
+        while (fn := self.q.get()) is not None:
+            t0 = time.thread_time()
+            fn()
+            self.done.put(time.thread_time() - t0)
+
+
+def flush_once(mode: str, rec, start: int, folder, units, manifest, probe: Probe, part: list, writer: Writer):
+    """One flush in ``mode`` (``handoff``: the writer is woken and does nothing); returns
+    (probe worst s, writer CPU s, handover CPU s)."""
     from mm_cosim import results as R
 
     c0 = time.thread_time()
     if mode == "before":
         item = rec.columns(start)
-    else:
+    elif mode == "after":
         item = rec.pending(start)
     handover = time.thread_time() - c0
-    cpu = [0.0]
 
     def work():
-        t0 = time.thread_time()
         if mode == "before":
             d = folder.path / R.PARTS
             d.mkdir(exist_ok=True)
@@ -158,16 +173,14 @@ def flush_once(mode: str, rec, start: int, folder, units, manifest, probe: Probe
             R._write_parquet(d / f"part-{part[0]:06d}.parquet", R._table(item, units, folder.run_id))
             R.write_json(folder.path / R.MANIFEST, {**manifest, "steps_done": rec.rows - 1,
                                                     "run_id": folder.run_id, "pid": os.getpid()})
-        else:
+        elif mode == "after":
             folder.append_rows(item)
             folder.update_manifest(steps_done=rec.rows - 1, wall_time_s=1.0)
-        cpu[0] = time.thread_time() - t0
 
     probe.window()
-    w = threading.Thread(target=work, name="mm-cosim-results-writer")
-    w.start()
-    w.join()
-    return probe.window(), cpu[0], handover
+    writer.q.put(work)
+    cpu = writer.done.get()
+    return probe.window(), cpu, handover
 
 
 def gil_bench(a, tmp: Path) -> None:
@@ -179,6 +192,11 @@ def gil_bench(a, tmp: Path) -> None:
     rng = np.random.default_rng(0)
     rows = rng.standard_normal((n_rows, len(names)))
     sys.setswitchinterval(a.switch)
+    if a.gc_freeze:  # as the HIL session does at arm: a full collection is not the writer's
+        import gc
+
+        gc.collect()
+        gc.freeze()
     fifo_all = False
     if a.fifo:  # every thread of this process (they inherit it): no other process preempts a GIL holder
         try:
@@ -188,26 +206,32 @@ def gil_bench(a, tmp: Path) -> None:
             pass
     probe = Probe(_probe_lib(tmp))
     probe.start()
-    res = {"before": [], "after": [], "noise": []}
+    modes = ("before", "after", "handoff")
+    res = {m: [] for m in (*modes, "noise")}
     folders, recs, part = {}, {}, [0]
-    for mode in ("before", "after"):
+    for mode in modes:
         folders[mode] = ResultsFolder.open(tmp / mode)
         folders[mode].begin_rows(names, 0.0, 1.0 / a.rate, units)
         folders[mode].write_manifest(manifest, live=True)
         recs[mode] = Recorder(names, 0.0, 1.0 / a.rate)
+    writer = Writer()
+    writer.start()
     try:
         for i in range(a.flushes):
-            for mode in (("before", "after") if i % 2 == 0 else ("after", "before")):
+            for mode in (modes if i % 2 == 0 else modes[::-1]):
                 rec = recs[mode]
                 start = rec.rows
                 rec.extend(rows)
                 t0 = time.perf_counter()
-                res[mode].append(flush_once(mode, rec, start, folders[mode], units, manifest, probe, part))
+                res[mode].append(flush_once(mode, rec, start, folders[mode], units, manifest, probe, part,
+                                            writer))
                 dt = time.perf_counter() - t0
                 probe.window()
                 time.sleep(max(dt, 0.01))  # a window as long as the flush, nothing running
                 res["noise"].append((probe.window(), 0.0, 0.0))
     finally:
+        writer.q.put(None)
+        writer.join()
         probe.stop()
         for f in folders.values():
             f.close()
@@ -218,18 +242,20 @@ def gil_bench(a, tmp: Path) -> None:
     print(f"results writer, S3 columns ({len(names)} + time), {n_rows} rows per flush "
           f"({a.rate:g} Hz x {a.flush_s:g} s), {a.flushes} flushes per mode, switch interval "
           f"{a.switch * 1e3:g} ms, probe sleep 0.2 ms, probe SCHED_FIFO {'on' if probe.fifo else 'off (not root)'}, "
-          f"whole process SCHED_FIFO {'on' if fifo_all else 'off'}, "
+          f"whole process SCHED_FIFO {'on' if fifo_all else 'off'}, gc frozen {'yes' if a.gc_freeze else 'no'}, "
           f"probe measures {'GIL wait only (C wake-up stamp)' if probe.lib else 'wake-up lateness (no C compiler)'}")
-    print("| mode | probe GIL wait max | median | max w/o 1st flush | writer CPU/flush | handover CPU (loop thread) |")
-    print("|---|---|---|---|---|---|")
-    for mode in ("before", "after", "noise"):
-        r = np.array(res[mode])
-        if mode == "noise":
-            print(f"| no flush (noise) | {r[:, 0].max() * us:.0f} us | {np.median(r[:, 0]) * us:.0f} us | "
-                  f"{r[1:, 0].max() * us:.0f} us | - | - |")
-            continue
-        print(f"| {mode} | {r[:, 0].max() * us:.0f} us | {np.median(r[:, 0]) * us:.0f} us | "
-              f"{r[1:, 0].max() * us:.0f} us | {np.median(r[:, 1]) * us:.0f} us | {np.median(r[:, 2]) * us:.0f} us |")
+    print("| mode | probe GIL wait max | p90 | median | max w/o 1st flush | writer CPU/flush | "
+          "handover CPU (loop thread) |")
+    print("|---|---|---|---|---|---|---|")
+    label = {"before": "before (parquet part + JSON manifest)", "after": "after (spill rows + manifest text)",
+             "handoff": "writer woken, no work", "noise": "no flush (noise)"}
+    for mode in (*modes, "noise"):
+        r = np.array(res[mode]) * us
+        w = r[:, 0]
+        cpu = "-" if mode == "noise" else f"{np.median(r[:, 1]):.0f} us"
+        hand = "-" if mode == "noise" else f"{np.median(r[:, 2]):.0f} us"
+        print(f"| {label[mode]} | {w.max():.0f} us | {np.percentile(w, 90):.0f} us | {np.median(w):.0f} us | "
+              f"{w[1:].max():.0f} us | {cpu} | {hand} |")
     print("(GIL hold per flush: the probe's wait in a flush, next to the noise row)")
 
 
@@ -258,6 +284,8 @@ def main() -> None:
     ap.add_argument("--baseline", type=Path, help="--run-cpu: a checkout to compare with (before rows)")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--skip-gil", action="store_true")
+    ap.add_argument("--no-gc-freeze", dest="gc_freeze", action="store_false",
+                    help="leave the heap unfrozen (default: gc.freeze() first, as the HIL session does)")
     ap.add_argument("--no-fifo", dest="fifo", action="store_false",
                     help="keep the writer threads at normal priority (then another process preempting "
                          "a GIL holder shows as GIL wait)")

@@ -156,7 +156,7 @@ class ResultsFolder:
         self._fd: int | None = None
         self._spill_fd: int | None = None
         self._spill_cols = 0
-        self._live: tuple[str, list] | None = None
+        self._live: tuple[str, list, Path] | None = None
 
     @classmethod
     def open(cls, path: str | os.PathLike) -> "ResultsFolder":
@@ -253,12 +253,20 @@ class ResultsFolder:
         fd = self._spill_fd
         if fd is None:
             raise RuntimeError("append_rows before begin_rows")
+        bufs = []
         for b in blocks:
             if b.dtype != np.float64 or b.ndim != 2 or b.shape[1] != self._spill_cols \
                     or not b.flags.c_contiguous:
                 raise ValueError(f"a spill block must be C-contiguous float64 (k, {self._spill_cols}), "
                                  f"got {b.dtype} {b.shape}")
-            _write_all(fd, memoryview(b).cast("B"))
+            bufs.append(memoryview(b).cast("B"))
+        n = os.writev(fd, bufs) if bufs else 0  # one syscall for the flush
+        for mv in bufs:  # a short write (a signal, a full disk): the rest one by one
+            if n >= len(mv):
+                n -= len(mv)
+                continue
+            _write_all(fd, mv[n:])
+            n = 0
 
     def write_manifest(self, manifest: dict, *, live: bool = False) -> None:
         """Write ``manifest.json``. ``live``: also keep its text as the template that
@@ -271,27 +279,27 @@ class ResultsFolder:
         for key in ("steps_done", "wall_time_s"):
             data[key] = mark + key
         text = json.dumps(_jsonable(data), indent=1, sort_keys=False) + "\n"
-        self._live = (text, [(f'"{mark}{k}"', k) for k in ("steps_done", "wall_time_s")])
+        self._live = (text, [(f'"{mark}{k}"', k) for k in ("steps_done", "wall_time_s")],
+                      _tmp_name(self.path / MANIFEST))
         self.update_manifest(steps_done=manifest.get("steps_done", 0), wall_time_s=manifest.get("wall_time_s", 0.0))
 
     def update_manifest(self, **values) -> None:
         """Rewrite the live manifest with new ``steps_done`` / ``wall_time_s`` (str.replace
-        on the template of :meth:`write_manifest` ``live=True``; write and rename)."""
-        text, marks = self._live
+        on the template of :meth:`write_manifest` ``live=True``; written under a temporary
+        name fixed at that call, then renamed: few syscalls, no JSON encoding)."""
+        text, marks, tmp = self._live
         for mark, key in marks:
             text = text.replace(mark, json.dumps(values[key]))
-        path = self.path / MANIFEST
-        tmp = _tmp_name(path)
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
             try:
                 _write_all(fd, memoryview(text.encode()))
             finally:
                 os.close(fd)
-            os.replace(tmp, path)
-        finally:
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
+            os.replace(tmp, self.path / MANIFEST)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
     def _close_spill(self) -> None:
         if self._spill_fd is not None:

@@ -115,7 +115,7 @@ class Recorder:
         self._flushed = self.rows
         if self._writer is None:
             self._queue = queue.Queue()
-            self._writer = threading.Thread(target=self._write_parts, daemon=True,
+            self._writer = threading.Thread(target=self._write_rows, daemon=True,
                                             name="mm-cosim-results-writer")
             self._writer.start()
         self._queue.put((start, self.pending(start)))  # the loop goes on filling its own chunk
@@ -128,7 +128,7 @@ class Recorder:
             self._writer = None
         self._raise_sink_error()
 
-    def _write_parts(self) -> None:
+    def _write_rows(self) -> None:
         while (item := self._queue.get()) is not None:
             if self._sink_error is None:
                 try:
