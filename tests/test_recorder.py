@@ -73,6 +73,11 @@ def test_the_spill_holds_the_handed_rows_and_drops_a_partial_one(tmp_path):
         assert list(cols) == ["time", *names] and head["units"] == {"u.x": "m"}
         for n in want:  # bit-identical, the time column included
             np.testing.assert_array_equal(cols[n], want[n])
+        # a flush of more blocks than one writev takes (a fast native loop: IOV_MAX 1024)
+        more = rng.standard_normal((1500, 3))
+        f.append_rows([more[k:k + 1] for k in range(1500)])
+        cols, _ = read_spill(tmp_path / "o" / SPILL)
+        np.testing.assert_array_equal(cols["u.z"], np.concatenate([want["u.z"], more[:, 2]]))
         with open(tmp_path / "o" / SPILL, "ab") as g:  # a write cut by SIGKILL
             g.write(b"\0" * 12)
-        assert len(read_spill(tmp_path / "o" / SPILL)[0]["time"]) == 1000
+        assert len(read_spill(tmp_path / "o" / SPILL)[0]["time"]) == 2500

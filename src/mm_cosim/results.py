@@ -260,13 +260,15 @@ class ResultsFolder:
                 raise ValueError(f"a spill block must be C-contiguous float64 (k, {self._spill_cols}), "
                                  f"got {b.dtype} {b.shape}")
             bufs.append(memoryview(b).cast("B"))
-        n = os.writev(fd, bufs) if bufs else 0  # one syscall for the flush
-        for mv in bufs:  # a short write (a signal, a full disk): the rest one by one
-            if n >= len(mv):
-                n -= len(mv)
-                continue
-            _write_all(fd, mv[n:])
-            n = 0
+        for k in range(0, len(bufs), 512):  # one syscall per 512 blocks (IOV_MAX is 1024)
+            group = bufs[k:k + 512]
+            n = os.writev(fd, group)
+            for mv in group:  # a short write (a signal, a full disk): the rest one by one
+                if n >= len(mv):
+                    n -= len(mv)
+                    continue
+                _write_all(fd, mv[n:])
+                n = 0
 
     def write_manifest(self, manifest: dict, *, live: bool = False) -> None:
         """Write ``manifest.json``. ``live``: also keep its text as the template that
