@@ -133,6 +133,9 @@ def test_signal_ends_the_run_between_steps(tmp_path, cfmu, sig, code):
     try:
         seen = _wait_for(lambda: _flushed(out), what="a flush of the running run")
         assert seen["pid"] == p.pid
+        live = read_results(out)  # a live run: its spill read, the folder left alone
+        assert live.manifest["status"] == "running" and not (out / TIMESERIES).exists()
+        assert len(live.columns["time"]) >= seen["steps_done"] + 1
         p.send_signal(sig)
         _, err = p.communicate(timeout=60)
     finally:

@@ -247,7 +247,7 @@ class ResultsFolder:
         :meth:`begin_rows`.
 
         Called from the recorder's writer thread: the Python work is a few calls per block;
-        the copy into the page cache happens inside ``write(2)`` with the GIL released.
+        the copy into the page cache happens inside ``writev(2)`` with the GIL released.
         The file is never rewritten, so a reader (or a killed writer) sees whole rows plus
         at most one partial row at the end, which :func:`read_spill` drops."""
         fd = self._spill_fd

@@ -11,8 +11,8 @@ themselves, which are never written again, plus a copy of the chunk being filled
 (:meth:`~mm_cosim.results.ResultsFolder.append_rows`), so a killed process loses at
 most the last ``flush_s`` seconds.
 
-The sink runs on a writer thread, not in the stepping loop, and its work is a few
-``write(2)`` calls, which release the GIL: a paced or HIL loop must not wait for it (a
+The sink runs on a writer thread, not in the stepping loop, and its work is a
+``writev(2)`` call, which releases the GIL: a paced or HIL loop must not wait for it (a
 stalled HIL loop stops the master heartbeat and the drives trip, as they should; a
 parquet part built here held the GIL for 1-6 ms, see docs/hil.md). :meth:`close` waits
 for the writer; a sink error is raised by the next :meth:`flush` or by :meth:`close`.
@@ -121,7 +121,7 @@ class Recorder:
         self._queue.put((start, self.pending(start)))  # the loop goes on filling its own chunk
 
     def close(self) -> None:
-        """Wait until every handed-over part is written; raise the sink's error if any."""
+        """Wait until every handed-over row is written; raise the sink's error if any."""
         if self._writer is not None:
             self._queue.put(None)
             self._writer.join()
