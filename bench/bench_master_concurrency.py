@@ -1,7 +1,7 @@
 """Two simultaneous ``mm-cosim run`` into one --out, N times (default 20): at most one
 runs, the other is refused with exit 2 naming the owner's pid, and the folder always
 holds one run's consistent results (manifest status complete, parquet run_id equal to
-the manifest's, rows = n_steps + 1, no parts or temp files left).
+the manifest's, rows = n_steps + 1, no parts, spill or temp files left).
 
     python bench/bench_master_concurrency.py [--repeat 20]
 """
@@ -32,6 +32,7 @@ def race(ssp: Path, out: Path, env: dict) -> tuple[list[int], bool, list[str]]:
     meta = t.schema.metadata or {}
     ok = (m["status"] == "complete" and meta.get(b"mm_cosim.run_id", b"").decode() == m["run_id"]
           and t.num_rows == m["n_steps"] + 1 and not (out / "timeseries.parts").exists()
+          and not (out / "timeseries.spill").exists()
           and not list(out.glob(".*.tmp")))
     ok = ok and all("in use by another run (pid " in e for c, (_, e) in zip(codes, outs) if c == 2)
     return codes, ok, [e for _, e in outs]

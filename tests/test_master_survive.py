@@ -166,6 +166,17 @@ def test_sigkill_leaves_readable_rows_up_to_the_last_flush(tmp_path, cfmu):
         p.kill()
     assert p.returncode == -signal.SIGKILL
     assert (out / SPILL).is_file() and not (out / TIMESERIES).exists()
+    # the library's table reader and the report recover the killed folder on their own
+    import shutil
+
+    from mm_cosim.api import load_results
+    from mm_cosim.report.data import load_run
+
+    for reader in (lambda d: load_results(d, kind="arrow").num_rows, lambda d: len(load_run(d).columns["time"])):
+        copy = tmp_path / f"copy{len(list(tmp_path.glob('copy*')))}"
+        shutil.copytree(out, copy)
+        assert reader(copy) >= seen["steps_done"] + 1
+        assert (copy / TIMESERIES).is_file() and not (copy / SPILL).exists()
     # the CLI reads the killed run's rows (plot goes through read_results, which recovers it)
     png = tmp_path / "killed.png"
     r = subprocess.run([*CLI, "plot", str(out), "-o", str(png), "--var", "a0.y"], env=_env(tmp_path),
@@ -182,8 +193,6 @@ def test_sigkill_leaves_readable_rows_up_to_the_last_flush(tmp_path, cfmu):
     on_disk = _manifest(out)
     assert on_disk["status"] == "incomplete" and on_disk["steps_done"] == rows - 1
     assert on_disk["pid"] == p.pid and on_disk["recovered_from"] == SPILL
-    from mm_cosim.api import load_results
-
     tab = load_results(out, kind="arrow")
     assert tab.num_rows == rows and tab.schema.metadata[b"mm_cosim.run_id"].decode() == on_disk["run_id"]
     np.testing.assert_array_equal(tab.column("a1.y").to_numpy(), back.columns["a1.y"])

@@ -38,10 +38,11 @@ def load_results(path: str | os.PathLike, *, kind: str = "pandas", variables: It
     """
     import pyarrow.parquet as pq
 
-    from .results import MANIFEST, METRICS, TIMESERIES
+    from .results import MANIFEST, METRICS, TIMESERIES, recover_results
 
     p = Path(path)
     f = p / TIMESERIES
+    recover_results(p)  # a killed run's spill becomes its timeseries.parquet (no-op otherwise)
     if not f.is_file():
         raise ConfigError(f"not a results folder (no {TIMESERIES})", source=str(p))
     if kind not in ("pandas", "arrow"):

@@ -117,8 +117,12 @@ def _guess_tracking(columns: dict) -> tuple[str, str] | None:
 
 def load_run(path: str | Path, label: str | None = None) -> RunData:
     """Read one run folder. Raises :class:`ConfigError` naming the folder when it is not one."""
+    from ..results import recover_results
+
     p = Path(path)
     ts = p / "timeseries.parquet"
+    if p.is_dir():
+        recover_results(p)  # a killed run's spill becomes its timeseries.parquet (no-op otherwise)
     if not p.is_dir() or not (ts.is_file() or (p / "manifest.json").is_file()):
         raise ConfigError("not a run folder (no timeseries.parquet / manifest.json)", source=str(p))
     manifest = _read_json(p / "manifest.json")
