@@ -35,7 +35,7 @@ def host(tmp_path_factory):
 def test_registry_lists_every_block_and_the_test_doubles_apart():
     user, every = registry(include_tests=False), registry()
     assert {"faulty", "ring_block", "wide_block", "first_order"} == set(every) - set(user)
-    assert len(every) == 29 and all(e.description for e in every.values())
+    assert len(every) == 30 and all(e.description for e in every.values())
 
 
 @pytest.mark.timeout(900)
