@@ -5,9 +5,14 @@
     python bench/bench_hil.py --pin 1         # pin the process to CPU 1
     python bench/bench_hil.py --s3 --duration 60   # S3 eight over the uds link (issue 15)
     python bench/bench_hil.py --s3 --duration 60 --rt-priority 0 --rt-priority 20   # and under SCHED_FIFO
+    python bench/bench_hil.py --s3 --duration 60 --rates 250,500 --floor   # and the platform's floor
     python bench/bench_hil.py --storm 30      # signal storm: 30 runs, SIGINT/SIGTERM
     python bench/bench_hil.py --s3 --duration 60 --baseline /tmp/base   # before/after rows, one run
         (/tmp/base: another checkout, e.g. ``git archive main | tar -x -C /tmp/base``)
+
+``--floor`` (with ``--s3``) first runs, per rate and priority, the platform's floor: the
+master's ``Pacer`` alone in a fresh process (no bus, no FMUs, no work), the same duration,
+and counts its wake-ups later than one period: misses no HIL loop on this machine can avoid.
 
 ``--s3`` prints per row: misses, lateness, bus round trip, the master's and the emulator's
 CPU per cycle (process CPU of every thread per step, start-up excluded: a 60 s run minus a
@@ -482,6 +487,36 @@ def _us(v) -> str:
     return "-" if v is None else f"{v * 1e6:.0f} us"
 
 
+def floor_one(rate: float, duration: float, rt_priority: int) -> dict:
+    """The platform floor in this process: the Pacer alone at ``rate`` for ``duration`` s."""
+    from mm_cosim.cosim.pacing import set_realtime_priority
+
+    set_realtime_priority(rt_priority)
+    period = 1.0 / rate
+    late = pacing_only(period, int(duration * rate), spin=None)
+    return {"steps": int(late.size), "misses": int((late > period).sum()), "late_p50": float(np.percentile(late, 50)),
+            "late_p99": float(np.percentile(late, 99)), "late_max": float(late.max())}
+
+
+def platform_floor(rates, duration: float, rt_priorities) -> None:
+    """Print the floor rows (:func:`floor_one` in a subprocess per rate and priority)."""
+    import json
+    import subprocess
+
+    print("# platform floor: the Pacer alone in a fresh process (no bus, no FMUs, no work), "
+          "wake-ups later than one period")
+    for prio in rt_priorities:
+        for rate in rates:
+            if rate.startswith("proto"):
+                continue
+            r = json.loads(subprocess.run(
+                [sys.executable, __file__, "--floor-one", rate, "--duration", str(duration),
+                 "--rt-priority", str(prio)], capture_output=True, text=True, check=True).stdout)
+            print(f"floor {float(rate):.0f} Hz, SCHED_FIFO {prio or 'off'}: {r['misses']} of {r['steps']} wake-ups "
+                  f"later than one period; lateness p50 {_us(r['late_p50'])}, p99 {_us(r['late_p99'])}, "
+                  f"max {_us(r['late_max'])}; load {os.getloadavg()[0]:.1f}", flush=True)
+
+
 def one_variant(rate: str, duration: float, plant: str, rt_priority: int) -> dict:
     """One row of the S3 table, in this process (the code under test is on ``sys.path``)."""
     import tempfile
@@ -570,8 +605,16 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", type=Path, metavar="CHECKOUT",
                     help="--s3: also run every row with the code of another checkout (e.g. `git "
                          "archive main | tar -x -C /tmp/base`), back to back: before/after in one run")
+    ap.add_argument("--floor", action="store_true",
+                    help="--s3: first the platform floor per rate (the Pacer alone, no work, same duration)")
+    ap.add_argument("--floor-one", metavar="RATE", help=argparse.SUPPRESS)  # one floor row as JSON
     ap.add_argument("--one", metavar="RATE", help=argparse.SUPPRESS)  # one row as JSON (--baseline)
     a = ap.parse_args(argv)
+    if a.floor_one:
+        import json
+
+        print(json.dumps(floor_one(float(a.floor_one), a.duration, (a.rt_priority or [0])[0])))
+        return 0
     if a.one:
         import json
 
@@ -579,6 +622,8 @@ def main(argv=None) -> int:
         return 0
     if a.storm:
         return signal_storm(a.storm)
+    if a.s3 and a.floor:
+        platform_floor(a.rates.split(","), a.duration, tuple(a.rt_priority or (0,)))
     if a.s3:
         return s3_bench(a.duration, a.plant, tuple(a.rt_priority or (0,)), tuple(a.rates.split(",")),
                         baseline=a.baseline)
