@@ -167,3 +167,71 @@ def test_a_free_wheeling_failed_drive_rolls_with_the_platform_and_the_reduced_in
     m = case_metrics(r, c)
     assert m["rms_x"] <= 0.002 and m["rms_y"] <= 0.002, m
     assert abs(r["plant.wheel_speed"][-1, 0]) > 1.0  # the failed wheel rolls, it is not held
+
+
+# The S5 claims below need all 24 two-fault cases (tools/fid_s5_hifi.py, docs/results_s5.md: set-point 7/24
+# within 7 %, circle 3/24 below 5 cm on this plant); the suite checks one case of each that the kinematic
+# plant passes, so the failure stays visible with its numbers.
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (hifi plant, h = 10 ms, configuration 3, rear wheels a3+a4 failed, set-point (0,0) -> (10,10) m, "
+    "50 s): 91.3 % of the distance left at the end (kinematic plant 0.09 %); over all 24 cases 7/24 within 7 % "
+    "(the claim needs most): two held wheels sliding on dry friction at mu N brake the platform"))
+def test_two_fault_set_point_within_7_percent_on_the_hifi_plant():
+    m = run_case("twofault_setpoint_c3_a34", plant="hifi")["metrics"]
+    assert m["goal_tolerance_pct"] <= 7.0, m
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (hifi plant, h = 10 ms, configuration 3, rear wheels a3+a4 failed, circle): RMS 1.21/1.13 m, "
+    "final error 1.05 m (kinematic plant: a few cm); over all 24 cases 3/24 below 5 cm, max 1.84 m"))
+def test_two_fault_circle_a_few_cm_on_the_hifi_plant():
+    m = run_case("twofault_circle_c3_a34", plant="hifi")["metrics"]
+    assert float(np.hypot(m["rms_x"], m["rms_y"])) <= 0.05, m
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (hifi plant, FL dead from 20 s, health from the detector): every wheel declared failed at 0.22 s, "
+    "in the start transient (the wheels lag their first command by up to 3.9 rad/s, threshold 0.5 rad/s for "
+    "0.1 s; Kp_drive = 0.2 N.m.s/rad accelerates the platform through the contacts); RMS 0.71/1.22 m"))
+def test_detector_finds_the_dead_wheel_on_the_hifi_plant():
+    r = run_case("onefault_wpi_a1", plant="hifi", **{"ctrl.health_source": "detector"})
+    t, mode = r["time"], r["ctrl.mode"][:, 0]
+    assert np.all(mode[t < 20.0] == 0), f"detector switched at {t[np.argmax(mode > 0)]:.2f} s"
+    t_det = t[np.argmax(mode > 0)]
+    assert 20.0 < t_det <= 20.0 + 0.1 + 0.06 and r["metrics"]["rms_x"] <= 0.02 and r["metrics"]["rms_y"] <= 0.02
+
+
+def test_wpi_moves_the_load_without_a_jump_on_the_hifi_plant():
+    """As tests/test_ftc.py on the kinematic plant, actuator 1: the live-wheel rate at the fault stays
+    at a rim acceleration <= 2.5 m/s² and at most a tenth of an unfiltered health switch's (tau_h = 0).
+    Measured here: 4.9-7.2 rad/s² for actuators 1-4 (rim <= 0.36 m/s²), the unfiltered switch 316 rad/s²."""
+    from plant_models.ftc_platform import ROBOT
+
+    m = run_case("onefault_wpi_a1", plant="hifi", stop_time=22.0)["metrics"]
+    switched = run_case("onefault_wpi_a1", plant="hifi", stop_time=22.0, **{"ctrl.tau_h": 0.0})["metrics"]
+    assert m["peak_rate_at_fault"] * ROBOT.wheels.radius <= 2.5, m
+    assert m["peak_rate_at_fault"] <= 0.1 * switched["peak_rate_at_fault"], (m, switched)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (hifi plant, h = 10 ms, configuration 3): the reduced-B inverse's peak live-wheel rate at the fault "
+    "2.8/2.3/3.1/7.4 rad/s^2 for actuators 1-4, 0.45-1.03x the WPI's: no abrupt jump with the plain inverse either"))
+def test_pi_gives_an_abrupt_jump_in_wheel_speeds_on_the_hifi_plant():
+    pi = run_case("onefault_pi_a1", plant="hifi", stop_time=22.0)["metrics"]
+    wpi = run_case("onefault_wpi_a1", plant="hifi", stop_time=22.0)["metrics"]
+    assert pi["peak_rate_at_fault"] >= 2.0 * wpi["peak_rate_at_fault"], (pi, wpi)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+    "measured (hifi plant, configuration 3, diagonal failure FL+RR, circle, h = 0.02 s): radius drift over the "
+    "second half +0.0038 m for ly/lx = 0.8 and +0.0118 m for 1.2 (RMS 0.030 and 0.023 m): no spiral in below 1"))
+def test_fig_5_19_aspect_ratio_spirals_in_below_one_out_above_on_the_hifi_plant():
+    from plant_models.ftc_platform import ROBOT
+
+    lx = ROBOT.wheels.lx
+    drift = {}
+    for ar in (0.8, 1.2):
+        ly = lx * ar
+        drift[ar] = run_case("twofault_circle_c3_a14", plant="hifi", h=0.02,
+                             **{"ctrl.ly": ly, "plant.ly": ly})["metrics"]["radius_drift"]
+    assert drift[0.8] < -0.01 and drift[1.2] > 0.01, drift
