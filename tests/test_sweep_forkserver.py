@@ -7,36 +7,25 @@ import json
 import os
 import sys
 import tempfile
-import textwrap
 import threading
 from pathlib import Path
 
 import pytest
 
+from demo_specs import DEMO, sweep_spec, tune_spec, write
 from mm_cosim.sweep import load_spec, read_table, run_sweep
 from mm_cosim.sweep.engine import _UNZIPPED, make_tasks
 from mm_cosim.sweep.executors import PoolExecutor
 from mm_cosim.sweep.runner import fmu_units, run_one
 
-ROOT = Path(__file__).resolve().parents[1]
-DEMO = ROOT / "ssp" / "demo_pid"
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc (Linux)")
 
 
 def _spec(tmp_path: Path, n: int = 3):
-    p = tmp_path / "s.toml"
-    p.write_text(textwrap.dedent(f"""
-        [sweep]
-        ssp = "{DEMO}"
-        ssv = "gains"
-        stop_time = 0.3
-        step = 0.01
-        sampling = "grid"
-        [parameters."pid.kp"]
-        values = {[20.0 + 10 * i for i in range(n)]}
-    """), encoding="utf-8")
-    return load_spec(p)
+    kp = [20.0 + 10 * i for i in range(n)]
+    return load_spec(write(tmp_path / "s.toml", sweep_spec(
+        f'sampling = "grid"\n[parameters."pid.kp"]\nvalues = {kp}', stop_time=0.3)))
 
 
 def worker_facts(_: object = None) -> dict:
@@ -113,21 +102,7 @@ def test_the_parent_extracts_each_fmu_once_for_all_workers(tmp_path):
 def test_tune_workers_use_the_fmus_the_parent_extracted(tmp_path):
     from mm_cosim.sweep.tune import load_tune_spec, run_tune
 
-    spec_file = tmp_path / "tune.toml"
-    spec_file.write_text(textwrap.dedent(f"""
-        [tune]
-        ssp = "{DEMO}"
-        ssv = "gains"
-        stop_time = 0.3
-        step = 0.01
-        metric = "itae"
-        maxiter = 1
-        popsize = 2
-        seed = 1
-        [gains."pid.kp"]
-        bounds = [5.0, 200.0]
-        start = 10.0
-    """), encoding="utf-8")
+    spec_file = write(tmp_path / "tune.toml", tune_spec(stop_time=0.3, maxiter=1, popsize=2, seed=1))
     res = run_tune(load_tune_spec(spec_file), tmp_path / "out", workers=2)
     mans = [json.loads(m.read_text()) for m in sorted((tmp_path / "out" / "evals").glob("*/manifest.json"))]
     assert len(mans) == res["runs"] >= 3

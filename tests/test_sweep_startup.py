@@ -16,13 +16,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from demo_specs import DEMO, sweep_spec, write
 from mm_cosim.results import float64_array
 from mm_cosim.sweep import load_spec, read_table, run_sweep
 from mm_cosim.sweep.runner import fmu_units
 from mm_cosim.sweep.table import _column, write_table
 
-ROOT = Path(__file__).resolve().parents[1]
-DEMO = ROOT / "ssp" / "demo_pid"
 
 
 def _parquet(arrays: dict) -> bytes:
@@ -77,17 +76,8 @@ def test_writing_results_and_table_does_not_import_pandas(tmp_path):
 
 
 def test_parent_hands_fmu_files_to_pool_workers(tmp_path):
-    spec_file = tmp_path / "s.toml"
-    spec_file.write_text(textwrap.dedent(f"""
-        [sweep]
-        ssp = "{DEMO}"
-        ssv = "gains"
-        stop_time = 0.3
-        step = 0.01
-        sampling = "grid"
-        [parameters."pid.kp"]
-        values = [20.0, 80.0, 40.0]
-    """), encoding="utf-8")
+    spec_file = write(tmp_path / "s.toml", sweep_spec(
+        'sampling = "grid"\n[parameters."pid.kp"]\nvalues = [20.0, 80.0, 40.0]', stop_time=0.3))
     spec = load_spec(spec_file)
     fmus = fmu_units(str(DEMO), 0.3, 0.01)
     assert fmus and all(Path(f).is_file() for f in fmus.values())
