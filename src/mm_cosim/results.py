@@ -166,13 +166,20 @@ class ResultsFolder:
 
     def _lock(self) -> bool:
         """Take the lock of an existing folder without waiting (recovery); False if taken."""
+        fd = os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        if self._take_lock(fd):
+            return True
+        os.close(fd)
+        return False
+
+    def _take_lock(self, fd: int) -> bool:
+        """``flock`` the open lock file ``fd`` without waiting and write this pid in it
+        (the folder's owner from then on); False when another process holds it."""
         import fcntl
 
-        fd = os.open(self.path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            os.close(fd)
             return False
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
@@ -180,8 +187,6 @@ class ResultsFolder:
         return True
 
     def _open(self) -> None:
-        import fcntl
-
         import pyarrow.parquet  # noqa: F401 - imported now, not by the first part written mid-run
 
         out = self.path
@@ -200,9 +205,7 @@ class ResultsFolder:
         except OSError as e:
             raise ConfigError(f"results folder is not writable: {e.strerror}", source=str(out),
                               element="--out") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        if not self._take_lock(fd):
             other = ""
             for _ in range(50):  # the owner writes its pid right after taking the lock
                 other = os.pread(fd, 64, 0).decode(errors="replace").strip()
@@ -214,10 +217,7 @@ class ResultsFolder:
             os.close(fd)
             raise ConfigError(f"results folder is in use by another run (pid {other or 'unknown'}); "
                               f"wait for it or choose another --out", source=str(out),
-                              element="--out") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        self._fd = fd
+                              element="--out")
         # what an earlier run left here would mix with this one's results
         import shutil
 
