@@ -73,6 +73,28 @@ def test_user_robot_by_path_and_extends(tmp_path):
     assert r2.wheels.inertia_spin == pytest.approx(0.5 * 0.4 * 0.1265 ** 2)  # derived from R
 
 
+def test_loaded_files_are_parsed_once_but_edits_show(tmp_path):
+    """A process parses each robot file once (sweep workers load their robots every run),
+    yet a file rewritten at once with the same size gives the new values, and changing
+    what one load returned does not change the next."""
+    from mm_cosim.robots import description as D
+
+    p = tmp_path / "mine.toml"
+    p.write_text('extends = "jr2"\nname = "mine"\n[base]\nmass = 100.0\n')
+    a, b = load_robot(p), load_robot(p)
+    assert repr(a) == repr(b) and a.base.inertial.mass == 100.0
+    assert p.read_bytes() in D._TOML_CACHE                       # parsed once, kept by content
+    p.write_text('extends = "jr2"\nname = "mine"\n[base]\nmass = 200.0\n')  # same size, same instant
+    assert load_robot(p).base.inertial.mass == 200.0
+    doc = D._read_toml(p)
+    doc["base"]["mass"] = -1.0
+    assert D._read_toml(p)["base"]["mass"] == 200.0
+    p.write_bytes(b'name = "\xff"\n')
+    with pytest.raises(ConfigError, match="not valid TOML") as e:
+        load_robot(p)
+    assert e.value.source == str(p)
+
+
 @pytest.mark.parametrize("text, element, words", [
     ('extends = "jr2"\n[wheels]\nlx = "wide"\n', "wheels.lx", "expected a number"),
     ('extends = "jr2"\n[wheels]\nlx = -0.1\n', "wheels.lx", "> 0"),

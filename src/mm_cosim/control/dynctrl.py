@@ -41,9 +41,10 @@ class NominalModelLike(Protocol):
     def Jdot(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray: ...
 
 
-def nominal_model(robot: str, param_error: float) -> NominalModelLike:
-    """The controllers' nominal model: ``mm_cosim.dynamics.NominalModel`` with every
-    inertial parameter scaled by ``1 + param_error``."""
+def nominal_model(robot, param_error: float) -> NominalModelLike:
+    """The controllers' nominal model: ``mm_cosim.dynamics.NominalModel`` of ``robot`` (a
+    name, a TOML path or a loaded ``RobotDescription``) with every inertial parameter
+    scaled by ``1 + param_error``."""
     try:
         from ..dynamics import NominalModel
     except ImportError as e:  # pragma: no cover - depends on the robots part
@@ -419,7 +420,7 @@ class DynamicControllerBlock(Block):
             n = 0 if desc.arm is None else desc.arm.n
             raise ConfigError(f"robot '{self.p['robot']}' has {n} arm joints; this controller is for "
                               f"{N_ARM} (JR2-3R-like robots)", element="robot")
-        model = nominal_model(self.p["robot"], self.p["param_error"])
+        model = nominal_model(desc, self.p["param_error"])  # the description just loaded
         self._efforts = np.array([j.effort for j in desc.arm.joints], dtype=float)
         try:
             self.alloc = MecanumAllocation(desc.wheels.allocation_matrix(), self.p["tau_wheel_max"],

@@ -193,12 +193,29 @@ def _resolve(name_or_path: str | Path) -> Path:
     return cand
 
 
+#: parsed TOML documents of this process, by file content. A sweep worker's every run loads
+#: its robots again (the controller, its nominal model, the plant): reading a file is a few
+#: µs, parsing it ~4 ms. Keyed by the bytes, not the file's mtime: a file rewritten within
+#: the file system's timestamp granularity is still parsed afresh.
+_TOML_CACHE: dict[bytes, dict] = {}
+
+
 def _read_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"not valid TOML: {e}", source=str(path)) from None
+    """The TOML document of ``path``: a fresh copy the caller may change."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    doc = _TOML_CACHE.get(raw)
+    if doc is None:
+        try:
+            doc = tomllib.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"not valid TOML: not UTF-8 ({e})", source=str(path)) from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"not valid TOML: {e}", source=str(path)) from None
+        if len(_TOML_CACHE) >= 64:  # robot files are few; a bound all the same
+            _TOML_CACHE.clear()
+        _TOML_CACHE[raw] = doc
+    return copy.deepcopy(doc)
 
 
 def _merge(base: dict, over: Mapping) -> dict:
