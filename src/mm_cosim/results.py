@@ -113,11 +113,16 @@ def _table(columns: dict[str, np.ndarray], units: dict[str, str] | None, run_id:
 
 
 def _write_parquet(path: Path, table) -> None:
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
+    # dictionary encoding only where values repeat (text, integers, flags): a float signal
+    # rarely does, and trying it took half of a 3000 x 77 time series' write (17 -> 9 ms,
+    # the file 14 % smaller); the values are the same either way
+    dict_cols = [f.name for f in table.schema if not pa.types.is_floating(f.type)]
     tmp = _tmp_name(path)
     try:
-        pq.write_table(table, tmp)
+        pq.write_table(table, tmp, use_dictionary=dict_cols)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
