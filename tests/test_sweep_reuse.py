@@ -167,3 +167,41 @@ def test_an_fmu_that_cannot_reset_gets_a_fresh_instance(tmp_path, monkeypatch):
         assert ta.to_pylist() == tc.to_pylist()
     finally:
         runner.release()
+
+
+def test_a_worker_that_outlives_a_sweep_sees_the_next_sweeps_system(tmp_path):
+    """A worker of a running Dask cluster keeps its instances across sweeps: a later sweep
+    whose SSD names another FMU file for a component runs that file (the others are reused),
+    while runs of one sweep resolve the system once. In this process, as a worker would."""
+    import shutil
+
+    from mm_cosim.sweep import runner
+
+    sys_dir = tmp_path / "sys"
+    shutil.copytree(DEMO, sys_dir)
+
+    def task(i: int, sweep: str) -> dict:
+        return {**_task(tmp_path / sweep, i, 20.0), "ssp": str(sys_dir), "sweep_id": sweep}
+
+    def unit_fmu(sweep: str, i: int, name: str) -> str:
+        man = json.loads((tmp_path / sweep / f"r{i}" / "manifest.json").read_text(encoding="utf-8"))
+        return man["units"][name]["fmu"]
+
+    runner.release()
+    try:
+        assert runner.run_one(task(0, "s1"))["status"] == "complete"
+        built = Path(unit_fmu("s1", 0, "pid"))
+        copy = sys_dir / "resources" / "pid_copy.fmu"
+        copy.parent.mkdir(exist_ok=True)
+        shutil.copy2(built, copy)
+        ssd = sys_dir / "SystemStructure.ssd"
+        ssd.write_text(ssd.read_text(encoding="utf-8").replace("resources/pid_controller.fmu",
+                                                               "resources/pid_copy.fmu"), encoding="utf-8")
+        assert runner.run_one(task(1, "s1"))["status"] == "complete"  # same sweep: resolved once
+        assert unit_fmu("s1", 1, "pid") == str(built)
+        b = runner.run_one(task(2, "s2"))  # the next sweep: the SSD's new file
+        assert b["status"] == "complete"
+        assert Path(unit_fmu("s2", 2, "pid")).resolve() == copy.resolve()
+        assert _reused(tmp_path / "s2", "r2") == {"ref": 2, "pid": 0, "plant": 2}
+    finally:
+        runner.release()

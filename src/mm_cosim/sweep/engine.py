@@ -54,6 +54,11 @@ def default_out(spec: SweepSpec) -> Path:
 
 
 def make_tasks(spec: SweepSpec, out_dir: Path, runner: str | None = None, reuse: bool = True) -> list[dict]:
+    """One task per point of ``spec``, all with one new ``sweep_id`` (workers that outlive a
+    sweep resolve the system's FMU files again for the next one)."""
+    import uuid
+
+    sweep_id = uuid.uuid4().hex
     tasks = []
     for i, pt in enumerate(spec.points()):
         rid = f"run_{i:04d}"
@@ -62,7 +67,7 @@ def make_tasks(spec: SweepSpec, out_dir: Path, runner: str | None = None, reuse:
                       "ssp": str(spec.ssp), "ssv": spec.ssv, "stop_time": spec.stop_time,
                       "step": spec.step, "algorithm": spec.algorithm, "rel_dir": rel,
                       "out_dir": str((out_dir / rel).resolve()), "runner": runner,
-                      "keep_timeseries": spec.keep_timeseries, "reuse": reuse})
+                      "keep_timeseries": spec.keep_timeseries, "reuse": reuse, "sweep_id": sweep_id})
     return tasks
 
 

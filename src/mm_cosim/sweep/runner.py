@@ -146,8 +146,11 @@ class ReusedFMU(Participant):
 
 # this worker's kept instances: (ssp path, component path) -> ReusedFMU
 _KEPT: dict[tuple[str, str], ReusedFMU] = {}
-# ssp path -> component paths of its FMU units, with (file, size, mtime) of each FMU
-_SYSTEMS: dict[str, dict[str, tuple[str, int, int]]] = {}
+# ssp path -> (the sweep that resolved it, component paths of its FMU units with (file, size,
+# mtime) of each FMU). Resolved again at each new sweep: a worker of a running Dask cluster
+# outlives sweeps, between which the system may name other FMU files (an edited SSD, a block
+# rebuilt under a new build key)
+_SYSTEMS: dict[str, tuple[str | None, dict[str, tuple[str, int, int]]]] = {}
 
 
 def _fmu_key(path: Path) -> tuple[str, int, int]:
@@ -213,19 +216,23 @@ def _free_at_exit() -> None:
 
 
 def kept_units(ssp: str, stop_time=None, step=None, fmus: dict[str, str] | None = None,
-               unzip: dict[str, list] | None = None) -> dict[str, ReusedFMU]:
+               unzip: dict[str, list] | None = None, sweep: str | None = None) -> dict[str, ReusedFMU]:
     """The :class:`ReusedFMU` of every FMU component of ``ssp`` in this worker, made on the
     first call (``fmus`` as from :func:`fmu_units`, found with it when not given; ``unzip``:
     folders the parent extracted them into, see :func:`mm_cosim.sweep.engine.shared_unzip`,
-    else each instance extracts its own copy). An FMU file that changed since gets a fresh
-    instance."""
+    else each instance extracts its own copy). The components' FMU files are found once per
+    ``sweep`` (its id, ``task["sweep_id"]``; ~10 ms in a warm worker), so a worker that
+    outlives a sweep sees the next one's system; an FMU file that changed since, or that a
+    component no longer uses, gets a fresh instance."""
     _free_at_exit()
     key = str(Path(ssp).resolve())
-    comps = _SYSTEMS.get(key)
-    if comps is None:
+    got = _SYSTEMS.get(key)
+    if got is None or (sweep is not None and got[0] != sweep):
         found = fmus if fmus is not None else fmu_units(ssp, stop_time, step)
-        comps = {name: _fmu_key(Path(f)) for name, f in found.items()}
-        _SYSTEMS[key] = comps
+        got = _SYSTEMS[key] = (sweep, {name: _fmu_key(Path(f)) for name, f in found.items()})
+        for k in [k for k in _KEPT if k[0] == key and k[1] not in got[1]]:  # components gone
+            _KEPT.pop(k).close()
+    comps = got[1]
     out = {}
     for name, fk in comps.items():
         kept = _KEPT.get((key, name))
@@ -359,7 +366,8 @@ def run_one(task: dict) -> dict:
         if task.get("algorithm") and task["algorithm"] != "jacobi":
             kw["algorithm"] = task["algorithm"]
         if task.get("reuse", True) and (task.get("runner") or DEFAULT_RUNNER) == DEFAULT_RUNNER:
-            units = kept_units(task["ssp"], task["stop_time"], task["step"], task.get("fmus"), task.get("unzip"))
+            units = kept_units(task["ssp"], task["stop_time"], task["step"], task.get("fmus"), task.get("unzip"),
+                               task.get("sweep_id"))
             kw["replace"] = units
         try:
             res = runner(task["ssp"], **kw)

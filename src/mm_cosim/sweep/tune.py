@@ -39,6 +39,7 @@ import math
 import sys
 import time
 import tomllib
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -168,6 +169,7 @@ class Objective:
         self.runner = runner
         self.fmus: dict | None = None  # the parent's FMU files and extracted folders (local workers)
         self.unzip: dict | None = None
+        self.sweep_id = uuid.uuid4().hex  # one tuning: workers resolve its system's FMU files once
 
     def task(self, x) -> dict:
         gains = {n: float(v) for n, v in zip(self.names, np.asarray(x, dtype=float))}
@@ -176,7 +178,7 @@ class Objective:
         task = {"index": 0, "run_id": f"e_{h}", "point": gains, "params": {**self.fixed, **gains},
                 "ssp": self.ssp, "ssv": self.ssv, "stop_time": self.stop_time, "step": self.step,
                 "algorithm": self.algorithm, "rel_dir": rel, "out_dir": str(Path(self.out_dir) / rel),
-                "runner": self.runner, "keep_timeseries": False}
+                "runner": self.runner, "keep_timeseries": False, "sweep_id": self.sweep_id}
         if self.fmus and not self.runner:
             task["fmus"] = self.fmus
             if self.unzip:
