@@ -38,12 +38,22 @@ less the Dask workers' registration latency.
 ``--runs N`` with N > 16 runs a ceil(sqrt(N))^2 grid over the same ranges (e.g. ``--runs 100``,
 a user's robustness sweep: an extra figure; the default workload stays 16 runs).
 
+``--running-cluster`` adds two cases: a Dask cluster of 2 workers started before the clock
+(``dask scheduler`` + ``dask worker --nworkers 2 --nthreads 1 --preload
+mm_cosim.sweep.preload``, see :class:`RunningCluster`), timing what ``mm-cosim sweep
+--scheduler ADDRESS`` costs a user whose cluster already runs: importing ``distributed``,
+connecting, the sweep and closing the client. In the first, the sweep is the cluster's
+first (each worker's first run loads the system and extracts its FMUs); in the second
+("warm"), a 4-run sweep of the same system ran before, from another process, so the
+workers hold the FMU instances already, as for a user's later sweeps.
+
 ``--compare-spawn`` runs the three cases also with spawned workers (the start method
 before the fork server), interleaved, for a before/after in the same session. The tables
 of all sweeps are compared (wall times aside); the largest relative metric difference is
 printed when they differ. ``--repeat N`` runs the cases N times (interleaved), medians.
 
     python bench/bench_sweep.py [--stop-time 3] [--runs 16] [--repeat 1] [--barrier] [--no-reuse] [--compare-spawn]
+                                [--running-cluster]
     python bench/bench_sweep.py --runs 100      # extra figure: a 100-run sweep
 """
 from __future__ import annotations
@@ -70,6 +80,84 @@ def cpu_children() -> float:
 
 def load() -> str:
     return f"load {os.getloadavg()[0]:.1f}"
+
+
+def tree_cpu(pid: int) -> float:
+    """CPU time (user + system, s) of process ``pid`` and all its descendants now (Linux
+    ``/proc``): the running cluster's processes are not this process's reaped children."""
+    kids: dict[int, list[int]] = {}
+    cpu: dict[int, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            f = open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        kids.setdefault(int(f[1]), []).append(int(d))
+        cpu[int(d)] = (int(f[11]) + int(f[12])) / tick
+    total, todo = 0.0, [pid]
+    while todo:
+        q = todo.pop()
+        total += cpu.get(q, 0.0)
+        todo += kids.get(q, [])
+    return total
+
+
+class RunningCluster:
+    """A Dask cluster started before the clock, as a user with a cluster of their own runs
+    it (docs/sweeps.md): ``dask scheduler`` and ``dask worker --nworkers N --nthreads 1
+    --preload mm_cosim.sweep.preload`` on 127.0.0.1, in their own processes, with the
+    settings of our LocalCluster (:data:`~mm_cosim.sweep.executors.LOCAL_DASK_CONFIG`, as
+    ``DASK_*`` variables) and one BLAS thread. This process does not import ``distributed``
+    for it: a helper process waits until the N workers are registered."""
+
+    def __init__(self, n: int, folder: Path):
+        from mm_cosim.sweep.executors import LOCAL_DASK_CONFIG, WORKER_ENV
+
+        folder.mkdir(parents=True, exist_ok=True)
+        sf = folder / "scheduler.json"
+        sf.unlink(missing_ok=True)
+        env = {**WORKER_ENV, **os.environ}
+        for k, v in LOCAL_DASK_CONFIG.items():
+            env.setdefault("DASK_" + k.upper().replace(".", "__").replace("-", "_"), str(v))
+        self.log = open(folder / "cluster.log", "w")
+        common = dict(env=env, stdout=self.log, stderr=subprocess.STDOUT, cwd=str(folder))
+        self.procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                        "--port", "0", "--no-dashboard", "--scheduler-file", str(sf)], **common)]
+        for _ in range(600):
+            if sf.is_file() and sf.stat().st_size:
+                break
+            time.sleep(0.1)
+        self.procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", "--scheduler-file", str(sf),
+                                            "--nworkers", str(n), "--nthreads", "1", "--no-dashboard",
+                                            "--host", "127.0.0.1", "--preload", "mm_cosim.sweep.preload"], **common))
+        subprocess.run([sys.executable, "-c", "import sys; from distributed import Client; "
+                        "c = Client(scheduler_file=sys.argv[1], timeout=60); "
+                        "c.wait_for_workers(int(sys.argv[2]), timeout=120); c.close()", str(sf), str(n)],
+                       check=True, timeout=240, env=env)
+        self.address = json.loads(sf.read_text())["address"]
+        self.workers_pid = self.procs[1].pid
+        self.env = env
+
+    def warm(self, args, folder: Path) -> None:
+        """One short sweep of the same system on the cluster, from another process (which pays
+        its own import of ``distributed``): the workers keep the FMU instances it loads
+        (:func:`mm_cosim.sweep.runner.kept_units`), as they do for a user's later sweeps."""
+        subprocess.run([sys.executable, __file__, "--stop-time", str(args.stop_time), "--runs", "4",
+                        "--case-warm", self.address, "--case-out", str(folder)],
+                       check=True, timeout=600, env=self.env, capture_output=True)
+
+    def close(self) -> None:
+        for p in reversed(self.procs):  # workers first (they leave the scheduler), then the scheduler
+            p.terminate()
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.log.close()
 
 
 def _spec(stop_time: float, runs: int):
@@ -106,10 +194,17 @@ def run_case(args) -> dict:
     prebuild(spec.ssp)  # the parent's once-per-process work (block registry, lxml)
     _versions()
     out = Path(args.case_out)
+    cluster, scheduler = None, args.case_scheduler
+    if scheduler in ("running", "warm"):  # started before the clock: its start-up is not what this case times
+        cluster = RunningCluster(args.case_workers, out.parent / (out.name + "_cluster"))
+        if scheduler == "warm":
+            cluster.warm(args, out.parent / (out.name + "_warm"))
+        scheduler = cluster.address
     c0, p0 = cpu_children(), time.process_time()
+    cw0 = tree_cpu(cluster.workers_pid) if cluster else 0.0
     e0, t0 = time.time(), time.perf_counter()
     tl: dict = {}
-    ex = make_executor(args.case_workers, args.case_scheduler, args.case_start)
+    ex = make_executor(args.case_workers, scheduler, args.case_start)
     tl["executor"] = (time.time(), time.process_time())
     if args.barrier:
         ex.map(abs, range(args.case_workers))
@@ -123,13 +218,17 @@ def run_case(args) -> dict:
     t3 = time.perf_counter()
     cpu_p = time.process_time() - p0
     tl["closed"] = (time.time(), time.process_time())
-    if args.case_start == "forkserver":
-        # bench only (private API): stop the fork server now so that its CPU time and that
-        # of the workers it forked (and reaped) reach this process's RUSAGE_CHILDREN
-        from multiprocessing import forkserver
+    if cluster is not None:  # the workers' CPU while this case ran (they keep running)
+        cpu_w = tree_cpu(cluster.workers_pid) - cw0
+        cluster.close()
+    else:
+        if args.case_start == "forkserver":
+            # bench only (private API): stop the fork server now so that its CPU time and that
+            # of the workers it forked (and reaped) reach this process's RUSAGE_CHILDREN
+            from multiprocessing import forkserver
 
-        forkserver._forkserver._stop()
-    cpu_w = cpu_children() - c0
+            forkserver._forkserver._stop()
+        cpu_w = cpu_children() - c0
     tab = read_table(res.out_dir)
     over, run_cpu, other, first, pids, starts, ends, upto = [], [], [], {}, set(), [], [], {}
     wk: dict = {}  # pid -> [process started, first run starts, last run ends]
@@ -154,6 +253,8 @@ def run_case(args) -> dict:
         if pid not in first or key < first[pid][0]:
             first[pid] = (key, o)
     n_w = max(len(pids), 1)
+    if cluster is not None:  # its workers' process CPU includes their start before the clock
+        pre, upto = None, {}
     first_start, last_end = float(np.nanmin(starts)) - e0, float(np.nanmax(ends)) - e0
     return {"total": t3 - t0, "up": t1 - t0, "call": t2 - t1, "close": t3 - t2,
             "start": first_start, "sweep": last_end - first_start, "tail": (t3 - t0) - last_end,
@@ -164,8 +265,8 @@ def run_case(args) -> dict:
             "fixed_cpu": (cpu_w - float(np.nansum(run_cpu))) / n_w, "n_workers_seen": len(pids),
             # fork server (its preload) and the workers' exits: what the workers' own CPU until
             # their last run does not hold; the workers' own start-up + first-run extra per worker
-            "server_cpu": cpu_w - sum(upto.values()),
-            "own_fixed_cpu": (sum(upto.values()) - float(np.nansum(run_cpu))) / n_w,
+            "server_cpu": cpu_w - sum(upto.values()) if upto else float("nan"),
+            "own_fixed_cpu": (sum(upto.values()) - float(np.nansum(run_cpu))) / n_w if upto else float("nan"),
             "load": os.getloadavg()[0],
             # phase timeline, s from the executor's creation: parent marks (wall, parent CPU),
             # the fork server's preload end (wall, the server's CPU by then), per worker
@@ -238,11 +339,21 @@ def main() -> int:
     ap.add_argument("--out", default=str(ROOT / "bench" / "out" / "sweep"))
     ap.add_argument("--no-reuse", action="store_true", help="load every run afresh (the old behaviour)")
     ap.add_argument("--compare-spawn", action="store_true", help="also run every case with spawned workers")
+    ap.add_argument("--running-cluster", action="store_true",
+                    help="also a Dask cluster started before the clock (mm-cosim sweep --scheduler ADDRESS)")
     ap.add_argument("--case-out", help=argparse.SUPPRESS)  # internal: run one case in this process
     ap.add_argument("--case-workers", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--case-scheduler", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--case-start", default="forkserver", help=argparse.SUPPRESS)
+    ap.add_argument("--case-warm", default=None, help=argparse.SUPPRESS)  # internal: a warm-up sweep on ADDRESS
     args = ap.parse_args()
+    if args.case_warm:
+        from mm_cosim.sweep import run_sweep
+        from mm_cosim.sweep.executors import make_executor
+
+        with make_executor(2, args.case_warm) as ex:
+            run_sweep(_spec(args.stop_time, args.runs), Path(args.case_out), executor=ex)
+        return 0
     if args.case_out:
         print("CASE " + json.dumps(run_case(args)), flush=True)
         return 0
@@ -260,6 +371,9 @@ def main() -> int:
              for st in starts for w, sch in ((1, None), (2, None), (2, "local"))]
     cases = [(n.replace("pool, 2 workers", "dask LocalCluster, 2 workers") if sch else n, w, sch, st)
              for n, w, sch, st in cases]
+    if args.running_cluster:
+        cases += [("dask running cluster, 2 workers", 2, "running", "forkserver"),
+                  ("dask running cluster, warm, 2 workers", 2, "warm", "forkserver")]
     names = [c[0] for c in cases]
     bytecode = ("not written (PYTHONDONTWRITEBYTECODE: every process compiles the mm_cosim sources it imports)"
                 if sys.dont_write_bytecode else "cached")
@@ -325,6 +439,14 @@ def main() -> int:
               f"{med(n1, 'fixed_cpu'):.2f} / {med(n2, 'fixed_cpu'):.2f} / {med(nd, 'fixed_cpu'):.2f} s (own "
               f"{med(n1, 'own_fixed_cpu'):.2f} / {med(n2, 'own_fixed_cpu'):.2f} / {med(nd, 'own_fixed_cpu'):.2f} s, "
               f"fork server + exits {med(n1, 'server_cpu'):.2f} / {med(n2, 'server_cpu'):.2f} / {med(nd, 'server_cpu'):.2f} s)")
+    if args.running_cluster:
+        n2 = names[1]
+        for nr, what in (("dask running cluster, 2 workers", "running cluster, its first sweep"),
+                         ("dask running cluster, warm, 2 workers", "running cluster, after a sweep")):
+            print(f"[{what}] total: Dask / pool (2 workers) {med(nr, 'total') / med(n2, 'total'):.3f} "
+                  f"(target 0.95..1.05); sweep phase {med(nr, 'sweep') / med(n2, 'sweep'):.3f}; start-up "
+                  f"{med(nr, 'start'):.2f} s (pool {med(n2, 'start'):.2f} s); first run of a worker "
+                  f"{1e3 * med(nr, 'over_first'):.0f} ms overhead (pool {1e3 * med(n2, 'over_first'):.0f} ms); {load()}")
     if args.compare_spawn:
         print(f"forkserver vs spawn, total: " + ", ".join(
             f"{names[i].split(',')[0]} {names[i].split(',')[1].strip()} {med(names[i + 3], 'total') / med(names[i], 'total'):.2f}x"

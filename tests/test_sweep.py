@@ -247,17 +247,30 @@ def test_dask_local_cluster_gives_the_same_table(pool_sweep, tmp_path):
 
 
 def test_dask_scheduler_address_from_the_cli(pool_sweep, tmp_path):
+    """Two sweeps on one running cluster: the same table as the pool's, and the worker keeps
+    its loaded FMU instances for the second sweep (its first run already reuses them)."""
     from distributed import LocalCluster
 
     spec, res = pool_sweep
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address="127.0.0.1:0") as cluster:
         addr = cluster.scheduler_address
-        assert main(["sweep", spec.source, "-o", str(tmp_path / "addr"), "--scheduler", addr, "--no-progress",
-                     "--no-plots"]) == 0
+        for out in ("addr", "again"):
+            assert main(["sweep", spec.source, "-o", str(tmp_path / out), "--scheduler", addr, "--no-progress",
+                         "--no-plots"]) == 0
     man = json.loads((tmp_path / "addr" / "sweep_manifest.json").read_text())
     assert man["executor"] == {"kind": "dask", "scheduler": addr, "workers": 1}
-    assert _comparable(read_table(tmp_path / "addr")) == _comparable(read_table(res.out_dir))
+    for out in ("addr", "again"):
+        assert _comparable(read_table(tmp_path / out)) == _comparable(read_table(res.out_dir))
+
+    def reused(out: str) -> list[int]:  # per run (in run order), how often its FMU instances served before
+        tab = read_table(tmp_path / out)
+        mans = [json.loads((tmp_path / out / rel / "manifest.json").read_text()) for rel in tab["out_dir"]]
+        mans.sort(key=lambda m: m["sweep_worker"]["started"])
+        return [min(u["reused"] for u in m["units"].values()) for m in mans]
+
+    assert reused("addr") == [0, 1, 2, 3]
+    assert reused("again") == [4, 5, 6, 7]
 
 
 class InterruptingPool(PoolExecutor):
