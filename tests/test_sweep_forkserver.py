@@ -202,3 +202,42 @@ def test_dask_fork_server_preloads_distributed_and_forks_with_one_thread(tmp_pat
     p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]
     assert json.loads(p.stdout.strip().splitlines()[-1]) == [1, True]
+
+
+PRESTART_PROBE = r"""
+import json, sys
+import multiprocessing.forkserver as fs
+import mm_cosim.sweep as sw
+import mm_cosim.sweep.tune as tu
+from mm_cosim.cli.main import main
+
+seen = {}
+def spy(real, key):
+    def f(path):
+        seen[key] = fs._forkserver._forkserver_pid  # the server, if it runs, while the spec loads
+        return real(path)
+    return f
+sw.load_spec = spy(sw.load_spec, "sweep")
+tu.load_tune_spec = spy(tu.load_tune_spec, "tune")
+cmd, spec, out = sys.argv[1:4]
+rc = main([cmd, spec, "-j", "1", "-o", out, "-q", *sys.argv[4:]])
+print("PROBE " + json.dumps({"rc": rc, "at_load": seen.get(cmd), "after": fs._forkserver._forkserver_pid}))
+"""
+
+
+@pytest.mark.parametrize("cmd", ["sweep", "tune"])
+def test_the_commands_start_the_fork_server_before_loading_the_spec(cmd, tmp_path):
+    """``mm-cosim sweep``/``tune`` start the workers' fork server first (its imports overlap
+    with the command's own work); the pool made later uses that very server."""
+    import subprocess
+
+    spec = write(tmp_path / "s.toml", sweep_spec('sampling = "grid"\n[parameters."pid.kp"]\nvalues = [20.0, 40.0]',
+                                                 stop_time=0.3) if cmd == "sweep" else
+                 tune_spec(stop_time=0.3, maxiter=1, popsize=2, seed=1))
+    extra = ["--no-plots"] if cmd == "sweep" else []
+    p = subprocess.run([sys.executable, "-c", PRESTART_PROBE, cmd, str(spec), str(tmp_path / "out"), *extra],
+                       capture_output=True, text=True, timeout=300)
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("PROBE ")]
+    assert p.returncode == 0 and line, p.stdout[-2000:] + p.stderr[-2000:]
+    got = json.loads(line[-1][6:])
+    assert got["rc"] == 0 and got["at_load"] is not None and got["at_load"] == got["after"], got

@@ -32,6 +32,10 @@ def register(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..sweep import load_spec, run_sweep
 
+    if not args.dry_run:
+        from ..sweep.executors import prestart
+
+        prestart(args.scheduler)  # the workers' fork server imports while the spec loads
     spec = apply_stop_time(load_spec(args.spec), args)
     if args.dry_run:
         pts = spec.points()

@@ -125,6 +125,23 @@ def _start_forkserver(preload: list[str]) -> multiprocessing.context.BaseContext
     return ctx
 
 
+#: what the fork server preloads for a process pool, and for a Dask LocalCluster
+#: (``distributed`` first, so that the preload's thread check covers its import too)
+POOL_PRELOAD = ["mm_cosim.sweep.preload"]
+DASK_PRELOAD = ["distributed", "distributed.nanny", "mm_cosim.sweep.preload"]
+
+
+def prestart(scheduler: str | None = None, start_method: str = "forkserver") -> None:
+    """Start the fork server of the executor that :func:`make_executor` (same ``scheduler``)
+    will make, now: a command calls this first, so the server's imports (~0.5 s CPU, ~1 s
+    with ``distributed``) run while the command loads its spec and prepares the sweep,
+    instead of after. Nothing for spawned workers or a remote cluster; nothing when the
+    server already runs. The executor made later uses this server."""
+    if start_method != "forkserver" or scheduler not in (None, "local"):
+        return
+    _start_forkserver(DASK_PRELOAD if scheduler == "local" else POOL_PRELOAD)
+
+
 def _worker_environ() -> dict[str, str]:
     """The environment a worker started now should have: this process's, with
     :data:`WORKER_ENV` where it is not set (what a spawned worker gets)."""
@@ -165,7 +182,7 @@ class PoolExecutor:
 
     def _context(self):
         if self.start_method == "forkserver":
-            return _start_forkserver(["mm_cosim.sweep.preload"])
+            return _start_forkserver(POOL_PRELOAD)
         return _WorkerContext()
 
     def _new(self, eager: bool = True) -> cf.ProcessPoolExecutor:
@@ -277,7 +294,7 @@ class DaskExecutor:
             if start_method == "forkserver":
                 # first, so the server imports while this process imports distributed; distributed
                 # before our preload, so that preload.THREADS and PRELOADED cover its import too
-                _start_forkserver(["distributed", "distributed.nanny", "mm_cosim.sweep.preload"])
+                _start_forkserver(DASK_PRELOAD)
         try:
             import dask
             from distributed import Client, LocalCluster
