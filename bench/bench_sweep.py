@@ -47,6 +47,10 @@ first (each worker's first run loads the system and extracts its FMUs); in the s
 ("warm"), a 4-run sweep of the same system ran before, from another process, so the
 workers hold the FMU instances already, as for a user's later sweeps.
 
+``--cli`` times ``mm-cosim sweep`` itself instead, from process start to exit (the
+command's own imports, spec and summary included, no plots), -j 1, -j 2 and
+``--scheduler local -j 2``: what a user waits for at the shell.
+
 ``--compare-spawn`` runs the three cases also with spawned workers (the start method
 before the fork server), interleaved, for a before/after in the same session. The tables
 of all sweeps are compared (wall times aside); the largest relative metric difference is
@@ -54,6 +58,7 @@ printed when they differ. ``--repeat N`` runs the cases N times (interleaved), m
 
     python bench/bench_sweep.py [--stop-time 3] [--runs 16] [--repeat 1] [--barrier] [--no-reuse] [--compare-spawn]
                                 [--running-cluster]
+    python bench/bench_sweep.py --cli [--repeat N]   # `mm-cosim sweep` end to end, as a user runs it
     python bench/bench_sweep.py --runs 100      # extra figure: a 100-run sweep
 """
 from __future__ import annotations
@@ -329,6 +334,42 @@ def print_timeline(name: str, rs: list[dict]) -> None:
         print(f"    {w:6.2f}{c:8s} {lbl}")
 
 
+def cli_cases(args) -> int:
+    """``--cli``: the sweep as a user runs it, ``mm-cosim sweep`` from process start to exit
+    (interpreter start, imports, spec, FMU checks, executor, runs, table, summary; no plots),
+    with 1 and 2 pool workers and a Dask LocalCluster of 2, interleaved ``--repeat`` times."""
+    import shutil as _sh
+
+    exe = _sh.which("mm-cosim", path=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+    if exe is None:
+        raise SystemExit("mm-cosim is not on PATH (pip install -e .)")
+    spec = ROOT / "ssp" / "sweeps" / "s2_robustness.toml"
+    cases = [("mm-cosim sweep -j 1", ["-j", "1"]), ("mm-cosim sweep -j 2", ["-j", "2"]),
+             ("mm-cosim sweep -j 2 --scheduler local", ["-j", "2", "--scheduler", "local"])]
+    out = Path(args.out) / "cli"
+    if out.exists():
+        shutil.rmtree(out)
+    print(f"mm-cosim sweep {spec.relative_to(ROOT)} --stop-time {args.stop_time:g} --no-plots (16 runs), each "
+          f"command from process start to exit, {os.cpu_count()} CPUs, {load()}", flush=True)
+    got: dict[str, list[float]] = {n: [] for n, _ in cases}
+    for rep in range(args.repeat):
+        for i, (name, extra) in enumerate(cases):
+            d = out / f"r{rep}_c{i}"
+            t0 = time.perf_counter()
+            p = subprocess.run([exe, "sweep", str(spec), *extra, "--stop-time", str(args.stop_time), "--no-plots",
+                                "--no-progress", "--metrics", "none", "-o", str(d)], capture_output=True, text=True)
+            dt = time.perf_counter() - t0
+            if p.returncode:
+                raise RuntimeError(f"{name} exited {p.returncode}:\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}")
+            got[name].append(dt)
+            print(f"  {name:40s} {dt:6.2f} s; {load()}", flush=True)
+    m = {n: float(np.median(v)) for n, v in got.items()}
+    n1, n2, nd = (c[0] for c in cases)
+    print(f"[cli] median of {args.repeat}: {m[n1]:.2f} / {m[n2]:.2f} / {m[nd]:.2f} s; speed-up 2 workers vs 1 "
+          f"{m[n1] / m[n2]:.2f}x; Dask / pool {m[nd] / m[n2]:.3f}; {load()}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stop-time", type=float, default=3.0)
@@ -345,8 +386,12 @@ def main() -> int:
     ap.add_argument("--case-workers", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--case-scheduler", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--case-start", default="forkserver", help=argparse.SUPPRESS)
+    ap.add_argument("--cli", action="store_true",
+                    help="time `mm-cosim sweep` end to end instead (process start to exit), -j 1, -j 2, --scheduler local")
     ap.add_argument("--case-warm", default=None, help=argparse.SUPPRESS)  # internal: a warm-up sweep on ADDRESS
     args = ap.parse_args()
+    if args.cli:
+        return cli_cases(args)
     if args.case_warm:
         from mm_cosim.sweep import run_sweep
         from mm_cosim.sweep.executors import make_executor
