@@ -181,8 +181,8 @@ class FTCPlatformDynamic(_PlatformBase):
         s = self.settings = exu.SimulationSettings()
         s.timeIntegration.verboseMode = 0
         s.timeIntegration.solverType = exu.DynamicSolverType.RK44
-        s.solutionSettings.writeSolutionToFile = False
-        s.solutionSettings.sensorsWritePeriod = 1e9
+        s.solution.file.write = False  # (was solutionSettings.writeSolutionToFile: deprecated)
+        s.solution.sensors.writePeriod = 1e9
         self._h = None
         self.solver = None
         self._t0 = t0
