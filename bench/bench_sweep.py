@@ -27,6 +27,10 @@ the parent's CPU. Because the 2 cores are shared, it also prints the speed-ups t
 times project for 2 free cores. Per-run CPU 2 workers vs 1 above 1 is contention between
 the two workers (memory, caches, the host), not work the sweep adds.
 
+Before and after the cases it prints what the host gives two CPU-bound processes
+(:func:`host_capacity`: a pure-Python loop alone and two copies at once, 2.0 on two free
+cores): on a VM whose vCPUs run at different speeds, no sweep scales beyond it.
+
 It then prints each case's phase timeline (s from the executor's creation, with the CPU
 time of the process by then: the parent's phases from ``run_sweep(timeline=...)``, the
 fork server's preload end, each worker's fork and first run, the last run, the table and
@@ -85,6 +89,32 @@ def cpu_children() -> float:
 
 def load() -> str:
     return f"load {os.getloadavg()[0]:.1f}"
+
+
+def _burn(n: int = 3_000_000) -> float:
+    t0 = time.perf_counter()
+    x = 0
+    for i in range(n):
+        x += i * i
+    return time.perf_counter() - t0
+
+
+def host_capacity(pairs: int = 5) -> tuple[float, float, float]:
+    """What this host gives two CPU-bound processes: a pure-Python loop alone, then two
+    copies at once in two processes, ``pairs`` times; (median throughput of two relative to
+    one, its min, its max). 2.0 on two free cores; a VM whose second vCPU is slower, or
+    shared with the host's other guests, gives less, and then no sweep can scale to 2x."""
+    import multiprocessing as mp
+
+    ratios = []
+    with mp.get_context("fork").Pool(2) as pool:
+        pool.map(abs, range(2))  # started
+        for _ in range(pairs):
+            one = _burn()
+            t0 = time.perf_counter()
+            pool.map(_burn, [3_000_000, 3_000_000], chunksize=1)
+            ratios.append(2 * one / (time.perf_counter() - t0))
+    return float(np.median(ratios)), min(ratios), max(ratios)
 
 
 def tree_cpu(pid: int) -> float:
@@ -426,6 +456,9 @@ def main() -> int:
           f"{'barrier' if args.barrier else 'start-up overlapped with the runs'}, each case in a fresh process, "
           f"load average {os.getloadavg()[0]:.1f} (other processes skew every ratio), bytecode {bytecode}",
           flush=True)
+    cap0 = host_capacity()
+    print(f"host: two CPU-bound processes get {cap0[0]:.2f}x one's throughput (median of 5; "
+          f"{cap0[1]:.2f}-{cap0[2]:.2f}); {load()}", flush=True)
     results: dict[str, list[dict]] = {n: [] for n in names}
     for rep in range(args.repeat):
         for i, (name, workers, sched, st) in enumerate(cases):
@@ -507,6 +540,9 @@ def main() -> int:
                 if k.startswith("metric:"):
                     a, b = np.array(first[k], dtype=float), np.array(v, dtype=float)
                     worst = max(worst, float(np.nanmax(np.abs(a - b) / np.maximum(np.abs(a), 1e-300))))
+    cap1 = host_capacity()
+    print(f"host: two CPU-bound processes get {cap1[0]:.2f}x one's throughput after the cases ({cap1[1]:.2f}-"
+          f"{cap1[2]:.2f}; before: {cap0[0]:.2f}); the 2-worker speed-up cannot exceed what the host gives")
     print(f"tables identical across executors: {exact}"
           + ("" if exact else f" (largest relative metric difference {worst:.1e})") + f"; {load()}")
     return 0
