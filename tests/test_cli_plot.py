@@ -56,3 +56,19 @@ def test_capped_figures_warn(s3_runs, tmp_path, capsys):
     assert main(["plot", str(s3_runs / "a"), str(s3_runs / "b"), "-o", str(png), "--var", "plant.ee_pose",
                  "--var", "ctrl.wheel_cmd"]) == 0
     assert png.stat().st_size > 10_000 and "warning" not in capsys.readouterr().err
+
+
+def test_an_unknown_kind_names_the_valid_ones_and_the_cli_starts_without_numpy(s3_runs, tmp_path, capsys):
+    """``--kind`` is checked against the registry at run time (exit 2, the valid kinds named),
+    so registering the ``plot`` command imports no plotting: ``mm-cosim --help`` loads no
+    numpy (every command, and ``sweep``'s early fork server, starts ~0.15 s sooner)."""
+    import subprocess
+    import sys
+
+    assert main(["plot", str(s3_runs / "a"), "--kind", "nope", "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown figure kind 'nope'" in err and all(k in err for k in FIGURE_KINDS)
+    probe = ("import sys\nfrom mm_cosim.cli.main import main\ntry:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
+             "print('NUMPY', 'numpy' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert "NUMPY False" in out, out[-500:]

@@ -7,13 +7,16 @@ from .common import add_out, say
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..plotting import FIGURE_KINDS
-
+    # no import of mm_cosim.plotting here (numpy, the results reader: ~0.15 s at every
+    # mm-cosim start, before `sweep` can start its workers' fork server); plot_runs checks
+    # the kind against its registry and names the valid ones
     p = sub.add_parser("plot", help="plot one or more results folders (overlaid)",
                        description="Overlay the time series of several runs (e.g. controllers compared).")
     p.add_argument("runs", nargs="+", metavar="RUN", help="results folders")
     add_out(p, default="plot.png", metavar="FILE.png", help="figure file (default: plot.png)")
-    p.add_argument("--kind", default="timeseries", choices=sorted(FIGURE_KINDS))
+    p.add_argument("--kind", default="timeseries",
+                   help="figure kind: timeseries (default), tracking, tracking3d, or one a module registered "
+                        "in mm_cosim.plotting.FIGURE_KINDS")
     p.add_argument("--var", action="append", dest="variables", metavar="COMP.VAR",
                    help="plot only these signals (repeatable); a vector (plant.ee_pose) expands to its elements")
     p.add_argument("--label", action="append", dest="labels", metavar="NAME",
