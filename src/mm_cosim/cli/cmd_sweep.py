@@ -30,12 +30,12 @@ def register(sub) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..sweep import load_spec, run_sweep
-
     if not args.dry_run:
         from ..sweep.executors import prestart
 
-        prestart(args.scheduler)  # the workers' fork server imports while the spec loads
+        prestart(args.scheduler)  # first: the workers' fork server imports while the spec loads
+    from ..sweep import load_spec, run_sweep
+
     spec = apply_stop_time(load_spec(args.spec), args)
     if args.dry_run:
         pts = spec.points()

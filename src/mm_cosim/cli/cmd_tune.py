@@ -25,9 +25,10 @@ def run(args: argparse.Namespace) -> int:
     import warnings
 
     from ..sweep.executors import prestart
+
+    prestart(args.scheduler)  # first: the workers' fork server imports while the spec loads
     from ..sweep.tune import load_tune_spec, run_tune
 
-    prestart(args.scheduler)  # the workers' fork server imports while the spec loads
     spec = apply_stop_time(load_tune_spec(args.spec), args)
     res = run_tune(spec, args.out, workers=jobs_or_cpus(args), scheduler=args.scheduler, progress=not args.quiet)
     for b in res.get("at_bound", []):
